@@ -1,0 +1,126 @@
+"""A registry that turns scenario names ("L3", "S-5", "T25", ...) into scenario objects.
+
+The paper (Sec. IV-B) tests each robot in named situations: damage, a changed body or a
+changed world. Every domain keeps one :class:`ScenarioRegistry`; a form is a regular
+expression plus a builder, so users can register forms of their own from outside the
+package (``registry.register(...)``) and every recipe that takes ``--scenario`` sees them.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["Scenario", "ScenarioRegistry", "UnknownScenarioError"]
+
+
+class UnknownScenarioError(ValueError):
+    """A scenario name that matches none of a domain's registered forms."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One named situation of a domain.
+
+    Attributes:
+        name: The canonical name, e.g. ``"L3"``.
+        kind: The form it was parsed by, e.g. ``"limited_joint"``.
+        params: What the domain needs to build it (joint index, radius, angle, ...).
+        description: One human-readable line.
+        mjcf_edit: Optional hook ``f(root_element) -> None`` applied to the parsed MJCF
+            tree before compiling; lets a user-registered scenario change the model.
+    """
+
+    name: str
+    kind: str
+    params: Mapping[str, Any] = field(default_factory=dict)
+    description: str = ""
+    mjcf_edit: Callable[[Any], None] | None = field(default=None, compare=False)
+
+
+@dataclass(frozen=True)
+class _Form:
+    kind: str
+    pattern: re.Pattern[str]
+    builder: Callable[[re.Match[str]], Scenario]
+    usage: str
+
+
+class ScenarioRegistry:
+    """Parses scenario names of one domain.
+
+    Args:
+        domain: Domain name, used in error messages.
+        default_set: Names of the paper's default scenario list (``--all-scenarios``).
+    """
+
+    def __init__(self, domain: str, *, default_set: tuple[str, ...] = ()) -> None:
+        self.domain = domain
+        self._forms: list[_Form] = []
+        self._default_set = tuple(default_set)
+
+    def register(
+        self,
+        kind: str,
+        pattern: str,
+        builder: Callable[[re.Match[str]], Scenario],
+        *,
+        usage: str,
+    ) -> None:
+        """Adds a name form.
+
+        Args:
+            kind: Short identifier of the form (unique within the registry).
+            pattern: Regular expression the whole name must match.
+            builder: Makes the :class:`Scenario` from the match; may raise ``ValueError``
+                for values out of range.
+            usage: Human text shown in errors, e.g. ``"L<j>, j in 0..5"``.
+
+        Raises:
+            ValueError: If ``kind`` is already registered.
+        """
+        if any(f.kind == kind for f in self._forms):
+            raise ValueError(f"{self.domain}: scenario form {kind!r} is already registered")
+        self._forms.append(_Form(kind, re.compile(pattern), builder, usage))
+
+    @property
+    def forms(self) -> tuple[str, ...]:
+        """Usage strings of every registered form."""
+        return tuple(f.usage for f in self._forms)
+
+    @property
+    def default_set(self) -> tuple[str, ...]:
+        """The paper's default scenario names for this domain."""
+        return self._default_set
+
+    def parse(self, name: str | Scenario) -> Scenario:
+        """Returns the scenario a name denotes.
+
+        Raises:
+            UnknownScenarioError: If the name matches no form, or its values are out of
+                range; the message lists the valid forms.
+        """
+        if isinstance(name, Scenario):
+            return name
+        if not isinstance(name, str):
+            raise UnknownScenarioError(
+                f"{self.domain}: scenario must be a str, got {type(name).__name__} {name!r}"
+            )
+        for form in self._forms:
+            match = form.pattern.fullmatch(name.strip())
+            if match is None:
+                continue
+            try:
+                return form.builder(match)
+            except ValueError as err:
+                raise UnknownScenarioError(
+                    f"{self.domain}: bad scenario {name!r}: {err}. Valid forms: "
+                    + "; ".join(self.forms)
+                ) from err
+        raise UnknownScenarioError(
+            f"{self.domain}: unknown scenario {name!r}. Valid forms: " + "; ".join(self.forms)
+        )
+
+    __call__ = parse

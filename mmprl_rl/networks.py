@@ -1,0 +1,148 @@
+"""Actor and critic networks of the paper (Sec. IV-D) as TorchRL modules.
+
+Actor: an MLP with ReLU hidden layers and a tanh output, scaled affinely to the action
+bounds. Critic: the observation and the action each go through one linear layer (300/100
+units for the hexapod, 48/16 for Walker2D), the two are concatenated, passed through ReLU
+and an MLP (400-200 / 64-32) to one Q value.
+
+Deviation from the paper's text, on purpose: the paper says "a hyperbolic tangent is used
+for the final layer" of all networks. A tanh on the critic's output would bound Q to
+[-1, 1], while the discounted returns of both robots are in the tens to hundreds, so the
+critic's output layer is linear here (docs/design.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import ValueOperator
+
+__all__ = [
+    "ActorNet",
+    "CriticNet",
+    "NetworkConfig",
+    "NETWORK_PRESETS",
+    "build_actor",
+    "build_critic",
+]
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Sizes of the actor and critic (paper Sec. IV-D).
+
+    Attributes:
+        obs_dim: Observation size.
+        action_dim: Action size.
+        action_low: Lower action bound (scalar, the same for every entry).
+        action_high: Upper action bound.
+        actor_hidden: Hidden layer sizes of the actor MLP.
+        critic_obs_units: Units of the critic's observation branch.
+        critic_action_units: Units of the critic's action branch.
+        critic_hidden: Hidden sizes of the critic MLP after the concatenation.
+    """
+
+    obs_dim: int
+    action_dim: int
+    action_low: float = -1.0
+    action_high: float = 1.0
+    actor_hidden: tuple[int, ...] = (40, 40, 20)
+    critic_obs_units: int = 48
+    critic_action_units: int = 16
+    critic_hidden: tuple[int, ...] = field(default=(64, 32))
+
+    def __post_init__(self) -> None:
+        for name in ("obs_dim", "action_dim", "critic_obs_units", "critic_action_units"):
+            value = getattr(self, name)
+            if int(value) < 1:
+                raise ValueError(f"NetworkConfig.{name} must be >= 1, got {value}")
+        for name in ("actor_hidden", "critic_hidden"):
+            sizes = getattr(self, name)
+            if any(int(s) < 1 for s in sizes):
+                raise ValueError(f"NetworkConfig.{name} sizes must be >= 1, got {sizes}")
+        if not self.action_high > self.action_low:
+            raise ValueError(f"NetworkConfig needs action_high > action_low, got "
+                             f"[{self.action_low}, {self.action_high}]")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable form (stored with archives and checkpoints)."""
+        data = asdict(self)
+        data["actor_hidden"] = list(self.actor_hidden)
+        data["critic_hidden"] = list(self.critic_hidden)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> NetworkConfig:
+        """Inverse of :meth:`to_dict`."""
+        data = dict(data)
+        data["actor_hidden"] = tuple(data["actor_hidden"])
+        data["critic_hidden"] = tuple(data["critic_hidden"])
+        return cls(**data)
+
+
+NETWORK_PRESETS: dict[str, NetworkConfig] = {
+    "walker2d": NetworkConfig(obs_dim=17, action_dim=6, action_low=-1.0, action_high=1.0,
+                              actor_hidden=(40, 40, 20), critic_obs_units=48,
+                              critic_action_units=16, critic_hidden=(64, 32)),
+    "hexapod": NetworkConfig(obs_dim=41, action_dim=18, action_low=-0.785, action_high=0.785,
+                             actor_hidden=(400, 400, 200), critic_obs_units=300,
+                             critic_action_units=100, critic_hidden=(400, 200)),
+}
+"""The paper's architectures per domain."""
+
+
+def _mlp(sizes: Sequence[int]) -> list[nn.Module]:
+    layers: list[nn.Module] = []
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+        layers += [nn.Linear(fan_in, fan_out), nn.ReLU()]
+    return layers
+
+
+class ActorNet(nn.Module):
+    """Deterministic policy mu(s): ReLU MLP, tanh output scaled to the action bounds."""
+
+    def __init__(self, config: NetworkConfig) -> None:
+        super().__init__()
+        sizes = (config.obs_dim, *config.actor_hidden)
+        self.body = nn.Sequential(*_mlp(sizes), nn.Linear(sizes[-1], config.action_dim),
+                                  nn.Tanh())
+        half = (config.action_high - config.action_low) / 2.0
+        self.register_buffer("action_scale", torch.tensor(half), persistent=False)
+        self.register_buffer("action_bias", torch.tensor(config.action_low + half),
+                             persistent=False)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.body(observation) * self.action_scale + self.action_bias
+
+
+class CriticNet(nn.Module):
+    """Q(s, a): two input branches, concatenated, then a ReLU MLP to one linear output."""
+
+    def __init__(self, config: NetworkConfig) -> None:
+        super().__init__()
+        self.obs_branch = nn.Linear(config.obs_dim, config.critic_obs_units)
+        self.action_branch = nn.Linear(config.action_dim, config.critic_action_units)
+        sizes = (config.critic_obs_units + config.critic_action_units, *config.critic_hidden)
+        self.head = nn.Sequential(nn.ReLU(), *_mlp(sizes), nn.Linear(sizes[-1], 1))
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        joined = torch.cat([self.obs_branch(observation), self.action_branch(action)], dim=-1)
+        return self.head(joined)
+
+
+def build_actor(config: NetworkConfig, *, observation_key: str = "observation",
+                action_key: str = "action") -> TensorDictModule:
+    """Returns the actor as a TensorDictModule reading ``observation`` writing ``action``."""
+    return TensorDictModule(ActorNet(config), in_keys=[observation_key], out_keys=[action_key])
+
+
+def build_critic(config: NetworkConfig, *, observation_key: str = "observation",
+                 action_key: str = "action") -> ValueOperator:
+    """Returns the critic as a ValueOperator writing ``state_action_value``."""
+    return ValueOperator(CriticNet(config), in_keys=[observation_key, action_key],
+                         out_keys=["state_action_value"])
