@@ -1,0 +1,219 @@
+"""TorchRL entry points to the domains (paper Sec. IV-A, IV-B).
+
+``make_env("walker2d", scenario="L3", seed=0)`` gives one simulation as a TorchRL env built
+on TorchRL's :class:`~torchrl.envs.DMControlWrapper` around our own dm_control
+``control.Environment``. :class:`BatchedDomainEnv` holds many simulations of one scenario
+in one TorchRL env with batch size ``[num_envs]``, so that a collector or a batched policy
+pays its per-call overhead once per batch instead of once per simulation. Both step the
+very same dm_control ``Environment`` objects, so the domain module stays the single source
+of truth for physics, observation, reward and termination.
+
+Entries every env of this module writes: ``observation`` (float32, the policy input),
+``behavior`` (float64, the per-step data of the behaviour descriptor) and ``x_position``
+(float64, forward position, for the performance = distance), plus TorchRL's ``reward``,
+``done``, ``terminated`` and ``truncated``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import torch
+from dm_control.rl import control
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import DMControlWrapper, DoubleToFloat, EnvBase, TransformedEnv
+
+from domains.common import Scenario
+
+__all__ = [
+    "DOMAINS",
+    "BatchedDomainEnv",
+    "load_domain",
+    "make_dm_env",
+    "make_env",
+    "register_domain",
+]
+
+DOMAINS: dict[str, str] = {"walker2d": "domains.walker2d", "hexapod": "domains.hexapod"}
+"""Domain name -> importable module following the domain contract (docs/domains.md)."""
+
+
+def register_domain(name: str, module: str | ModuleType) -> None:
+    """Makes a user's own domain module available to :func:`make_env` and the recipes.
+
+    Args:
+        name: The domain's name (``--domain`` value).
+        module: The module or its import path; it must provide ``load``, ``SCENARIOS``,
+            ``DESCRIPTOR_SPACE``, ``raw_descriptor`` and ``EPISODE_STEPS``.
+    """
+    if isinstance(module, ModuleType):
+        module = module.__name__
+    DOMAINS[name] = module
+
+
+def load_domain(name: str) -> ModuleType:
+    """Imports a domain module by name.
+
+    Raises:
+        ValueError: If the name is not a registered domain.
+    """
+    if name not in DOMAINS:
+        raise ValueError(f"unknown domain {name!r}; known domains: {sorted(DOMAINS)}")
+    return importlib.import_module(DOMAINS[name])
+
+
+def make_dm_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = None,
+                task: str = "walk", **task_kwargs: Any) -> control.Environment:
+    """Returns the plain dm_control environment of a domain and scenario."""
+    module = load_domain(domain)
+    return module.load(task, scenario=scenario, random=seed, **task_kwargs)
+
+
+def make_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = None,
+             task: str = "walk", device: str | torch.device = "cpu",
+             **task_kwargs: Any) -> TransformedEnv:
+    """Returns one simulation of a domain as a TorchRL env.
+
+    Args:
+        domain: ``"walker2d"`` or ``"hexapod"`` (or a domain added by
+            :func:`register_domain`).
+        scenario: Scenario name of the domain (e.g. ``"L3"``, ``"S-5"``, ``"T25"``).
+        seed: Seed of the task's random state (initial-state noise, terrain).
+        task: Task name of the domain's ``SUITE``.
+        device: Torch device of the output tensors.
+        **task_kwargs: Passed on to the domain's ``load`` (e.g. ``terrain="stairs"``).
+
+    Returns:
+        A ``DMControlWrapper`` whose float64 entries are cast to float32 by a
+        ``DoubleToFloat`` transform (``observation`` is float32).
+    """
+    dm_env = make_dm_env(domain, scenario=scenario, seed=None, task=task, **task_kwargs)
+    base = DMControlWrapper(dm_env, device=device)
+    if seed is not None:
+        base.set_seed(seed)
+    return TransformedEnv(base, DoubleToFloat())
+
+
+def _spawn_seeds(seed: int | None, n: int) -> list[int | None]:
+    if seed is None:
+        return [None] * n
+    children = np.random.SeedSequence(seed).spawn(n)
+    return [int(c.generate_state(1)[0]) for c in children]
+
+
+class BatchedDomainEnv(EnvBase):
+    """Many simulations of one domain and scenario as one TorchRL env of batch ``[n]``.
+
+    Each simulation is the domain's own dm_control ``Environment`` and is stepped by its
+    own ``step``; sub-envs that end are reset by TorchRL's partial-reset protocol
+    (``"_reset"`` mask). Simulation ``i`` is seeded with the ``i``-th child of
+    ``numpy.random.SeedSequence(seed)``.
+
+    Args:
+        domain: Domain name.
+        num_envs: Number of simulations.
+        scenario: Scenario of every simulation.
+        seed: Base seed.
+        task: Task name of the domain's ``SUITE``.
+        env_factory: Optional ``f(i) -> control.Environment`` replacing the domain's
+            ``load`` (for users' own variants).
+        **task_kwargs: Passed on to the domain's ``load``.
+    """
+
+    def __init__(self, domain: str, num_envs: int, *, scenario: str | Scenario = "N",
+                 seed: int | None = None, task: str = "walk",
+                 env_factory: Callable[[int], control.Environment] | None = None,
+                 **task_kwargs: Any) -> None:
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        super().__init__(batch_size=torch.Size([int(num_envs)]), device="cpu")
+        self.domain = domain
+        self.scenario = scenario
+        if env_factory is None:
+            def env_factory(i: int) -> control.Environment:
+                return make_dm_env(domain, scenario=scenario, task=task, **task_kwargs)
+        self.envs = [env_factory(i) for i in range(int(num_envs))]
+        self._make_specs()
+        self._set_seed(seed)
+
+    # -- specs ------------------------------------------------------------------------
+    def _make_specs(self) -> None:
+        env = self.envs[0]
+        n = self.batch_size
+        obs_spec = env.observation_spec()
+        act = env.action_spec()
+        self.observation_spec = Composite(
+            observation=Unbounded(shape=(*n, *obs_spec["observation"].shape),
+                                  dtype=torch.float32),
+            behavior=Unbounded(shape=(*n, *obs_spec["behavior"].shape), dtype=torch.float64),
+            x_position=Unbounded(shape=(*n, 1), dtype=torch.float64),
+            shape=n,
+        )
+        self.action_spec = Bounded(
+            low=torch.tensor(np.array(act.minimum), dtype=torch.float32).expand(*n, *act.shape),
+            high=torch.tensor(np.array(act.maximum), dtype=torch.float32).expand(*n, *act.shape),
+            shape=(*n, *act.shape), dtype=torch.float32)
+        self.reward_spec = Unbounded(shape=(*n, 1), dtype=torch.float32)
+        flag = Categorical(n=2, shape=(*n, 1), dtype=torch.bool)
+        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(),
+                                   shape=n)
+
+    def _set_seed(self, seed: int | None) -> None:
+        for env, s in zip(self.envs, _spawn_seeds(seed, len(self.envs)), strict=True):
+            if s is not None:
+                env.task._random = np.random.RandomState(s)
+
+    # -- stepping ---------------------------------------------------------------------
+    @staticmethod
+    def _obs_arrays(observation: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
+        return (observation["observation"], observation["behavior"],
+                np.asarray(observation["x_position"]).reshape(1))
+
+    def _pack(self, rows: list[tuple[np.ndarray, ...]]) -> dict[str, torch.Tensor]:
+        obs, beh, xpos = (np.stack(col) for col in zip(*rows, strict=True))
+        return {"observation": torch.as_tensor(obs, dtype=torch.float32),
+                "behavior": torch.as_tensor(beh, dtype=torch.float64),
+                "x_position": torch.as_tensor(xpos, dtype=torch.float64)}
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDict:
+        n = len(self.envs)
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(n).cpu().numpy()
+        if mask is None or not hasattr(self, "_last_rows"):
+            mask = np.ones(n, dtype=bool)
+            self._last_rows = [None] * n
+        for i in np.flatnonzero(mask):
+            self._last_rows[i] = self._obs_arrays(self.envs[i].reset().observation)
+        out = self._pack(self._last_rows)
+        false = torch.zeros((n, 1), dtype=torch.bool)
+        return TensorDict({**out, "done": false, "terminated": false.clone(),
+                           "truncated": false.clone()}, batch_size=self.batch_size)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDict:
+        actions = tensordict.get("action").detach().cpu().numpy().astype(np.float64)
+        n = len(self.envs)
+        reward = np.zeros((n, 1), dtype=np.float32)
+        terminated = np.zeros((n, 1), dtype=bool)
+        truncated = np.zeros((n, 1), dtype=bool)
+        for i, env in enumerate(self.envs):
+            ts = env.step(actions[i])
+            reward[i, 0] = ts.reward
+            self._last_rows[i] = self._obs_arrays(ts.observation)
+            if ts.last():
+                # dm_control: discount 0 means a true termination, 1 a time limit.
+                if ts.discount == 0.0:
+                    terminated[i, 0] = True
+                else:
+                    truncated[i, 0] = True
+        out = self._pack(self._last_rows)
+        term = torch.as_tensor(terminated)
+        trunc = torch.as_tensor(truncated)
+        return TensorDict({**out, "reward": torch.as_tensor(reward), "terminated": term,
+                           "truncated": trunc, "done": term | trunc},
+                          batch_size=self.batch_size)

@@ -1,0 +1,146 @@
+"""Evaluating policies in simulation: performance and behaviour descriptor (Algorithm 1).
+
+Algorithm 1 evaluates every new actor mu' once, ``simu(mu')``, to get its behaviour
+descriptor and its performance (forward distance in at most ``EPISODE_STEPS`` control
+steps, paper Sec. IV-A). Map creation evaluates one actor per agent per iteration, so
+:func:`evaluate_actors` runs ``k`` different actors in lockstep in ``k`` simulations: the
+``k`` forward passes are one ``torch.vmap`` call over the stacked actor parameters, and
+each simulation is the domain's own dm_control ``Environment``.
+
+Conventions (docs/design.md): the behaviour record of an episode holds the ``behavior``
+entry observed after each control step (the reset state is not included); an episode that
+terminates early (a fall) ends there, and its distance is the distance covered until then.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from types import ModuleType
+
+import numpy as np
+import torch
+from dm_control.rl import control
+from tensordict import TensorDictBase
+from torch import nn
+from torch.func import functional_call
+
+__all__ = ["EvaluationResult", "StackedActor", "evaluate_actors"]
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """Outcome of one episode per evaluated actor.
+
+    Attributes:
+        performance: Forward distance ``x_final - x_initial`` (m), shape ``(k,)``.
+        raw_descriptor: The domain's raw behaviour descriptor, shape ``(k, d)``.
+        episode_return: Sum of rewards, shape ``(k,)``.
+        steps: Control steps until the episode ended, shape ``(k,)``.
+        terminated: Whether the episode ended by termination (a fall), shape ``(k,)``.
+    """
+
+    performance: np.ndarray
+    raw_descriptor: np.ndarray
+    episode_return: np.ndarray
+    steps: np.ndarray
+    terminated: np.ndarray
+
+
+class StackedActor:
+    """Runs ``k`` actors of one architecture as one batched call.
+
+    Args:
+        template: An actor module of the architecture (its own parameters are not used).
+        params: Stacked parameters, a TensorDict of batch ``[k]`` as
+            ``TensorDict.stack([TensorDict.from_module(a) for a in actors])`` gives.
+    """
+
+    def __init__(self, template: nn.Module, params: TensorDictBase) -> None:
+        self.template = template
+        self.params = params.detach()
+        self.k = params.batch_size[0]
+        flat = {".".join(key): value for key, value in
+                self.params.items(include_nested=True, leaves_only=True)}
+        buffers = {name: b for name, b in template.named_buffers()}
+
+        def one(p: dict[str, torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
+            return functional_call(template, ({**p, **buffers},), (obs,))
+
+        self._flat = flat
+        self._forward = torch.vmap(one, in_dims=(0, 0))
+
+    @torch.no_grad()
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        """Maps observations ``(k, obs_dim)`` to actions ``(k, act_dim)``."""
+        return self._forward(self._flat, observation)
+
+
+def _actor_net(actor: nn.Module) -> nn.Module:
+    # A TensorDictModule keeps the plain network in ``.module``.
+    return getattr(actor, "module", actor)
+
+
+@torch.no_grad()
+def evaluate_actors(
+    actor_template: nn.Module,
+    actor_params: TensorDictBase,
+    envs: Sequence[control.Environment],
+    domain: ModuleType,
+    *,
+    max_steps: int | None = None,
+) -> EvaluationResult:
+    """Runs each of ``k`` actors for one episode in its own simulation.
+
+    Args:
+        actor_template: The actor architecture: a TensorDictModule from
+            :func:`mmprl_rl.networks.build_actor` or its plain network.
+        actor_params: Stacked actor parameters, batch ``[k]``, keyed as
+            ``TensorDict.from_module`` of ``actor_template`` (a TensorDictModule's
+            parameters live under ``"module"``, which is accepted too).
+        envs: ``k`` dm_control environments of the domain (reset here).
+        domain: The domain module (for ``raw_descriptor`` and ``EPISODE_STEPS``).
+        max_steps: Episode length cap; defaults to the domain's ``EPISODE_STEPS``.
+
+    Returns:
+        The per-actor :class:`EvaluationResult`.
+    """
+    k = actor_params.batch_size[0]
+    if len(envs) != k:
+        raise ValueError(f"need one env per actor: {k} actors, {len(envs)} envs")
+    net = _actor_net(actor_template)
+    if "module" in actor_params.keys() and net is not actor_template:
+        actor_params = actor_params.get("module")
+    policy = StackedActor(net, actor_params)
+    max_steps = int(max_steps or domain.EPISODE_STEPS)
+    obs = []
+    x0 = np.zeros(k)
+    for i, env in enumerate(envs):
+        o = env.reset().observation
+        obs.append(o["observation"])
+        x0[i] = float(np.asarray(o["x_position"]).reshape(-1)[0])
+    x_last = x0.copy()
+    active = np.ones(k, dtype=bool)
+    steps = np.zeros(k, dtype=np.int64)
+    returns = np.zeros(k)
+    terminated = np.zeros(k, dtype=bool)
+    behaviors: list[list[np.ndarray]] = [[] for _ in range(k)]
+    obs_arr = np.stack(obs)
+    for _ in range(max_steps):
+        if not active.any():
+            break
+        actions = policy(torch.as_tensor(obs_arr, dtype=torch.float32)).numpy()
+        for i in np.flatnonzero(active):
+            ts = envs[i].step(actions[i].astype(np.float64))
+            o = ts.observation
+            obs_arr[i] = o["observation"]
+            behaviors[i].append(np.asarray(o["behavior"], dtype=np.float64))
+            x_last[i] = float(np.asarray(o["x_position"]).reshape(-1)[0])
+            returns[i] += float(ts.reward)
+            steps[i] += 1
+            if ts.last():
+                active[i] = False
+                terminated[i] = ts.discount == 0.0
+    raw = np.stack([domain.raw_descriptor(np.stack(b)) for b in behaviors])
+    return EvaluationResult(performance=x_last - x0, raw_descriptor=raw,
+                            episode_return=returns, steps=steps, terminated=terminated)
