@@ -60,8 +60,7 @@ class StackedActor:
         self.template = template
         self.params = params.detach()
         self.k = params.batch_size[0]
-        flat = {".".join(key): value for key, value in
-                self.params.items(include_nested=True, leaves_only=True)}
+        flat = dict(self.params.flatten_keys(".").items())
         buffers = {name: b for name, b in template.named_buffers()}
 
         def one(p: dict[str, torch.Tensor], obs: torch.Tensor) -> torch.Tensor:

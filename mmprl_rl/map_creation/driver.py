@@ -1,0 +1,273 @@
+"""Algorithm 1 (MMPRL) for several agents sharing one map, synchronously (Sec. III-C).
+
+Each round, every agent runs one iteration: it starts from its own mu', Q' or, when the
+switching rule says so, from a uniformly random elite of the map (actor AND critic); it
+does its DDPG step; its new actor is evaluated; the candidates are inserted into the map
+in agent order (a deterministic batched insert, so the same seed gives the same map).
+
+Long runs are checkpointed atomically (the map, every agent's networks, optimisers,
+noise-schedule position and RNG states, the driver's counters and RNG) and resume where
+the last checkpoint stood; metrics go to ``metrics.csv`` and to TorchRL's CSV and
+TensorBoard loggers.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from mmprl_rl.archive import GridArchive
+from tqdm.auto import tqdm
+
+from mmprl_rl.checkpoint import atomic_torch_save, atomic_write_json
+from mmprl_rl.envs import load_domain
+from mmprl_rl.map_creation.backend import AgentBackend
+from mmprl_rl.map_creation.config import MapCreationConfig
+from mmprl_rl.networks import NETWORK_PRESETS
+
+__all__ = ["MapCreation", "RoundReport", "starts_from_map"]
+
+METRIC_FIELDS = ("round", "iteration", "map_updates", "env_steps", "wall_time", "num_elites",
+                 "coverage", "qd_score", "obj_max", "obj_mean", "obj_std", "obj_p25",
+                 "obj_p50", "obj_p75", "round_best", "added", "switched")
+
+
+def starts_from_map(iteration: int, i_init: int, freq: int) -> bool:
+    """Algorithm 1's switching rule for one agent.
+
+    An agent continues from its own mu', Q' when ``iteration < I_init`` or
+    ``iteration mod FREQ != 0``; otherwise it starts from a random elite of the map.
+    """
+    return iteration >= i_init and iteration % freq == 0
+
+
+@dataclass(frozen=True)
+class RoundReport:
+    """What one round did (passed to the progress callback)."""
+
+    round: int
+    map_updates: int
+    env_steps: int
+    num_elites: int
+    added: int
+    switched: int
+    round_best: float
+
+
+class MapCreation:
+    """Runs MMPRL map creation.
+
+    Args:
+        config: The run's configuration (saved as ``config.json`` in ``out_dir``).
+        out_dir: Where the map, checkpoints and metrics go.
+        backend: Runs the agents; defaults to :class:`LocalBackend` of ``config``.
+        tensorboard: Whether to also log to TensorBoard (TorchRL's logger).
+    """
+
+    def __init__(self, config: MapCreationConfig, *, out_dir: str | Path,
+                 backend: AgentBackend | None = None, tensorboard: bool = True) -> None:
+        self.config = config
+        self.out_dir = Path(out_dir)
+        self.domain = load_domain(config.domain)
+        if backend is None:
+            from mmprl_rl.map_creation.local import LocalBackend
+
+            backend = LocalBackend(config)
+        self.backend = backend
+        self.archive = GridArchive(
+            self.domain.DESCRIPTOR_SPACE, network_config=NETWORK_PRESETS[config.domain],
+            domain=config.domain, config=config.to_dict())
+        self.generator = torch.Generator().manual_seed(int(config.seed) + 7919)
+        self.round = 0
+        self.map_updates = 0
+        self.env_steps = 0
+        self.wall_time = 0.0
+        self._tensorboard = tensorboard
+        self._loggers: list[Any] | None = None
+
+    # -- Algorithm 1 ------------------------------------------------------------------
+    def _starts(self, iteration: int) -> dict[int, Any]:
+        if len(self.archive) == 0:
+            return {}
+        agents = [a for a in range(self.config.num_agents)
+                  if starts_from_map(iteration, self.config.i_init[a], self.config.freq)]
+        if not agents:
+            return {}
+        sampled = self.archive.sample(len(agents), generator=self.generator)
+        return {a: sampled.snapshots[j] for j, a in enumerate(agents)}
+
+    def run_round(self) -> RoundReport:
+        """Runs one synchronous iteration of every agent and updates the map."""
+        start = time.perf_counter()
+        iteration = self.round + 1  # Algorithm 1 counts iterations from 1
+        starts = self._starts(iteration)
+        candidates = self.backend.run_iteration(starts)
+        n = len(candidates.performance)
+        result = self.archive.add(
+            candidates.snapshots, candidates.performance, candidates.raw_descriptor,
+            agent=np.arange(n), iteration=np.full(n, iteration),
+            map_update=self.map_updates + np.arange(1, n + 1))
+        self.round = iteration
+        self.map_updates += n
+        self.env_steps += int(candidates.env_steps)
+        self.wall_time += time.perf_counter() - start
+        added = int(np.count_nonzero(np.asarray(result.status) > 0))
+        report = RoundReport(round=self.round, map_updates=self.map_updates,
+                             env_steps=self.env_steps, num_elites=len(self.archive),
+                             added=added, switched=len(starts),
+                             round_best=float(np.max(candidates.performance)))
+        self._last_train_stats = candidates.train_stats
+        return report
+
+    # -- the long run -----------------------------------------------------------------
+    def run(self, *, progress: bool = True,
+            callback: Callable[[RoundReport], None] | None = None) -> GridArchive:
+        """Runs rounds until ``total_map_updates``, checkpointing and logging.
+
+        Args:
+            progress: Show a tqdm bar over map updates.
+            callback: Called with a :class:`RoundReport` after every round.
+
+        Returns:
+            The map (also saved to ``out_dir/map``).
+        """
+        cfg = self.config
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(cfg.to_dict(), self.out_dir / "config.json")
+        bar = tqdm(total=cfg.total_map_updates, initial=self.map_updates, disable=not progress,
+                   desc=f"MMPRL {cfg.domain}", unit="upd")
+        try:
+            while self.map_updates < cfg.total_map_updates:
+                report = self.run_round()
+                bar.update(report.map_updates - bar.n)
+                bar.set_postfix(elites=report.num_elites, best=f"{self.archive.stats.obj_max:.2f}")
+                if cfg.log_every and self.round % cfg.log_every == 0:
+                    self._log(report)
+                if cfg.checkpoint_every and self.round % cfg.checkpoint_every == 0:
+                    self.checkpoint()
+                if callback is not None:
+                    callback(report)
+            if self.round % max(cfg.log_every, 1):
+                self._log(report)  # the last round, when it was not a logging round
+            self.checkpoint()
+            self.archive.save(self.out_dir / "map")
+        finally:
+            bar.close()
+        return self.archive
+
+    def _metrics_row(self, report: RoundReport) -> dict[str, float]:
+        s = self.archive.stats
+        return {"round": self.round, "iteration": self.round, "map_updates": self.map_updates,
+                "env_steps": self.env_steps, "wall_time": round(self.wall_time, 3),
+                "num_elites": s.num_elites, "coverage": s.coverage, "qd_score": s.qd_score,
+                "obj_max": s.obj_max, "obj_mean": s.obj_mean, "obj_std": s.obj_std,
+                "obj_p25": s.percentiles[25], "obj_p50": s.percentiles[50],
+                "obj_p75": s.percentiles[75], "round_best": report.round_best,
+                "added": report.added, "switched": report.switched}
+
+    def _log(self, report: RoundReport) -> None:
+        row = self._metrics_row(report)
+        path = self.out_dir / "metrics.csv"
+        new = not path.exists()
+        with open(path, "a", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=METRIC_FIELDS)
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+        for logger in self._get_loggers():
+            for key, value in row.items():
+                if key not in ("round", "map_updates"):
+                    logger.log_scalar(key, float(value), step=self.map_updates)
+            for key, value in getattr(self, "_last_train_stats", {}).items():
+                logger.log_scalar(f"train/{key}", float(value), step=self.map_updates)
+
+    def _get_loggers(self) -> list[Any]:
+        if self._loggers is None:
+            from torchrl.record.loggers import CSVLogger, TensorboardLogger
+
+            self._loggers = [CSVLogger(exp_name="torchrl", log_dir=str(self.out_dir / "logs"))]
+            if self._tensorboard:
+                self._loggers.append(TensorboardLogger(exp_name="tb",
+                                                       log_dir=str(self.out_dir / "logs")))
+        return self._loggers
+
+    # -- checkpoints ------------------------------------------------------------------
+    def checkpoint(self) -> Path:
+        """Writes a checkpoint atomically and returns its directory.
+
+        A checkpoint is ``out_dir/checkpoints/round_<r>/`` (the map and ``state.pt``);
+        ``out_dir/checkpoints/latest.json`` is replaced atomically only after both are
+        complete, so a crash at any point leaves the previous checkpoint in force.
+        """
+        root = self.out_dir / "checkpoints"
+        target = root / f"round_{self.round:08d}"
+        if target.exists():
+            shutil.rmtree(target)
+        target.mkdir(parents=True)
+        self.archive.save(target / "map")
+        state = {
+            "round": self.round, "map_updates": self.map_updates, "env_steps": self.env_steps,
+            "wall_time": self.wall_time, "generator": self.generator.get_state(),
+            "backend": self.backend.state_dict(include_replay=self.config.save_replay),
+            "config": self.config.to_dict(),
+        }
+        atomic_torch_save(state, target / "state.pt")
+        previous = self._latest(root)
+        atomic_write_json({"round": self.round, "dir": target.name}, root / "latest.json")
+        if previous is not None and previous != target:
+            shutil.rmtree(previous, ignore_errors=True)
+        return target
+
+    @staticmethod
+    def _latest(root: Path) -> Path | None:
+        pointer = root / "latest.json"
+        if not pointer.exists():
+            return None
+        return root / json.loads(pointer.read_text())["dir"]
+
+    @classmethod
+    def resume(cls, out_dir: str | Path, *, backend: AgentBackend | None = None,
+               tensorboard: bool = True) -> MapCreation:
+        """Rebuilds a run from its last checkpoint in ``out_dir``.
+
+        Raises:
+            FileNotFoundError: If ``out_dir`` holds no checkpoint.
+        """
+        out_dir = Path(out_dir)
+        latest = cls._latest(out_dir / "checkpoints")
+        if latest is None or not (latest / "state.pt").exists():
+            raise FileNotFoundError(f"no checkpoint to resume in {out_dir} "
+                                    f"(expected {out_dir / 'checkpoints' / 'latest.json'})")
+        state = torch.load(latest / "state.pt", weights_only=False)
+        config = MapCreationConfig.from_dict(state["config"])
+        run = cls(config, out_dir=out_dir, backend=backend, tensorboard=tensorboard)
+        run.archive = GridArchive.load(latest / "map", expected_domain=config.domain)
+        run.round = state["round"]
+        run.map_updates = state["map_updates"]
+        run.env_steps = state["env_steps"]
+        run.wall_time = state["wall_time"]
+        run.generator.set_state(state["generator"])
+        run.backend.load_state_dict(state["backend"])
+        run._truncate_metrics()
+        return run
+
+    def _truncate_metrics(self) -> None:
+        # Rows logged after the checkpoint we resume from are dropped: they will be
+        # logged again, identically, by the resumed run.
+        path = self.out_dir / "metrics.csv"
+        if not path.exists():
+            return
+        with open(path, newline="") as handle:
+            rows = [r for r in csv.DictReader(handle) if int(r["round"]) <= self.round]
+        with open(path, "w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=METRIC_FIELDS)
+            writer.writeheader()
+            writer.writerows(rows)
