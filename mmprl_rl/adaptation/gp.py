@@ -1,0 +1,200 @@
+"""M-BOA's Gaussian process on GPyTorch (paper Sec. II-B-2).
+
+The GP lives on the map's elites. Every GP input row is ``[i, x_1, ..., x_d]``: the elite's
+integer position ``i`` in the map's arrays (stored as a float64 column, exact up to 2**53)
+followed by its descriptor normalised to [0, 1]^d. The kernel sees only the descriptor
+columns (``active_dims``); the prior mean reads column 0 and returns the map's performance
+of that elite, :math:`\\mathcal{P}(x)`. The same lookup therefore serves training inputs
+(tested elites) and candidates.
+
+Model: ``mu_0(x) = P(x)``, ``k(x, y) = s2 * Matern_5/2(||x - y|| / rho)``, observations with
+Gaussian noise of variance ``sigma_noise**2``. Nothing is fitted: the paper fixes rho,
+sigma_noise and the signal variance ``s2``.
+
+GPyTorch pitfalls handled here (see ``docs/adaptation.md``):
+
+* float64 throughout and a noise constraint of ``GreaterThan(1e-12)``: the default
+  constraint (and float32) silently lifts a noise of 1e-6 to 1e-4.
+* GPyTorch's exact prediction evaluates the full test x test covariance (15,625^2 floats,
+  about 2 GB a copy) even if only its diagonal is read. :meth:`MapGP.predict_marginals`
+  overrides the test-prior hook so that only the diagonal is ever computed.
+"""
+
+from __future__ import annotations
+
+import gpytorch
+import torch
+from gpytorch.constraints import GreaterThan
+from gpytorch.distributions import MultivariateNormal
+from gpytorch.kernels import MaternKernel, ScaleKernel
+from gpytorch.likelihoods import GaussianLikelihood
+from gpytorch.means import Mean
+from linear_operator.operators import DiagLinearOperator
+from torch import Tensor
+
+__all__ = ["MapPriorMean", "MapGP", "gp_inputs", "DTYPE"]
+
+#: GP dtype. float32 cannot represent K + 1e-6 I well enough (see module docstring).
+DTYPE = torch.float64
+
+
+def gp_inputs(descriptors: Tensor) -> Tensor:
+    """GP input rows ``[index, descriptor]`` for every elite of a map.
+
+    Args:
+        descriptors: ``(N, d)`` descriptors normalised to [0, 1]^d.
+
+    Returns:
+        ``(N, 1 + d)`` float64 tensor whose column 0 is ``0, 1, ..., N - 1``.
+    """
+    descriptors = torch.as_tensor(descriptors, dtype=DTYPE)
+    if descriptors.ndim != 2:
+        raise ValueError(f"descriptors must have shape (N, d), got {tuple(descriptors.shape)}")
+    index = torch.arange(descriptors.shape[0], dtype=DTYPE).unsqueeze(-1)
+    return torch.cat([index, descriptors], dim=-1)
+
+
+class MapPriorMean(Mean):
+    """GP prior mean equal to the behaviour-performance map, ``mu_0(x) = P(x)`` (Sec. II-B-2).
+
+    Reads the elite index from column 0 of each input row (see :func:`gp_inputs`) and
+    returns that elite's map performance; works for any batch shape.
+
+    Args:
+        performance: ``(N,)`` map performance of each elite (in the GP's units).
+    """
+
+    def __init__(self, performance: Tensor) -> None:
+        super().__init__()
+        performance = torch.as_tensor(performance, dtype=DTYPE)
+        if performance.ndim != 1:
+            raise ValueError(f"performance must have shape (N,), got "
+                             f"{tuple(performance.shape)}")
+        self.register_buffer("performance", performance)
+
+    def forward(self, x: Tensor) -> Tensor:
+        index = x[..., 0]
+        lookup = index.long()
+        n = self.performance.shape[0]
+        if not torch.equal(lookup.to(index.dtype), index) or (
+            lookup.numel() and (int(lookup.min()) < 0 or int(lookup.max()) >= n)
+        ):
+            raise ValueError(f"MapPriorMean: column 0 of the GP inputs must hold integer "
+                             f"elite indices in [0, {n}); got values in "
+                             f"[{float(index.min())}, {float(index.max())}]")
+        return self.performance[lookup]
+
+
+class MapGP(gpytorch.models.ExactGP):
+    """Exact GP over a map's elites with the map as prior mean (paper Sec. II-B-2).
+
+    ``ScaleKernel(MaternKernel(nu=2.5))`` on the descriptor columns with fixed length scale
+    and outputscale (signal variance), ``GaussianLikelihood`` with fixed noise variance, all
+    float64 and frozen (``requires_grad=False``): the paper fits no hyper-parameters.
+
+    Args:
+        descriptors: ``(N, d)`` elite descriptors normalised to [0, 1]^d.
+        prior_mean: ``(N,)`` map performance of each elite, in the GP's units.
+        lengthscale: Kernel length scale rho.
+        noise_std: Observation noise standard deviation sigma_noise (K gets its square).
+        signal_variance: Kernel outputscale (prior variance of every elite).
+
+    Attributes:
+        inputs: ``(N, 1 + d)`` GP input rows of all elites (:func:`gp_inputs`).
+    """
+
+    def __init__(self, descriptors: Tensor, prior_mean: Tensor, *, lengthscale: float,
+                 noise_std: float, signal_variance: float = 1.0) -> None:
+        inputs = gp_inputs(descriptors)
+        d = inputs.shape[-1] - 1
+        likelihood = GaussianLikelihood(noise_constraint=GreaterThan(1e-12))
+        super().__init__(None, None, likelihood)
+        self.mean_module = MapPriorMean(prior_mean)
+        if self.mean_module.performance.shape[0] != inputs.shape[0]:
+            raise ValueError(f"{inputs.shape[0]} descriptors but "
+                             f"{self.mean_module.performance.shape[0]} prior means")
+        self.covar_module = ScaleKernel(MaternKernel(nu=2.5, active_dims=tuple(range(1, d + 1))))
+        self.register_buffer("inputs", inputs)
+        self.to(DTYPE)
+        # Pass float64 tensors: GPyTorch turns a Python float into a float32 tensor first,
+        # which would make rho = 0.3 become 0.30000001192...
+        self.covar_module.base_kernel.lengthscale = torch.tensor(float(lengthscale), dtype=DTYPE)
+        self.covar_module.outputscale = torch.tensor(float(signal_variance), dtype=DTYPE)
+        self.likelihood.noise = torch.tensor(float(noise_std) ** 2, dtype=DTYPE)
+        self.requires_grad_(False)
+        self.eval()
+        self._marginals_only = False
+
+    @property
+    def num_elites(self) -> int:
+        """Number of candidates N."""
+        return int(self.inputs.shape[0])
+
+    @property
+    def noise_variance(self) -> float:
+        """The likelihood's noise variance as GPyTorch will use it."""
+        return float(self.likelihood.noise.item())
+
+    def forward(self, x: Tensor) -> MultivariateNormal:
+        return MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+    def set_observations(self, indices: Tensor | list[int], values: Tensor | list[float]) -> None:
+        """Sets the tested elites and their observed performances (GP units).
+
+        Args:
+            indices: ``(t,)`` elite indices (repeats allowed); empty clears the data.
+            values: ``(t,)`` observed performances.
+        """
+        indices = torch.as_tensor(indices, dtype=torch.long)
+        values = torch.as_tensor(values, dtype=DTYPE)
+        if indices.shape != values.shape or indices.ndim != 1:
+            raise ValueError(f"indices and values must both have shape (t,), got "
+                             f"{tuple(indices.shape)} and {tuple(values.shape)}")
+        if indices.numel() == 0:
+            self.train_inputs, self.train_targets, self.prediction_strategy = None, None, None
+            return
+        self.set_train_data(self.inputs[indices], values, strict=False)
+
+    def predict_marginals(self, indices: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Posterior mean and variance ``mu_t``, ``sigma_t**2`` of the latent performance.
+
+        Uses GPyTorch's exact prediction (Cholesky of K + sigma_noise**2 I) but builds only
+        the diagonal of the test covariance: O(N t) memory instead of O(N**2).
+
+        Args:
+            indices: Elites to predict (default: all N).
+
+        Returns:
+            ``(mean, variance)``, each ``(n,)`` float64.
+        """
+        x = self.inputs if indices is None else self.inputs[torch.as_tensor(indices)]
+        if self.train_inputs is None:  # no data: the prior
+            with torch.no_grad():
+                return self.mean_module(x), self.covar_module(x, diag=True)
+        if not hasattr(gpytorch.models.ExactGP, "_get_test_prior_mean_and_covariances"):
+            raise RuntimeError(f"gpytorch {gpytorch.__version__} lacks ExactGP."
+                               f"_get_test_prior_mean_and_covariances; need gpytorch >= 1.15")
+        self._marginals_only = True
+        try:
+            with (torch.no_grad(), gpytorch.settings.max_eager_kernel_size(0),
+                  gpytorch.settings.max_cholesky_size(10**6), gpytorch.settings.debug(False)):
+                posterior = self(x)
+                return posterior.mean, posterior.variance
+        finally:
+            self._marginals_only = False
+
+    def _get_test_prior_mean_and_covariances(self, train_inputs, test_inputs, **kwargs):
+        # GPyTorch's hook for "customizing test-set covariance computations". Its default
+        # slices the lazy joint covariance and evaluates K(test, test) densely (N x N). For
+        # predict_marginals we return only its diagonal: the predictive covariance becomes
+        # Diag(k(x, x)) - K_*t K^-1 K_t*, whose diagonal (all we read) is exact.
+        if not self._marginals_only:
+            return super()._get_test_prior_mean_and_covariances(train_inputs, test_inputs,
+                                                                **kwargs)
+        (x,) = test_inputs
+        (x_train,) = train_inputs
+        test_mean = self.mean_module(x)
+        test_test = DiagLinearOperator(self.covar_module(x, diag=True))
+        test_train = self.covar_module(x, x_train).to_dense()
+        return (test_mean, test_test, test_train, x.shape[:-2], torch.Size([x.shape[-2]]),
+                MultivariateNormal)
