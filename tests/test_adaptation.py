@@ -220,25 +220,31 @@ def test_stopping_rule_max_trials(alpha):
 
 # --------------------------------------------------------------------------- search quality
 def damaged_world(seed: int):
-    """A smooth map on a 5^4 grid and a 'damaged' truth that penalises where the map is best."""
+    """A map on 70% of a 5^4 grid and a 'damaged' truth that penalises where the map is best.
+
+    The map has a broad best region (peak 10) on the high side of one descriptor axis and a
+    smaller region (peak 7) on the low side; the damage divides performance by ~7 on the
+    high side, so the map's ranking walks through the broad region first.
+    """
     rng = np.random.default_rng(seed)
     grid = np.array(list(itertools.product(range(5), repeat=4))) / 4.0
-    keep = rng.random(len(grid)) < 0.7
-    x = grid[keep]
-    centres = rng.uniform(0, 1, size=(4, 4))
-    heights = rng.uniform(3.0, 10.0, size=4)
-    heights[0] = 12.0  # the map's best region is around centres[0]
-    bumps = np.exp(-((x[:, None, :] - centres[None]) ** 2).sum(-1) / (2 * 0.25**2))
-    prior = bumps @ heights + rng.normal(0.0, 0.2, size=len(x))
-    damaged_axis = int(rng.integers(4))
-    side = x[np.argmax(prior), damaged_axis] > 0.5
-    penalised = (x[:, damaged_axis] > 0.5) == side  # the half containing the map's best
-    truth = prior * np.where(penalised, 0.15, 1.0) + rng.normal(0.0, 0.2, size=len(x))
+    x = grid[rng.random(len(grid)) < 0.7]
+    axis = int(rng.integers(4))
+    c0 = rng.uniform(0.2, 0.8, size=4)
+    c0[axis] = rng.uniform(0.75, 1.0)
+    c1 = rng.uniform(0.2, 0.8, size=4)
+    c1[axis] = rng.uniform(0.0, 0.25)
+
+    def bump(c, width):
+        return np.exp(-((x - c) ** 2).sum(-1) / (2 * width**2))
+
+    prior = 10 * bump(c0, 0.35) + 7 * bump(c1, 0.2) + rng.normal(0.0, 0.2, size=len(x))
+    truth = prior * np.where(x[:, axis] > 0.5, 0.15, 1.0) + rng.normal(0.0, 0.2, size=len(x))
     return x, prior, truth
 
 
 def test_mboa_beats_random_search_to_within_5_percent_of_the_best():
-    mboa_trials, random_trials = [], []
+    mboa_trials, random_trials, ranking_trials = [], [], []
     for seed in range(12):
         x, prior, truth = damaged_world(seed)
         good = truth >= 0.95 * truth.max()
@@ -253,7 +259,10 @@ def test_mboa_beats_random_search_to_within_5_percent_of_the_best():
         mboa_trials.append(n)
         # Expected draws without replacement until the first of G good elites among N.
         random_trials.append((len(x) + 1) / (good.sum() + 1))
+        # No learning: trying the map's elites best first.
+        ranking_trials.append(int(np.argmax(good[np.argsort(-prior, kind="stable")])) + 1)
     assert np.mean(mboa_trials) < 0.25 * np.mean(random_trials), (mboa_trials, random_trials)
+    assert np.mean(mboa_trials) < 0.75 * np.mean(ranking_trials), (mboa_trials, ranking_trials)
 
 
 def test_run_adaptation_agrees_with_ask_tell():
