@@ -1,0 +1,146 @@
+"""The paper's actor, critic and DDPG loss for n agents at once, on stacked parameters.
+
+Why by hand: TorchRL's :class:`~torchrl.objectives.DDPGLoss` does not run over an
+:class:`~tensordict.nn.EnsembleModule` (tried with torchrl 0.15: ``loss_value`` reads the
+critic's output from its input copy, which ``EnsembleModule`` does not write, and fails
+with ``AttributeError: 'NoneType' object has no attribute 'squeeze'``), and
+``torch.vmap(functional_call)`` over the modules was 2-3x slower here than batched
+matrix products (docs/agents.md, "Speed"). So this module evaluates
+:class:`~mmprl_rl.networks.ActorNet` / :class:`~mmprl_rl.networks.CriticNet` with one
+``baddbmm`` per layer on weights stacked along a leading agent dimension, and computes the
+same losses as ``DDPGLoss(actor, critic, delay_actor=True, delay_value=True)`` with a TD(0)
+estimator:
+
+* ``y = r + gamma * (1 - terminated) * Q_target(s', mu_target(s'))`` (no gradient),
+* ``loss_value = mean_batch (Q(s, a) - y)^2``,
+* ``loss_actor = -mean_batch Q_detached(s, mu(s))`` (the critic's parameters detached).
+
+``tests/test_agents.py`` checks values and gradients against TorchRL's DDPGLoss per agent.
+The layer walk reads the module structure from :mod:`mmprl_rl.networks` (the Sequential
+bodies), so it follows changes to layer sizes; a new kind of layer raises ``TypeError``.
+
+Parameters are flat ``dict[str, Tensor]`` keyed like ``module.named_parameters()`` (e.g.
+``"body.0.weight"``), each with a leading agent dimension ``n``; inputs are
+``[n, B, features]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+
+import torch
+from torch import nn
+
+from mmprl_rl.networks import ActorNet, CriticNet, NetworkConfig
+
+__all__ = ["BatchedActor", "BatchedCritic", "ddpg_losses", "td0_target"]
+
+Params = Mapping[str, torch.Tensor]
+
+
+def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """``x @ W^T + b`` per agent: x ``[n, B, in]``, W ``[n, out, in]``, b ``[n, out]``."""
+    return torch.baddbmm(bias.unsqueeze(-2), x, weight.transpose(-1, -2))
+
+
+def _compile_sequential(seq: nn.Sequential, prefix: str
+                        ) -> list[tuple[str, str | None]]:
+    program: list[tuple[str, str | None]] = []
+    for name, layer in seq.named_children():
+        if isinstance(layer, nn.Linear):
+            program.append(("linear", f"{prefix}.{name}"))
+        elif isinstance(layer, nn.ReLU):
+            program.append(("relu", None))
+        elif isinstance(layer, nn.Tanh):
+            program.append(("tanh", None))
+        else:
+            raise TypeError(f"batched networks support Linear, ReLU and Tanh layers; got "
+                            f"{type(layer).__name__} at {prefix}.{name}")
+    return program
+
+
+def _run(program: list[tuple[str, str | None]], params: Params, x: torch.Tensor
+         ) -> torch.Tensor:
+    for op, name in program:
+        if op == "linear":
+            x = _linear(x, params[f"{name}.weight"], params[f"{name}.bias"])
+        elif op == "relu":
+            x = torch.relu(x)
+        else:
+            x = torch.tanh(x)
+    return x
+
+
+class BatchedActor:
+    """:class:`~mmprl_rl.networks.ActorNet` for n agents: ``obs [n, B, o] -> [n, B, a]``.
+
+    Args:
+        network_config: The sizes (the layer walk is read from an ``ActorNet`` of them).
+    """
+
+    def __init__(self, network_config: NetworkConfig) -> None:
+        with torch.device("meta"):
+            template = ActorNet(network_config)
+        self.program = _compile_sequential(template.body, "body")
+
+    def __call__(self, params: Params, obs: torch.Tensor) -> torch.Tensor:
+        # ActorNet.forward: body(obs) * action_scale + action_bias (per-agent scalars)
+        out = _run(self.program, params, obs)
+        shape = (-1,) + (1,) * (out.ndim - 1)
+        return out * params["action_scale"].reshape(shape) + params[
+            "action_bias"].reshape(shape)
+
+
+class BatchedCritic:
+    """:class:`~mmprl_rl.networks.CriticNet` for n agents: ``(s, a) -> Q [n, B, 1]``."""
+
+    def __init__(self, network_config: NetworkConfig) -> None:
+        with torch.device("meta"):
+            template = CriticNet(network_config)
+        self.program = _compile_sequential(template.head, "head")
+
+    def __call__(self, params: Params, obs: torch.Tensor, action: torch.Tensor
+                 ) -> torch.Tensor:
+        # CriticNet.forward: head(cat(obs_branch(obs), action_branch(action)))
+        joined = torch.cat([
+            _linear(obs, params["obs_branch.weight"], params["obs_branch.bias"]),
+            _linear(action, params["action_branch.weight"], params["action_branch.bias"]),
+        ], dim=-1)
+        return _run(self.program, params, joined)
+
+
+@torch.no_grad()
+def td0_target(actor: Callable[[Params, torch.Tensor], torch.Tensor],
+               critic: Callable[[Params, torch.Tensor, torch.Tensor], torch.Tensor],
+               target_actor_params: Params, target_critic_params: Params, *,
+               next_obs: torch.Tensor, reward: torch.Tensor, terminated: torch.Tensor,
+               gamma: float) -> torch.Tensor:
+    """TD(0) target ``r + gamma (1 - terminated) Q'(s', mu'(s'))``, shape ``[n, B]``.
+
+    ``reward`` and ``terminated`` are ``[n, B, 1]`` as TorchRL stores them.
+    """
+    next_value = critic(target_critic_params, next_obs,
+                        actor(target_actor_params, next_obs)).squeeze(-1)
+    # the same expression as torchrl's td0_return_estimate
+    not_terminated = (~terminated.squeeze(-1)).int()
+    return reward.squeeze(-1) + gamma * not_terminated * next_value
+
+
+def ddpg_losses(actor: Callable[[Params, torch.Tensor], torch.Tensor],
+                critic: Callable[[Params, torch.Tensor, torch.Tensor], torch.Tensor],
+                actor_params: Params, critic_params: Params, *, obs: torch.Tensor,
+                action: torch.Tensor, target: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-agent DDPG losses, each ``[n]``: ``(loss_actor, loss_value, pred_value_mean)``.
+
+    Args:
+        actor, critic: :class:`BatchedActor` / :class:`BatchedCritic` (or equivalents).
+        actor_params, critic_params: Stacked online parameters.
+        obs: ``[n, B, obs_dim]``; action: ``[n, B, action_dim]``.
+        target: The TD target ``[n, B]`` (:func:`td0_target`).
+    """
+    pred = critic(critic_params, obs, action).squeeze(-1)
+    loss_value = (pred - target).pow(2).mean(-1)
+    detached = {k: v.detach() for k, v in critic_params.items()}
+    loss_actor = -critic(detached, obs, actor(actor_params, obs)).squeeze(-1).mean(-1)
+    return loss_actor, loss_value, pred.detach().mean(-1)

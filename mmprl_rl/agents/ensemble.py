@@ -1,0 +1,390 @@
+"""n DDPG agents trained at once on stacked parameters (map creation, paper Sec. III-C).
+
+MMPRL runs several DDPG agents side by side (the paper: 8). Eight separate
+:class:`~mmprl_rl.agents.ddpg.DDPGAgent` s pay Python and dispatch overhead eight times per
+update; :class:`DDPGEnsemble` keeps every network's parameters stacked along a leading
+agent dimension and does one batched forward/backward and one fused Adam step for all
+agents (measured speed-ups in docs/agents.md, "Speed"). Agents stay independent:
+
+* each has its own replay buffer (paper: "each agent uses its own replay buffer at all
+  times"), with the same :class:`~mmprl_rl.agents.replay.NewestEpisodeSampler` and the
+  same seeded generator as a lone agent;
+* the summed loss has per-agent gradients (no term mixes agents) and Adam is elementwise,
+  so one Adam over the stacked parameters is n independent Adams;
+* noise schedules and generators are per agent.
+
+Agent ``i`` built with ``seeds[i]`` evolves like ``DDPGAgent(config, network_config,
+seed=seeds[i])`` fed the same transitions (same initial parameters, same replay draws,
+same noise draws, same maths), up to float rounding of batched vs. single matrix
+products (tested in tests/test_agents.py). One difference on purpose: with
+``target_update="block"`` (the paper's) the target networks are fixed during a block, so
+the TD targets of the whole block are computed in one batched pass before the updates;
+the lone agent's DDPGLoss recomputes the same values per update.
+
+On :meth:`DDPGEnsemble.load_snapshot` the same switch semantics as the lone agent apply
+(targets reset to the elite, Adam moments, buffer and noise position kept).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from mmprl_rl.agents.batched import BatchedActor, BatchedCritic, ddpg_losses, td0_target
+from mmprl_rl.agents.config import DDPGConfig
+from mmprl_rl.agents.ddpg import (
+    TRANSITION_KEYS,
+    _check_same_structure,
+    agent_seeds,
+    check_transitions,
+    init_networks,
+    sample_chunk_updates,
+)
+from mmprl_rl.agents.noise import ScheduledGaussianNoise
+from mmprl_rl.agents.replay import NewestEpisodeSampler
+from mmprl_rl.networks import NetworkConfig
+
+__all__ = ["DDPGEnsemble"]
+
+
+def _flat(td: TensorDictBase) -> dict[str, torch.Tensor]:
+    """``{"body.0.weight": tensor}`` view of a ``from_module`` TensorDict (same tensors)."""
+    return {".".join(key[1:]): td.get(key) for key in td.keys(True, True)}
+
+
+class _EnsembleActorNet(nn.Module):
+    """nn.Module face of the batched actor, for a TensorDictModule / collector."""
+
+    def __init__(self, ensemble: DDPGEnsemble) -> None:
+        super().__init__()
+        self._ensemble = [ensemble]  # not a submodule: no parameters of its own
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self._ensemble[0].actor_forward(observation)
+
+
+class DDPGEnsemble:
+    """``num_agents`` independent DDPG agents updated together.
+
+    Args:
+        config: Hyper-parameters shared by all agents.
+        network_config: Network sizes shared by all agents.
+        num_agents: n.
+
+    Keyword Args:
+        seed: Agent ``i`` gets seed ``seed + i`` unless ``seeds`` is given.
+        seeds: Explicit per-agent seeds (length n).
+
+    Attributes:
+        actor_params, critic_params: Stacked online parameters (TensorDicts of batch
+            size ``[n]``, the layout of ``TensorDict.from_module`` per agent).
+        target_actor_params, target_critic_params: Stacked target parameters.
+        optimizer: One fused Adam over the stacked parameters (actor and critic groups).
+        noise: Per-agent scheduled exploration (``num_agents=n``).
+        exploration_policy: TensorDict module ``"observation" [n, ..., o] -> "action"``
+            with noise, for a collector over an env of batch size ``[n]``.
+        replays: The agents' own replay buffers.
+    """
+
+    def __init__(self, config: DDPGConfig, network_config: NetworkConfig, num_agents: int,
+                 *, seed: int = 0, seeds: Sequence[int] | None = None) -> None:
+        if int(num_agents) < 1:
+            raise ValueError(f"DDPGEnsemble num_agents must be >= 1, got {num_agents}")
+        self.num_agents = n = int(num_agents)
+        if seeds is None:
+            seeds = [seed + i for i in range(n)]
+        if len(seeds) != n:
+            raise ValueError(f"DDPGEnsemble: {n} agents need {n} seeds, got {len(seeds)}")
+        self.seeds = [int(s) for s in seeds]
+        self.config = config
+        self.network_config = network_config
+        derived = [agent_seeds(s) for s in self.seeds]
+        nets = [init_networks(network_config, d["networks"]) for d in derived]
+        self.actor_params = self._stack([TensorDict.from_module(a) for a, _ in nets], nets[0][0])
+        self.critic_params = self._stack([TensorDict.from_module(c) for _, c in nets],
+                                         nets[0][1])
+        self.target_actor_params = self.actor_params.detach().clone()
+        self.target_critic_params = self.critic_params.detach().clone()
+        self._actor_flat = _flat(self.actor_params)
+        self._critic_flat = _flat(self.critic_params)
+        self._target_actor_flat = _flat(self.target_actor_params)
+        self._target_critic_flat = _flat(self.target_critic_params)
+        self._actor_trainable = [v for v in self._actor_flat.values() if v.requires_grad]
+        self._critic_trainable = [v for v in self._critic_flat.values() if v.requires_grad]
+        self._sources = list(self._actor_flat.values()) + list(self._critic_flat.values())
+        self._targets = (list(self._target_actor_flat.values())
+                         + list(self._target_critic_flat.values()))
+        self.optimizer = torch.optim.Adam([
+            {"params": self._actor_trainable, "lr": config.lr_actor},
+            {"params": self._critic_trainable, "lr": config.lr_critic},
+        ], fused=True)
+        # the same weight SoftUpdate(tau=...) uses: lerp by 1 - (1 - tau)
+        self._lerp_weight = 1 - (1 - config.tau)
+        self.batched_actor = BatchedActor(network_config)
+        self.batched_critic = BatchedCritic(network_config)
+        self.noise = ScheduledGaussianNoise(
+            network_config.action_low, network_config.action_high, network_config.action_dim,
+            schedule=config.noise, num_agents=n, seed=[d["noise"] for d in derived])
+        actor_module = TensorDictModule(_EnsembleActorNet(self), in_keys=["observation"],
+                                        out_keys=["action"])
+        self.exploration_policy = TensorDictSequential(actor_module, self.noise)
+        self.replay_generators = [torch.Generator().manual_seed(d["replay"]) for d in derived]
+        self.replays = [
+            ReplayBuffer(storage=LazyTensorStorage(config.buffer_size),
+                         sampler=NewestEpisodeSampler(config.newest_fraction,
+                                                      batch_size=config.batch_size,
+                                                      newest=config.newest),
+                         generator=g)
+            for g in self.replay_generators]
+        self.env_steps = torch.zeros(n, dtype=torch.long)
+        self.episodes = torch.zeros(n, dtype=torch.long)
+        self.updates = 0
+        self.blocks = 0
+
+    @staticmethod
+    def _stack(tds: list[TensorDictBase], module: nn.Module) -> TensorDict:
+        stacked = torch.stack([td.detach() for td in tds]).clone()
+        trainable = {("module", *name.split(".")) for name, _ in module.module.named_parameters()}
+        for key in stacked.keys(True, True):
+            if key in trainable:
+                stacked.get(key).requires_grad_(True)
+        return stacked
+
+    # -- acting -------------------------------------------------------------------------
+    def actor_forward(self, observation: torch.Tensor) -> torch.Tensor:
+        """Deterministic actions of all agents: ``[n, ..., obs_dim] -> [n, ..., act_dim]``."""
+        n = self.num_agents
+        if observation.ndim < 2 or observation.shape[0] != n:
+            raise ValueError(f"DDPGEnsemble needs observations [num_agents={n}, ..., obs_dim],"
+                             f" got {tuple(observation.shape)}")
+        flat = observation.reshape(n, -1, observation.shape[-1]).to(torch.float32)
+        action = self.batched_actor(self._actor_flat, flat)
+        return action.reshape(*observation.shape[:-1], action.shape[-1])
+
+    @torch.no_grad()
+    def act(self, observation: torch.Tensor, explore: bool) -> torch.Tensor:
+        """Actions of all agents for ``observation [n, ..., obs_dim]``.
+
+        With ``explore`` each agent adds its own scheduled Gaussian noise.
+        """
+        action = self.actor_forward(observation)
+        if explore:
+            with set_exploration_type(ExplorationType.RANDOM):
+                action = self.noise._add_noise(action)
+        return action
+
+    # -- data ---------------------------------------------------------------------------
+    def observe(self, transitions: TensorDictBase, *, agent: int | None = None
+                ) -> torch.Tensor:
+        """Stores transitions in the agents' own buffers and counts finished episodes.
+
+        Args:
+            transitions: ``[n, T]`` (one time-ordered stream per agent, e.g. a collector's
+                output over an env of batch size ``[n]``), or ``[T]`` with ``agent``.
+            agent: Only this agent.
+
+        Returns:
+            Episodes that ended, per agent (``[n]``; zeros for agents not observed).
+        """
+        n = self.num_agents
+        ended = torch.zeros(n, dtype=torch.long)
+        if agent is not None:
+            if not 0 <= agent < n:
+                raise IndexError(f"DDPGEnsemble.observe: agent {agent} out of range [0, {n})")
+            streams = {agent: transitions}
+        else:
+            if transitions.ndim < 1 or transitions.shape[0] != n:
+                raise ValueError(f"DDPGEnsemble.observe needs transitions [num_agents={n}, T]"
+                                 f" (or agent=), got batch size "
+                                 f"{tuple(transitions.batch_size)}")
+            streams = {i: transitions[i] for i in range(n)}
+        for i, stream in streams.items():
+            data = check_transitions(stream, what=f"transitions of agent {i}")
+            self.replays[i].extend(data)
+            ended[i] = int(data.get(("next", "done")).sum())
+            self.env_steps[i] += data.numel()
+        if bool(ended.any()):
+            self.episodes += ended
+            self.noise.end_episode(ended)
+        return ended
+
+    def ready(self) -> bool:
+        """Whether every agent's buffer holds enough transitions for an update block."""
+        need = max(1, self.config.warmup_steps)
+        return all(len(rb) >= need for rb in self.replays)
+
+    # -- learning -----------------------------------------------------------------------
+    def _sample_block(self) -> dict[str, torch.Tensor]:
+        cfg = self.config
+        U, B = cfg.updates_per_block, cfg.batch_size
+        chunk = sample_chunk_updates(B)
+        per_agent = []
+        for rb in self.replays:
+            rb.sampler.start_block()
+            parts, done = [], 0
+            while done < U:
+                k = min(chunk, U - done)
+                parts.append(rb.sample(k * B))
+                done += k
+            per_agent.append(torch.cat(parts) if len(parts) > 1 else parts[0])
+        data = torch.stack(per_agent)  # [n, U * B]
+        out = {}
+        for key in TRANSITION_KEYS:
+            value = data.get(key)
+            # [n, U*B, ...] -> [U, n, B, ...], contiguous per update
+            value = value.reshape(self.num_agents, U, B, *value.shape[2:]).transpose(0, 1)
+            out[key if isinstance(key, str) else "next_" + key[1]] = value.contiguous()
+        return out
+
+    def _targets_for(self, batch: dict[str, torch.Tensor], sl: Any) -> torch.Tensor:
+        return td0_target(self.batched_actor, self.batched_critic, self._target_actor_flat,
+                          self._target_critic_flat, next_obs=batch["next_observation"][sl],
+                          reward=batch["next_reward"][sl],
+                          terminated=batch["next_terminated"][sl], gamma=self.config.gamma)
+
+    def _soft_update(self) -> None:
+        with torch.no_grad():
+            torch._foreach_lerp_(self._targets, self._sources, self._lerp_weight)
+
+    def train_block(self) -> dict[str, torch.Tensor]:
+        """One block of ``updates_per_block`` updates for every agent, then soft updates.
+
+        Returns:
+            Per-agent block means ``loss_actor``, ``loss_value``, ``pred_value`` (each
+            ``[n]``) and ``updates`` (per agent).
+        """
+        if not all(len(rb) for rb in self.replays):
+            raise RuntimeError("DDPGEnsemble.train_block: an agent's replay buffer is empty;"
+                               " call observe() first")
+        cfg = self.config
+        per_update = cfg.target_update == "update"
+        batch = self._sample_block()
+        U = cfg.updates_per_block
+        targets = None
+        if not per_update:
+            # targets are fixed during the block: one pass for the whole block, done in
+            # [n, chunk*B] slabs to bound memory
+            step = max(1, (1 << 15) // cfg.batch_size)
+            parts = []
+            for start in range(0, U, step):
+                sl = slice(start, start + step)
+                nb = batch["next_observation"][sl]
+                k = nb.shape[0]
+
+                def merge(x: torch.Tensor, k: int = k) -> torch.Tensor:
+                    # [k, n, B, ...] -> [n, k*B, ...]
+                    return x.transpose(0, 1).reshape(self.num_agents, k * cfg.batch_size,
+                                                     *x.shape[3:])
+
+                y = td0_target(self.batched_actor, self.batched_critic,
+                               self._target_actor_flat, self._target_critic_flat,
+                               next_obs=merge(nb), reward=merge(batch["next_reward"][sl]),
+                               terminated=merge(batch["next_terminated"][sl]),
+                               gamma=cfg.gamma)
+                parts.append(y.reshape(self.num_agents, k, cfg.batch_size).transpose(0, 1))
+            targets = torch.cat(parts)  # [U, n, B]
+        stats = torch.zeros(3, self.num_agents)
+        obs, action = batch["observation"], batch["action"]
+        for u in range(U):
+            y = targets[u] if targets is not None else self._targets_for(batch, u)
+            loss_actor, loss_value, pred = ddpg_losses(
+                self.batched_actor, self.batched_critic, self._actor_flat, self._critic_flat,
+                obs=obs[u], action=action[u], target=y)
+            (loss_actor + loss_value).sum().backward()
+            self.optimizer.step()
+            self.optimizer.zero_grad(set_to_none=True)
+            if per_update:
+                self._soft_update()
+            with torch.no_grad():
+                stats += torch.stack([loss_actor, loss_value, pred])
+        if not per_update:
+            self._soft_update()
+        self.updates += U
+        self.blocks += 1
+        stats /= U
+        return {"loss_actor": stats[0], "loss_value": stats[1], "pred_value": stats[2],
+                "updates": U}
+
+    # -- elites -------------------------------------------------------------------------
+    def _check_agent(self, i: int) -> None:
+        if not 0 <= i < self.num_agents:
+            raise IndexError(f"DDPGEnsemble: agent {i} out of range [0, {self.num_agents})")
+
+    def snapshot(self, i: int) -> TensorDict:
+        """Agent ``i``'s actor and critic, cloned (same layout as ``DDPGAgent.snapshot``)."""
+        self._check_agent(i)
+        return TensorDict({"actor": self.actor_params[i].detach().clone(),
+                           "critic": self.critic_params[i].detach().clone()}, batch_size=[])
+
+    @torch.no_grad()
+    def load_snapshot(self, i: int, snapshot: TensorDictBase) -> None:
+        """Agent ``i`` continues from an elite's actor AND critic (paper Alg. 1).
+
+        Its targets are reset to the loaded parameters; its Adam moments, replay buffer and
+        noise schedule position are kept.
+        """
+        self._check_agent(i)
+        for name, live, target in (
+                ("actor", self.actor_params, self.target_actor_params),
+                ("critic", self.critic_params, self.target_critic_params)):
+            if name not in snapshot.keys():
+                raise KeyError(f"snapshot lacks {name!r}; it has {sorted(snapshot.keys())}")
+            source = snapshot[name]
+            _check_same_structure(live[i], source, name)
+            live[i].update_(source)
+            target[i].update_(source)
+
+    # -- checkpoints --------------------------------------------------------------------
+    def state_dict(self, *, include_replay: bool = False) -> dict[str, Any]:
+        """Everything needed to continue bit-exactly; replay buffers only if asked."""
+        return {
+            "config": self.config.to_dict(),
+            "network_config": self.network_config.to_dict(),
+            "seeds": list(self.seeds),
+            "actor": self.actor_params.detach().clone(),
+            "critic": self.critic_params.detach().clone(),
+            "target_actor": self.target_actor_params.clone(),
+            "target_critic": self.target_critic_params.clone(),
+            "optimizer": self.optimizer.state_dict(),
+            "noise": self.noise.state_dict(),
+            "replay_rng": [g.get_state() for g in self.replay_generators],
+            "replays": [rb.state_dict() for rb in self.replays] if include_replay else None,
+            "counters": {"env_steps": self.env_steps.clone(), "episodes": self.episodes.clone(),
+                         "updates": self.updates, "blocks": self.blocks},
+        }
+
+    @torch.no_grad()
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores :meth:`state_dict` (without replay buffers, the buffers are emptied)."""
+        if state["network_config"] != self.network_config.to_dict():
+            raise ValueError(f"checkpoint networks {state['network_config']} differ from this"
+                             f" ensemble's {self.network_config.to_dict()}")
+        if len(state["seeds"]) != self.num_agents:
+            raise ValueError(f"checkpoint has {len(state['seeds'])} agents, this ensemble "
+                             f"{self.num_agents}")
+        for name, td in (("actor", self.actor_params), ("critic", self.critic_params),
+                         ("target_actor", self.target_actor_params),
+                         ("target_critic", self.target_critic_params)):
+            _check_same_structure(td, state[name], name)
+            td.update_(state[name])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.noise.load_state_dict(state["noise"])
+        for i, rb in enumerate(self.replays):
+            if state["replays"] is not None:
+                rb.load_state_dict(state["replays"][i])
+            else:
+                rb.empty()
+            self.replay_generators[i].set_state(state["replay_rng"][i])
+            rb.set_rng(self.replay_generators[i])
+        counters = state["counters"]
+        self.env_steps.copy_(counters["env_steps"])
+        self.episodes.copy_(counters["episodes"])
+        self.updates = int(counters["updates"])
+        self.blocks = int(counters["blocks"])
