@@ -168,6 +168,16 @@ def test_tested_elite_is_retried_only_if_allowed():
     assert mboa.done and mboa.stop_reason == "exhausted"
 
 
+def test_with_the_alpha_rule_a_tested_elite_is_never_retried():
+    # Retrying elite j means UCB_j >= mu_x for all x, so max mu <= y_j + kappa * ~sigma_noise:
+    # the alpha rule has already fired. allow_repeats only matters with alpha=None.
+    for seed in range(20):
+        x, prior, truth = damaged_world(seed)
+        result = run_adaptation(MBOA(x, prior, allow_repeats=True), lambda i, t=truth: t[i])
+        indices = [o.index for o in result.history]
+        assert len(set(indices)) == len(indices)
+
+
 def test_scale_invariance_of_the_normalised_gp():
     x, p, rng = random_map(5, 150)
     f = rng.uniform(0.1, 1.0, size=len(p)) * p

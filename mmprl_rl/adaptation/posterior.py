@@ -4,8 +4,8 @@ M-BOA evaluates ``mu_t`` and ``sigma_t`` on every elite of the map after every t
 (paper Sec. II-B-2). Recomputing the exact posterior costs O(N t**2) per trial (the solve
 ``K^-1 K_t*`` with N right-hand sides) plus the N x t kernel block; GPyTorch's prediction
 (even with the diagonal-only test covariance of :class:`~mmprl_rl.adaptation.gp.MapGP`)
-does exactly that, which measured 9-24 ms per trial at N = 15,625 and t = 1..50 on this
-machine's CPU (``python benchmarks/bench_mboa.py``).
+does exactly that; ``docs/adaptation.md`` has the measured costs
+(``python benchmarks/bench_mboa.py``).
 
 Because the candidate set (the map) and the kernel are fixed, and each trial adds one
 observation at a candidate, the posterior can be extended exactly in O(N t): with the
@@ -100,7 +100,7 @@ class IncrementalPosterior:
             raise FloatingPointError(f"GP covariance update lost positive definiteness at "
                                      f"observation {t + 1} (d^2={d2:g}); increase sigma_noise")
         d = math.sqrt(d2)
-        v_new = (k_col - ell @ v_old) / d if t else k_col / d
+        v_new = (k_col - ell @ v_old) / d
         w_new = (float(value) - float(self.prior_mean[index]) - float(ell @ w_old)) / d
         self._v[t] = v_new
         self._w[t] = w_new
