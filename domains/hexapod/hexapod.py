@@ -1,0 +1,521 @@
+"""Hexapod domain: an 18-DoF PhantomX-like robot walking forward (paper Sec. IV-A-1).
+
+dm_control suite style: :mod:`domains.hexapod.model` writes the MJCF, this module holds the
+:class:`Physics` (measurements), the :class:`Walk` task (observation, reward, termination,
+terrain and scenario per episode) and :func:`load`.
+
+Paper facts implemented here: action = 18 target joint angles in [-0.785, 0.785] rad for
+position servos; timestep 0.01 s, one action every 5 timesteps, 1000 actions an episode;
+observation (41) = body height (1), orientation quaternion (4), joint angles (18), leg
+contacts (6), relative heights of 12 grid points below the robot (12); reward
+``R = dx + s + w0 C - w1 ||tau||^2 - w2 ||phi||^2`` with w = (0.03, 0.0005, 0.05); the
+episode ends when the robot falls or jumps above a height; performance = forward distance;
+descriptor = stance-time fraction of each leg, quantised to {0, .25, .5, .75, 1}.
+Choices the paper leaves open are documented where they are made and in docs/hexapod.md.
+"""
+
+from __future__ import annotations
+
+import collections
+from collections.abc import Mapping
+from typing import Any
+
+import mujoco as mj
+import numpy as np
+from dm_control import mujoco
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_control.utils import containers
+from lxml import etree
+
+from domains.common.descriptors import DescriptorSpace
+from domains.common.scenarios import Scenario
+from domains.hexapod import model as hexapod_model
+from domains.hexapod import terrain as terrain_lib
+from domains.hexapod.scenarios import SCENARIOS
+
+__all__ = [
+    "CONTROL_TIMESTEP",
+    "DESCRIPTOR_SPACE",
+    "EPISODE_STEPS",
+    "FALL_HEIGHT",
+    "GRID_X",
+    "GRID_Y",
+    "JUMP_HEIGHT",
+    "N_SUB_STEPS",
+    "OBSERVATION_SIZE",
+    "RESET_NOISE",
+    "REWARD_WEIGHTS",
+    "SCENARIOS",
+    "SUITE",
+    "SURVIVAL_REWARD",
+    "TRAINING_TERRAIN",
+    "UPRIGHT_MIN",
+    "Physics",
+    "Walk",
+    "get_model_and_assets",
+    "load",
+    "make_physics",
+    "raw_descriptor",
+    "resolve_terrain",
+]
+
+EPISODE_STEPS = 1000
+N_SUB_STEPS = 5
+CONTROL_TIMESTEP = N_SUB_STEPS * hexapod_model.TIMESTEP  # 0.05 s
+OBSERVATION_SIZE = 41
+
+# Reward (paper Sec. IV-A-1): w0 on the contact count, w1 on ||tau||^2, w2 on ||phi||^2.
+REWARD_WEIGHTS = (0.03, 0.0005, 0.05)
+SURVIVAL_REWARD = 0.1
+
+# Termination thresholds ("falls down ... or jumps above a certain height"); the neutral
+# stance puts the body centre 0.197 m above the ground. Fell: the body plate touches the
+# terrain, or its centre is less than FALL_HEIGHT above the terrain under it, or it is
+# tilted by more than 60 degrees. Jumped: the centre is more than JUMP_HEIGHT above the
+# terrain at every one of the 12 grid points (so stepping down a staircase, with the rear
+# legs on a higher step, is no jump).
+FALL_HEIGHT = 0.05  # m (the plate's half thickness is 0.0225 m)
+JUMP_HEIGHT = 0.4  # m: twice the stance height; random actions reached 0.27 m (docs)
+UPRIGHT_MIN = 0.5  # cos(60 degrees), the z component of the body's up axis
+
+# The 12-point grid, in metres, in the body's yaw frame (x forward, y left), centred on the
+# body centre: 4 rows along x by 3 along y, 0.1 m apart; it spans the body (0.27 x 0.23 m).
+# Flattened x-major: (x0, y0), (x0, y1), (x0, y2), (x1, y0), ...
+GRID_X = (-0.15, -0.05, 0.05, 0.15)
+GRID_Y = (-0.1, 0.0, 0.1)
+_GRID = np.array([(x, y) for x in GRID_X for y in GRID_Y])
+
+# Initial state: the neutral pose on flat ground, joints perturbed by U(-noise, noise) rad.
+RESET_NOISE = 0.01
+_START_CLEARANCE = 0.005  # m above the neutral stance height: settles in a few steps
+
+# Training terrain name (paper IV-B-1: "trained ... on the random stairs").
+TRAINING_TERRAIN = "stairs"
+
+# Rays start this high (m): above any terrain (staircases are kept within +-4 m).
+_RAY_TOP = 10.0
+_DOWN = np.array([0.0, 0.0, -1.0])
+
+DESCRIPTOR_SPACE = DescriptorSpace.uniform(
+    "hexapod_stance_fraction", version=1, low=[0.0] * 6, high=[1.0] * 6, bins=5,
+    labels=tuple(f"stance_fraction_leg{i}" for i in range(hexapod_model.NUM_LEGS)),
+)
+
+SUITE = containers.TaggedTasks()
+
+
+def raw_descriptor(behavior: np.ndarray) -> np.ndarray:
+    """Stance-time fraction of each leg over one episode (paper Sec. IV-A-1, F_n).
+
+    Args:
+        behavior: ``(T, 6)`` stack of the per-step ``"behavior"`` entries (true leg-contact
+            booleans, 1.0 = in contact) of one episode, T >= 1.
+
+    Returns:
+        The 6 fractions in [0, 1]; quantise with ``DESCRIPTOR_SPACE.index``.
+
+    Raises:
+        ValueError: If the shape is not ``(T, 6)`` with T >= 1 or values are not finite.
+    """
+    behavior = np.asarray(behavior, dtype=np.float64)
+    if behavior.ndim != 2 or behavior.shape[1] != hexapod_model.NUM_LEGS or len(behavior) < 1:
+        raise ValueError(f"behavior must have shape (T >= 1, {hexapod_model.NUM_LEGS}), got "
+                         f"{behavior.shape}")
+    if not np.all(np.isfinite(behavior)):
+        raise ValueError("behavior has non-finite values")
+    return behavior.mean(axis=0)
+
+
+class Physics(mujoco.Physics):
+    """Hexapod physics with the measurements the task needs."""
+
+    def _reload_from_data(self, data: Any) -> None:
+        super()._reload_from_data(data)
+        self._index()
+
+    # A counter bumped whenever the state or the terrain may have changed through this
+    # object, so that the task's per-step measurement cache cannot go stale.
+    stamp: int = 0
+
+    def step(self, nstep: int = 1) -> None:
+        """Advances the simulation by ``nstep`` timesteps (dm_control's step)."""
+        super().step(nstep)
+        self.stamp += 1
+
+    def forward(self) -> None:
+        """Recomputes derived quantities (``mj_forward``); runs on every reset too."""
+        super().forward()
+        self.stamp += 1
+
+    def _index(self) -> None:
+        m = self.model.ptr
+        name = lambda kind, i: mj.mj_id2name(m, kind, i) or ""  # noqa: E731
+        self._torso_body = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "torso")
+        self._torso_geom = mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "torso")
+        self._is_terrain = m.geom_group == hexapod_model.TERRAIN_GROUP
+        self._geom_leg = np.full(m.ngeom, -1, dtype=np.int64)
+        for g in range(m.ngeom):
+            body = name(mj.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g]))
+            kind, _, leg = body.partition("_")
+            if kind in hexapod_model.JOINT_KINDS and leg.isdigit():
+                self._geom_leg[g] = int(leg)
+        joints = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, n) for n in hexapod_model.joint_names()]
+        self._qpos_adr = m.jnt_qposadr[joints]
+        sensors = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_SENSOR, f"{n}_{kind}")
+                   for n in hexapod_model.joint_names() for kind in ("force", "torque")]
+        self._sensor_idx = (m.sensor_adr[sensors][:, None] + np.arange(3)).ravel()
+        boxes = [g for g in range(m.ngeom) if name(mj.mjtObj.mjOBJ_GEOM, g).startswith("step_")]
+        self._boxes = terrain_lib.TerrainBoxes(m, np.array(boxes, dtype=np.int64))
+        floor = mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "floor")
+        self._floor_z = float(m.geom_pos[floor, 2])
+        self._group = np.zeros(mj.mjNGROUP, dtype=np.uint8)
+        self._group[hexapod_model.TERRAIN_GROUP] = 1
+        self._ray_geom = np.zeros(1, dtype=np.int32)
+        self._pnt = np.zeros(3)
+
+    # --- terrain -------------------------------------------------------------------------
+    @property
+    def terrain_boxes(self) -> terrain_lib.TerrainBoxes:
+        """The step boxes of this model (capacity 0 on flat terrain)."""
+        return self._boxes
+
+    def set_terrain(self, steps: list[terrain_lib.Step]) -> None:
+        """Places ``steps`` (boxes) on the floor; unused boxes are parked out of the way.
+
+        Edits the model, so every data sharing it (e.g. a ``mujoco.batch``) sees the change.
+        """
+        self._boxes.write(steps)
+        self.stamp += 1
+
+    def terrain_heights(self, xy: np.ndarray) -> np.ndarray:
+        """Terrain height (m) at each point ``xy`` (n, 2), by ``mj_ray`` straight down."""
+        m, d = self.model.ptr, self.data.ptr
+        pnt, out = self._pnt, np.empty(len(xy))
+        for i in range(len(xy)):
+            pnt[0], pnt[1], pnt[2] = xy[i, 0], xy[i, 1], _RAY_TOP
+            dist = mj.mj_ray(m, d, pnt, _DOWN, self._group, 1, -1, self._ray_geom)
+            out[i] = _RAY_TOP - dist if dist >= 0 else self._floor_z
+        return out
+
+    # --- robot state -------------------------------------------------------------------
+    def body_position(self) -> np.ndarray:
+        """Body centre in the world (m)."""
+        return self.data.ptr.xpos[self._torso_body].copy()
+
+    def body_quaternion(self) -> np.ndarray:
+        """Body orientation (w, x, y, z) in the world."""
+        return self.data.ptr.xquat[self._torso_body].copy()
+
+    def upright(self) -> float:
+        """z component of the body's up axis (1 upright, 0 on its side, -1 upside down)."""
+        return float(self.data.ptr.xmat[self._torso_body, 8])
+
+    def yaw(self) -> float:
+        """Heading of the body's forward (x) axis about world z (rad)."""
+        xmat = self.data.ptr.xmat[self._torso_body]
+        return float(np.arctan2(xmat[3], xmat[0]))
+
+    def joint_angles(self) -> np.ndarray:
+        """The 18 joint angles (rad), leg 0 coxa, femur, tibia, then leg 1, ..."""
+        return self.data.ptr.qpos[self._qpos_adr].copy()
+
+    def grid_points(self) -> np.ndarray:
+        """World xy (12, 2) of the observation grid (body yaw frame, see ``GRID_X``)."""
+        c, s = np.cos(self.yaw()), np.sin(self.yaw())
+        rot = np.array([[c, -s], [s, c]])
+        return self.data.ptr.xpos[self._torso_body, :2] + _GRID @ rot.T
+
+    def body_height(self) -> float:
+        """Body-centre height above the terrain directly under it (m)."""
+        p = self.data.ptr.xpos[self._torso_body]
+        return float(p[2] - self.terrain_heights(p[None, :2])[0])
+
+    def grid_heights(self) -> np.ndarray:
+        """Height of the body centre above the terrain at each of the 12 grid points (m)."""
+        return self.data.ptr.xpos[self._torso_body, 2] - self.terrain_heights(self.grid_points())
+
+    def _terrain_contacts(self) -> tuple[np.ndarray, bool]:
+        d = self.data.ptr
+        legs = np.zeros(hexapod_model.NUM_LEGS)
+        if d.ncon == 0:
+            return legs, False
+        pairs = d.contact.geom[: d.ncon]
+        terrain = self._is_terrain[pairs]
+        other = np.where(terrain[:, 0], pairs[:, 1], pairs[:, 0])[terrain.any(axis=1)]
+        touching = self._geom_leg[other]
+        legs[touching[touching >= 0]] = 1.0
+        return legs, bool(np.any(other == self._torso_geom))
+
+    def leg_contacts(self) -> np.ndarray:
+        """1.0 for each leg any of whose links touches the terrain, else 0.0 (6,)."""
+        return self._terrain_contacts()[0]
+
+    def body_touches_terrain(self) -> bool:
+        """Whether the body plate touches the terrain."""
+        return self._terrain_contacts()[1]
+
+    def joint_wrenches(self) -> np.ndarray:
+        """Force (3) and torque (3) each joint transmits to its child link, (18, 6).
+
+        MuJoCo's force/torque sensors at the joint anchors: the interaction wrench between
+        the child body and its parent (``cfrc_int`` from ``mj_rnePostConstraint``, about
+        the anchor), from the last physics substep.
+        """
+        return self.data.ptr.sensordata[self._sensor_idx].reshape(-1, 6)
+
+    def joint_wrench_norms(self) -> np.ndarray:
+        """tau of the reward: sqrt(|F|^2 + |T|^2) of each joint's wrench (18,)."""
+        return np.sqrt(np.sum(self.joint_wrenches() ** 2, axis=1))
+
+
+def resolve_terrain(scenario: Scenario, terrain: str | None) -> str:
+    """The terrain kind of a scenario and an optional ``terrain`` override.
+
+    Args:
+        scenario: The parsed scenario (its ``params["terrain"]``, default ``"flat"``).
+        terrain: ``None`` (the scenario's own), ``"flat"`` or ``"stairs"`` (training).
+
+    Raises:
+        ValueError: For an unknown terrain, or an override of a staircase scenario.
+    """
+    own = scenario.params.get("terrain", "flat")
+    if terrain is None:
+        return terrain_lib.layout(own).kind
+    if terrain not in ("flat", TRAINING_TERRAIN):
+        raise ValueError(f"terrain must be None, 'flat' or {TRAINING_TERRAIN!r}, got "
+                         f"{terrain!r}")
+    if own == "staircase":
+        raise ValueError(f"scenario {scenario.name!r} brings its own staircase terrain; "
+                         f"terrain={terrain!r} would replace it (pass terrain=None)")
+    return terrain
+
+
+def _model_xml(scenario: Scenario, kind: str) -> str:
+    root = hexapod_model.build_xml(terrain=terrain_lib.layout(kind))
+    if scenario.mjcf_edit is not None:
+        scenario.mjcf_edit(root)
+    return etree.tostring(root, pretty_print=True).decode()
+
+
+def get_model_and_assets(scenario: str | Scenario = "N", terrain: str | None = None
+                         ) -> tuple[str, dict[str, bytes]]:
+    """The MJCF string (and no assets) of a scenario and terrain (dm_control convention)."""
+    scenario = SCENARIOS.parse(scenario)
+    return _model_xml(scenario, resolve_terrain(scenario, terrain)), {}
+
+
+def make_physics(scenario: str | Scenario = "N", terrain: str | None = None) -> Physics:
+    """Compiles the hexapod of a scenario (toes edited before compiling) on a terrain.
+
+    Args:
+        scenario: Scenario name or object.
+        terrain: As in :class:`Walk`.
+    """
+    xml, assets = get_model_and_assets(scenario, terrain)
+    return Physics.from_xml_string(xml, assets)
+
+
+class Walk(base.Task):
+    """Walk forward along +x (paper Sec. IV-A-1) in one scenario.
+
+    The task keeps per-episode state (previous x, step count, delayed observations): use one
+    instance per physics. Each step follows dm_control's order ``before_step``,
+    ``physics.step``, ``after_step``, ``get_reward``, ``get_observation``,
+    ``get_termination``; the reward's survival term needs ``after_step`` to have run.
+
+    Args:
+        scenario: Scenario name or object (see :data:`SCENARIOS`).
+        terrain: ``None`` for the scenario's own terrain (flat, or its staircase),
+            ``"flat"``, or ``"stairs"`` for the training's random stairs (new each episode).
+        reset_noise: Half-width (rad) of the uniform noise on the initial joint angles.
+        stairs: Distributions of the random stairs.
+        random: Seed or ``numpy.random.RandomState`` for terrain and initial state.
+    """
+
+    def __init__(self, *, scenario: str | Scenario = "N", terrain: str | None = None,
+                 reset_noise: float = RESET_NOISE,
+                 stairs: terrain_lib.StairsConfig = terrain_lib.DEFAULT_STAIRS,
+                 random: int | np.random.RandomState | None = None) -> None:
+        super().__init__(random=random)
+        self.scenario = SCENARIOS.parse(scenario)
+        self.terrain = resolve_terrain(self.scenario, terrain)
+        self.delay = int(self.scenario.params.get("delay", 0))
+        if self.delay < 0:
+            raise ValueError(f"delay must be >= 0 control steps, got {self.delay}")
+        if not reset_noise >= 0:
+            raise ValueError(f"reset_noise must be >= 0 rad, got {reset_noise}")
+        self.reset_noise = float(reset_noise)
+        self.stairs = stairs
+        self.terrain_steps: list[terrain_lib.Step] = []
+        self._history: collections.deque[np.ndarray] = collections.deque(maxlen=self.delay + 1)
+        self._step = 0
+        self._x_before = 0.0
+        self._action = np.zeros(18)
+        self._measured: dict[str, Any] = {}
+
+    # --- episode -------------------------------------------------------------------------
+    def initialize_episode(self, physics: Physics) -> None:
+        """Draws this episode's terrain, then the initial pose (neutral, noisy joints)."""
+        if self.terrain == "stairs":
+            self.terrain_steps = terrain_lib.sample_random_stairs(self.random,
+                                                                  config=self.stairs)
+        elif self.terrain == "staircase":
+            self.terrain_steps = terrain_lib.sample_staircase(
+                self.random, float(self.scenario.params["stair_amplitude"]))
+        else:
+            self.terrain_steps = []
+        if physics.terrain_boxes.capacity:
+            physics.set_terrain(self.terrain_steps)
+        elif self.terrain_steps:
+            raise ValueError(f"terrain {self.terrain!r} needs step boxes; build the physics "
+                             f"with make_physics(..., terrain={self.terrain!r})")
+        d = physics.data.ptr
+        d.qpos[:] = 0.0
+        d.qpos[2] = hexapod_model.neutral_body_height() + _START_CLEARANCE
+        d.qpos[3] = 1.0
+        d.qpos[physics._qpos_adr] = self.random.uniform(-self.reset_noise, self.reset_noise,
+                                                        size=18)
+        d.qvel[:] = 0.0
+        d.ctrl[:] = 0.0
+        self._history.clear()
+        self._step = 0
+        self._action = np.zeros(18)
+        self._measured = {}
+        # Not delegating to base.Task.initialize_episode: it calls after_step, which here
+        # counts a control step, before the physics has even been forwarded.
+
+    def before_step(self, action: np.ndarray, physics: Physics) -> None:
+        """Sets the 18 joint targets (clipped to [-0.785, 0.785] rad) and remembers x."""
+        action = np.asarray(getattr(action, "continuous_actions", action), dtype=np.float64)
+        if action.shape != (18,):
+            raise ValueError(f"action must have shape (18,), got {action.shape}")
+        self._action = np.clip(action, -hexapod_model.CTRL_LIMIT, hexapod_model.CTRL_LIMIT)
+        physics.set_control(self._action)
+        self._x_before = float(physics.data.ptr.xpos[physics._torso_body, 0])
+        self._measured = {}
+
+    def after_step(self, physics: Physics) -> None:
+        """Counts the step; with a delay, records this step's true observation."""
+        self._step += 1
+        self._measured = {}
+        if self.delay:
+            self._history.append(self._true_observation(physics))
+
+    # --- measurements (cached within a step) ---------------------------------------------
+    def _measure(self, physics: Physics) -> dict[str, Any]:
+        key = (id(physics), physics.stamp)
+        if self._measured.get("key") != key:
+            legs, body_contact = physics._terrain_contacts()
+            height = physics.body_height()
+            grid = physics.grid_heights()
+            fell = (body_contact or height < FALL_HEIGHT or physics.upright() < UPRIGHT_MIN)
+            self._measured = {"key": key, "legs": legs, "height": height, "grid": grid,
+                              "fell": fell,
+                              "jumped": bool(grid.min() > JUMP_HEIGHT)}
+        return self._measured
+
+    def _true_observation(self, physics: Physics) -> np.ndarray:
+        m = self._measure(physics)
+        return np.concatenate([[m["height"]], physics.body_quaternion(),
+                               physics.joint_angles(), m["legs"], m["grid"]])
+
+    def get_observation(self, physics: Physics) -> collections.OrderedDict[str, np.ndarray]:
+        """``observation`` (41, delayed in D<t>), true ``behavior`` (6), ``x_position`` (1).
+
+        With a delay of t steps the observation at step k is the true one of step
+        max(0, k - t): the first t steps of an episode repeat the initial observation.
+        """
+        if self.delay:
+            if not self._history:  # episode start: the initial observation
+                self._history.append(self._true_observation(physics))
+            observation = self._history[0]
+        else:
+            observation = self._true_observation(physics)
+        return collections.OrderedDict(
+            observation=observation.copy(),
+            behavior=self._measure(physics)["legs"].copy(),
+            x_position=np.array([physics.data.ptr.xpos[physics._torso_body, 0]]),
+        )
+
+    def terminated(self, physics: Physics) -> bool:
+        """Whether the robot fell or jumped (see ``FALL_HEIGHT``, ``JUMP_HEIGHT``)."""
+        m = self._measure(physics)
+        return bool(m["fell"] or m["jumped"])
+
+    def reward_terms(self, physics: Physics) -> dict[str, float]:
+        """The reward's terms of this step, unweighted: dx, s, C, ||tau||^2, ||phi||^2."""
+        m = self._measure(physics)
+        return {
+            "dx": float(physics.data.ptr.xpos[physics._torso_body, 0]) - self._x_before,
+            "survival": 0.0 if self.terminated(physics) else SURVIVAL_REWARD,
+            "contacts": float(m["legs"].sum()),
+            "tau_sq": float(np.sum(physics.joint_wrenches() ** 2)),
+            "phi_sq": float(self._action @ self._action),
+        }
+
+    def get_reward(self, physics: Physics) -> float:
+        """R = dx + s + w0 C - w1 ||tau||^2 - w2 ||phi||^2 (paper Sec. IV-A-1)."""
+        t = self.reward_terms(physics)
+        w0, w1, w2 = REWARD_WEIGHTS
+        return (t["dx"] + t["survival"] + w0 * t["contacts"] - w1 * t["tau_sq"]
+                - w2 * t["phi_sq"])
+
+    def get_termination(self, physics: Physics) -> float | None:
+        """0.0 (discount) when the robot fell or jumped, else None."""
+        return 0.0 if self.terminated(physics) else None
+
+
+def _environment(task: Walk, environment_kwargs: Mapping[str, Any] | None
+                 ) -> control.Environment:
+    physics = Physics.from_xml_string(_model_xml(task.scenario, task.terrain))
+    kwargs = {"time_limit": EPISODE_STEPS * CONTROL_TIMESTEP, "n_sub_steps": N_SUB_STEPS}
+    kwargs.update(environment_kwargs or {})
+    return control.Environment(physics, task, **kwargs)
+
+
+@SUITE.add("benchmarking")
+def walk(*, scenario: str | Scenario = "N", random: Any = None,
+         environment_kwargs: Mapping[str, Any] | None = None, **task_kwargs: Any
+         ) -> control.Environment:
+    """Walk forward; flat ground unless the scenario or ``terrain=`` says otherwise."""
+    return _environment(Walk(scenario=scenario, random=random, **task_kwargs),
+                        environment_kwargs)
+
+
+@SUITE.add("training")
+def walk_stairs(*, scenario: str | Scenario = "N", random: Any = None,
+                environment_kwargs: Mapping[str, Any] | None = None, **task_kwargs: Any
+                ) -> control.Environment:
+    """The paper's training task: walk on random stairs (``walk`` with terrain="stairs")."""
+    if task_kwargs.setdefault("terrain", TRAINING_TERRAIN) != TRAINING_TERRAIN:
+        raise ValueError(f"walk_stairs always uses terrain={TRAINING_TERRAIN!r}, got "
+                         f"{task_kwargs['terrain']!r}; use task 'walk' for other terrains")
+    return walk(scenario=scenario, random=random, environment_kwargs=environment_kwargs,
+                **task_kwargs)
+
+
+def load(task_name: str = "walk", *, scenario: str | Scenario = "N", random: Any = None,
+         environment_kwargs: dict | None = None, **task_kwargs: Any) -> control.Environment:
+    """Builds a hexapod environment (paper Sec. IV).
+
+    Args:
+        task_name: ``"walk"`` (terrain from the scenario, or ``terrain=``) or
+            ``"walk_stairs"`` (the paper's training: random stairs).
+        scenario: Scenario name (``"N"``, ``"T3"``, ``"T25"``, ``"D2"``, ``"S10"``, ...) or
+            object; see :data:`SCENARIOS`.
+        random: Seed or ``numpy.random.RandomState`` of the task (terrain, initial state).
+        environment_kwargs: Extra ``control.Environment`` arguments.
+        **task_kwargs: :class:`Walk` options (``terrain``, ``reset_noise``, ``stairs``).
+
+    Returns:
+        A ``dm_control.rl.control.Environment``.
+
+    Raises:
+        ValueError: For an unknown task or terrain, or a bad option.
+        domains.common.UnknownScenarioError: For a bad scenario name.
+    """
+    if task_name not in SUITE:
+        raise ValueError(f"unknown hexapod task {task_name!r}; allowed: {', '.join(SUITE)}")
+    return SUITE[task_name](scenario=scenario, random=random,
+                            environment_kwargs=environment_kwargs, **task_kwargs)
