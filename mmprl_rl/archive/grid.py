@@ -1,0 +1,805 @@
+"""The behaviour-performance map: an N-dimensional grid archive of actor-critic elites.
+
+Paper Sec. II-B-1 (MAP-Elites' map: at most one policy and its performance per
+coordinate) and Algorithm 1 (MMPRL): after each DDPG iteration the new actor mu' and
+critic Q' enter the cell of their behaviour descriptor x' if the cell is empty or if
+their performance p' is *strictly* higher than the stored one; from time to time an
+agent restarts from ``random_selection_from_map``: an elite (actor AND critic) drawn
+uniformly at random. docs/archive.md gives the conventions and the on-disk format.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+from importlib import metadata
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import tensordict
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from torchrl.modules import ValueOperator
+
+from domains.common.descriptors import DescriptorSpace
+from mmprl_rl.archive import io as archive_io
+from mmprl_rl.archive.io import ArchiveFormatError
+from mmprl_rl.archive.stats import ArchiveStats, compute_stats
+from mmprl_rl.archive.storage import STORAGE_KINDS, SnapshotLayout, SnapshotStorage
+from mmprl_rl.networks import NetworkConfig, build_actor, build_critic
+
+__all__ = ["AddResult", "AddStatus", "Elite", "EmptyArchiveError", "GridArchive", "Sample",
+           "SingleAddResult"]
+
+Cell = int | Sequence[int] | np.ndarray
+
+
+class AddStatus(IntEnum):
+    """Outcome of offering one candidate to the map (pyribs' ``AddStatus`` values)."""
+
+    NOT_ADDED = 0
+    IMPROVE_EXISTING = 1
+    NEW = 2
+
+
+class EmptyArchiveError(LookupError):
+    """The operation needs at least one elite and the archive has none."""
+
+
+@dataclass(frozen=True)
+class AddResult:
+    """Per-candidate outcome of :meth:`GridArchive.add` (arrays of length ``batch``).
+
+    Attributes:
+        status: :class:`AddStatus` values (int32), as if the candidates had been offered
+            one after another in batch order (see :meth:`GridArchive.add`).
+        value: float64. ``NEW``: ``performance - qd_offset``; ``IMPROVE_EXISTING``:
+            ``performance - previous performance of the cell``; ``NOT_ADDED``:
+            ``performance - performance of the cell's elite`` (<= 0). With
+            ``qd_offset = 0`` these are pyribs' values; in every case the values of the
+            added candidates sum to the change of ``qd_score``.
+        cell: Flat cell index of each candidate (int64).
+        kept: True for the candidate that is the cell's elite after the whole batch.
+    """
+
+    status: np.ndarray
+    value: np.ndarray
+    cell: np.ndarray
+    kept: np.ndarray
+
+
+class SingleAddResult(NamedTuple):
+    """Outcome of :meth:`GridArchive.add_single`."""
+
+    status: AddStatus
+    value: float
+    cell: tuple[int, ...]
+
+
+class Sample(NamedTuple):
+    """Elites drawn by :meth:`GridArchive.sample`.
+
+    Attributes:
+        snapshots: TensorDict with batch size ``[n]``: ``snapshots[i]["actor"]`` and
+            ``snapshots[i]["critic"]`` load with ``.to_module(module, inplace=True)``.
+        cells: Grid coordinates, int64 array ``(n, ndim)``.
+        performance: float64 array ``(n,)``.
+    """
+
+    snapshots: TensorDict
+    cells: np.ndarray
+    performance: np.ndarray
+
+
+@dataclass(frozen=True)
+class Elite:
+    """One elite of the map with its provenance.
+
+    Attributes:
+        cell: Grid coordinates.
+        index: Flat (row-major) cell index.
+        performance: Its performance (the paper's p').
+        descriptor: Raw continuous behaviour descriptor (float64, before quantisation).
+        agent_id: Agent that produced it (-1: not given).
+        iteration: That agent's iteration (-1: not given).
+        map_update: Value of the archive's map-update counter when it was offered.
+        wall_time: ``time.time()`` when it was offered (or the value given).
+        snapshot: ``{"actor": ..., "critic": ...}`` (None when not requested).
+    """
+
+    cell: tuple[int, ...]
+    index: int
+    performance: float
+    descriptor: np.ndarray
+    agent_id: int
+    iteration: int
+    map_update: int
+    wall_time: float
+    snapshot: TensorDict | None = None
+
+
+class _Columns:
+    """Growable per-slot arrays (tiny next to the snapshots; grown by doubling)."""
+
+    def __init__(self, ndim: int, capacity: int = 64) -> None:
+        self.n = 0
+        self.ndim = ndim
+        self._alloc(capacity)
+
+    def _alloc(self, capacity: int) -> None:
+        self.cell = np.empty(capacity, np.int64)
+        self.performance = np.empty(capacity, np.float64)
+        self.descriptor = np.empty((capacity, self.ndim), np.float64)
+        self.agent_id = np.empty(capacity, np.int64)
+        self.iteration = np.empty(capacity, np.int64)
+        self.map_update = np.empty(capacity, np.int64)
+        self.wall_time = np.empty(capacity, np.float64)
+
+    names = ("cell", "performance", "descriptor", "agent_id", "iteration", "map_update",
+             "wall_time")
+
+    def reserve(self, n: int) -> None:
+        capacity = self.cell.shape[0]
+        if n <= capacity:
+            return
+        old = {name: getattr(self, name) for name in self.names}
+        self._alloc(max(n, 2 * capacity))
+        for name, array in old.items():
+            getattr(self, name)[: self.n] = array[: self.n]
+
+    def view(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name)[: self.n] for name in self.names}
+
+
+def _package_version(name: str) -> str:
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _as_int_array(value: Any, batch: int, name: str) -> np.ndarray:
+    array = np.asarray(value)
+    if array.ndim == 0:
+        array = np.full(batch, array)
+    if array.shape != (batch,):
+        raise ValueError(f"{name} must be a scalar or have shape ({batch},), got shape "
+                         f"{array.shape}")
+    if not np.issubdtype(array.dtype, np.integer):
+        raise ValueError(f"{name} must hold integers, got dtype {array.dtype}")
+    return array.astype(np.int64)
+
+
+class GridArchive:
+    """Behaviour-performance map whose elites are actor AND critic snapshots.
+
+    The grid is the descriptor space's (``descriptor_space.grid_shape``; 5^6 = 15,625
+    cells for both robots of the paper, any shape works). A cell holds at most one elite:
+    its snapshot ``{"actor": TensorDict.from_module(actor), "critic":
+    TensorDict.from_module(critic)}`` for the networks of ``network_config``, its
+    performance, raw descriptor and provenance. Elites are stored in insertion order in a
+    chunked storage that grows with the number of elites (in memory, or memory-mapped
+    files for maps larger than RAM), next to an in-memory cell->slot index.
+
+    Args:
+        descriptor_space: Bounds and bins of the descriptor; defines the grid.
+        network_config: Architecture of the actor and critic of every elite.
+        domain: Name of the domain (``"walker2d"``, ``"hexapod"``); checked on load.
+        storage: ``"memory"`` or ``"memmap"``.
+        path: For ``"memmap"``: an empty or new directory for the working chunk files
+            (None: a temporary directory removed with the archive). This is working
+            storage, not a saved archive: use :meth:`save` for a durable copy.
+        config: JSON-serialisable user configuration saved with the archive (e.g. the
+            resolved recipe config).
+        qd_offset: Offset subtracted from each performance in ``qd_score`` (pyribs'
+            ``qd_score_offset`` convention) and from ``NEW`` add values.
+        chunk_size: Elites per storage chunk (None: about 64 MiB a chunk).
+
+    Not thread-safe: serialise calls (e.g. one process owns the map, as in the
+    distributed map creation).
+    """
+
+    def __init__(self, descriptor_space: DescriptorSpace, *, network_config: NetworkConfig,
+                 domain: str, storage: str = "memory", path: str | Path | None = None,
+                 config: Mapping[str, Any] | None = None, qd_offset: float = 0.0,
+                 chunk_size: int | None = None) -> None:
+        self._init_common(descriptor_space, network_config=network_config, domain=domain,
+                          config=config, qd_offset=qd_offset)
+        if storage not in STORAGE_KINDS:
+            raise ValueError(f"storage must be one of {STORAGE_KINDS}, got {storage!r}")
+        self._storage = SnapshotStorage(self._layout, kind=storage, directory=path,
+                                        chunk_size=chunk_size)
+
+    def _init_common(self, descriptor_space: DescriptorSpace, *, network_config: NetworkConfig,
+                     domain: str, config: Mapping[str, Any] | None, qd_offset: float) -> None:
+        if not isinstance(descriptor_space, DescriptorSpace):
+            raise TypeError(f"descriptor_space must be a DescriptorSpace, got "
+                            f"{type(descriptor_space).__name__}")
+        if not isinstance(network_config, NetworkConfig):
+            raise TypeError(f"network_config must be a NetworkConfig, got "
+                            f"{type(network_config).__name__}")
+        if not isinstance(domain, str) or not domain:
+            raise ValueError(f"domain must be a non-empty string, got {domain!r}")
+        config = dict(config or {})
+        try:
+            json.dumps(config)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"config must be JSON-serialisable (it is saved in "
+                             f"meta.json): {err}") from err
+        if not np.isfinite(qd_offset):
+            raise ValueError(f"qd_offset must be finite, got {qd_offset}")
+        self._space = descriptor_space
+        self._network_config = network_config
+        self._domain = domain
+        self._config = config
+        self._qd_offset = float(qd_offset)
+        self._grid_shape = tuple(descriptor_space.grid_shape)
+        self._num_cells = int(np.prod(self._grid_shape))
+        self._layout = SnapshotLayout.from_network_config(network_config)
+        self._cell_slot = np.full(self._num_cells, -1, dtype=np.int64)
+        self._cols = _Columns(descriptor_space.ndim)
+        self._map_updates = 0
+        self._version = 0
+        self._stats: ArchiveStats | None = None
+        # (resolved save path, version name) whose chunks match the storage's clean ones.
+        self._saved_as: tuple[Path, str] | None = None
+
+    # -- properties -----------------------------------------------------------------------
+
+    @property
+    def descriptor_space(self) -> DescriptorSpace:
+        return self._space
+
+    @property
+    def grid_shape(self) -> tuple[int, ...]:
+        return self._grid_shape
+
+    @property
+    def num_cells(self) -> int:
+        return self._num_cells
+
+    @property
+    def network_config(self) -> NetworkConfig:
+        return self._network_config
+
+    @property
+    def layout(self) -> SnapshotLayout:
+        """Structure of one snapshot."""
+        return self._layout
+
+    @property
+    def domain(self) -> str:
+        return self._domain
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """A copy of the user configuration."""
+        return json.loads(json.dumps(self._config))
+
+    @property
+    def storage(self) -> str:
+        """``"memory"`` or ``"memmap"``."""
+        return self._storage.kind
+
+    @property
+    def qd_offset(self) -> float:
+        return self._qd_offset
+
+    @property
+    def map_updates(self) -> int:
+        """Candidates offered so far (the paper's "map updates")."""
+        return self._map_updates
+
+    @property
+    def empty(self) -> bool:
+        return self._cols.n == 0
+
+    def __len__(self) -> int:
+        return self._cols.n
+
+    def __repr__(self) -> str:
+        return (f"GridArchive(domain={self._domain!r}, grid={self._grid_shape}, "
+                f"elites={len(self)}, storage={self.storage!r})")
+
+    # -- cells ----------------------------------------------------------------------------
+
+    def cell_of(self, descriptor: np.ndarray | Sequence[float]) -> tuple[int, ...]:
+        """Grid coordinates of one raw descriptor (:meth:`DescriptorSpace.index`)."""
+        index = self._space.index(np.asarray(descriptor, dtype=np.float64).reshape(-1))
+        return tuple(int(i) for i in index)
+
+    def _flat(self, cell: Cell) -> int:
+        array = np.asarray(cell)
+        if not np.issubdtype(array.dtype, np.integer):
+            raise ValueError(f"a cell is a flat int index or {len(self._grid_shape)} grid "
+                             f"coordinates, got {cell!r}")
+        if array.ndim == 0:
+            flat = int(array)
+            if not 0 <= flat < self._num_cells:
+                raise ValueError(f"flat cell index {flat} outside [0, {self._num_cells})")
+            return flat
+        if array.shape != (len(self._grid_shape),):
+            raise ValueError(f"cell {cell!r} must have {len(self._grid_shape)} coordinates "
+                             f"for grid {self._grid_shape}")
+        if np.any(array < 0) or np.any(array >= np.asarray(self._grid_shape)):
+            raise ValueError(f"cell {tuple(array.tolist())} outside grid {self._grid_shape}")
+        return int(np.ravel_multi_index(tuple(array), self._grid_shape))
+
+    def _coords(self, flat: np.ndarray) -> np.ndarray:
+        return np.stack(np.unravel_index(np.asarray(flat, np.int64), self._grid_shape),
+                        axis=-1).astype(np.int64)
+
+    def __contains__(self, cell: Cell) -> bool:
+        """Whether ``cell`` (grid coordinates or flat index) holds an elite.
+
+        Raises:
+            ValueError: ``cell`` is not a cell of this grid.
+        """
+        return bool(self._cell_slot[self._flat(cell)] >= 0)
+
+    def _slot(self, cell: Cell) -> int:
+        flat = self._flat(cell)
+        slot = int(self._cell_slot[flat])
+        if slot < 0:
+            raise KeyError(f"cell {tuple(self._coords(flat).tolist())} is empty")
+        return slot
+
+    # -- adding ---------------------------------------------------------------------------
+
+    def add(self, snapshots: TensorDictBase, performance: np.ndarray | Sequence[float],
+            descriptor: np.ndarray | Sequence[Sequence[float]], *,
+            agent_id: int | np.ndarray = -1, iteration: int | np.ndarray = -1,
+            map_update: int | np.ndarray | None = None,
+            wall_time: float | np.ndarray | None = None) -> AddResult:
+        """Offers a batch of candidates to the map (Algorithm 1's map update).
+
+        A candidate enters its cell when the cell is empty or when its performance is
+        strictly higher than the elite's. The batch behaves exactly like calling
+        :meth:`add_single` on the candidates one after another in batch order: statuses
+        and values are relative to the map as left by the earlier candidates of the
+        batch, so among several candidates for one cell the highest performance ends in
+        the cell and, among equal highest ones, the earliest (a later equal one is not
+        strictly better). Only that final elite's snapshot is written. New cells get
+        slots in the order of their first candidate (so :meth:`sample` draws the same
+        elites after a batched or a sequential fill). pyribs instead computes every
+        status against the map before the batch (two candidates to one empty cell both
+        get ``NEW``); the final map is the same.
+
+        Args:
+            snapshots: TensorDict with batch size ``[b]`` and the archive's snapshot
+                structure (``{"actor": ..., "critic": ...}``), exactly as
+                ``TensorDict.from_module`` gives them (parameters may require grad: the
+                data are copied, detached).
+            performance: ``(b,)`` finite performances.
+            descriptor: ``(b, ndim)`` finite raw descriptors.
+            agent_id: Producing agent per candidate (scalar or ``(b,)``).
+            iteration: The agent's iteration per candidate.
+            map_update: Map-update count per candidate (default: this archive's counter,
+                1-based, in batch order).
+            wall_time: ``time.time()`` stamp per candidate (default: now).
+
+        Returns:
+            The per-candidate :class:`AddResult`.
+
+        Raises:
+            ValueError / TypeError: a malformed argument (nothing is changed then).
+        """
+        perf = np.asarray(performance, dtype=np.float64)
+        if perf.ndim != 1:
+            raise ValueError(f"performance must have shape (batch,), got {perf.shape}")
+        b = perf.shape[0]
+        if not np.all(np.isfinite(perf)):
+            raise ValueError(f"performance must be finite, got {perf[~np.isfinite(perf)]}")
+        desc = np.asarray(descriptor, dtype=np.float64)
+        if desc.shape != (b, self._space.ndim):
+            raise ValueError(f"descriptor must have shape ({b}, {self._space.ndim}), got "
+                             f"{desc.shape}")
+        self._layout.check(snapshots, batch_size=b)
+        agents = _as_int_array(agent_id, b, "agent_id")
+        iters = _as_int_array(iteration, b, "iteration")
+        if map_update is None:
+            updates = self._map_updates + 1 + np.arange(b, dtype=np.int64)
+        else:
+            updates = _as_int_array(map_update, b, "map_update")
+        stamps = np.asarray(time.time() if wall_time is None else wall_time, np.float64)
+        stamps = np.full(b, stamps) if stamps.ndim == 0 else stamps
+        if stamps.shape != (b,):
+            raise ValueError(f"wall_time must be a scalar or have shape ({b},), got "
+                             f"{stamps.shape}")
+        coords = self._space.index(desc)  # validates finiteness and shape
+        if b == 0:
+            empty = np.zeros(0, np.int64)
+            return AddResult(status=np.zeros(0, np.int32), value=np.zeros(0), cell=empty,
+                             kept=np.zeros(0, bool))
+        cells = np.ravel_multi_index(tuple(coords.T), self._grid_shape).astype(np.int64)
+
+        status, value, kept = self._sequential_outcome(cells, perf)
+        winners = np.flatnonzero(kept)
+        slots = self._cell_slot[cells[winners]]
+        is_new = slots < 0
+        if np.any(is_new):
+            # Slots for new cells in the order of their first (status NEW) candidate.
+            first_new = np.flatnonzero(status == AddStatus.NEW)
+            order = {int(c): k for k, c in enumerate(cells[first_new])}
+            rank = np.array([order[int(c)] for c in cells[winners[is_new]]], dtype=np.int64)
+            slots = slots.copy()
+            slots[is_new] = self._cols.n + rank
+        n_new = int(is_new.sum())
+        # Allocate first: if that fails the archive is unchanged.
+        self._storage.reserve(self._cols.n + n_new)
+        self._cols.reserve(self._cols.n + n_new)
+        self._storage.write(slots, snapshots, winners)
+        cols = self._cols
+        cols.cell[slots] = cells[winners]
+        cols.performance[slots] = perf[winners]
+        cols.descriptor[slots] = desc[winners]
+        cols.agent_id[slots] = agents[winners]
+        cols.iteration[slots] = iters[winners]
+        cols.map_update[slots] = updates[winners]
+        cols.wall_time[slots] = stamps[winners]
+        self._cell_slot[cells[winners]] = slots
+        cols.n += n_new
+        self._map_updates += b
+        self._version += 1
+        self._stats = None
+        return AddResult(status=status, value=value, cell=cells, kept=kept)
+
+    def _sequential_outcome(self, cells: np.ndarray, perf: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Statuses/values/kept as if the candidates were offered one by one in order."""
+        b = cells.shape[0]
+        old_slot = self._cell_slot[cells]
+        occupied = old_slot >= 0
+        # Best performance in the cell before each candidate; -inf = cell empty then.
+        prev_best = np.where(occupied, self._cols.performance[np.maximum(old_slot, 0)],
+                             -np.inf)
+        order = np.lexsort((np.arange(b), cells))
+        sorted_cells = cells[order]
+        starts = np.flatnonzero(np.r_[True, sorted_cells[1:] != sorted_cells[:-1]])
+        ends = np.r_[starts[1:], b]
+        kept = np.zeros(b, dtype=bool)
+        for start, end in zip(starts, ends, strict=True):
+            members = order[start:end]  # batch order within the cell
+            if end - start == 1:
+                i = members[0]
+                kept[i] = perf[i] > prev_best[i]
+                continue
+            running = prev_best[members[0]]
+            winner = -1
+            for i in members:
+                prev_best[i] = running
+                if perf[i] > running:
+                    running = perf[i]
+                    winner = i
+            if winner >= 0:
+                kept[winner] = True
+        added = perf > prev_best
+        status = np.where(added, np.where(np.isneginf(prev_best), AddStatus.NEW,
+                                          AddStatus.IMPROVE_EXISTING), AddStatus.NOT_ADDED)
+        value = np.where(np.isneginf(prev_best), perf - self._qd_offset, perf - prev_best)
+        return status.astype(np.int32), value, kept
+
+    def add_single(self, snapshot: TensorDictBase, performance: float,
+                   descriptor: np.ndarray | Sequence[float], *, agent_id: int = -1,
+                   iteration: int = -1, map_update: int | None = None,
+                   wall_time: float | None = None) -> SingleAddResult:
+        """Offers one candidate (an unbatched snapshot); see :meth:`add`."""
+        self._layout.check(snapshot, batch_size=None)
+        desc = np.asarray(descriptor, dtype=np.float64)
+        if desc.shape != (self._space.ndim,):
+            raise ValueError(f"descriptor must have shape ({self._space.ndim},), got "
+                             f"{desc.shape}")
+        result = self.add(snapshot.unsqueeze(0), np.asarray([performance], np.float64),
+                          desc[None], agent_id=agent_id, iteration=iteration,
+                          map_update=None if map_update is None else [map_update],
+                          wall_time=wall_time)
+        return SingleAddResult(AddStatus(int(result.status[0])), float(result.value[0]),
+                               tuple(int(c) for c in self._coords(result.cell[0])))
+
+    # -- reading --------------------------------------------------------------------------
+
+    def sample(self, n: int, *, generator: torch.Generator) -> Sample:
+        """``n`` elites drawn uniformly at random with replacement (Algorithm 1's
+        ``random_selection_from_map``).
+
+        Args:
+            n: Number of draws (>= 1).
+            generator: Source of randomness (``torch.Generator``; seeded by the caller).
+
+        Raises:
+            EmptyArchiveError: the archive has no elite.
+        """
+        if not isinstance(n, int | np.integer) or n < 1:
+            raise ValueError(f"n must be a positive int, got {n!r}")
+        if not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator, got "
+                            f"{type(generator).__name__}")
+        if self.empty:
+            raise EmptyArchiveError("cannot sample from an empty archive: add elites first")
+        slots = torch.randint(0, len(self), (int(n),), generator=generator,
+                              device=generator.device).cpu().numpy()
+        return Sample(snapshots=self._storage.read(slots),
+                      cells=self._coords(self._cols.cell[slots]),
+                      performance=self._cols.performance[slots].copy())
+
+    def _elite(self, slot: int, *, with_snapshot: bool) -> Elite:
+        cols = self._cols
+        return Elite(cell=tuple(int(c) for c in self._coords(cols.cell[slot])),
+                     index=int(cols.cell[slot]), performance=float(cols.performance[slot]),
+                     descriptor=cols.descriptor[slot].copy(),
+                     agent_id=int(cols.agent_id[slot]), iteration=int(cols.iteration[slot]),
+                     map_update=int(cols.map_update[slot]),
+                     wall_time=float(cols.wall_time[slot]),
+                     snapshot=self._storage.read_one(slot) if with_snapshot else None)
+
+    def __getitem__(self, cell: Cell) -> Elite:
+        """The elite of ``cell`` with its snapshot (KeyError if the cell is empty)."""
+        return self._elite(self._slot(cell), with_snapshot=True)
+
+    def elite(self, cell: Cell, *, with_snapshot: bool = True) -> Elite:
+        """The elite of ``cell`` (KeyError if the cell is empty)."""
+        return self._elite(self._slot(cell), with_snapshot=with_snapshot)
+
+    def snapshot(self, cell: Cell) -> TensorDict:
+        """A copy of the snapshot ``{"actor": ..., "critic": ...}`` of ``cell``."""
+        return self._storage.read_one(self._slot(cell))
+
+    def best(self, *, with_snapshot: bool = True) -> Elite:
+        """The elite of highest performance (the earliest inserted among equals).
+
+        Raises:
+            EmptyArchiveError: the archive has no elite.
+        """
+        if self.empty:
+            raise EmptyArchiveError("an empty archive has no best elite")
+        return self._elite(int(np.argmax(self._cols.performance[: len(self)])),
+                           with_snapshot=with_snapshot)
+
+    def __iter__(self) -> Iterator[Elite]:
+        """Elites in insertion (slot) order, each with its snapshot.
+
+        Raises:
+            RuntimeError: the archive changed during the iteration.
+        """
+        version = self._version
+        for slot in range(len(self)):
+            if self._version != version:
+                raise RuntimeError("the archive was modified during iteration")
+            yield self._elite(slot, with_snapshot=True)
+
+    def policy(self, cell: Cell, **kwargs: Any) -> TensorDictModule:
+        """A ready TorchRL actor (``build_actor(network_config)``) with the elite's
+        parameters, in eval mode. ``kwargs`` go to :func:`build_actor`."""
+        actor = build_actor(self._network_config, **kwargs)
+        self.snapshot(cell)["actor"].to_module(actor, inplace=True)
+        return actor.eval()
+
+    def critic(self, cell: Cell, **kwargs: Any) -> ValueOperator:
+        """The elite's critic as a ready ``ValueOperator`` (eval mode)."""
+        critic = build_critic(self._network_config, **kwargs)
+        self.snapshot(cell)["critic"].to_module(critic, inplace=True)
+        return critic.eval()
+
+    # -- stats and views ------------------------------------------------------------------
+
+    @property
+    def stats(self) -> ArchiveStats:
+        """:class:`ArchiveStats` of the current map (cached until the next add)."""
+        if self._stats is None:
+            n = len(self)
+            self._stats = compute_stats(self._cols.performance[:n],
+                                        self._coords(self._cols.cell[:n]),
+                                        num_cells=self._num_cells, qd_offset=self._qd_offset,
+                                        map_updates=self._map_updates)
+        return self._stats
+
+    def as_columns(self) -> dict[str, np.ndarray]:
+        """Copies of the per-elite arrays in slot order: ``cell`` (grid coordinates,
+        ``(n, ndim)``), ``index`` (flat cell), ``performance``, ``descriptor``
+        (``(n, ndim)``), ``agent_id``, ``iteration``, ``map_update``, ``wall_time``."""
+        view = self._cols.view()
+        columns = {"cell": self._coords(view["cell"]), "index": view["cell"].copy()}
+        for name in ("performance", "descriptor", "agent_id", "iteration", "map_update",
+                     "wall_time"):
+            columns[name] = view[name].copy()
+        return columns
+
+    def as_records(self) -> list[dict[str, Any]]:
+        """One dict of Python values per elite (no snapshots), in slot order."""
+        columns = self.as_columns()
+        return [{"cell": tuple(int(c) for c in columns["cell"][i]),
+                 "index": int(columns["index"][i]),
+                 "performance": float(columns["performance"][i]),
+                 "descriptor": [float(x) for x in columns["descriptor"][i]],
+                 "agent_id": int(columns["agent_id"][i]),
+                 "iteration": int(columns["iteration"][i]),
+                 "map_update": int(columns["map_update"][i]),
+                 "wall_time": float(columns["wall_time"][i])} for i in range(len(self))]
+
+    def as_dataframe(self) -> Any:
+        """A ``pandas.DataFrame`` (columns ``index``, ``cell_0..``, ``descriptor_0..``,
+        ``performance``, provenance). pandas is optional: without it this raises
+        ImportError; :meth:`as_columns` and :meth:`as_records` always work."""
+        try:
+            import pandas as pd
+        except ImportError as err:
+            raise ImportError("as_dataframe() needs pandas, which mmprl_rl does not "
+                              "depend on: pip install pandas, or use as_columns() / "
+                              "as_records()") from err
+        columns = self.as_columns()
+        data: dict[str, np.ndarray] = {"index": columns["index"]}
+        for d in range(len(self._grid_shape)):
+            data[f"cell_{d}"] = columns["cell"][:, d]
+        for d in range(self._space.ndim):
+            data[f"descriptor_{d}"] = columns["descriptor"][:, d]
+        for name in ("performance", "agent_id", "iteration", "map_update", "wall_time"):
+            data[name] = columns[name]
+        return pd.DataFrame(data)
+
+    def performance_grid(self) -> np.ndarray:
+        """Performance over the grid (shape ``grid_shape``), NaN in empty cells."""
+        grid = np.full(self._num_cells, np.nan)
+        n = len(self)
+        grid[self._cols.cell[:n]] = self._cols.performance[:n]
+        return grid.reshape(self._grid_shape)
+
+    # -- persistence ----------------------------------------------------------------------
+
+    def _meta(self) -> dict[str, Any]:
+        return {"domain": self._domain, "grid_shape": list(self._grid_shape),
+                "descriptor_space": self._space.to_dict(),
+                "network_config": self._network_config.to_dict(),
+                "snapshot_layout": self._layout.to_list(), "config": self._config,
+                "qd_offset": self._qd_offset, "num_elites": len(self),
+                "map_updates": self._map_updates, "saved_at": time.time(),
+                "versions": {"mmprl_rl": _package_version("mmprl-rl"),
+                             "torch": torch.__version__,
+                             "tensordict": tensordict.__version__}}
+
+    def save(self, path: str | Path, *, durable: bool = True) -> Path:
+        """Saves the map to the directory ``path`` (crash-safe; docs/archive.md).
+
+        A crash or kill during the save leaves the previous save at ``path`` loadable
+        and unchanged. Chunks unchanged since the last save to (or load from) ``path``
+        are hard-linked, not rewritten.
+
+        Args:
+            path: Archive directory (new, empty, or an earlier save).
+            durable: fsync everything (survives power loss as well as crashes).
+
+        Returns:
+            The directory of the version written.
+        """
+        root = Path(path).resolve()
+        storage_dir = self._storage.directory
+        if storage_dir is not None and (root == storage_dir.resolve()
+                                        or storage_dir.resolve() in root.parents):
+            raise ValueError(f"cannot save into the archive's own memmap storage directory "
+                             f"{str(storage_dir)!r}: choose another path")
+        reuse = None
+        if self._saved_as is not None and self._saved_as[0] == root:
+            clean = {cid: rows for cid, _, rows in self._storage.used_chunks(len(self))
+                     if cid not in self._storage.dirty}
+            reuse = (self._saved_as[1], clean)
+        name = archive_io.write_archive(root, meta=self._meta(), arrays=self._cols.view(),
+                                        chunks=self._storage.used_chunks(len(self)),
+                                        reuse_from=reuse, durable=durable)
+        self._saved_as = (root, name)
+        self._storage.mark_clean()
+        return root / name
+
+    @classmethod
+    def load(cls, path: str | Path, *, expected_domain: str | None = None,
+             expected_descriptor_space: DescriptorSpace | None = None,
+             storage: str = "memory", storage_path: str | Path | None = None,
+             chunk_size: int | None = None, verify: bool = False) -> GridArchive:
+        """Loads the current version of the archive saved at ``path``.
+
+        Args:
+            path: A directory written by :meth:`save`.
+            expected_domain: If given, the saved domain must equal it.
+            expected_descriptor_space: If given, the saved descriptor space (bounds,
+                bins, version) must equal it.
+            storage: ``"memory"`` copies the snapshots into RAM. ``"memmap"`` with
+                ``storage_path=None`` maps the saved files copy-on-write (nothing is
+                copied; replaced elites live in process memory; the saved files never
+                change); with a ``storage_path`` it copies the chunk files there and maps
+                them read-write.
+            storage_path: See ``storage``.
+            chunk_size: Elites per chunk for elites added after loading.
+            verify: Also check the CRC-32 of every snapshot file (reads all of them).
+
+        Raises:
+            FileNotFoundError: ``path`` does not exist.
+            ArchiveFormatError: a foreign, truncated, corrupted file or directory, another
+                format version, another domain or descriptor space, or networks that do
+                not match the saved network config. Nothing is changed on disk.
+        """
+        if storage not in STORAGE_KINDS:
+            raise ValueError(f"storage must be one of {STORAGE_KINDS}, got {storage!r}")
+        saved = archive_io.read_archive(path, verify=verify)
+        meta = saved.meta
+        if expected_domain is not None and meta["domain"] != expected_domain:
+            raise ArchiveFormatError(f"archive {str(path)!r} is for domain "
+                                     f"{meta['domain']!r}, expected {expected_domain!r}")
+        try:
+            space = DescriptorSpace.from_dict(meta["descriptor_space"])
+            network_config = NetworkConfig.from_dict(meta["network_config"])
+            layout = SnapshotLayout.from_list(meta["snapshot_layout"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise ArchiveFormatError(f"archive {str(path)!r} has invalid metadata: "
+                                     f"{err}") from err
+        if expected_descriptor_space is not None and space != expected_descriptor_space:
+            raise ArchiveFormatError(
+                f"archive {str(path)!r} uses descriptor space {space.to_dict()}, expected "
+                f"{expected_descriptor_space.to_dict()}")
+        if list(space.grid_shape) != meta["grid_shape"]:
+            raise ArchiveFormatError(f"archive {str(path)!r}: grid shape {meta['grid_shape']}"
+                                     f" differs from its descriptor bins {space.grid_shape}")
+        archive = cls.__new__(cls)
+        archive._init_common(space, network_config=network_config, domain=meta["domain"],
+                             config=meta["config"], qd_offset=float(meta["qd_offset"]))
+        if archive._layout != layout:
+            raise ArchiveFormatError(
+                f"archive {str(path)!r}: its snapshot layout does not match the networks "
+                f"that NetworkConfig {network_config} builds now (the network code changed?)")
+        arrays = saved.arrays
+        n = int(meta["num_elites"])
+        cells = arrays["cell"]
+        if n and (cells.min() < 0 or cells.max() >= archive._num_cells):
+            raise ArchiveFormatError(f"archive {str(path)!r} has cell indices outside the "
+                                     f"grid")
+        if np.unique(cells).size != n:
+            raise ArchiveFormatError(f"archive {str(path)!r} has two elites in one cell")
+        if not np.all(np.isfinite(arrays["performance"])):
+            raise ArchiveFormatError(f"archive {str(path)!r} has non-finite performances")
+        archive._storage = SnapshotStorage(
+            layout, kind=storage, directory=None if storage == "memory" else storage_path,
+            chunk_size=chunk_size)
+        try:
+            archive._load_chunks(saved, storage=storage, storage_path=storage_path)
+        except BaseException:
+            archive._storage.close()
+            raise
+        archive._cols.reserve(n)
+        for name in archive._cols.names:
+            getattr(archive._cols, name)[:n] = arrays[name]
+        archive._cols.n = n
+        archive._cell_slot[cells] = np.arange(n, dtype=np.int64)
+        archive._map_updates = int(meta["map_updates"])
+        archive._saved_as = (saved.root.resolve(), saved.version_dir.name)
+        archive._storage.mark_clean()
+        return archive
+
+    def _load_chunks(self, saved: archive_io.SavedArchive, *, storage: str,
+                     storage_path: str | Path | None) -> None:
+        for cid, (chunk_dir, rows) in enumerate(zip(saved.chunk_dirs, saved.chunk_rows,
+                                                    strict=True)):
+            source = chunk_dir
+            if storage == "memmap" and storage_path is not None:
+                assert self._storage.directory is not None
+                source = self._storage.directory / f"loaded_{cid:06d}"
+                shutil.copytree(chunk_dir, source)
+            try:
+                data = TensorDict.load_memmap(str(source),
+                                              mode="r+" if source is not chunk_dir else "r")
+            except Exception as err:  # tensordict raises various types on damaged dirs
+                raise ArchiveFormatError(f"cannot read snapshot chunk {str(chunk_dir)!r}: "
+                                         f"{err}") from err
+            try:
+                self._layout.check_flat(data, rows)
+            except (TypeError, ValueError) as err:
+                raise ArchiveFormatError(f"snapshot chunk {str(chunk_dir)!r} does not match "
+                                         f"the archive's layout: {err}") from err
+            if storage == "memory":
+                data = data.clone()
+                kind = "memory"
+            else:
+                kind = "cow" if source is chunk_dir else "memmap"
+            self._storage.append_chunk(data, source=kind)

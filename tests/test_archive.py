@@ -1,0 +1,611 @@
+"""Tests of the behaviour-performance map (mmprl_rl.archive, issue 4, paper Algorithm 1)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import textwrap
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from domains.common.descriptors import DescriptorSpace
+from mmprl_rl.archive import (
+    FORMAT_VERSION,
+    AddStatus,
+    ArchiveFormatError,
+    EmptyArchiveError,
+    GridArchive,
+    network_template,
+    qd_score_pyribs,
+    qd_score_qdax,
+)
+from mmprl_rl.archive import io as archive_io
+from mmprl_rl.networks import NETWORK_PRESETS, NetworkConfig, build_actor, build_critic
+
+REPO = Path(__file__).resolve().parents[1]
+
+# A small network keeps the tests fast; the format does not depend on the sizes.
+TINY = NetworkConfig(obs_dim=5, action_dim=2, actor_hidden=(8,), critic_obs_units=6,
+                     critic_action_units=3, critic_hidden=(4,))
+SPACE6 = DescriptorSpace.uniform("test6", 3, low=[0.0] * 6, high=[1.0] * 6, bins=5)
+SPACE2 = DescriptorSpace.uniform("test2", 1, low=[0.0, 0.0], high=[1.0, 1.0], bins=4)
+
+
+def make_archive(space=SPACE2, net=TINY, **kwargs) -> GridArchive:
+    kwargs.setdefault("domain", "walker2d")
+    return GridArchive(space, network_config=net, **kwargs)
+
+
+def random_snapshots(n: int, seed: int, config: NetworkConfig = TINY) -> TensorDict:
+    gen = torch.Generator().manual_seed(seed)
+    snaps = network_template(config).expand(n).clone()
+    for value in snaps.values(include_nested=True, leaves_only=True):
+        value.copy_(torch.randn(value.shape, generator=gen))
+    return snaps
+
+
+def centre(space: DescriptorSpace, cell) -> np.ndarray:
+    """A raw descriptor that falls in ``cell``."""
+    return space.value(np.asarray(cell))
+
+
+def bits(td: TensorDict) -> list[torch.Tensor]:
+    return [td.get(k).contiguous().view(torch.int32) if td.get(k).dtype == torch.float32
+            else td.get(k) for k in sorted(td.keys(True, True), key=str)]
+
+
+def assert_same_snapshots(a: TensorDict, b: TensorDict) -> None:
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    for x, y in zip(bits(a), bits(b), strict=True):
+        assert torch.equal(x, y)
+
+
+def assert_same_archive(a: GridArchive, b: GridArchive) -> None:
+    assert len(a) == len(b) and a.map_updates == b.map_updates
+    ca, cb = a.as_columns(), b.as_columns()
+    for key in ca:
+        np.testing.assert_array_equal(ca[key], cb[key], err_msg=key)
+    for ea, eb in zip(a, b, strict=True):
+        assert ea.cell == eb.cell
+        assert_same_snapshots(ea.snapshot, eb.snapshot)
+
+
+# -- adding -------------------------------------------------------------------------------
+
+def test_add_single_enters_only_empty_or_strictly_better():
+    archive = make_archive(qd_offset=-10.0)
+    snaps = random_snapshots(5, seed=0)
+    desc = centre(SPACE2, (1, 2))
+    first = archive.add_single(snaps[0], 1.0, desc)
+    assert first.status == AddStatus.NEW and first.cell == (1, 2)
+    assert first.value == pytest.approx(1.0 - (-10.0))  # new cell: perf - qd_offset
+    worse = archive.add_single(snaps[1], 0.5, desc)
+    assert worse.status == AddStatus.NOT_ADDED and worse.value == pytest.approx(-0.5)
+    equal = archive.add_single(snaps[2], 1.0, desc)
+    assert equal.status == AddStatus.NOT_ADDED and equal.value == 0.0
+    assert_same_snapshots(archive.snapshot((1, 2)), snaps[0])
+    better = archive.add_single(snaps[3], 1.75, desc + 0.01)  # same cell, other raw value
+    assert better.status == AddStatus.IMPROVE_EXISTING and better.value == pytest.approx(0.75)
+    elite = archive[(1, 2)]
+    assert elite.performance == 1.75
+    np.testing.assert_array_equal(elite.descriptor, desc + 0.01)
+    assert_same_snapshots(elite.snapshot, snaps[3])
+    assert len(archive) == 1 and archive.map_updates == 4
+
+
+def test_replacement_overwrites_its_slot_in_place(tmp_path):
+    archive = make_archive(storage="memmap", path=tmp_path / "work", chunk_size=4)
+    desc = centre(SPACE2, (3, 0))
+    archive.add_single(random_snapshots(1, 0)[0], 0.0, desc)
+    files = sorted(p.relative_to(tmp_path) for p in (tmp_path / "work").rglob("*"))
+    capacity = archive._storage.capacity
+    for i in range(1, 30):
+        result = archive.add_single(random_snapshots(1, i)[0], float(i), desc)
+        assert result.status == AddStatus.IMPROVE_EXISTING
+    assert len(archive) == 1 and archive._storage.capacity == capacity
+    assert sorted(p.relative_to(tmp_path) for p in (tmp_path / "work").rglob("*")) == files
+    assert_same_snapshots(archive.snapshot((3, 0)), random_snapshots(1, 29)[0])
+
+
+def test_within_batch_ties_are_sequential_and_deterministic():
+    archive = make_archive()
+    snaps = random_snapshots(5, seed=1)
+    cell = (2, 2)
+    desc = np.stack([centre(SPACE2, cell)] * 4 + [centre(SPACE2, (0, 0))])
+    result = archive.add(snaps, [1.0, 3.0, 3.0, 2.0, -1.0], desc)
+    # Offered one by one: empty -> new; 3 > 1 improves; 3 == 3 is not strictly better.
+    np.testing.assert_array_equal(result.status, [2, 1, 0, 0, 2])
+    np.testing.assert_allclose(result.value, [1.0, 2.0, 0.0, -1.0, -1.0])
+    np.testing.assert_array_equal(result.kept, [False, True, False, False, True])
+    assert archive[cell].performance == 3.0
+    assert_same_snapshots(archive.snapshot(cell), snaps[1])  # the earliest of the equals
+    assert [e.cell for e in archive] == [cell, (0, 0)]  # slots in order of first arrival
+    # Against an occupied cell nothing of equal performance enters.
+    again = archive.add(random_snapshots(2, seed=2), [3.0, 3.0], desc[:2])
+    np.testing.assert_array_equal(again.status, [0, 0])
+    assert_same_snapshots(archive.snapshot(cell), snaps[1])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_batched_add_equals_sequential_add_single(seed):
+    rng = np.random.default_rng(seed)
+    batched, sequential = make_archive(qd_offset=0.5), make_archive(qd_offset=0.5)
+    gen_b, gen_s = torch.Generator().manual_seed(7), torch.Generator().manual_seed(7)
+    for step in range(6):
+        b = int(rng.integers(1, 25))
+        snaps = random_snapshots(b, seed=100 * seed + step)
+        perf = rng.integers(-3, 4, size=b).astype(float)  # few values: many ties
+        desc = rng.uniform(0, 1, size=(b, 2))  # 16 cells: many collisions
+        qd_before = batched.stats.qd_score
+        result = batched.add(snaps, perf, desc, agent_id=step, wall_time=1.0)
+        singles = [sequential.add_single(snaps[i], perf[i], desc[i], agent_id=step,
+                                         wall_time=1.0) for i in range(b)]
+        np.testing.assert_array_equal(result.status, [s.status for s in singles])
+        np.testing.assert_allclose(result.value, [s.value for s in singles])
+        added = result.status > 0
+        assert batched.stats.qd_score - qd_before == pytest.approx(result.value[added].sum())
+        assert_same_archive(batched, sequential)
+        sb, ss = batched.sample(5, generator=gen_b), sequential.sample(5, generator=gen_s)
+        np.testing.assert_array_equal(sb.cells, ss.cells)
+        assert_same_snapshots(sb.snapshots, ss.snapshots)
+
+
+def test_provenance_is_stored_and_map_updates_count_candidates():
+    archive = make_archive()
+    desc = np.stack([centre(SPACE2, (0, 1)), centre(SPACE2, (1, 1)), centre(SPACE2, (0, 1))])
+    archive.add(random_snapshots(3, 0), [1.0, 2.0, 5.0], desc, agent_id=[4, 5, 6],
+                iteration=[10, 11, 12], wall_time=[100.0, 101.0, 102.0])
+    first, second = archive.elite((0, 1)), archive.elite((1, 1))
+    assert (first.agent_id, first.iteration, first.map_update, first.wall_time) == (
+        6, 12, 3, 102.0)
+    assert (second.agent_id, second.iteration, second.map_update) == (5, 11, 2)
+    before = time.time()
+    archive.add_single(random_snapshots(1, 1)[0], 9.0, centre(SPACE2, (3, 3)))
+    assert archive.elite((3, 3)).map_update == 4 and archive.elite((3, 3)).wall_time >= before
+    assert archive.map_updates == 4 and archive.stats.map_updates == 4
+
+
+def test_bad_input_is_rejected_and_changes_nothing():
+    archive = make_archive()
+    archive.add_single(random_snapshots(1, 0)[0], 1.0, centre(SPACE2, (0, 0)))
+    snaps = random_snapshots(2, 1)
+    desc = np.stack([centre(SPACE2, (1, 1))] * 2)
+    with pytest.raises(ValueError, match="finite"):
+        archive.add(snaps, [1.0, float("nan")], desc)
+    with pytest.raises(ValueError, match="descriptor must have shape"):
+        archive.add(snaps, [1.0, 2.0], desc[:, :1])
+    with pytest.raises(ValueError, match="batch size"):
+        archive.add(snaps, [1.0, 2.0, 3.0], np.concatenate([desc, desc[:1]]))
+    other = random_snapshots(2, 1, config=NetworkConfig(obs_dim=6, action_dim=2,
+                                                        actor_hidden=(8,), critic_obs_units=6,
+                                                        critic_action_units=3,
+                                                        critic_hidden=(4,)))
+    with pytest.raises(ValueError, match="shape"):
+        archive.add(other, [1.0, 2.0], desc)
+    with pytest.raises(ValueError, match="dtype"):
+        archive.add(snaps.double(), [1.0, 2.0], desc)
+    with pytest.raises(ValueError, match="missing"):
+        archive.add(snaps.exclude("critic"), [1.0, 2.0], desc)
+    with pytest.raises(ValueError, match="agent_id"):
+        archive.add(snaps, [1.0, 2.0], desc, agent_id=[1, 2, 3])
+    assert len(archive) == 1 and archive.map_updates == 1
+
+
+# -- sampling -----------------------------------------------------------------------------
+
+def test_sample_is_uniform_over_elites():
+    stats = pytest.importorskip("scipy.stats")
+    archive = make_archive()
+    cells = [(i, j) for i in range(4) for j in range(4)][:13]
+    desc = np.stack([centre(SPACE2, c) for c in cells])
+    perf = np.linspace(-5, 50, len(cells))  # uniform regardless of performance
+    archive.add(random_snapshots(len(cells), 0), perf, desc)
+    draws = 13_000
+    sample = archive.sample(draws, generator=torch.Generator().manual_seed(1234))
+    flat = np.ravel_multi_index(tuple(sample.cells.T), SPACE2.grid_shape)
+    counts = np.array([np.sum(flat == np.ravel_multi_index(c, SPACE2.grid_shape))
+                       for c in cells])
+    assert counts.sum() == draws  # only elites are drawn
+    result = stats.chisquare(counts)
+    assert result.pvalue > 1e-3, counts
+    np.testing.assert_array_equal(sample.performance,
+                                  archive.performance_grid()[tuple(sample.cells.T)])
+
+
+def test_sample_is_reproducible_and_loads_into_actor_and_critic():
+    archive = make_archive()
+    actors = [build_actor(TINY) for _ in range(3)]
+    critics = [build_critic(TINY) for _ in range(3)]
+    snaps = torch.stack([TensorDict({"actor": TensorDict.from_module(a),
+                                     "critic": TensorDict.from_module(c)}, [])
+                         for a, c in zip(actors, critics, strict=True)])
+    desc = np.stack([centre(SPACE2, (k, 0)) for k in range(3)])
+    archive.add(snaps, [0.0, 1.0, 2.0], desc)
+    one = archive.sample(6, generator=torch.Generator().manual_seed(5))
+    two = archive.sample(6, generator=torch.Generator().manual_seed(5))
+    np.testing.assert_array_equal(one.cells, two.cells)
+    assert_same_snapshots(one.snapshots, two.snapshots)
+    actor, critic = build_actor(TINY), build_critic(TINY)
+    weight = actor.module.body[0].weight
+    snap = one.snapshots[0]
+    snap["actor"].to_module(actor, inplace=True)
+    snap["critic"].to_module(critic, inplace=True)
+    assert actor.module.body[0].weight is weight  # in place: optimisers keep working
+    k = int(one.cells[0, 0])
+    obs = TensorDict({"observation": torch.randn(4, 5)}, [4])
+    torch.testing.assert_close(actor(obs.clone())["action"], actors[k](obs.clone())["action"],
+                               rtol=0, atol=0)
+    act = TensorDict({"observation": torch.randn(4, 5), "action": torch.rand(4, 2)}, [4])
+    torch.testing.assert_close(critic(act.clone())["state_action_value"],
+                               critics[k](act.clone())["state_action_value"], rtol=0, atol=0)
+
+
+def test_empty_archive_errors():
+    archive = make_archive()
+    with pytest.raises(EmptyArchiveError, match="empty"):
+        archive.sample(1, generator=torch.Generator())
+    with pytest.raises(EmptyArchiveError):
+        archive.best()
+    with pytest.raises(KeyError, match="empty"):
+        archive[(0, 0)]
+    stats = archive.stats
+    assert stats.num_elites == 0 and stats.coverage == 0.0 and stats.qd_score == 0.0
+    assert stats.obj_max is None and stats.obj_std is None and stats.best_cell is None
+
+
+# -- stats and views ----------------------------------------------------------------------
+
+def test_stats_equal_a_hand_computation():
+    archive = make_archive(qd_offset=-2.0)
+    cells = [(0, 0), (0, 3), (2, 1), (3, 3), (1, 2)]
+    perf = [1.5, -1.0, 4.0, 4.0, 0.25]
+    archive.add(random_snapshots(5, 0), perf, np.stack([centre(SPACE2, c) for c in cells]))
+    # Replace (0, 3): -1.0 -> 0.5.
+    archive.add_single(random_snapshots(1, 1)[0], 0.5, centre(SPACE2, (0, 3)))
+    values = [1.5, 0.5, 4.0, 4.0, 0.25]
+    s = archive.stats
+    assert s.num_elites == 5 and s.num_cells == 16 and s.coverage == 5 / 16
+    assert s.qd_score == pytest.approx(sum(v + 2.0 for v in values))  # 20.25
+    assert s.qd_score == pytest.approx(20.25)
+    assert s.norm_qd_score == pytest.approx(20.25 / 16)
+    assert s.obj_max == 4.0 and s.obj_min == 0.25
+    assert s.obj_mean == pytest.approx(statistics.fmean(values))
+    assert s.obj_std == pytest.approx(statistics.pstdev(values))  # ddof = 0
+    q = statistics.quantiles(values, n=4, method="inclusive")  # = numpy's linear
+    assert (s.obj_p25, s.obj_p50, s.obj_p75) == pytest.approx(q)
+    assert s.obj_p50 == 1.5
+    assert s.best_cell == (2, 1) and s.best_performance == 4.0  # first of the two 4.0s
+    assert archive.best().cell == (2, 1)
+    assert s.map_updates == 6
+    # The libraries' conventions: pyribs subtracts its offset, QDax adds its own.
+    assert qd_score_pyribs(values, -2.0) == pytest.approx(s.qd_score)
+    assert qd_score_qdax(values, 2.0) == pytest.approx(s.qd_score)
+    assert json.loads(json.dumps(s.to_dict()))["best_cell"] == [2, 1]
+
+
+def test_views_iteration_contains_and_policy():
+    archive = make_archive()
+    actor, critic = build_actor(TINY), build_critic(TINY)
+    snap = TensorDict({"actor": TensorDict.from_module(actor),
+                       "critic": TensorDict.from_module(critic)}, [])
+    archive.add_single(snap, 3.0, centre(SPACE2, (1, 3)), agent_id=2)
+    archive.add(random_snapshots(2, 0), [1.0, 2.0],
+                np.stack([centre(SPACE2, (0, 0)), centre(SPACE2, (3, 1))]))
+    assert (1, 3) in archive and 7 in archive  # flat index of (1, 3) in a 4x4 grid
+    assert (2, 2) not in archive
+    with pytest.raises(ValueError, match="outside"):
+        (4, 0) in archive  # noqa: B015
+    with pytest.raises(ValueError, match="coordinates"):
+        (1, 2, 3) in archive  # noqa: B015
+    records = archive.as_records()
+    assert [r["cell"] for r in records] == [(1, 3), (0, 0), (3, 1)]
+    assert records[0]["agent_id"] == 2 and records[0]["performance"] == 3.0
+    columns = archive.as_columns()
+    assert columns["cell"].shape == (3, 2) and columns["descriptor"].shape == (3, 2)
+    elites = list(archive)
+    assert [e.performance for e in elites] == [3.0, 1.0, 2.0]
+    with pytest.raises(RuntimeError, match="modified"):
+        for _ in archive:
+            archive.add_single(random_snapshots(1, 3)[0], 9.0, centre(SPACE2, (2, 2)))
+    grid = archive.performance_grid()
+    assert grid[1, 3] == 3.0 and np.isnan(grid[2, 1]) and np.sum(~np.isnan(grid)) == 4
+    policy = archive.policy((1, 3))
+    obs = TensorDict({"observation": torch.randn(7, 5)}, [7])
+    torch.testing.assert_close(policy(obs.clone())["action"], actor(obs.clone())["action"],
+                               rtol=0, atol=0)
+    value = archive.critic(7)
+    inp = TensorDict({"observation": torch.randn(7, 5), "action": torch.rand(7, 2)}, [7])
+    torch.testing.assert_close(value(inp.clone())["state_action_value"],
+                               critic(inp.clone())["state_action_value"], rtol=0, atol=0)
+
+
+def test_as_dataframe_without_pandas_names_the_alternatives(monkeypatch):
+    archive = make_archive()
+    archive.add_single(random_snapshots(1, 0)[0], 1.0, centre(SPACE2, (0, 0)))
+    monkeypatch.setitem(sys.modules, "pandas", None)
+    with pytest.raises(ImportError, match="as_columns"):
+        archive.as_dataframe()
+
+
+def test_storage_grows_with_elites_not_cells(tmp_path):
+    config = NETWORK_PRESETS["walker2d"]
+    archive = make_archive(SPACE6, config, storage="memmap", path=tmp_path / "w",
+                           chunk_size=16)
+    archive.add(random_snapshots(3, 0, config), [1.0, 2.0, 3.0],
+                np.random.default_rng(0).uniform(size=(3, 6)))
+    assert archive.num_cells == 15_625
+    assert archive._storage.capacity == 16  # one chunk, not one slot per cell
+    on_disk = sum(p.stat().st_size for p in (tmp_path / "w").rglob("*") if p.is_file())
+    assert on_disk < 17 * archive.layout.nbytes
+    memory = make_archive(SPACE6, config)
+    memory.add(random_snapshots(3, 0, config), [1.0, 2.0, 3.0],
+               np.random.default_rng(0).uniform(size=(3, 6)))
+    assert memory._storage.memory_bytes() <= memory._storage.chunk_size * memory.layout.nbytes
+    assert memory._storage.memory_bytes() < 15_625 * memory.layout.nbytes / 5
+
+
+def test_memmap_storage_path_rules(tmp_path):
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "x").write_text("x")
+    with pytest.raises(ValueError, match="not empty"):
+        make_archive(storage="memmap", path=tmp_path / "busy")
+    with pytest.raises(ValueError, match="only used with storage='memmap'"):
+        make_archive(storage="memory", path=tmp_path / "new")
+    with pytest.raises(ValueError, match="storage must be one of"):
+        make_archive(storage="disk")
+    archive = make_archive(storage="memmap", path=tmp_path / "work")
+    archive.add_single(random_snapshots(1, 0)[0], 1.0, centre(SPACE2, (0, 0)))
+    with pytest.raises(ValueError, match="own memmap storage"):
+        archive.save(tmp_path / "work" / "inside")
+
+
+# -- save / load --------------------------------------------------------------------------
+
+def filled_archive(storage="memory", path=None, n_batches=4, chunk_size=5, seed=0):
+    archive = make_archive(SPACE6, storage=storage, path=path, chunk_size=chunk_size,
+                           config={"preset": "smoke", "seed": seed}, qd_offset=-1.0)
+    rng = np.random.default_rng(seed)
+    for k in range(n_batches):
+        b = 12
+        archive.add(random_snapshots(b, seed * 100 + k), rng.normal(size=b),
+                    rng.uniform(size=(b, 6)), agent_id=k, iteration=rng.integers(0, 99, b))
+    return archive
+
+
+@pytest.mark.parametrize("storage", ["memory", "memmap"])
+@pytest.mark.parametrize("load_as", ["memory", "memmap-cow", "memmap-copy"])
+def test_save_load_round_trip_is_bit_exact(tmp_path, storage, load_as):
+    archive = filled_archive(storage, tmp_path / "work" if storage == "memmap" else None)
+    archive.save(tmp_path / "saved")
+    kind = load_as.split("-")[0]
+    loaded = GridArchive.load(tmp_path / "saved", expected_domain="walker2d",
+                              expected_descriptor_space=SPACE6, storage=kind,
+                              storage_path=tmp_path / "copy" if load_as == "memmap-copy"
+                              else None, verify=True)
+    assert loaded.storage == kind
+    assert_same_archive(archive, loaded)
+    assert loaded.stats == archive.stats
+    assert loaded.config == {"preset": "smoke", "seed": 0} and loaded.qd_offset == -1.0
+    assert loaded.network_config == TINY and loaded.descriptor_space == SPACE6
+    gen_a, gen_b = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    assert_same_snapshots(archive.sample(4, generator=gen_a).snapshots,
+                          loaded.sample(4, generator=gen_b).snapshots)
+    # The loaded archive keeps working, and saves again.
+    loaded.add(random_snapshots(3, 77), [50.0, 51.0, 52.0],
+               np.random.default_rng(5).uniform(size=(3, 6)))
+    loaded.save(tmp_path / "saved")
+    assert_same_archive(loaded, GridArchive.load(tmp_path / "saved"))
+
+
+def test_copy_on_write_load_never_changes_the_saved_files(tmp_path):
+    archive = filled_archive()
+    version = archive.save(tmp_path / "saved")
+    crcs = {p: zlib.crc32(p.read_bytes()) for p in version.rglob("*") if p.is_file()}
+    loaded = GridArchive.load(tmp_path / "saved", storage="memmap")
+    best = loaded.best(with_snapshot=False)
+    loaded.add_single(random_snapshots(1, 9)[0], best.performance + 1.0, best.descriptor)
+    assert_same_snapshots(loaded.snapshot(best.cell), random_snapshots(1, 9)[0])
+    assert {p: zlib.crc32(p.read_bytes()) for p in crcs} == crcs
+    assert_same_archive(archive, GridArchive.load(tmp_path / "saved"))
+
+
+def test_incremental_save_links_unchanged_chunks_and_rewrites_changed_ones(tmp_path):
+    archive = filled_archive(chunk_size=5)
+    first = archive.save(tmp_path / "saved")
+    n_chunks = len(list((first / "snapshots").iterdir()))
+    assert n_chunks >= 3
+    inodes = {p.relative_to(first): p.stat().st_ino for p in first.rglob("*.memmap")}
+    # Improve the elite of slot 0 (chunk 0) only.
+    elite = next(iter(archive))
+    archive.add_single(random_snapshots(1, 42)[0], elite.performance + 1.0, elite.descriptor)
+    second = archive.save(tmp_path / "saved")
+    assert not first.exists()
+    new = {p.relative_to(second): p.stat().st_ino for p in second.rglob("*.memmap")}
+    assert new.keys() == inodes.keys()
+    for rel, ino in new.items():
+        linked = ino == inodes[rel]
+        assert linked == (rel.parts[1] != "00000"), rel
+    assert_same_archive(archive, GridArchive.load(tmp_path / "saved", verify=True))
+
+
+def tree_state(root: Path) -> dict[str, tuple[int, int, int]]:
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns,
+                                       zlib.crc32(p.read_bytes()) if p.is_file() else 0)
+            for p in sorted(root.rglob("*"))}
+
+
+def saved_copy(tmp_path) -> tuple[Path, Path]:
+    root = tmp_path / "saved"
+    version = filled_archive().save(root)
+    return root, version
+
+
+def test_load_rejects_other_format_version(tmp_path):
+    root, version = saved_copy(tmp_path)
+    meta = json.loads((version / "meta.json").read_text())
+    meta["format_version"] = FORMAT_VERSION + 1
+    (version / "meta.json").write_text(json.dumps(meta))
+    before = tree_state(root)
+    with pytest.raises(ArchiveFormatError, match=f"format version {FORMAT_VERSION + 1}"):
+        GridArchive.load(root)
+    assert tree_state(root) == before
+
+
+def test_load_rejects_other_domain_and_descriptor_space(tmp_path):
+    root, _ = saved_copy(tmp_path)
+    before = tree_state(root)
+    with pytest.raises(ArchiveFormatError, match="domain 'walker2d', expected 'hexapod'"):
+        GridArchive.load(root, expected_domain="hexapod")
+    newer = DescriptorSpace.uniform("test6", 4, low=[0.0] * 6, high=[1.0] * 6, bins=5)
+    with pytest.raises(ArchiveFormatError, match="descriptor space"):
+        GridArchive.load(root, expected_descriptor_space=newer)
+    assert tree_state(root) == before
+
+
+@pytest.mark.parametrize("victim", ["memmap", "elites.npz", "meta.json", "current.json"])
+def test_load_rejects_truncated_files(tmp_path, victim):
+    root, version = saved_copy(tmp_path)
+    if victim == "memmap":
+        path = next(version.rglob("*.memmap"))
+    elif victim == "current.json":
+        path = root / victim
+    else:
+        path = version / victim
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    before = tree_state(root)
+    with pytest.raises(ArchiveFormatError, match="truncated"):
+        GridArchive.load(root)
+    assert tree_state(root) == before
+
+
+def test_load_rejects_corruption_missing_files_and_foreign_paths(tmp_path):
+    root, version = saved_copy(tmp_path)
+    npz = version / "elites.npz"
+    data = bytearray(npz.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    npz.write_bytes(bytes(data))
+    with pytest.raises(ArchiveFormatError, match="CRC-32"):
+        GridArchive.load(root)
+    root2, version2 = saved_copy(tmp_path / "b")
+    leaf = next(version2.rglob("*.memmap"))
+    data = bytearray(leaf.read_bytes())
+    data[3] ^= 0x01
+    leaf.write_bytes(bytes(data))
+    GridArchive.load(root2)  # snapshot files are checked by size unless verify=True
+    with pytest.raises(ArchiveFormatError, match="CRC-32"):
+        GridArchive.load(root2, verify=True)
+    leaf.unlink()
+    with pytest.raises(ArchiveFormatError, match="missing"):
+        GridArchive.load(root2)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "model.pt").write_bytes(b"\x00" * 10)
+    with pytest.raises(ArchiveFormatError, match="not an mmprl_rl archive"):
+        GridArchive.load(foreign)
+    with pytest.raises(ArchiveFormatError, match="refusing to save"):
+        filled_archive().save(foreign)
+    assert sorted(p.name for p in foreign.iterdir()) == ["model.pt"]
+    with pytest.raises(ArchiveFormatError, match="is a file"):
+        GridArchive.load(foreign / "model.pt")
+    with pytest.raises(FileNotFoundError):
+        GridArchive.load(tmp_path / "nowhere")
+    (foreign / "current.json").write_text(json.dumps({"magic": "something else"}))
+    with pytest.raises(ArchiveFormatError, match="not an mmprl_rl archive"):
+        GridArchive.load(foreign)
+
+
+@pytest.mark.parametrize("crash_at", ["write", "rename", "pointer", "cleanup"])
+def test_failure_at_each_save_step_keeps_a_complete_copy(tmp_path, monkeypatch, crash_at):
+    root = tmp_path / "saved"
+    old = filled_archive(seed=1)
+    old.save(root)
+    new = filled_archive(seed=2)
+
+    class Crash(Exception):
+        pass
+
+    def boom(*args, **kwargs):
+        raise Crash(crash_at)
+
+    if crash_at == "write":
+        monkeypatch.setattr(archive_io, "_write_version", boom)
+    elif crash_at == "rename":
+        monkeypatch.setattr(archive_io.os, "rename", boom)
+    elif crash_at == "pointer":
+        monkeypatch.setattr(archive_io.os, "replace", boom)
+    else:
+        monkeypatch.setattr(archive_io, "_remove_leftovers",
+                            lambda root, keep: boom() if keep is not None and
+                            keep.startswith("v000002") else None)
+    with pytest.raises(Crash):
+        new.save(root)
+    monkeypatch.undo()
+    loaded = GridArchive.load(root)
+    assert_same_archive(loaded, new if crash_at == "cleanup" else old)
+    assert not any(p.name.startswith(".tmp-") for p in root.iterdir())
+    new.save(root)  # and the next save succeeds and cleans up
+    assert_same_archive(GridArchive.load(root), new)
+    assert len([p for p in root.iterdir() if p.name.startswith("v")]) == 1
+
+
+CHILD = textwrap.dedent("""
+    import sys, numpy as np, torch
+    torch.set_num_threads(1)
+    from domains.common.descriptors import DescriptorSpace
+    from mmprl_rl.archive import GridArchive, network_template
+    from mmprl_rl.networks import NETWORK_PRESETS
+    cfg = NETWORK_PRESETS["walker2d"]
+    space = DescriptorSpace.uniform("test6", 3, low=[0.0] * 6, high=[1.0] * 6, bins=5)
+    archive = GridArchive(space, network_config=cfg, domain="walker2d")
+    n = 6000  # about 250 MB of snapshots: the save takes long enough to be killed
+    snaps = network_template(cfg).expand(n).clone()
+    for v in snaps.values(True, True):
+        v.normal_()
+    cells = np.stack(np.unravel_index(np.arange(n), space.grid_shape), -1)
+    archive.add(snaps, np.arange(n, dtype=float), space.value(cells))
+    print("ready", flush=True)
+    archive.save(sys.argv[1])
+    print("saved", flush=True)
+""")
+
+
+def test_sigkill_during_save_leaves_the_previous_copy_loadable(tmp_path):
+    root = tmp_path / "saved"
+    old = filled_archive(seed=3)
+    old.save(root)
+    pointer = (root / "current.json").read_text()
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    child = subprocess.Popen([sys.executable, str(script), str(root)], stdout=subprocess.PIPE,
+                             env=env, cwd=REPO)
+    try:
+        assert child.stdout.readline().strip() == b"ready"
+        deadline = time.monotonic() + 60
+        while not any(p.name.startswith(".tmp-") for p in root.iterdir()):
+            assert time.monotonic() < deadline and child.poll() is None
+            time.sleep(0.001)
+        time.sleep(0.05)  # well inside the writing of ~250 MB
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert child.returncode == -signal.SIGKILL
+    assert any(p.name.startswith(".tmp-") for p in root.iterdir()), "save was not interrupted"
+    assert (root / "current.json").read_text() == pointer
+    assert_same_archive(GridArchive.load(root, verify=True), old)
+    old.save(root)  # the next save removes the debris
+    assert sorted(p.name for p in root.iterdir() if not p.name.startswith(".lock")) == [
+        "current.json", next(p.name for p in root.iterdir() if p.name.startswith("v"))]
