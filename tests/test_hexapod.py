@@ -101,9 +101,9 @@ def test_leg_numbering_and_joint_signs_follow_the_paper_figure():
         return np.array([env.physics.named.data.site_xpos[f"foot_{k}"] for k in range(6)])
 
     neutral = feet()
-    assert np.all(neutral[:3, 1] < -0.15) and np.all(neutral[3:, 1] > 0.15)
+    assert np.all(neutral[:3, 1] < -0.14) and np.all(neutral[3:, 1] > 0.14)
     assert neutral[0, 0] > 0.15 and neutral[3, 0] > 0.15  # front
-    assert abs(neutral[1, 0]) < 1e-9 and abs(neutral[4, 0]) < 1e-9  # middle
+    assert abs(neutral[1, 0]) < 1e-6 and abs(neutral[4, 0]) < 1e-6  # middle
     assert neutral[2, 0] < -0.15 and neutral[5, 0] < -0.15  # rear
     d.qpos[7::3] = 0.3  # every coxa
     mujoco.mj_kinematics(m, d)

@@ -156,7 +156,7 @@ def neutral_body_height() -> float:
 
 
 def _f(*values: float) -> str:
-    return " ".join(f"{v:.6g}" for v in values)
+    return " ".join(f"{v:.10g}" for v in values)
 
 
 def _capsule_volume(length: float, radius: float) -> float:
