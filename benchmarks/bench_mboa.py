@@ -21,6 +21,7 @@ Usage::
 
     python benchmarks/bench_mboa.py              # N = 2,500 and 15,625; t = 1, 10, 50
     python benchmarks/bench_mboa.py --quick      # fewer repeats
+    python benchmarks/bench_mboa.py --full-at-hexapod-size   # + one 15,625 full-covariance call
     python benchmarks/bench_mboa.py --scaling-study
 """
 
@@ -156,14 +157,17 @@ def scaling_study(seeds: int = 100, eval_noise: float = 0.25) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="1 repeat instead of 3")
+    parser.add_argument("--quick", action="store_true", help="1 repeat instead of 5")
+    parser.add_argument("--full-at-hexapod-size", action="store_true",
+                        help="also run GPyTorch's full-covariance path once at N=15,625, t=1 "
+                             "(needs ~7 GB free memory)")
     parser.add_argument("--scaling-study", action="store_true",
                         help="normalised vs raw-unit GP on synthetic damaged maps")
     args = parser.parse_args()
     if args.scaling_study:
         scaling_study()
         return
-    repeats = 1 if args.quick else 3
+    repeats = 1 if args.quick else 5
     checkpoints = (1, 10, 50)
 
     rows = []
@@ -173,6 +177,8 @@ def main() -> None:
     for n in (1000, 2000):
         rows.append(_run("gpytorch-full", n, (1, 10), 1))
     full = rows[-1]
+    if args.full_at_hexapod_size:
+        rows.append(_run("gpytorch-full", HEXAPOD_CELLS, (1,), 1))
 
     print(f"M-BOA time per trial (GP update + UCB argmax over all N elites), 1 torch thread, "
           f"median of {repeats} runs; extra peak RSS over the process after setup")

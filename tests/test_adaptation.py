@@ -56,6 +56,10 @@ def test_gp_is_float64_with_noise_1e_minus_6():
     assert float(gp.covar_module.base_kernel.lengthscale) == pytest.approx(0.3, rel=1e-12)
     assert float(gp.covar_module.outputscale) == pytest.approx(1.0, rel=1e-12)
     assert not any(param.requires_grad for param in gp.parameters())
+    with torch.no_grad():
+        ref = gp.covar_module(gp.inputs, gp.inputs[4:5]).to_dense().squeeze(-1)
+    torch.testing.assert_close(gp.cross_covariance(4), ref, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(ref.numpy(), matern52(x, x[4:5], 0.3)[:, 0], rtol=0, atol=1e-14)
 
 
 @pytest.mark.parametrize("scale", [1.0, None, 3.7])

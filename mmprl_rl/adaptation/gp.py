@@ -101,6 +101,7 @@ class MapGP(gpytorch.models.ExactGP):
 
     Attributes:
         inputs: ``(N, 1 + d)`` GP input rows of all elites (:func:`gp_inputs`).
+        descriptors: ``(N, d)`` their descriptor columns.
     """
 
     def __init__(self, descriptors: Tensor, prior_mean: Tensor, *, lengthscale: float,
@@ -115,6 +116,7 @@ class MapGP(gpytorch.models.ExactGP):
                              f"{self.mean_module.performance.shape[0]} prior means")
         self.covar_module = ScaleKernel(MaternKernel(nu=2.5, active_dims=tuple(range(1, d + 1))))
         self.register_buffer("inputs", inputs)
+        self.register_buffer("descriptors", inputs[:, 1:].contiguous())
         self.to(DTYPE)
         # Pass float64 tensors: GPyTorch turns a Python float into a float32 tensor first,
         # which would make rho = 0.3 become 0.30000001192...
@@ -137,6 +139,18 @@ class MapGP(gpytorch.models.ExactGP):
 
     def forward(self, x: Tensor) -> MultivariateNormal:
         return MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+    def cross_covariance(self, index: int) -> Tensor:
+        """Prior covariance ``k(x_i, x_index)`` of every elite i with elite ``index``, ``(N,)``.
+
+        Calls the Matern module's ``forward`` on the descriptor columns directly (times the
+        outputscale): the same numbers as ``covar_module(inputs, inputs[index])`` without
+        the lazy-tensor and ``active_dims`` wrapping, which cost about half of it here.
+        """
+        x = self.descriptors
+        with torch.no_grad():
+            k = self.covar_module.base_kernel.forward(x, x[index:index + 1]).squeeze(-1)
+            return self.covar_module.outputscale * k
 
     def set_observations(self, indices: Tensor | list[int], values: Tensor | list[float]) -> None:
         """Sets the tested elites and their observed performances (GP units).

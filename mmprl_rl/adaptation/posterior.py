@@ -89,9 +89,7 @@ class IncrementalPosterior:
         t = self._t
         if t == self._v.shape[0]:
             self._grow()
-        with torch.no_grad():
-            k_col = self._model.covar_module(self._inputs, self._inputs[index:index + 1])
-            k_col = k_col.to_dense().squeeze(-1)
+        k_col = self._model.cross_covariance(index)
         v_old = self._v[:t]
         w_old = self._w[:t]
         ell = v_old[:, index]
