@@ -169,6 +169,15 @@ def test_sampler_current_mode_and_first_episode() -> None:
     rb2 = buffer(100)
     rb2.extend(transitions([10, 5, 7, 3], last_open=True))
     assert rb2.sampler.newest_range(rb2.storage) == (15, 22)
+    # episodes arriving one write at a time, and an episode spread over two writes
+    rb3 = buffer(100)
+    for chunk in ([30], [20]):
+        rb3.extend(transitions(chunk, start=len(rb3)))
+        rb3.sample(1)
+    assert rb3.sampler.newest_range(rb3.storage) == (30, 50)
+    rb3.extend(transitions([8], start=50, last_open=True))
+    rb3.extend(transitions([4], start=58))
+    assert rb3.sampler.newest_range(rb3.storage) == (50, 62)
 
 
 def test_sampler_free_draws_uniform_and_forced_uniform_over_episode() -> None:
