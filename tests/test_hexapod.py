@@ -245,6 +245,15 @@ def test_grid_heights_see_a_step_in_front_and_the_robot_stands_on_a_moved_box():
     h = p.body_height()
     np.testing.assert_allclose(grid[:3], h, atol=1e-9)  # x = -0.15, -0.05, 0.05
     np.testing.assert_allclose(grid[3], h - 0.05, atol=1e-9)  # x = 0.15: on the step
+    # The grid turns with the body's heading: facing +y, the front row looks at +y.
+    with p.reset_context():
+        p.set_terrain([terrain_lib.Step(-2.0, 2.0, 0.1, 1.0, 0.05)])
+        p.data.qpos[3:7] = (np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4))
+    grid = env.task.get_observation(p)["observation"][29:41].reshape(4, 3)
+    np.testing.assert_allclose(grid[3] - grid[0], -0.05, atol=1e-9)
+    np.testing.assert_allclose(grid[:3], p.body_height(), atol=1e-9)
+    with p.reset_context():
+        p.data.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
     # Collisions see the moved box too: dropped onto a box it stands on its top.
     with p.reset_context():
         p.set_terrain([terrain_lib.Step(-1.0, 1.0, -1.0, 1.0, 0.08)])
