@@ -142,7 +142,7 @@ def summarise(name: str, rows: list[tuple[int, float, np.ndarray]]) -> dict:
     low, high = np.asarray(DESCRIPTOR_SPACE.low), np.asarray(DESCRIPTOR_SPACE.high)
     inside = (raw >= low) & (raw <= high)
     idx = DESCRIPTOR_SPACE.index(raw)
-    full = steps == steps.max()
+    full = steps == 1000
     bins = DESCRIPTOR_SPACE.bins[0]
     return {
         "family": name,
@@ -155,14 +155,22 @@ def summarise(name: str, rows: list[tuple[int, float, np.ndarray]]) -> dict:
         "raw_percentiles": {
             label: [float(np.percentile(raw[:, i], p)) for p in (0, 5, 50, 95, 100)]
             for i, label in enumerate(DESCRIPTOR_LABELS)},
+        "raw_percentiles_full_length": {
+            label: [float(np.percentile(raw[full, i], p)) for p in (0, 5, 50, 95, 100)]
+            for i, label in enumerate(DESCRIPTOR_LABELS)} if full.any() else {},
         "raw_per_step_max": [float(x) for x in (raw / steps[:, None]).max(axis=0)],
         "inside_per_entry": [float(x) for x in inside.mean(axis=0)],
         "inside_all": float(inside.all(axis=1).mean()),
         "bin_counts_per_entry": [np.bincount(idx[:, i], minlength=bins).tolist()
                                  for i in range(DESCRIPTOR_SPACE.ndim)],
         "distinct_cells": int(len({tuple(r) for r in idx})),
-        "distinct_cells_full_length": int(len({tuple(r) for r in idx[full]})) if full.any()
-        else 0,
+        "distinct_cells_full_length": int(len({tuple(r) for r in idx[full]})),
+        "inside_all_full_length": float(inside[full].all(axis=1).mean()) if full.any() else None,
+        "bin_counts_full_length": [np.bincount(idx[full, i], minlength=bins).tolist()
+                                   for i in range(DESCRIPTOR_SPACE.ndim)],
+        "steps": steps.tolist(),
+        "distance": dist.tolist(),
+        "raw": raw.tolist(),
     }
 
 
@@ -177,6 +185,15 @@ def print_summary(s: dict) -> None:
               + f" | {100 * s['inside_per_entry'][i]:5.1f}% | {s['bin_counts_per_entry'][i]}")
     print(f"   all six inside: {100 * s['inside_all']:.1f}%; distinct cells: "
           f"{s['distinct_cells']} (of {np.prod(DESCRIPTOR_SPACE.grid_shape)})")
+    if s["raw_percentiles_full_length"]:
+        n_full = round(s["full_length_fraction"] * s["episodes"])
+        print(f"   -- the {n_full} episodes that reach 1000 steps --")
+        for i, label in enumerate(DESCRIPTOR_LABELS):
+            p = s["raw_percentiles_full_length"][label]
+            print(f"   {label:7s}" + "".join(f"{x:7.0f}" for x in p)
+                  + f" |        | {s['bin_counts_full_length'][i]}")
+        print(f"   all six inside: {100 * s['inside_all_full_length']:.1f}%; distinct cells: "
+              f"{s['distinct_cells_full_length']}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -394,10 +394,15 @@ def raw_descriptor(behavior: np.ndarray) -> np.ndarray:
     return np.concatenate([np.abs(left - right).sum(axis=0), np.abs(left + right).sum(axis=0)])
 
 
-# Placeholder bounds; replaced by measured ones (see docs/walker2d.md).
+# Version 1 bounds, chosen by measurement (docs/walker2d.md, made by
+# benchmarks/walker2d_descriptor_bounds.py): low = 0, the value of a walker that keeps both
+# legs alike or falls at once; high = the largest sum of the 161 scripted PD gaits that
+# walked all 1000 steps, rounded up to the next 100. Sums grow with episode length, so
+# early falls land in the low cells. To be revisited with trained policies (bump version).
 DESCRIPTOR_SPACE = DescriptorSpace.uniform(
     "walker2d_joint_sums", version=1,
-    low=(0.0,) * 6, high=(1000.0,) * 6, bins=5, labels=DESCRIPTOR_LABELS,
+    low=(0.0,) * 6, high=(700.0, 500.0, 600.0, 1400.0, 1300.0, 900.0), bins=5,
+    labels=DESCRIPTOR_LABELS,
 )
 """Bounds and 5-value quantisation of :func:`raw_descriptor` (see docs/walker2d.md)."""
 
