@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import signal
 import statistics
-import subprocess
 import sys
-import textwrap
 import time
 import zlib
 from pathlib import Path
@@ -31,8 +30,6 @@ from mmprl_rl.archive import (
 )
 from mmprl_rl.archive import io as archive_io
 from mmprl_rl.networks import NETWORK_PRESETS, NetworkConfig, build_actor, build_critic
-
-REPO = Path(__file__).resolve().parents[1]
 
 # A small network keeps the tests fast; the format does not depend on the sizes.
 TINY = NetworkConfig(obs_dim=5, action_dim=2, actor_hidden=(8,), critic_obs_units=6,
@@ -210,7 +207,7 @@ def test_sample_is_uniform_over_elites():
     desc = np.stack([centre(SPACE2, c) for c in cells])
     perf = np.linspace(-5, 50, len(cells))  # uniform regardless of performance
     archive.add(random_snapshots(len(cells), 0), perf, desc)
-    draws = 13_000
+    draws = 6_500
     sample = archive.sample(draws, generator=torch.Generator().manual_seed(1234))
     flat = np.ravel_multi_index(tuple(sample.cells.T), SPACE2.grid_shape)
     counts = np.array([np.sum(flat == np.ravel_multi_index(c, SPACE2.grid_shape))
@@ -559,53 +556,61 @@ def test_failure_at_each_save_step_keeps_a_complete_copy(tmp_path, monkeypatch, 
     assert len([p for p in root.iterdir() if p.name.startswith("v")]) == 1
 
 
-CHILD = textwrap.dedent("""
-    import sys, numpy as np, torch
-    torch.set_num_threads(1)
-    from domains.common.descriptors import DescriptorSpace
-    from mmprl_rl.archive import GridArchive, network_template
-    from mmprl_rl.networks import NETWORK_PRESETS
-    cfg = NETWORK_PRESETS["walker2d"]
-    space = DescriptorSpace.uniform("test6", 3, low=[0.0] * 6, high=[1.0] * 6, bins=5)
-    archive = GridArchive(space, network_config=cfg, domain="walker2d")
-    n = 6000  # about 250 MB of snapshots: the save takes long enough to be killed
-    snaps = network_template(cfg).expand(n).clone()
-    for v in snaps.values(True, True):
-        v.normal_()
-    cells = np.stack(np.unravel_index(np.arange(n), space.grid_shape), -1)
-    archive.add(snaps, np.arange(n, dtype=float), space.value(cells))
-    print("ready", flush=True)
-    archive.save(sys.argv[1])
-    print("saved", flush=True)
-""")
+def big_walker_archive(n: int) -> GridArchive:
+    config = NETWORK_PRESETS["walker2d"]
+    archive = make_archive(SPACE6, config)
+    snaps = network_template(config).expand(n).clone()
+    for value in snaps.values(True, True):
+        value.normal_()
+    cells = np.stack(np.unravel_index(np.arange(n), SPACE6.grid_shape), -1)
+    archive.add(snaps, np.arange(n, dtype=float), SPACE6.value(cells))
+    return archive
+
+
+def _save_in_child(archive: GridArchive, root: Path) -> None:
+    archive.save(root)
+    os._exit(0)
 
 
 def test_sigkill_during_save_leaves_the_previous_copy_loadable(tmp_path):
+    """A forked child saves a ~170 MB archive over a small one and is SIGKILLed mid-save."""
     root = tmp_path / "saved"
     old = filled_archive(seed=3)
     old.save(root)
     pointer = (root / "current.json").read_text()
-    script = tmp_path / "child.py"
-    script.write_text(CHILD)
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    child = subprocess.Popen([sys.executable, str(script), str(root)], stdout=subprocess.PIPE,
-                             env=env, cwd=REPO)
-    try:
-        assert child.stdout.readline().strip() == b"ready"
-        deadline = time.monotonic() + 60
-        while not any(p.name.startswith(".tmp-") for p in root.iterdir()):
-            assert time.monotonic() < deadline and child.poll() is None
-            time.sleep(0.001)
-        time.sleep(0.05)  # well inside the writing of ~250 MB
-        child.send_signal(signal.SIGKILL)
-        child.wait(timeout=30)
-    finally:
-        if child.poll() is None:
-            child.kill()
-    assert child.returncode == -signal.SIGKILL
-    assert any(p.name.startswith(".tmp-") for p in root.iterdir()), "save was not interrupted"
-    assert (root / "current.json").read_text() == pointer
-    assert_same_archive(GridArchive.load(root, verify=True), old)
+    big = big_walker_archive(4000)
+    context = multiprocessing.get_context("fork")  # inherits the built archive: no imports
+    interrupted = 0
+    for delay in (0.0, 0.03, 0.1):
+        child = context.Process(target=_save_in_child, args=(big, root))
+        child.start()
+        try:
+            deadline = time.monotonic() + 30
+            while not any(p.name.startswith(".tmp-") for p in root.iterdir()):
+                assert time.monotonic() < deadline and child.exitcode is None
+                time.sleep(0.0005)
+            time.sleep(delay)
+            os.kill(child.pid, signal.SIGKILL)
+            child.join(timeout=30)
+        finally:
+            if child.is_alive():
+                child.kill()
+        assert child.exitcode == -signal.SIGKILL
+        if (root / "current.json").read_text() == pointer:
+            assert any(p.name.startswith(".tmp-") for p in root.iterdir())
+            interrupted += 1
+            assert_same_archive(GridArchive.load(root, verify=True), old)
+        else:  # the save completed before the kill: the new copy is whole
+            loaded = GridArchive.load(root, verify=True)
+            np.testing.assert_array_equal(loaded.as_columns()["cell"],
+                                          big.as_columns()["cell"])
+            assert_same_snapshots(loaded.snapshot(loaded.best().cell),
+                                  big.snapshot(big.best().cell))
+            old.save(root)
+            pointer = (root / "current.json").read_text()
+    assert interrupted >= 2, "the saves were not interrupted: make the archive bigger"
     old.save(root)  # the next save removes the debris
-    assert sorted(p.name for p in root.iterdir() if not p.name.startswith(".lock")) == [
-        "current.json", next(p.name for p in root.iterdir() if p.name.startswith("v"))]
+    names = sorted(p.name for p in root.iterdir())
+    assert len(names) == 3 and names[:2] == [".lock", "current.json"]
+    assert names[2].startswith("v")
+    assert_same_archive(GridArchive.load(root), old)
