@@ -95,7 +95,7 @@ def test_add_single_enters_only_empty_or_strictly_better():
     assert better.status == AddStatus.IMPROVE_EXISTING and better.value == pytest.approx(0.75)
     elite = archive[(1, 2)]
     assert elite.performance == 1.75
-    np.testing.assert_array_equal(elite.descriptor, desc + 0.01)
+    np.testing.assert_array_equal(elite.raw_descriptor, desc + 0.01)
     assert_same_snapshots(elite.snapshot, snaps[3])
     assert len(archive) == 1 and archive.map_updates == 4
 
@@ -308,7 +308,7 @@ def test_views_iteration_contains_and_policy():
     assert [r["cell"] for r in records] == [(1, 3), (0, 0), (3, 1)]
     assert records[0]["agent_id"] == 2 and records[0]["performance"] == 3.0
     columns = archive.as_columns()
-    assert columns["cell"].shape == (3, 2) and columns["descriptor"].shape == (3, 2)
+    assert columns["cell"].shape == (3, 2) and columns["raw_descriptor"].shape == (3, 2)
     elites = list(archive)
     assert [e.performance for e in elites] == [3.0, 1.0, 2.0]
     with pytest.raises(RuntimeError, match="modified"):
@@ -410,7 +410,7 @@ def test_copy_on_write_load_never_changes_the_saved_files(tmp_path):
     crcs = {p: zlib.crc32(p.read_bytes()) for p in version.rglob("*") if p.is_file()}
     loaded = GridArchive.load(tmp_path / "saved", storage="memmap")
     best = loaded.best(with_snapshot=False)
-    loaded.add_single(random_snapshots(1, 9)[0], best.performance + 1.0, best.descriptor)
+    loaded.add_single(random_snapshots(1, 9)[0], best.performance + 1.0, best.raw_descriptor)
     assert_same_snapshots(loaded.snapshot(best.cell), random_snapshots(1, 9)[0])
     assert {p: zlib.crc32(p.read_bytes()) for p in crcs} == crcs
     assert_same_archive(archive, GridArchive.load(tmp_path / "saved"))
@@ -424,7 +424,7 @@ def test_incremental_save_links_unchanged_chunks_and_rewrites_changed_ones(tmp_p
     inodes = {p.relative_to(first): p.stat().st_ino for p in first.rglob("*.memmap")}
     # Improve the elite of slot 0 (chunk 0) only.
     elite = next(iter(archive))
-    archive.add_single(random_snapshots(1, 42)[0], elite.performance + 1.0, elite.descriptor)
+    archive.add_single(random_snapshots(1, 42)[0], elite.performance + 1.0, elite.raw_descriptor)
     second = archive.save(tmp_path / "saved")
     assert not first.exists()
     new = {p.relative_to(second): p.stat().st_ino for p in second.rglob("*.memmap")}

@@ -105,7 +105,8 @@ class Elite:
         cell: Grid coordinates.
         index: Flat (row-major) cell index.
         performance: Its performance (the paper's p').
-        descriptor: Raw continuous behaviour descriptor (float64, before quantisation).
+        raw_descriptor: Raw continuous behaviour descriptor (float64, before
+            quantisation).
         agent_id: Agent that produced it (-1: not given).
         iteration: That agent's iteration (-1: not given).
         map_update: Value of the archive's map-update counter when it was offered.
@@ -116,7 +117,7 @@ class Elite:
     cell: tuple[int, ...]
     index: int
     performance: float
-    descriptor: np.ndarray
+    raw_descriptor: np.ndarray
     agent_id: int
     iteration: int
     map_update: int
@@ -135,13 +136,13 @@ class _Columns:
     def _alloc(self, capacity: int) -> None:
         self.cell = np.empty(capacity, np.int64)
         self.performance = np.empty(capacity, np.float64)
-        self.descriptor = np.empty((capacity, self.ndim), np.float64)
+        self.raw_descriptor = np.empty((capacity, self.ndim), np.float64)
         self.agent_id = np.empty(capacity, np.int64)
         self.iteration = np.empty(capacity, np.int64)
         self.map_update = np.empty(capacity, np.int64)
         self.wall_time = np.empty(capacity, np.float64)
 
-    names = ("cell", "performance", "descriptor", "agent_id", "iteration", "map_update",
+    names = ("cell", "performance", "raw_descriptor", "agent_id", "iteration", "map_update",
              "wall_time")
 
     def reserve(self, n: int) -> None:
@@ -438,7 +439,7 @@ class GridArchive:
         cols = self._cols
         cols.cell[slots] = cells[winners]
         cols.performance[slots] = perf[winners]
-        cols.descriptor[slots] = desc[winners]
+        cols.raw_descriptor[slots] = desc[winners]
         cols.agent_id[slots] = agents[winners]
         cols.iteration[slots] = iters[winners]
         cols.map_update[slots] = updates[winners]
@@ -532,7 +533,7 @@ class GridArchive:
         cols = self._cols
         return Elite(cell=tuple(int(c) for c in self._coords(cols.cell[slot])),
                      index=int(cols.cell[slot]), performance=float(cols.performance[slot]),
-                     descriptor=cols.descriptor[slot].copy(),
+                     raw_descriptor=cols.raw_descriptor[slot].copy(),
                      agent_id=int(cols.agent_id[slot]), iteration=int(cols.iteration[slot]),
                      map_update=int(cols.map_update[slot]),
                      wall_time=float(cols.wall_time[slot]),
@@ -601,11 +602,11 @@ class GridArchive:
 
     def as_columns(self) -> dict[str, np.ndarray]:
         """Copies of the per-elite arrays in slot order: ``cell`` (grid coordinates,
-        ``(n, ndim)``), ``index`` (flat cell), ``performance``, ``descriptor``
+        ``(n, ndim)``), ``index`` (flat cell), ``performance``, ``raw_descriptor``
         (``(n, ndim)``), ``agent_id``, ``iteration``, ``map_update``, ``wall_time``."""
         view = self._cols.view()
         columns = {"cell": self._coords(view["cell"]), "index": view["cell"].copy()}
-        for name in ("performance", "descriptor", "agent_id", "iteration", "map_update",
+        for name in ("performance", "raw_descriptor", "agent_id", "iteration", "map_update",
                      "wall_time"):
             columns[name] = view[name].copy()
         return columns
@@ -616,14 +617,14 @@ class GridArchive:
         return [{"cell": tuple(int(c) for c in columns["cell"][i]),
                  "index": int(columns["index"][i]),
                  "performance": float(columns["performance"][i]),
-                 "descriptor": [float(x) for x in columns["descriptor"][i]],
+                 "raw_descriptor": [float(x) for x in columns["raw_descriptor"][i]],
                  "agent_id": int(columns["agent_id"][i]),
                  "iteration": int(columns["iteration"][i]),
                  "map_update": int(columns["map_update"][i]),
                  "wall_time": float(columns["wall_time"][i])} for i in range(len(self))]
 
     def as_dataframe(self) -> Any:
-        """A ``pandas.DataFrame`` (columns ``index``, ``cell_0..``, ``descriptor_0..``,
+        """A ``pandas.DataFrame`` (columns ``index``, ``cell_0..``, ``raw_descriptor_0..``,
         ``performance``, provenance). pandas is optional: without it this raises
         ImportError; :meth:`as_columns` and :meth:`as_records` always work."""
         try:
@@ -637,7 +638,7 @@ class GridArchive:
         for d in range(len(self._grid_shape)):
             data[f"cell_{d}"] = columns["cell"][:, d]
         for d in range(self._space.ndim):
-            data[f"descriptor_{d}"] = columns["descriptor"][:, d]
+            data[f"raw_descriptor_{d}"] = columns["raw_descriptor"][:, d]
         for name in ("performance", "agent_id", "iteration", "map_update", "wall_time"):
             data[name] = columns[name]
         return pd.DataFrame(data)

@@ -10,7 +10,7 @@ A saved archive is a directory::
                               version), domain, network config, snapshot layout, user
                               config, counts, and the size and CRC-32 of every file
         elites.npz            per-elite arrays in slot order: cell, performance,
-                              descriptor, agent_id, iteration, map_update, wall_time
+                              raw_descriptor, agent_id, iteration, map_update, wall_time
         snapshots/00000/ ...  tensordict memory-map directories (TensorDictBase.memmap),
                               one per storage chunk: {"float32": (rows, width)}, one row
                               per elite (the layout in meta.json unflattens it)
@@ -93,7 +93,7 @@ _POINTER_TMP_PREFIX = ".current.json.tmp-"
 ELITE_ARRAYS: dict[str, np.dtype] = {
     "cell": np.dtype(np.int64),
     "performance": np.dtype(np.float64),
-    "descriptor": np.dtype(np.float64),
+    "raw_descriptor": np.dtype(np.float64),
     "agent_id": np.dtype(np.int64),
     "iteration": np.dtype(np.int64),
     "map_update": np.dtype(np.int64),
@@ -449,7 +449,7 @@ def _read_arrays(path: Path, meta: Mapping[str, Any]) -> dict[str, np.ndarray]:
     for key, dtype in ELITE_ARRAYS.items():
         if key not in arrays:
             raise ArchiveFormatError(f"{str(path)!r} lacks the array {key!r}")
-        shape = (n, ndim) if key == "descriptor" else (n,)
+        shape = (n, ndim) if key == "raw_descriptor" else (n,)
         if arrays[key].dtype != dtype or arrays[key].shape != shape:
             raise ArchiveFormatError(f"array {key!r} of {str(path)!r} has dtype "
                                      f"{arrays[key].dtype} and shape {arrays[key].shape}, "
