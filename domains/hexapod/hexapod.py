@@ -17,6 +17,7 @@ Choices the paper leaves open are documented where they are made and in docs/hex
 from __future__ import annotations
 
 import collections
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -85,6 +86,7 @@ UPRIGHT_MIN = 0.5  # cos(60 degrees), the z component of the body's up axis
 GRID_X = (-0.15, -0.05, 0.05, 0.15)
 GRID_Y = (-0.1, 0.0, 0.1)
 _GRID = np.array([(x, y) for x in GRID_X for y in GRID_Y])
+_GRID_X, _GRID_Y = _GRID[:, 0].copy(), _GRID[:, 1].copy()
 
 # Initial state: the neutral pose on flat ground, joints perturbed by U(-noise, noise) rad.
 RESET_NOISE = 0.01
@@ -150,6 +152,8 @@ class Physics(mujoco.Physics):
 
     def _index(self) -> None:
         m = self.model.ptr
+        # Raw MuJoCo structs: dm_control's .model/.data properties cost ~1 us per access.
+        self._m, self._d = m, self.data.ptr
         name = lambda kind, i: mj.mj_id2name(m, kind, i) or ""  # noqa: E731
         self._torso_body = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "torso")
         self._torso_geom = mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, "torso")
@@ -172,6 +176,8 @@ class Physics(mujoco.Physics):
         self._group = np.zeros(mj.mjNGROUP, dtype=np.uint8)
         self._group[hexapod_model.TERRAIN_GROUP] = 1
         self._ray_geom = np.zeros(1, dtype=np.int32)
+        self._terrain_list = self._is_terrain.tolist()
+        self._leg_list = self._geom_leg.tolist()
         self._pnt = np.zeros(3)
 
     # --- terrain -------------------------------------------------------------------------
@@ -189,63 +195,91 @@ class Physics(mujoco.Physics):
         self.stamp += 1
 
     def terrain_heights(self, xy: np.ndarray) -> np.ndarray:
-        """Terrain height (m) at each point ``xy`` (n, 2), by ``mj_ray`` straight down."""
-        m, d = self.model.ptr, self.data.ptr
+        """Terrain height (m) at each point ``xy`` (n, 2), by ``mj_ray`` straight down.
+
+        Rays see only terrain geoms (geom group ``TERRAIN_GROUP``), so legs never hide it.
+        """
+        m, d, ray, group, geom = self._m, self._d, mj.mj_ray, self._group, self._ray_geom
         pnt, out = self._pnt, np.empty(len(xy))
-        for i in range(len(xy)):
-            pnt[0], pnt[1], pnt[2] = xy[i, 0], xy[i, 1], _RAY_TOP
-            dist = mj.mj_ray(m, d, pnt, _DOWN, self._group, 1, -1, self._ray_geom)
+        pnt[2] = _RAY_TOP
+        for i, (x, y) in enumerate(xy.tolist()):
+            pnt[0] = x
+            pnt[1] = y
+            dist = ray(m, d, pnt, _DOWN, group, 1, -1, geom)
             out[i] = _RAY_TOP - dist if dist >= 0 else self._floor_z
         return out
 
     # --- robot state -------------------------------------------------------------------
     def body_position(self) -> np.ndarray:
         """Body centre in the world (m)."""
-        return self.data.ptr.xpos[self._torso_body].copy()
+        return self._d.xpos[self._torso_body].copy()
 
     def body_quaternion(self) -> np.ndarray:
         """Body orientation (w, x, y, z) in the world."""
-        return self.data.ptr.xquat[self._torso_body].copy()
+        return self._d.xquat[self._torso_body].copy()
 
     def upright(self) -> float:
         """z component of the body's up axis (1 upright, 0 on its side, -1 upside down)."""
-        return float(self.data.ptr.xmat[self._torso_body, 8])
+        return float(self._d.xmat[self._torso_body, 8])
 
     def yaw(self) -> float:
         """Heading of the body's forward (x) axis about world z (rad)."""
-        xmat = self.data.ptr.xmat[self._torso_body]
+        xmat = self._d.xmat[self._torso_body]
         return float(np.arctan2(xmat[3], xmat[0]))
 
     def joint_angles(self) -> np.ndarray:
         """The 18 joint angles (rad), leg 0 coxa, femur, tibia, then leg 1, ..."""
-        return self.data.ptr.qpos[self._qpos_adr].copy()
+        return self._d.qpos[self._qpos_adr].copy()
 
     def grid_points(self) -> np.ndarray:
         """World xy (12, 2) of the observation grid (body yaw frame, see ``GRID_X``)."""
-        c, s = np.cos(self.yaw()), np.sin(self.yaw())
-        rot = np.array([[c, -s], [s, c]])
-        return self.data.ptr.xpos[self._torso_body, :2] + _GRID @ rot.T
+        return self._points()[1:]
+
+    def _points(self) -> np.ndarray:
+        # Body centre, then the grid points: the grid turned by the body's heading.
+        d, b = self._d, self._torso_body
+        x, y = d.xpos[b, :2].tolist()
+        c, s = d.xmat[b, [0, 3]].tolist()
+        norm = math.hypot(c, s)
+        c, s = (c / norm, s / norm) if norm > 1e-9 else (1.0, 0.0)  # pointing straight up
+        out = np.empty((len(_GRID) + 1, 2))
+        out[0] = x, y
+        out[1:, 0] = x + c * _GRID_X - s * _GRID_Y
+        out[1:, 1] = y + s * _GRID_X + c * _GRID_Y
+        return out
+
+    def body_and_grid_heights(self) -> tuple[float, np.ndarray]:
+        """:meth:`body_height` and :meth:`grid_heights` with one batch of 13 rays."""
+        z = self._d.xpos[self._torso_body, 2]
+        h = z - self.terrain_heights(self._points())
+        return float(h[0]), h[1:]
 
     def body_height(self) -> float:
         """Body-centre height above the terrain directly under it (m)."""
-        p = self.data.ptr.xpos[self._torso_body]
+        p = self._d.xpos[self._torso_body]
         return float(p[2] - self.terrain_heights(p[None, :2])[0])
 
     def grid_heights(self) -> np.ndarray:
         """Height of the body centre above the terrain at each of the 12 grid points (m)."""
-        return self.data.ptr.xpos[self._torso_body, 2] - self.terrain_heights(self.grid_points())
+        return self._d.xpos[self._torso_body, 2] - self.terrain_heights(self.grid_points())
 
     def _terrain_contacts(self) -> tuple[np.ndarray, bool]:
-        d = self.data.ptr
+        d = self._d
         legs = np.zeros(hexapod_model.NUM_LEGS)
-        if d.ncon == 0:
-            return legs, False
-        pairs = d.contact.geom[: d.ncon]
-        terrain = self._is_terrain[pairs]
-        other = np.where(terrain[:, 0], pairs[:, 1], pairs[:, 0])[terrain.any(axis=1)]
-        touching = self._geom_leg[other]
-        legs[touching[touching >= 0]] = 1.0
-        return legs, bool(np.any(other == self._torso_geom))
+        body = False
+        if d.ncon:
+            # A plain loop: a step has a handful of contacts, fewer than numpy's overhead.
+            terrain, leg_of, torso = self._terrain_list, self._leg_list, self._torso_geom
+            for g1, g2 in d.contact.geom[: d.ncon].tolist():
+                if terrain[g1]:
+                    g1, g2 = g2, g1
+                elif not terrain[g2]:
+                    continue
+                if leg_of[g1] >= 0:
+                    legs[leg_of[g1]] = 1.0
+                elif g1 == torso:
+                    body = True
+        return legs, body
 
     def leg_contacts(self) -> np.ndarray:
         """1.0 for each leg any of whose links touches the terrain, else 0.0 (6,)."""
@@ -262,7 +296,7 @@ class Physics(mujoco.Physics):
         the child body and its parent (``cfrc_int`` from ``mj_rnePostConstraint``, about
         the anchor), from the last physics substep.
         """
-        return self.data.ptr.sensordata[self._sensor_idx].reshape(-1, 6)
+        return self._d.sensordata[self._sensor_idx].reshape(-1, 6)
 
     def joint_wrench_norms(self) -> np.ndarray:
         """tau of the reward: sqrt(|F|^2 + |T|^2) of each joint's wrench (18,)."""
@@ -370,7 +404,7 @@ class Walk(base.Task):
         elif self.terrain_steps:
             raise ValueError(f"terrain {self.terrain!r} needs step boxes; build the physics "
                              f"with make_physics(..., terrain={self.terrain!r})")
-        d = physics.data.ptr
+        d = physics._d
         d.qpos[:] = 0.0
         d.qpos[2] = hexapod_model.neutral_body_height() + _START_CLEARANCE
         d.qpos[3] = 1.0
@@ -392,7 +426,7 @@ class Walk(base.Task):
             raise ValueError(f"action must have shape (18,), got {action.shape}")
         self._action = np.clip(action, -hexapod_model.CTRL_LIMIT, hexapod_model.CTRL_LIMIT)
         physics.set_control(self._action)
-        self._x_before = float(physics.data.ptr.xpos[physics._torso_body, 0])
+        self._x_before = float(physics._d.xpos[physics._torso_body, 0])
         self._measured = {}
 
     def after_step(self, physics: Physics) -> None:
@@ -407,8 +441,7 @@ class Walk(base.Task):
         key = (id(physics), physics.stamp)
         if self._measured.get("key") != key:
             legs, body_contact = physics._terrain_contacts()
-            height = physics.body_height()
-            grid = physics.grid_heights()
+            height, grid = physics.body_and_grid_heights()
             fell = (body_contact or height < FALL_HEIGHT or physics.upright() < UPRIGHT_MIN)
             self._measured = {"key": key, "legs": legs, "height": height, "grid": grid,
                               "fell": fell,
@@ -435,7 +468,7 @@ class Walk(base.Task):
         return collections.OrderedDict(
             observation=observation.copy(),
             behavior=self._measure(physics)["legs"].copy(),
-            x_position=np.array([physics.data.ptr.xpos[physics._torso_body, 0]]),
+            x_position=np.array([physics._d.xpos[physics._torso_body, 0]]),
         )
 
     def terminated(self, physics: Physics) -> bool:
@@ -447,7 +480,7 @@ class Walk(base.Task):
         """The reward's terms of this step, unweighted: dx, s, C, ||tau||^2, ||phi||^2."""
         m = self._measure(physics)
         return {
-            "dx": float(physics.data.ptr.xpos[physics._torso_body, 0]) - self._x_before,
+            "dx": float(physics._d.xpos[physics._torso_body, 0]) - self._x_before,
             "survival": 0.0 if self.terminated(physics) else SURVIVAL_REWARD,
             "contacts": float(m["legs"].sum()),
             "tau_sq": float(np.sum(physics.joint_wrenches() ** 2)),

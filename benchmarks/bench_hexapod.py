@@ -1,0 +1,184 @@
+"""Speed of the hexapod domain against raw MuJoCo on the same model, in the same run.
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py               # domain vs mj_step
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --integrators # docs table
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --terrain     # boxes vs hfield
+
+The domain's rate is full ``control.Environment.step`` calls (5 physics steps, 13 rays,
+contacts, reward, termination) driven by the open-loop tripod gait; the raw rate is
+``mujoco.mj_step`` on a fresh ``MjData`` of the same compiled model under the same gait,
+reported per physics step and per control step (5 physics steps). Best of ``--repeats``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import mujoco
+import numpy as np
+from lxml import etree
+
+from domains import hexapod
+from domains.hexapod import model as hexapod_model
+from domains.hexapod.gaits import tripod_gait
+
+
+def _best(fn, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def domain_vs_raw(task: str, steps: int, repeats: int) -> None:
+    """Prints control steps/s of the domain and of raw mj_step on the same model."""
+    env = hexapod.load(task, random=0)
+    actions = [tripod_gait(k * hexapod.CONTROL_TIMESTEP, frequency=1.0) for k in range(steps)]
+
+    def run_env() -> None:
+        env.reset()
+        for a in actions:
+            if env.step(a).last():
+                env.reset()
+
+    env.reset()  # places this episode's terrain in the model the raw loop uses too
+    m = env.physics.model.ptr
+    d = mujoco.MjData(m)
+
+    def run_raw() -> None:
+        mujoco.mj_resetData(m, d)
+        d.qpos[2] = hexapod_model.neutral_body_height()
+        for a in actions:
+            d.ctrl[:] = a
+            mujoco.mj_step(m, d, hexapod.N_SUB_STEPS)
+
+    t_env, t_raw = _best(run_env, repeats), _best(run_raw, repeats)
+    env_rate = steps / t_env
+    raw_rate = steps * hexapod.N_SUB_STEPS / t_raw
+    raw_ctrl = raw_rate / hexapod.N_SUB_STEPS
+    print(f"{task:12s} domain {env_rate:8.0f} control steps/s | raw mj_step {raw_rate:8.0f} "
+          f"steps/s = {raw_ctrl:7.0f} control steps/s | ratio domain/raw {env_rate / raw_ctrl:.2f}")
+
+    # Where a control step's time goes.
+    env.reset()
+    phys, tsk = env.physics, env.task
+    parts = {"physics.step(5)": 0.0, "task methods": 0.0}
+    for a in actions[: min(steps, 1000)]:
+        t0 = time.perf_counter()
+        tsk.before_step(a, phys)
+        t1 = time.perf_counter()
+        phys.step(hexapod.N_SUB_STEPS)
+        t2 = time.perf_counter()
+        tsk.after_step(phys)
+        tsk.get_reward(phys)
+        tsk.get_observation(phys)
+        tsk.get_termination(phys)
+        t3 = time.perf_counter()
+        parts["physics.step(5)"] += t2 - t1
+        parts["task methods"] += (t1 - t0) + (t3 - t2)
+    n = min(steps, 1000)
+    print("             per control step: " + ", ".join(
+        f"{k} {v / n * 1e6:.0f} us" for k, v in parts.items()))
+
+
+def integrators(repeats: int) -> None:
+    """Stability and speed of each integrator, with and without armature (docs table)."""
+    for integrator in ("implicitfast", "implicit", "Euler", "RK4"):
+        for armature in (hexapod_model.JOINT_ARMATURE, 0.0):
+            xml, _ = hexapod.get_model_and_assets("N")
+            xml = xml.replace('integrator="implicitfast"', f'integrator="{integrator}"')
+            xml = xml.replace(f'armature="{hexapod_model.JOINT_ARMATURE:g}"',
+                              f'armature="{armature:g}"')
+            m = mujoco.MjModel.from_xml_string(xml)
+            d = mujoco.MjData(m)
+            rng = np.random.default_rng(0)
+            stats = {"warnings": 0, "qdot": 0.0}
+
+            def random_targets(m=m, d=d, rng=rng, stats=stats) -> None:
+                for _ in range(2):
+                    mujoco.mj_resetData(m, d)
+                    d.qpos[2] = hexapod_model.neutral_body_height()
+                    for _ in range(500):
+                        d.ctrl[:] = rng.uniform(-0.785, 0.785, 18)
+                        mujoco.mj_step(m, d, hexapod.N_SUB_STEPS)
+                        stats["qdot"] = max(stats["qdot"], float(np.abs(d.qvel[6:]).max()))
+                    stats["warnings"] += int(sum(w.number for w in d.warning))
+
+            rate = 2 * 500 * hexapod.N_SUB_STEPS / _best(random_targets, repeats)
+            mujoco.mj_resetData(m, d)
+            d.qpos[2] = hexapod_model.neutral_body_height()
+            for k in range(hexapod.EPISODE_STEPS):
+                d.ctrl[:] = tripod_gait(k * hexapod.CONTROL_TIMESTEP, frequency=1.0)
+                mujoco.mj_step(m, d, hexapod.N_SUB_STEPS)
+            gait_warn = int(sum(w.number for w in d.warning))
+            print(f"{integrator:12s} armature {armature:5.3f}: random targets {rate:7.0f} "
+                  f"steps/s, warnings {stats['warnings']}, max |qdot| {stats['qdot']:.3g} "
+                  f"rad/s | tripod 1 Hz, 50 s: x {d.qpos[0]:6.2f} m, z {d.qpos[2]:.3f} m, "
+                  f"warnings {gait_warn}")
+
+
+def terrain(repeats: int) -> None:
+    """Physics steps/s on the floor plane, plane + the training's boxes, and a 2 cm hfield."""
+    variants = {}
+    root = hexapod_model.build_xml()
+    variants["plane"] = etree.tostring(root).decode()
+    variants["plane + 22 boxes"] = hexapod.get_model_and_assets("N", "stairs")[0]
+    for name, (ncol, nrow) in {"hfield 2 cm x 5 cm": (2501, 321),
+                               "hfield 1 cm x 5 cm": (5001, 321)}.items():
+        root = hexapod_model.build_xml()
+        floor = root.find(".//geom[@name='floor']")
+        for key in ("size",):
+            floor.attrib.pop(key)
+        floor.set("type", "hfield")
+        floor.set("hfield", "ground")
+        floor.set("pos", "20 0 -2")
+        etree.SubElement(root.find("asset"), "hfield", name="ground", nrow=str(nrow),
+                         ncol=str(ncol), size="25 8 4 0.1")
+        variants[name] = etree.tostring(root).decode()
+    for name, xml in variants.items():
+        m = mujoco.MjModel.from_xml_string(xml)
+        if m.nhfield:
+            m.hfield_data[:] = 0.5  # flat ground at z = 0
+        if name.startswith("plane +"):
+            physics = hexapod.Physics.from_xml_string(xml)
+            task = hexapod.Walk(terrain="stairs", random=0)
+            task.initialize_episode(physics)
+            m = physics.model.ptr
+        d = mujoco.MjData(m)
+        rng = np.random.default_rng(0)
+        ncon = []
+
+        def run(m=m, d=d, rng=rng, ncon=ncon) -> None:
+            mujoco.mj_resetData(m, d)
+            d.qpos[2] = hexapod_model.neutral_body_height()
+            for k in range(4000):
+                if k % 5 == 0:
+                    d.ctrl[:] = rng.uniform(-0.3, 0.3, 18)
+                mujoco.mj_step(m, d)
+                ncon.append(d.ncon)
+
+        rate = 4000 / _best(run, repeats)
+        print(f"{name:20s} {rate:8.0f} physics steps/s, mean contacts {np.mean(ncon):.1f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=3000, help="control steps per timing")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--integrators", action="store_true")
+    parser.add_argument("--terrain", action="store_true")
+    args = parser.parse_args()
+    if args.integrators:
+        integrators(args.repeats)
+    elif args.terrain:
+        terrain(args.repeats)
+    else:
+        for task in ("walk", "walk_stairs"):
+            domain_vs_raw(task, args.steps, args.repeats)
+
+
+if __name__ == "__main__":
+    main()
