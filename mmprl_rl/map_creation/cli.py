@@ -22,8 +22,6 @@ def build_parser(domain: str) -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, default=None,
                         help="output directory (default: runs/mmprl_<domain>_<preset>)")
     parser.add_argument("--seed", type=int, default=0, help="seed of everything")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="simulation worker processes (default: the preset's)")
     parser.add_argument("--map-updates", type=int, default=None,
                         help="override the preset's total number of map updates")
     parser.add_argument("--resume", action="store_true",
@@ -48,8 +46,6 @@ def main(domain: str, argv: Sequence[str] | None = None) -> int:
             raise SystemExit(f"{out} already holds a run: pass --resume to continue it, or "
                              f"choose another --out (nothing was overwritten)")
         overrides = {"seed": args.seed}
-        if args.workers is not None:
-            overrides["workers"] = args.workers
         if args.map_updates is not None:
             overrides["total_map_updates"] = args.map_updates
         config = map_creation_preset(domain, args.preset, **overrides)

@@ -31,8 +31,10 @@ class MapCreationConfig:
         seed: Seed of everything (same seed, same map).
         checkpoint_every: Rounds between checkpoints (0: only at the end).
         log_every: Rounds between metric rows.
-        save_replay: Whether checkpoints include the replay buffers.
-        workers: Simulation worker processes (1: everything in the driver process).
+        save_replay: Whether checkpoints include the replay buffers. With them a resumed
+            run is bit-identical to an uninterrupted one; without them (the ``paper``
+            preset: 8 buffers of 2,000,000 transitions) the agents resume with empty
+            buffers and the run continues, but not identically.
     """
 
     domain: str = "walker2d"
@@ -48,8 +50,7 @@ class MapCreationConfig:
     seed: int = 0
     checkpoint_every: int = 50
     log_every: int = 5
-    save_replay: bool = False
-    workers: int = 1
+    save_replay: bool = True
 
     def __post_init__(self) -> None:
         if self.num_agents < 1:
@@ -64,8 +65,6 @@ class MapCreationConfig:
         if self.steps_per_iteration < 1:
             raise ValueError(f"steps_per_iteration must be >= 1, got "
                              f"{self.steps_per_iteration}")
-        if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable form."""
@@ -90,27 +89,30 @@ PRESETS: dict[str, dict[str, MapCreationConfig]] = {
         "smoke": MapCreationConfig(
             domain="walker2d", num_agents=2, i_init=(2, 3), freq=2, total_map_updates=12,
             steps_per_iteration=100, ddpg_preset="fast",
-            ddpg_overrides={"updates_per_block": 5, "batch_size": 32}, checkpoint_every=2,
+            ddpg_overrides={"updates_per_block": 5, "batch_size": 32, "warmup_steps": 100,
+                            "buffer_size": 10_000}, checkpoint_every=2,
             log_every=1),
         "demo": MapCreationConfig(
             domain="walker2d", num_agents=8, i_init=_split(8, 60, 120), freq=5,
             total_map_updates=6_000, steps_per_iteration=1000, ddpg_preset="fast",
-            checkpoint_every=25, log_every=5),
-        "paper": MapCreationConfig(domain="walker2d", total_map_updates=321_000),
+            ddpg_overrides={"buffer_size": 300_000}, checkpoint_every=25, log_every=5),
+        "paper": MapCreationConfig(domain="walker2d", total_map_updates=321_000,
+                                   save_replay=False),
     },
     "hexapod": {
         "smoke": MapCreationConfig(
             domain="hexapod", num_agents=2, i_init=(2, 3), freq=2, total_map_updates=8,
             steps_per_iteration=50, task_kwargs={"terrain": "stairs"}, ddpg_preset="fast",
-            ddpg_overrides={"updates_per_block": 3, "batch_size": 16}, checkpoint_every=2,
+            ddpg_overrides={"updates_per_block": 3, "batch_size": 16, "warmup_steps": 50,
+                            "buffer_size": 10_000}, checkpoint_every=2,
             log_every=1),
         "demo": MapCreationConfig(
             domain="hexapod", num_agents=8, i_init=_split(8, 30, 60), freq=5,
             total_map_updates=1_600, steps_per_iteration=1000,
-            task_kwargs={"terrain": "stairs"}, ddpg_preset="fast", checkpoint_every=10,
-            log_every=2),
+            task_kwargs={"terrain": "stairs"}, ddpg_preset="fast",
+            ddpg_overrides={"buffer_size": 300_000}, checkpoint_every=10, log_every=2),
         "paper": MapCreationConfig(domain="hexapod", total_map_updates=61_000,
-                                   task_kwargs={"terrain": "stairs"}),
+                                   task_kwargs={"terrain": "stairs"}, save_replay=False),
     },
 }
 """Per domain: ``smoke`` (seconds, for tests), ``demo`` (the default: a useful map in

@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 import torch
-from mmprl_rl.archive import GridArchive
 from tqdm.auto import tqdm
 
+from mmprl_rl.archive import GridArchive
 from mmprl_rl.checkpoint import atomic_torch_save, atomic_write_json
 from mmprl_rl.envs import load_domain
 from mmprl_rl.map_creation.backend import AgentBackend
@@ -113,7 +113,7 @@ class MapCreation:
         n = len(candidates.performance)
         result = self.archive.add(
             candidates.snapshots, candidates.performance, candidates.raw_descriptor,
-            agent=np.arange(n), iteration=np.full(n, iteration),
+            agent_id=np.arange(n), iteration=np.full(n, iteration),
             map_update=self.map_updates + np.arange(1, n + 1))
         self.round = iteration
         self.map_updates += n
@@ -148,7 +148,8 @@ class MapCreation:
             while self.map_updates < cfg.total_map_updates:
                 report = self.run_round()
                 bar.update(report.map_updates - bar.n)
-                bar.set_postfix(elites=report.num_elites, best=f"{self.archive.stats.obj_max:.2f}")
+                best = self.archive.stats.obj_max or 0.0
+                bar.set_postfix(elites=report.num_elites, best=f"{best:.2f}")
                 if cfg.log_every and self.round % cfg.log_every == 0:
                     self._log(report)
                 if cfg.checkpoint_every and self.round % cfg.checkpoint_every == 0:
@@ -169,8 +170,8 @@ class MapCreation:
                 "env_steps": self.env_steps, "wall_time": round(self.wall_time, 3),
                 "num_elites": s.num_elites, "coverage": s.coverage, "qd_score": s.qd_score,
                 "obj_max": s.obj_max, "obj_mean": s.obj_mean, "obj_std": s.obj_std,
-                "obj_p25": s.percentiles[25], "obj_p50": s.percentiles[50],
-                "obj_p75": s.percentiles[75], "round_best": report.round_best,
+                "obj_p25": s.obj_p25, "obj_p50": s.obj_p50, "obj_p75": s.obj_p75,
+                "round_best": report.round_best,
                 "added": report.added, "switched": report.switched}
 
     def _log(self, report: RoundReport) -> None:

@@ -1,0 +1,109 @@
+"""The local backend: all agents of Algorithm 1 batched in one process.
+
+Measured on 2 cores (docs/agents.md, docs/results.md): one vectorised learner over
+stacked parameters (:class:`~mmprl_rl.agents.DDPGEnsemble`) beats one process per agent,
+and one TorchRL env whose batch holds a simulation per agent
+(:class:`~mmprl_rl.envs.BatchedDomainEnv`) pays the collector's overhead once per batch.
+
+One iteration of every agent (docs/design.md):
+
+1. agents chosen by the driver load an elite's actor AND critic;
+2. a TorchRL ``Collector`` gathers ``steps_per_iteration`` steps per agent with the
+   agents' scheduled exploration noise, starting fresh episodes (``reset_at_each_iter``);
+   the last step of the batch is marked truncated so that episode bookkeeping (noise
+   schedule, newest-episode sampler) sees the boundary; bootstrapping is unaffected
+   (DDPG cuts it on ``terminated`` only);
+3. one block of DDPG updates for all agents at once;
+4. each new actor mu' runs one noise-free episode in its own evaluation simulation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+
+from mmprl_rl.agents import DDPGEnsemble, ddpg_preset
+from mmprl_rl.envs import BatchedDomainEnv, load_domain
+from mmprl_rl.evaluation import evaluate_actors
+from mmprl_rl.map_creation.backend import Candidates
+from mmprl_rl.map_creation.config import MapCreationConfig
+from mmprl_rl.networks import NETWORK_PRESETS, build_actor
+
+__all__ = ["LocalBackend"]
+
+
+class LocalBackend:
+    """Runs every agent of a map-creation run in this process (see module docstring).
+
+    Args:
+        config: The run's configuration.
+    """
+
+    def __init__(self, config: MapCreationConfig) -> None:
+        self.config = config
+        self.num_agents = n = config.num_agents
+        self.domain = load_domain(config.domain)
+        self.network_config = NETWORK_PRESETS[config.domain]
+        ddpg = ddpg_preset(config.ddpg_preset, **config.ddpg_overrides)
+        self.ensemble = DDPGEnsemble(ddpg, self.network_config, n, seed=config.seed)
+        seeds = np.random.SeedSequence(config.seed).spawn(2)
+        train_seed, eval_seed = (int(s.generate_state(1)[0]) for s in seeds)
+        self.train_env = BatchedDomainEnv(config.domain, n, scenario=config.scenario,
+                                          seed=train_seed, **config.task_kwargs)
+        self.eval_env = BatchedDomainEnv(config.domain, n, scenario=config.scenario,
+                                         seed=eval_seed, **config.task_kwargs)
+        self.collector = Collector(
+            self.train_env, self.ensemble.exploration_policy,
+            frames_per_batch=n * config.steps_per_iteration, total_frames=-1,
+            reset_at_each_iter=True, auto_register_policy_transforms=False)
+        self._batches = iter(self.collector)
+        self._actor_template = build_actor(self.network_config)
+
+    def run_iteration(self, starts: Mapping[int, TensorDictBase]) -> Candidates:
+        """One iteration of every agent (see the module docstring)."""
+        for agent, snapshot in starts.items():
+            self.ensemble.load_snapshot(int(agent), snapshot)
+        batch = next(self._batches)
+        # The iteration boundary ends every training episode (truncation, not a fall).
+        batch[:, -1].set(("next", "truncated"), torch.ones_like(batch[:, -1]["next", "done"]))
+        batch[:, -1].set(("next", "done"), torch.ones_like(batch[:, -1]["next", "done"]))
+        self.ensemble.observe(batch)
+        train_stats: dict[str, float] = {}
+        if self.ensemble.ready():
+            stats = self.ensemble.train_block()
+            train_stats = {k: float(torch.as_tensor(v, dtype=torch.float64).mean())
+                           for k, v in stats.items()}
+        result = evaluate_actors(self._actor_template, self.ensemble.actor_params,
+                                 self.eval_env.envs, self.domain)
+        snapshots = torch.stack([self.ensemble.snapshot(i) for i in range(self.num_agents)])
+        env_steps = int(batch.numel()) + int(result.steps.sum())
+        return Candidates(snapshots=snapshots, performance=result.performance,
+                          raw_descriptor=result.raw_descriptor,
+                          episode_return=result.episode_return, env_steps=env_steps,
+                          train_stats=train_stats)
+
+    def state_dict(self, *, include_replay: bool = False) -> dict[str, Any]:
+        """Agents (networks, optimisers, noise, replay RNGs) and simulation RNG states."""
+        return {
+            "ensemble": self.ensemble.state_dict(include_replay=include_replay),
+            "train_rng": [env.task.random.get_state() for env in self.train_env.envs],
+            "eval_rng": [env.task.random.get_state() for env in self.eval_env.envs],
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restores :meth:`state_dict`."""
+        self.ensemble.load_state_dict(state["ensemble"])
+        for env, rng in zip(self.train_env.envs, state["train_rng"], strict=True):
+            env.task.random.set_state(rng)
+        for env, rng in zip(self.eval_env.envs, state["eval_rng"], strict=True):
+            env.task.random.set_state(rng)
+
+    def close(self) -> None:
+        """Shuts the collector down."""
+        self.collector.shutdown()
+

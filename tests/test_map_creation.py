@@ -1,0 +1,134 @@
+"""MMPRL map creation (Algorithm 1): switching rule, elites re-selected, determinism, resume."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from mmprl_rl.archive import GridArchive
+from mmprl_rl.map_creation import (
+    Candidates,
+    MapCreation,
+    MapCreationConfig,
+    map_creation_preset,
+    starts_from_map,
+)
+from mmprl_rl.networks import NETWORK_PRESETS, build_actor, build_critic
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_switching_rule_of_algorithm_1():
+    # before I_init never from the map; after it, exactly every FREQ-th iteration
+    i_init, freq = 10, 4
+    from_map = [it for it in range(1, 40) if starts_from_map(it, i_init, freq)]
+    assert from_map == [12, 16, 20, 24, 28, 32, 36]
+    assert not any(starts_from_map(it, 100, 1) for it in range(1, 100))
+    assert all(starts_from_map(it, 1, 1) for it in range(1, 20))
+
+
+class RecordingBackend:
+    """Stands in for the agents: fixed candidates, records the elites it is told to load."""
+
+    def __init__(self, num_agents: int) -> None:
+        self.num_agents = num_agents
+        cfg = NETWORK_PRESETS["walker2d"]
+        torch.manual_seed(0)
+        self.snaps = torch.stack([TensorDict({
+            "actor": TensorDict.from_module(build_actor(cfg)).detach().clone(),
+            "critic": TensorDict.from_module(build_critic(cfg)).detach().clone()})
+            for _ in range(num_agents)])
+        self.calls: list[dict] = []
+        self.rng = np.random.default_rng(0)
+
+    def run_iteration(self, starts):
+        self.calls.append(dict(starts))
+        n = self.num_agents
+        raw = self.rng.uniform(0, 400, size=(n, 6))
+        snaps = self.snaps.clone()
+        for i in range(n):  # tag actor and critic of each candidate with one unique id
+            tag = float(1000 * len(self.calls) + i)
+            snaps[i]["actor"]["module", "body", "0", "weight"][0, 0] = tag
+            snaps[i]["critic"]["module", "obs_branch", "weight"][0, 0] = tag
+        return Candidates(snapshots=snaps, performance=self.rng.normal(size=n),
+                          raw_descriptor=raw, episode_return=np.zeros(n), env_steps=10,
+                          train_stats={})
+
+    def state_dict(self, *, include_replay=False):
+        return {"rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state):
+        self.rng.bit_generator.state = state["rng"]
+
+    def close(self):
+        pass
+
+
+def test_driver_reselects_elites_with_actor_and_critic(tmp_path):
+    config = MapCreationConfig(domain="walker2d", num_agents=2, i_init=(3, 5), freq=2,
+                               total_map_updates=20, checkpoint_every=0, log_every=1)
+    backend = RecordingBackend(2)
+    run = MapCreation(config, out_dir=tmp_path, backend=backend, tensorboard=False)
+    run.run(progress=False)
+    # iterations 1..10; agent 0 from the map at 4, 6, 8, 10; agent 1 at 6, 8, 10
+    switched = [sorted(c) for c in backend.calls]
+    assert switched == [[], [], [], [0], [], [0, 1], [], [0, 1], [], [0, 1]]
+    # every loaded start is an elite of the map then, its actor AND critic together
+    for call in backend.calls:
+        for start in call.values():
+            assert set(start.keys()) == {"actor", "critic"}
+            actor_tag = start["actor"]["module", "body", "0", "weight"][0, 0].item()
+            critic_tag = start["critic"]["module", "obs_branch", "weight"][0, 0].item()
+            assert actor_tag == critic_tag and actor_tag >= 1000
+    rows = (tmp_path / "metrics.csv").read_text().strip().splitlines()
+    assert len(rows) == 11 and rows[-1].split(",")[2] == "20"
+
+
+def _archives_equal(a: GridArchive, b: GridArchive) -> None:
+    assert len(a) == len(b)
+    for ea, eb in zip(a, b, strict=True):
+        assert ea.cell == eb.cell and ea.performance == eb.performance
+        np.testing.assert_array_equal(ea.raw_descriptor, eb.raw_descriptor)
+        assert (ea.snapshot == eb.snapshot).all()
+
+
+def test_same_seed_same_map_and_resume_equals_uninterrupted(tmp_path):
+    config = map_creation_preset("walker2d", "smoke", total_map_updates=12,
+                                 checkpoint_every=3)
+    whole = MapCreation(config, out_dir=tmp_path / "whole", tensorboard=False)
+    whole.run(progress=False)
+    # a run stopped after its round-3 checkpoint, then resumed in a new driver
+    part = MapCreation(config, out_dir=tmp_path / "part", tensorboard=False)
+    for _ in range(3):
+        part.run_round()
+    part.checkpoint()
+    for _ in range(2):  # work after the checkpoint is lost by the "kill"
+        part.run_round()
+    del part
+    resumed = MapCreation.resume(tmp_path / "part", tensorboard=False)
+    assert resumed.round == 3
+    resumed.run(progress=False)
+    _archives_equal(whole.archive, resumed.archive)
+    assert resumed.env_steps == whole.env_steps
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("domain", ["walker2d", "hexapod"])
+def test_smoke_recipe_end_to_end(tmp_path, domain):
+    out = tmp_path / domain
+    cmd = [sys.executable, str(ROOT / "recipes" / f"mmprl_{domain}.py"), "--preset", "smoke",
+           "--out", str(out), "--no-progress"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads(proc.stdout[proc.stdout.index("{"):])
+    assert summary["num_elites"] >= 1
+    assert json.loads((out / "config.json").read_text())["domain"] == domain
+    assert GridArchive.load(out / "map", expected_domain=domain).stats.num_elites \
+        == summary["num_elites"]
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode != 0 and "--resume" in (again.stderr + again.stdout)
