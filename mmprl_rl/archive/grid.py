@@ -391,6 +391,12 @@ class GridArchive:
         Raises:
             ValueError / TypeError: a malformed argument (nothing is changed then).
         """
+        return self._add(snapshots, performance, descriptor, agent_id=agent_id,
+                         iteration=iteration, map_update=map_update, wall_time=wall_time)
+
+    def _add(self, snapshots: TensorDictBase | None, performance: Any, descriptor: Any, *,
+             agent_id: Any, iteration: Any, map_update: Any, wall_time: Any,
+             leaves: list[torch.Tensor] | None = None, unbatched: bool = False) -> AddResult:
         perf = np.asarray(performance, dtype=np.float64)
         if perf.ndim != 1:
             raise ValueError(f"performance must have shape (batch,), got {perf.shape}")
@@ -401,7 +407,7 @@ class GridArchive:
         if desc.shape != (b, self._space.ndim):
             raise ValueError(f"descriptor must have shape ({b}, {self._space.ndim}), got "
                              f"{desc.shape}")
-        self._layout.check(snapshots, batch_size=b)
+        leaves = self._layout.leaves_of(snapshots, batch_size=b) if leaves is None else leaves
         agents = _as_int_array(agent_id, b, "agent_id")
         iters = _as_int_array(iteration, b, "iteration")
         if map_update is None:
@@ -435,7 +441,9 @@ class GridArchive:
         # Allocate first: if that fails the archive is unchanged.
         self._storage.reserve(self._cols.n + n_new)
         self._cols.reserve(self._cols.n + n_new)
-        self._storage.write(slots, snapshots, winners)
+        if winners.size:
+            self._storage.write(slots, self._layout.flatten(leaves,
+                                                            None if unbatched else winners))
         cols = self._cols
         cols.cell[slots] = cells[winners]
         cols.performance[slots] = perf[winners]
@@ -491,15 +499,15 @@ class GridArchive:
                    iteration: int = -1, map_update: int | None = None,
                    wall_time: float | None = None) -> SingleAddResult:
         """Offers one candidate (an unbatched snapshot); see :meth:`add`."""
-        self._layout.check(snapshot, batch_size=None)
+        leaves = self._layout.leaves_of(snapshot, batch_size=None)
         desc = np.asarray(descriptor, dtype=np.float64)
         if desc.shape != (self._space.ndim,):
             raise ValueError(f"descriptor must have shape ({self._space.ndim},), got "
                              f"{desc.shape}")
-        result = self.add(snapshot.unsqueeze(0), np.asarray([performance], np.float64),
-                          desc[None], agent_id=agent_id, iteration=iteration,
-                          map_update=None if map_update is None else [map_update],
-                          wall_time=wall_time)
+        result = self._add(None, np.asarray([performance], np.float64), desc[None],
+                           agent_id=agent_id, iteration=iteration,
+                           map_update=None if map_update is None else [map_update],
+                           wall_time=wall_time, leaves=leaves, unbatched=True)
         return SingleAddResult(AddStatus(int(result.status[0])), float(result.value[0]),
                                tuple(int(c) for c in self._coords(result.cell[0])))
 

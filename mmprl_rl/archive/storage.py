@@ -162,13 +162,19 @@ class SnapshotLayout:
     def __repr__(self) -> str:
         return f"SnapshotLayout({len(self.leaves)} tensors, {self.numel} scalars)"
 
-    def check(self, snapshots: TensorDictBase, *, batch_size: int | None) -> None:
-        """Raises ``ValueError`` unless ``snapshots`` matches the layout exactly.
+    def leaves_of(self, snapshots: TensorDictBase, *, batch_size: int | None
+                  ) -> list[torch.Tensor]:
+        """The tensors of ``snapshots`` in layout order, after checking that the structure,
+        shapes and dtypes match the layout exactly.
 
         Args:
             snapshots: A TensorDict of snapshots.
             batch_size: The expected leading batch size, or None for one unbatched
                 snapshot.
+
+        Raises:
+            TypeError: ``snapshots`` is not a TensorDict.
+            ValueError: any mismatch (the message names the entry).
         """
         if not isinstance(snapshots, TensorDictBase):
             raise TypeError(f"snapshots must be a TensorDict, got {type(snapshots).__name__}")
@@ -176,22 +182,28 @@ class SnapshotLayout:
         if tuple(snapshots.batch_size) != expected_batch:
             raise ValueError(f"snapshots must have batch size {list(expected_batch)}, got "
                              f"{list(snapshots.batch_size)}")
-        got = {(k,) if isinstance(k, str) else tuple(k)
-               for k in snapshots.keys(include_nested=True, leaves_only=True)}
-        want = {leaf.key for leaf in self.leaves}
-        if got != want:
-            missing = sorted(want - got)
-            extra = sorted(got - want)
+        found = {((k,) if isinstance(k, str) else tuple(k)): v
+                 for k, v in snapshots.items(include_nested=True, leaves_only=True)}
+        if len(found) != len(self.leaves) or any(leaf.key not in found for leaf in self.leaves):
+            want = {leaf.key for leaf in self.leaves}
             raise ValueError(f"snapshot keys do not match the archive's networks: missing "
-                             f"{missing}, unexpected {extra}")
+                             f"{sorted(want - set(found))}, unexpected "
+                             f"{sorted(set(found) - want)}")
+        out = []
         for leaf in self.leaves:
-            value = snapshots.get(leaf.key)
+            value = found[leaf.key]
             if tuple(value.shape) != expected_batch + leaf.shape:
                 raise ValueError(f"snapshot entry {leaf.key} has shape {list(value.shape)}, "
                                  f"expected {list(expected_batch + leaf.shape)}")
             if value.dtype != leaf.dtype:
                 raise ValueError(f"snapshot entry {leaf.key} has dtype {value.dtype}, "
                                  f"expected {leaf.dtype}")
+            out.append(value)
+        return out
+
+    def check(self, snapshots: TensorDictBase, *, batch_size: int | None) -> None:
+        """Raises unless ``snapshots`` matches the layout exactly (see :meth:`leaves_of`)."""
+        self.leaves_of(snapshots, batch_size=batch_size)
 
     def check_flat(self, data: TensorDictBase, rows: int) -> None:
         """Raises ``ValueError`` unless ``data`` is a stored chunk of ``rows`` elites."""
@@ -205,16 +217,29 @@ class SnapshotLayout:
                                  f"dtype {value.dtype}, expected {[rows, width]} and "
                                  f"{self.dtypes[group]}")
 
-    def flatten(self, snapshots: TensorDictBase, rows: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Rows ``rows`` of a batch of snapshots as ``{group: (len(rows), width)}``."""
+    def flatten(self, leaves: Sequence[torch.Tensor], rows: np.ndarray | None
+                ) -> dict[str, torch.Tensor]:
+        """Rows of a batch of snapshots as ``{group: (len(rows), width)}`` (copies).
+
+        Args:
+            leaves: The batch's tensors in layout order (:meth:`leaves_of`), each
+                ``(b, *shape)``, or unbatched ``shape`` for one snapshot (then ``rows``
+                must be None and the result has one row).
+            rows: Which rows to take (None: all, in order).
+        """
         out = {}
+        index = None if rows is None else torch.from_numpy(np.asarray(rows, np.int64))
         with torch.no_grad():
             for group, ix in self.groups.items():
                 parts = []
                 for i in ix:
-                    value = snapshots.get(self.leaves[i].key).detach()
-                    parts.append(value.index_select(0, rows).reshape(rows.numel(), -1))
-                out[group] = torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+                    value = leaves[i].detach()
+                    if value.dim() == len(self.leaves[i].shape):  # one unbatched snapshot
+                        value = value.unsqueeze(0)
+                    if index is not None:
+                        value = value.index_select(0, index)
+                    parts.append(value.reshape(value.shape[0], -1))
+                out[group] = torch.cat(parts, dim=1) if len(parts) > 1 else parts[0].clone()
         return out
 
     def unflatten(self, flat: dict[str, torch.Tensor], rows: int | None) -> TensorDict:
@@ -385,25 +410,17 @@ class SnapshotStorage:
         offsets = slots - np.asarray(self._starts, dtype=np.int64)[chunk_ids]
         return chunk_ids, offsets
 
-    def write(self, slots: np.ndarray, source: TensorDictBase,
-              rows: np.ndarray | None = None) -> None:
-        """Copies ``source[rows]`` into ``slots`` (in place; slots must be reserved).
-
-        Args:
-            slots: Destination slots, shape ``(m,)``.
-            source: Snapshots with batch size ``[b]`` (checked by the caller).
-            rows: Which rows of ``source`` go to ``slots`` (default: all, in order).
-        """
+    def write(self, slots: np.ndarray, flat: dict[str, torch.Tensor]) -> None:
+        """Copies row ``i`` of ``flat`` (:meth:`SnapshotLayout.flatten`) into ``slots[i]``,
+        in place (the slots must be reserved)."""
         slots = np.asarray(slots, dtype=np.int64)
-        if rows is None:
-            rows = np.arange(slots.size)
-        rows = np.asarray(rows, dtype=np.int64)
-        if slots.shape != rows.shape:
-            raise ValueError(f"slots {slots.shape} and rows {rows.shape} differ in shape")
         if slots.size == 0:
             return
+        for group, width in self.layout.widths.items():
+            if tuple(flat[group].shape) != (slots.size, width):
+                raise ValueError(f"flat group {group!r} has shape {list(flat[group].shape)}, "
+                                 f"expected {[slots.size, width]}")
         chunk_ids, offsets = self._locate(slots)
-        flat = self.layout.flatten(source, torch.from_numpy(rows))
         for cid in np.unique(chunk_ids):
             sel = np.flatnonzero(chunk_ids == cid)
             dst_idx = torch.from_numpy(offsets[sel])
