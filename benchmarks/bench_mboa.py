@@ -68,20 +68,21 @@ def _worker(kind: str, n: int, checkpoints: tuple[int, ...], repeats: int, queue
     t_max = max(checkpoints)
     base = _rss_mb()
     times: dict[int, list[float]] = {t: [] for t in checkpoints}
+    cpu: dict[int, list[float]] = {t: [] for t in checkpoints}
     for _ in range(repeats):
         mboa = MBOA(x, prior, alpha=None, max_trials=t_max + 1)
         gp = mboa.gp
         for t in range(1, t_max + 1):
             s = mboa.suggest()
             if kind == "incremental":
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 mboa.observe(float(damaged[s.index]))
                 mboa.suggest()
                 elapsed = time.perf_counter() - start
             else:
                 mboa.observe(float(damaged[s.index]))  # keeps gp's training data in sync
                 gp.prediction_strategy = None  # a new observation invalidates GPyTorch's caches
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 if kind == "gpytorch-diag":
                     mean, var = gp.predict_marginals()
                 else:
@@ -90,10 +91,13 @@ def _worker(kind: str, n: int, checkpoints: tuple[int, ...], repeats: int, queue
                         mean, var = post.mean, post.variance
                 int(torch.argmax(mean + mboa.config.kappa * var.clamp_min(0).sqrt()))
                 elapsed = time.perf_counter() - start
+            elapsed_cpu = time.process_time() - start_cpu
             if t in times:
                 times[t].append(elapsed)
-    queue.put({"kind": kind, "n": n, "ms": {t: 1e3 * statistics.median(v) for t, v in
-                                              times.items()},
+                cpu[t].append(elapsed_cpu)
+    queue.put({"kind": kind, "n": n,
+               "ms": {t: 1e3 * statistics.median(v) for t, v in times.items()},
+               "cpu_ms": {t: 1e3 * statistics.median(v) for t, v in cpu.items()},
                "extra_peak_mb": _peak_mb() - base})
 
 
@@ -181,25 +185,29 @@ def main() -> None:
         rows.append(_run("gpytorch-full", HEXAPOD_CELLS, (1,), 1))
 
     print(f"M-BOA time per trial (GP update + UCB argmax over all N elites), 1 torch thread, "
-          f"median of {repeats} runs; extra peak RSS over the process after setup")
+          f"median of {repeats} runs: wall time, then CPU time of the process (robust to "
+          f"other jobs on the machine); extra peak RSS over the process after setup")
     head = "  ".join(f"t={t:>2} [ms]" for t in checkpoints)
-    print(f"{'posterior':<15} {'N':>6}  {head}  {'peak +MB':>8}")
+    print(f"{'posterior':<15} {'N':>6}  wall {head}  cpu {head}  {'peak +MB':>8}")
     for r in rows:
-        cells = "  ".join(f"{r['ms'][t]:>9.2f}" if t in r["ms"] else f"{'-':>9}"
-                          for t in checkpoints)
-        print(f"{r['kind']:<15} {r['n']:>6}  {cells}  {r['extra_peak_mb']:>8.0f}")
+        cols = []
+        for key in ("ms", "cpu_ms"):
+            cols.append("  ".join(f"{r[key][t]:>9.2f}" if t in r[key] else f"{'-':>9}"
+                                  for t in checkpoints))
+        print(f"{r['kind']:<15} {r['n']:>6}       {cols[0]}      {cols[1]}  "
+              f"{r['extra_peak_mb']:>8.0f}")
 
     factor = (HEXAPOD_CELLS / full["n"]) ** 2
     full_ms = full["ms"][10] * factor
-    full_mb = full["extra_peak_mb"] * factor
     inc = next(r for r in rows if r["kind"] == "incremental" and r["n"] == HEXAPOD_CELLS)
     diag = next(r for r in rows if r["kind"] == "gpytorch-diag" and r["n"] == HEXAPOD_CELLS)
     print(f"\ngpytorch-full extrapolated to N={HEXAPOD_CELLS} (x{factor:.1f}, t=10): "
-          f"~{full_ms:.0f} ms and ~{full_mb:.0f} MB per trial")
+          f"~{full_ms:.0f} ms per trial (rough: cache effects grow with N); one dense "
+          f"N x N float64 copy is {8 * HEXAPOD_CELLS**2 / 2**30:.2f} GiB")
     print(f"ratio full/diag at N={HEXAPOD_CELLS}, t=10: ~{full_ms / diag['ms'][10]:.0f}x; "
           f"full/incremental: ~{full_ms / inc['ms'][10]:.0f}x; "
           f"diag/incremental at t=50: {diag['ms'][50] / inc['ms'][50]:.1f}x")
-
+    print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
 
 if __name__ == "__main__":
     main()

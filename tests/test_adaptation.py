@@ -95,20 +95,22 @@ def test_posterior_equals_paper_closed_form(scale):
     np.testing.assert_allclose(mu[obs_idx], obs_y, rtol=0, atol=1e-4 * c)
 
 
-def test_posterior_with_a_repeated_elite_matches_closed_form():
+@pytest.mark.parametrize(("sigma_noise", "atol"), [(1e-3, 1e-7), (1e-6, 1e-3)])
+def test_posterior_with_a_repeated_elite_matches_closed_form(sigma_noise, atol):
+    # The smallest allowed noise, with one elite tested 4 times, is still accurate to atol.
     x, p, _ = random_map(2, 30)
     best = int(np.argmax(p))
     p[best] = 20.0  # far above the rest (<= 10): its observations keep it the argmax
-    mboa = MBOA(x, p, alpha=None, performance_scale=1.0)
-    ys = [19.0, 22.0, 18.0]
+    mboa = MBOA(x, p, alpha=None, performance_scale=1.0, sigma_noise=sigma_noise)
+    ys = [19.0, 22.0, 18.0, 19.5]
     for y in ys:
         assert mboa.suggest().index == best
         mboa.observe(y)
-    mu_ref, var_ref = closed_form(x, p, [best] * 3, ys, rho=0.3, sigma_noise=1e-3)
+    mu_ref, var_ref = closed_form(x, p, [best] * 4, ys, rho=0.3, sigma_noise=sigma_noise)
     mu, sd = mboa.posterior()
-    np.testing.assert_allclose(mu.numpy(), mu_ref, atol=1e-7)
-    np.testing.assert_allclose(sd.numpy() ** 2, np.clip(var_ref, 0, None), atol=1e-7)
-    assert mu[best].item() == pytest.approx(np.mean(ys), abs=1e-4)  # mean of the repeats
+    np.testing.assert_allclose(mu.numpy(), mu_ref, atol=atol)
+    np.testing.assert_allclose(sd.numpy() ** 2, np.clip(var_ref, 0, None), atol=atol)
+    assert mu[best].item() == pytest.approx(np.mean(ys), abs=1e-3)  # mean of the repeats
 
 
 def test_posterior_never_builds_the_candidate_by_candidate_kernel(monkeypatch):

@@ -13,8 +13,10 @@ sigma_noise and the signal variance ``s2``.
 
 GPyTorch pitfalls handled here (see ``docs/adaptation.md``):
 
-* float64 throughout and a noise constraint of ``GreaterThan(1e-12)``: the default
-  constraint (and float32) silently lifts a noise of 1e-6 to 1e-4.
+* float64 throughout (in float32, 1 + 1e-6 is 8 units in the last place) and a noise
+  constraint of ``GreaterThan(1e-12)`` (the default ``GreaterThan(1e-4)`` refuses 1e-6);
+  hyper-parameters are set from float64 tensors (GPyTorch converts a Python float to
+  float32 first).
 * GPyTorch's exact prediction evaluates the full test x test covariance (15,625^2 floats,
   about 2 GB a copy) even if only its diagonal is read. :meth:`MapGP.predict_marginals`
   overrides the test-prior hook so that only the diagonal is ever computed.
