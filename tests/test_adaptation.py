@@ -317,11 +317,14 @@ def test_protocol_errors():
     with pytest.raises(MBOAStateError, match="suggest\\(\\) was not called"):
         mboa.observe(1.0)
     mboa.suggest()
-    for bad in (math.nan, math.inf, -math.inf, "1.0", None, True):
+    for bad in (math.nan, math.inf, -math.inf, "1.0", None, True, torch.ones(2), [1.0]):
         with pytest.raises(ValueError, match="finite real number"):
             mboa.observe(bad)
     assert mboa.pending is not None and mboa.num_trials == 0  # bad values change nothing
-    mboa.observe(1.0)
+    mboa.observe(np.float32(1.0))  # numpy and 1-element tensors are fine
+    mboa.suggest()
+    mboa.observe(torch.tensor([2.0]))
+    assert [o.performance for o in mboa.history] == [1.0, 2.0]
     with pytest.raises(MBOAStateError, match="already observed"):
         mboa.observe(1.0)
 

@@ -286,7 +286,7 @@ class MBOA:
 
     @property
     def time_s(self) -> float:
-        """CPU wall time spent inside :meth:`suggest` and :meth:`observe` so far."""
+        """Wall time spent inside :meth:`suggest` and :meth:`observe` so far (seconds)."""
         return self._time_s
 
     @property
@@ -354,8 +354,10 @@ class MBOA:
             what = ("it was already observed" if self._history else "suggest() was not called")
             raise MBOAStateError(f"observe() needs a pending suggestion from suggest(); "
                                  f"{what}")
-        if isinstance(performance, bool) or not isinstance(performance, int | float | np.number
-                                                           | Tensor):
+        is_scalar_tensor = isinstance(performance, Tensor) and performance.numel() == 1
+        if isinstance(performance, bool | np.bool_) or not (
+            isinstance(performance, int | float | np.integer | np.floating) or is_scalar_tensor
+        ):
             raise ValueError(f"performance must be a finite real number, got {performance!r}")
         value = float(performance)
         if not math.isfinite(value):
