@@ -3,6 +3,7 @@
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py               # domain vs mj_step
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --integrators # docs table
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --terrain     # boxes vs hfield
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --facts       # docs numbers
 
 The domain's rate is full ``control.Environment.step`` calls (5 physics steps, 13 rays,
 contacts, reward, termination) driven by the open-loop tripod gait; the raw rate is
@@ -164,14 +165,70 @@ def terrain(repeats: int) -> None:
         print(f"{name:20s} {rate:8.0f} physics steps/s, mean contacts {np.mean(ncon):.1f}")
 
 
+def facts() -> None:
+    """The model's measured numbers quoted in docs/hexapod.md."""
+    env = hexapod.load("walk", scenario="N", random=0)
+    m = env.physics.model
+    print(f"total mass {m.body_subtreemass[1]:.4f} kg, body {m.body_mass[1]:.3f} kg, "
+          f"body inertia {np.round(m.body_inertia[1], 5)} kg m^2")
+    env.reset()
+    heights, rewards = [], []
+    for _ in range(hexapod.EPISODE_STEPS):
+        ts = env.step(np.zeros(18))
+        heights.append(ts.observation["observation"][0])
+        rewards.append(ts.reward)
+    terms = env.task.reward_terms(env.physics)
+    print(f"neutral pose: body height {np.mean(heights[100:]):.4f} m (geometry "
+          f"{hexapod_model.neutral_body_height():.4f} m), joint angles "
+          f"{np.round(env.physics.joint_angles()[:3], 4)} (leg 0), "
+          f"reward/step {np.mean(rewards[100:]):.4f}, ||tau||^2 {terms['tau_sq']:.2f} "
+          f"(w1 term {hexapod.REWARD_WEIGHTS[1] * terms['tau_sq']:.4f}), "
+          f"wrench norms leg 0 {np.round(env.physics.joint_wrench_norms()[:3], 3)} N")
+    for frequency in (1.0, 1.5, 2.0, 2.5):
+        env.reset()
+        x0 = env.physics.body_position()[0]
+        beh, heights = [], []
+        for k in range(hexapod.EPISODE_STEPS):
+            ts = env.step(tripod_gait(k * hexapod.CONTROL_TIMESTEP, frequency=frequency))
+            beh.append(ts.observation["behavior"])
+            heights.append(ts.observation["observation"][0])
+            if ts.last():
+                break
+        distance = ts.observation["x_position"][0] - x0
+        y = env.physics.body_position()[1]
+        print(f"tripod gait {frequency} Hz: {k + 1} steps, x {distance:.2f} m, y {y:.2f} m, "
+              f"stance "
+              f"{np.round(hexapod.raw_descriptor(np.array(beh)), 2)}, "
+              f"terminated {ts.discount == 0}")
+    rng = np.random.default_rng(0)
+    for terrain in ("flat", "stairs"):
+        env = hexapod.load("walk", terrain=terrain, random=1)
+        top, ends, steps, warnings = 0.0, 0, 0, 0
+        for _ in range(10):
+            env.reset()
+            for _ in range(hexapod.EPISODE_STEPS):
+                ts = env.step(rng.uniform(-0.785, 0.785, 18))
+                steps += 1
+                top = max(top, env.physics.body_height())
+                if ts.last():
+                    break
+            ends += ts.discount == 0
+            warnings += int(sum(w.number for w in env.physics.data.warning))
+        print(f"uniform random targets, {terrain}: 10 episodes, {steps} steps, {ends} ended by "
+              f"a fall, highest body {top:.3f} m, MuJoCo warnings {warnings}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000, help="control steps per timing")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--integrators", action="store_true")
     parser.add_argument("--terrain", action="store_true")
+    parser.add_argument("--facts", action="store_true")
     args = parser.parse_args()
-    if args.integrators:
+    if args.facts:
+        facts()
+    elif args.integrators:
         integrators(args.repeats)
     elif args.terrain:
         terrain(args.repeats)

@@ -106,8 +106,9 @@ _BIT_TERRAIN = 1
 _BIT_BODY = 8
 _BIT_LEG = (2, 4)
 _LEG_CYCLE = (0, 1, 2, 5, 4, 3)
-# Geom group of terrain geoms; observation rays see only this group.
-TERRAIN_GROUP = 3
+# Geom group of terrain geoms (visible in renders by default); observation rays see only
+# this group, the robot is in group 0.
+TERRAIN_GROUP = 2
 
 
 @dataclass(frozen=True)
@@ -259,6 +260,9 @@ def build_xml(*, terrain: terrain_lib.TerrainLayout = _FLAT) -> etree._Element:
     # than RK4 in the feasibility probe (docs/hexapod.md has the measurements).
     etree.SubElement(root, "option", timestep=_f(TIMESTEP), integrator="implicitfast")
     etree.SubElement(root, "size", memory="4M")
+    # Fixed scene statistics: the parked and "unbounded" terrain boxes would otherwise
+    # inflate the model's extent, and with it the renderer's near clipping plane.
+    etree.SubElement(root, "statistic", extent="2", center="0 0 0.2")
 
     visual = etree.SubElement(root, "visual")
     etree.SubElement(visual, "global", offwidth="1280", offheight="960")
@@ -282,7 +286,8 @@ def build_xml(*, terrain: terrain_lib.TerrainLayout = _FLAT) -> etree._Element:
                      mark="edge", markrgb="0.3 0.3 0.32")
     etree.SubElement(asset, "material", name="terrain", texture="grid", texrepeat="4 4",
                      texuniform="true", reflectance="0")
-    etree.SubElement(asset, "material", name="step", rgba="0.62 0.55 0.45 1")
+    etree.SubElement(asset, "material", name="step0", rgba="0.62 0.55 0.45 1")
+    etree.SubElement(asset, "material", name="step1", rgba="0.45 0.52 0.62 1")
     etree.SubElement(asset, "material", name="body", rgba="0.15 0.15 0.17 1")
     etree.SubElement(asset, "material", name="servo", rgba="0.1 0.1 0.1 1")
     etree.SubElement(asset, "material", name="limb", rgba="0.75 0.75 0.78 1")
@@ -300,7 +305,7 @@ def build_xml(*, terrain: terrain_lib.TerrainLayout = _FLAT) -> etree._Element:
     for k in range(terrain.n_boxes):
         # Parked far away (and not at the origin, which would make MuJoCo ignore geom_pos).
         etree.SubElement(world, "geom", name=f"step_{k}", type="box",
-                         pos=_f(-5000 - k, 0, -10), size="0.01 0.01 0.01", material="step",
+                         pos=_f(-5000 - k, 0, -10), size="0.01 0.01 0.01", material=f"step{k % 2}",
                          **ground)
 
     torso = etree.SubElement(world, "body", name="torso",
