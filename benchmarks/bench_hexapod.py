@@ -34,9 +34,9 @@ def _best(fn, repeats: int) -> float:
     return best
 
 
-def domain_vs_raw(task: str, steps: int, repeats: int) -> None:
+def domain_vs_raw(task: str, scenario: str, steps: int, repeats: int) -> None:
     """Prints control steps/s of the domain and of raw mj_step on the same model."""
-    env = hexapod.load(task, random=0)
+    env = hexapod.load(task, scenario=scenario, random=0)
     actions = [tripod_gait(k * hexapod.CONTROL_TIMESTEP, frequency=1.0) for k in range(steps)]
 
     def run_env() -> None:
@@ -60,7 +60,8 @@ def domain_vs_raw(task: str, steps: int, repeats: int) -> None:
     env_rate = steps / t_env
     raw_rate = steps * hexapod.N_SUB_STEPS / t_raw
     raw_ctrl = raw_rate / hexapod.N_SUB_STEPS
-    print(f"{task:12s} domain {env_rate:8.0f} control steps/s | raw mj_step {raw_rate:8.0f} "
+    name = f"{task} {scenario}"
+    print(f"{name:15s} domain {env_rate:6.0f} control steps/s | raw mj_step {raw_rate:6.0f} "
           f"steps/s = {raw_ctrl:7.0f} control steps/s | ratio domain/raw {env_rate / raw_ctrl:.2f}")
 
     # Where a control step's time goes.
@@ -81,7 +82,7 @@ def domain_vs_raw(task: str, steps: int, repeats: int) -> None:
         parts["physics.step(5)"] += t2 - t1
         parts["task methods"] += (t1 - t0) + (t3 - t2)
     n = min(steps, 1000)
-    print("             per control step: " + ", ".join(
+    print("                per control step: " + ", ".join(
         f"{k} {v / n * 1e6:.0f} us" for k, v in parts.items()))
 
 
@@ -233,8 +234,8 @@ def main() -> None:
     elif args.terrain:
         terrain(args.repeats)
     else:
-        for task in ("walk", "walk_stairs"):
-            domain_vs_raw(task, args.steps, args.repeats)
+        for task, scenario in (("walk", "N"), ("walk_stairs", "N"), ("walk", "S10")):
+            domain_vs_raw(task, scenario, args.steps, args.repeats)
 
 
 if __name__ == "__main__":
