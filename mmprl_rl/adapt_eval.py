@@ -1,0 +1,154 @@
+"""Adaptation experiments: M-BOA over a map, in damaged or changed scenarios (Sec. IV-B, V-B).
+
+For each scenario and each run, the damaged robot is simulated with its own initial-state
+noise (the run's seed); M-BOA suggests an elite of the map, the elite's actor runs one
+episode (at most ``EPISODE_STEPS`` control steps), the measured distance is told back, until
+M-BOA's stopping rule fires. What each run reports (docs/recipes.md):
+
+- ``trials``: trials until M-BOA stopped;
+- ``post_adaptation``: the distance of the best elite found (the best observed trial);
+- ``initial``: the distance of the map's best elite (the first trial: with no data M-BOA
+  suggests the map's best), i.e. what the robot gets without adaptation;
+- ``wall_time_s``, ``sim_time_s``: wall time of the run and simulated robot time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+from tensordict import TensorDict
+
+from mmprl_rl.adaptation import MBOA, run_adaptation
+from mmprl_rl.archive import GridArchive
+from mmprl_rl.envs import load_domain, make_dm_env
+from mmprl_rl.evaluation import evaluate_actors
+from mmprl_rl.networks import build_actor
+
+__all__ = ["RunRecord", "adapt_in_scenario", "mboa_for_archive", "summarise"]
+
+
+def mboa_for_archive(archive: GridArchive, **options: Any) -> tuple[MBOA, np.ndarray]:
+    """M-BOA over every elite of ``archive`` (descriptors = cells scaled to [0, 1]^d).
+
+    Args:
+        archive: The map.
+        **options: :class:`~mmprl_rl.adaptation.MBOA` keyword options (``config=``,
+            ``rho=``, ``kappa=``, ``alpha=``, ``max_trials=``, ...).
+
+    Returns:
+        The optimiser and the ``(N, d)`` grid cells of its rows.
+    """
+    columns = archive.as_columns()
+    cells = columns["cell"]
+    descriptors = archive.descriptor_space.normalise_index(cells)
+    mboa = MBOA(descriptors, columns["performance"], ids=[tuple(map(int, c)) for c in cells],
+                **options)
+    return mboa, cells
+
+
+@dataclass
+class RunRecord:
+    """One adaptation run in one scenario (see the module docstring)."""
+
+    scenario: str
+    run: int
+    seed: int
+    trials: int
+    stop_reason: str
+    post_adaptation: float
+    initial: float
+    best_cell: tuple[int, ...]
+    wall_time_s: float
+    sim_time_s: float
+    best_so_far: list[float] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable form."""
+        data = asdict(self)
+        data["best_cell"] = list(self.best_cell)
+        return data
+
+
+class _EliteRunner:
+    """Runs elites of a map in one simulation of a scenario, one episode per call."""
+
+    def __init__(self, archive: GridArchive, domain: ModuleType, env: Any, *,
+                 max_steps: int | None) -> None:
+        self.archive = archive
+        self.domain = domain
+        self.env = env
+        self.max_steps = max_steps
+        self.template = build_actor(archive.network_config)
+        self.sim_steps = 0
+
+    def __call__(self, cell: tuple[int, ...]) -> float:
+        params = TensorDict.stack([self.archive.snapshot(cell)["actor"]])
+        result = evaluate_actors(self.template, params, [self.env], self.domain,
+                                 max_steps=self.max_steps)
+        self.sim_steps += int(result.steps[0])
+        return float(result.performance[0])
+
+
+def adapt_in_scenario(archive: GridArchive, scenario: str, *, runs: int, seed: int = 0,
+                      mboa_options: dict[str, Any] | None = None,
+                      max_steps: int | None = None, task_kwargs: dict[str, Any] | None = None,
+                      progress: Any = None) -> list[RunRecord]:
+    """Runs ``runs`` independent M-BOA adaptations of the map's robot in ``scenario``.
+
+    Args:
+        archive: The map (its ``domain`` names the robot).
+        scenario: Scenario name of that domain (``"T25"``, ``"L3"``, ...).
+        runs: Number of runs (paper: 100), each with its own initial-state noise.
+        seed: Run ``r`` uses seed ``seed + r`` for the simulation's random state.
+        mboa_options: :class:`~mmprl_rl.adaptation.MBOA` options.
+        max_steps: Episode length cap (default: the domain's, 1000).
+        task_kwargs: Extra arguments of the domain's ``load``.
+        progress: Optional tqdm bar, advanced once per run.
+
+    Returns:
+        One :class:`RunRecord` per run.
+    """
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1, got {runs}")
+    if len(archive) == 0:
+        raise ValueError("the map is empty: nothing to adapt with")
+    domain = load_domain(archive.domain)
+    records = []
+    for r in range(runs):
+        start = time.perf_counter()
+        env = make_dm_env(archive.domain, scenario=scenario, seed=seed + r,
+                          **(task_kwargs or {}))
+        runner = _EliteRunner(archive, domain, env, max_steps=max_steps)
+        mboa, _ = mboa_for_archive(archive, **(mboa_options or {}))
+        result = run_adaptation(mboa, lambda index, m=mboa, run=runner: run(m.id_of(index)))
+        records.append(RunRecord(
+            scenario=scenario, run=r, seed=seed + r, trials=result.num_trials,
+            stop_reason=result.stop_reason, post_adaptation=result.best.performance,
+            initial=result.history[0].performance, best_cell=tuple(result.best.id),
+            wall_time_s=time.perf_counter() - start,
+            sim_time_s=runner.sim_steps * float(env.control_timestep()),
+            best_so_far=result.best_so_far))
+        if progress is not None:
+            progress.update(1)
+    return records
+
+
+def summarise(records: Sequence[RunRecord]) -> dict[str, float]:
+    """Medians and quartiles of a scenario's runs."""
+    def q(values: list[float]) -> dict[str, float]:
+        arr = np.asarray(values, dtype=np.float64)
+        return {"median": float(np.median(arr)), "p25": float(np.percentile(arr, 25)),
+                "p75": float(np.percentile(arr, 75)), "mean": float(arr.mean())}
+
+    return {"runs": len(records),
+            "trials": q([r.trials for r in records]),
+            "post_adaptation": q([r.post_adaptation for r in records]),
+            "initial": q([r.initial for r in records]),
+            "wall_time_s": q([r.wall_time_s for r in records]),
+            "sim_time_s": q([r.sim_time_s for r in records])}
+

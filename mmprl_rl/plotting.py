@@ -1,0 +1,121 @@
+"""The paper's figures, redrawn from logged results (matplotlib, headless).
+
+- :func:`plot_map_creation`: occupancy ratio and performance (median with the 25-75
+  percentile band) of the map vs the number of map updates (paper Fig. 3);
+- :func:`plot_adaptation`: per scenario, boxplots of post-adaptation performance with the
+  map's initial policy as a star (and standalone DDPG policies as crosses), and boxplots
+  of the number of trials (paper Figs. 5 and 8);
+- :func:`plot_trial_curves`: best performance so far vs trials for several rho (Fig. 7).
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["plot_adaptation", "plot_map_creation", "plot_trial_curves", "read_metrics"]
+
+
+def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
+    """Reads a run's ``metrics.csv`` into float columns (empty cells become NaN)."""
+    with open(path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    if not rows:
+        raise ValueError(f"{path} holds no metric rows")
+    return {key: np.array([float(r[key]) if r[key] not in ("", "None") else np.nan
+                           for r in rows]) for key in rows[0]}
+
+
+def plot_map_creation(runs: Mapping[str, str | Path], path: str | Path) -> Path:
+    """Paper Fig. 3 from the ``metrics.csv`` of one or more runs (label -> file)."""
+    fig, (ax_cov, ax_perf) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for label, metrics_path in runs.items():
+        m = read_metrics(metrics_path)
+        x = m["map_updates"]
+        ax_cov.plot(x, 100 * m["coverage"], label=label)
+        line, = ax_perf.plot(x, m["obj_p50"], label=label)
+        ax_perf.fill_between(x, m["obj_p25"], m["obj_p75"], color=line.get_color(), alpha=0.25)
+    ax_cov.set(xlabel="map updates", ylabel="occupancy ratio (%)")
+    ax_perf.set(xlabel="map updates", ylabel="performance (m): median, 25-75%")
+    for ax in (ax_cov, ax_perf):
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_adaptation(post: Mapping[str, Sequence[float]], trials: Mapping[str, Sequence[int]],
+                    path: str | Path, *, initial: Mapping[str, float] | None = None,
+                    baselines: Mapping[str, Sequence[float]] | None = None,
+                    title: str = "") -> Path:
+    """Boxplots per scenario of post-adaptation performance and of trials (Figs. 5, 8).
+
+    Args:
+        post: Scenario -> post-adaptation performances of the runs.
+        trials: Scenario -> trial counts of the runs.
+        path: Output image.
+        initial: Scenario -> performance of the map's initial (best) policy (a star).
+        baselines: Scenario -> performances of standalone DDPG policies (crosses).
+        title: Figure title.
+    """
+    names = list(post)
+    pos = np.arange(1, len(names) + 1)
+    fig, (ax_p, ax_t) = plt.subplots(2, 1, figsize=(max(6, 0.55 * len(names) + 2), 6.5),
+                                     sharex=True)
+    ax_p.boxplot([list(post[n]) for n in names], positions=pos, widths=0.6)
+    if initial:
+        ax_p.scatter(pos, [initial.get(n, np.nan) for n in names], marker="*", s=120,
+                     color="tab:orange", zorder=3, label="initial policy")
+    if baselines:
+        for i, n in enumerate(names):
+            values = list(baselines.get(n, ()))
+            ax_p.scatter([pos[i]] * len(values), values, marker="x", color="tab:red",
+                         zorder=3, label="DDPG" if i == 0 else None)
+    ax_p.set_ylabel("distance after adaptation (m)")
+    ax_p.grid(alpha=0.3)
+    if initial or baselines:
+        ax_p.legend(loc="best", fontsize=8)
+    ax_t.boxplot([list(trials[n]) for n in names], positions=pos, widths=0.6)
+    ax_t.set_ylabel("trials")
+    ax_t.set_xticks(pos, names, rotation=60)
+    ax_t.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_trial_curves(curves: Mapping[str, Mapping[float, Sequence[Sequence[float]]]],
+                      path: str | Path) -> Path:
+    """Best performance so far vs trial, mean over runs, one line per rho (Fig. 7).
+
+    Args:
+        curves: Scenario -> rho -> per-run lists of best-so-far performance.
+        path: Output image.
+    """
+    fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6), squeeze=False)
+    for ax, (scenario, by_rho) in zip(axes[0], curves.items(), strict=True):
+        for rho, runs in sorted(by_rho.items()):
+            length = max(len(r) for r in runs)
+            padded = np.array([list(r) + [r[-1]] * (length - len(r)) for r in runs])
+            ax.plot(np.arange(1, length + 1), padded.mean(axis=0), label=f"rho={rho:g}")
+        ax.set(title=scenario, xlabel="trials", ylabel="best distance so far (m)")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig: plt.Figure, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
