@@ -404,6 +404,19 @@ def test_save_load_round_trip_is_bit_exact(tmp_path, storage, load_as):
     assert_same_archive(loaded, GridArchive.load(tmp_path / "saved"))
 
 
+def test_empty_archive_round_trip_and_close(tmp_path):
+    archive = make_archive(storage="memmap", config={"note": "empty"})
+    work = archive._storage.directory
+    archive.save(tmp_path / "saved")
+    loaded = GridArchive.load(tmp_path / "saved", storage="memmap")
+    assert len(loaded) == 0 and loaded.config == {"note": "empty"} and loaded.map_updates == 0
+    loaded.add_single(random_snapshots(1, 0)[0], 1.0, centre(SPACE2, (0, 0)))
+    assert len(loaded) == 1
+    archive.close()
+    assert not work.exists()  # the temporary storage directory is removed
+    assert len(GridArchive.load(tmp_path / "saved")) == 0
+
+
 def test_copy_on_write_load_never_changes_the_saved_files(tmp_path):
     archive = filled_archive()
     version = archive.save(tmp_path / "saved")

@@ -658,6 +658,15 @@ class GridArchive:
         grid[self._cols.cell[:n]] = self._cols.performance[:n]
         return grid.reshape(self._grid_shape)
 
+    def close(self) -> None:
+        """Releases the snapshot storage (and removes a temporary memmap directory). The
+        archive is unusable afterwards; saved copies are not touched."""
+        self._storage.close()
+        self._cols = _Columns(self._space.ndim)
+        self._cell_slot.fill(-1)
+        self._version += 1
+        self._stats = None
+
     # -- persistence ----------------------------------------------------------------------
 
     def _meta(self) -> dict[str, Any]:
