@@ -201,6 +201,20 @@ def facts() -> None:
               f"stance "
               f"{np.round(hexapod.raw_descriptor(np.array(beh)), 2)}, "
               f"terminated {ts.discount == 0}")
+    for scenario in ("T3", "T25"):
+        env = hexapod.load("walk", scenario=scenario, random=0)
+        env.reset()
+        for _ in range(100):
+            ts = env.step(np.zeros(18))
+        p = env.physics
+        foot_z = [p.named.data.site_xpos[f"foot_{k}"][2] for k in range(6)]
+        stubs = [k for k in range(6) if p.named.model.geom_size[f"tibia_{k}"][1] < 0.01]
+        print(f"{scenario}, neutral targets, 5 s: foot heights {np.round(foot_z, 3)} m, "
+              f"contacts {ts.observation['behavior']}, body height "
+              f"{ts.observation['observation'][0]:.3f} m, tilt "
+              f"{np.degrees(np.arccos(p.upright())):.1f} deg, toe stub mass "
+              f"{1000 * p.named.model.body_mass[f'tibia_{stubs[0]}']:.2f} g, "
+              f"terminated {ts.discount == 0}")
     rng = np.random.default_rng(0)
     for terrain in ("flat", "stairs"):
         env = hexapod.load("walk", terrain=terrain, random=1)

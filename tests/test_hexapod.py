@@ -353,3 +353,16 @@ def test_raw_descriptor_is_the_stance_fraction():
     np.testing.assert_allclose(raw_descriptor(beh), [1, 0.5, 0.25, 0, 0, 0])
     assert DESCRIPTOR_SPACE.index(raw_descriptor(beh)).tolist() == [4, 2, 1, 0, 0, 0]
     assert DESCRIPTOR_SPACE.grid_shape == (5,) * 6
+
+
+@pytest.mark.parametrize(("scenario", "terrain"), [("N", "stairs"), ("D2", None), ("S10", None)])
+def test_make_env_passes_torchrl_check_env_specs(scenario, terrain):
+    from torchrl.envs.utils import check_env_specs
+
+    from mmprl_rl.envs import make_env
+
+    kwargs = {} if terrain is None else {"terrain": terrain}
+    env = make_env("hexapod", scenario=scenario, seed=0, **kwargs)
+    check_env_specs(env)
+    td = env.reset()
+    assert td["observation"].shape == (41,) and td["behavior"].shape == (6,)
