@@ -8,7 +8,8 @@
 The domain's rate is full ``control.Environment.step`` calls (5 physics steps, 13 rays,
 contacts, reward, termination) driven by the open-loop tripod gait; the raw rate is
 ``mujoco.mj_step`` on a fresh ``MjData`` of the same compiled model under the same gait,
-reported per physics step and per control step (5 physics steps). Best of ``--repeats``.
+reported per physics step and per control step (5 physics steps). Rates are from CPU
+(process) time, best of ``--repeats``, the domain and raw loops timed alternately.
 """
 
 from __future__ import annotations
@@ -26,12 +27,23 @@ from domains.hexapod.gaits import tripod_gait
 
 
 def _best(fn, repeats: int) -> float:
+    """Best CPU time of ``repeats`` calls (process time: the machine is shared, and CPU time
+    is what a job gets of a core; wall time mostly measures the scheduler under load)."""
     best = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best
+
+
+def _best_pair(fn_a, fn_b, repeats: int) -> tuple[float, float]:
+    """Best CPU times of two functions timed alternately, so both see the same load."""
+    best_a = best_b = float("inf")
+    for _ in range(repeats):
+        best_a = min(best_a, _best(fn_a, 1))
+        best_b = min(best_b, _best(fn_b, 1))
+    return best_a, best_b
 
 
 def domain_vs_raw(task: str, scenario: str, steps: int, repeats: int) -> None:
@@ -56,7 +68,7 @@ def domain_vs_raw(task: str, scenario: str, steps: int, repeats: int) -> None:
             d.ctrl[:] = a
             mujoco.mj_step(m, d, hexapod.N_SUB_STEPS)
 
-    t_env, t_raw = _best(run_env, repeats), _best(run_raw, repeats)
+    t_env, t_raw = _best_pair(run_env, run_raw, repeats)
     env_rate = steps / t_env
     raw_rate = steps * hexapod.N_SUB_STEPS / t_raw
     raw_ctrl = raw_rate / hexapod.N_SUB_STEPS
@@ -69,16 +81,16 @@ def domain_vs_raw(task: str, scenario: str, steps: int, repeats: int) -> None:
     phys, tsk = env.physics, env.task
     parts = {"physics.step(5)": 0.0, "task methods": 0.0}
     for a in actions[: min(steps, 1000)]:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         tsk.before_step(a, phys)
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         phys.step(hexapod.N_SUB_STEPS)
-        t2 = time.perf_counter()
+        t2 = time.process_time()
         tsk.after_step(phys)
         tsk.get_reward(phys)
         tsk.get_observation(phys)
         tsk.get_termination(phys)
-        t3 = time.perf_counter()
+        t3 = time.process_time()
         parts["physics.step(5)"] += t2 - t1
         parts["task methods"] += (t1 - t0) + (t3 - t2)
     n = min(steps, 1000)
