@@ -24,6 +24,7 @@ from mmprl_rl.archive import (
     ArchiveFormatError,
     EmptyArchiveError,
     GridArchive,
+    SnapshotLayout,
     network_template,
     qd_score_pyribs,
     qd_score_qdax,
@@ -627,3 +628,23 @@ def test_sigkill_during_save_leaves_the_previous_copy_loadable(tmp_path):
     assert len(names) == 3 and names[:2] == [".lock", "current.json"]
     assert names[2].startswith("v")
     assert_same_archive(GridArchive.load(root), old)
+
+
+def test_layout_with_several_dtypes_round_trips_through_storage(tmp_path):
+    from mmprl_rl.archive.storage import SnapshotStorage
+
+    template = TensorDict({"actor": {"w": torch.zeros(3, 2),
+                                     "steps": torch.zeros((), dtype=torch.int64)},
+                           "critic": {"w": torch.zeros(4, dtype=torch.float64)}}, [])
+    layout = SnapshotLayout.from_template(template)
+    assert set(layout.groups) == {"float32", "int64", "float64"}
+    batch = TensorDict({"actor": {"w": torch.randn(5, 3, 2),
+                                  "steps": torch.arange(5, dtype=torch.int64) * 7},
+                        "critic": {"w": torch.randn(5, 4, dtype=torch.float64)}}, [5])
+    for kind, directory in (("memory", None), ("memmap", tmp_path / "w")):
+        storage = SnapshotStorage(layout, kind=kind, directory=directory, chunk_size=2)
+        storage.reserve(5)
+        slots = np.array([4, 0, 3, 1, 2])
+        storage.write(slots, layout.flatten(layout.leaves_of(batch, batch_size=5), None))
+        assert_same_snapshots(storage.read(slots), batch)  # row i lives in slots[i]
+        assert_same_snapshots(storage.read_one(4), batch[0])

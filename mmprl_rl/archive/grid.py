@@ -741,6 +741,9 @@ class GridArchive:
         """
         if storage not in STORAGE_KINDS:
             raise ValueError(f"storage must be one of {STORAGE_KINDS}, got {storage!r}")
+        if storage == "memory" and storage_path is not None:
+            raise ValueError(f"storage_path is only used with storage='memmap', got "
+                             f"storage='memory' and storage_path={str(storage_path)!r}")
         saved = archive_io.read_archive(path, verify=verify)
         meta = saved.meta
         if expected_domain is not None and meta["domain"] != expected_domain:
@@ -805,7 +808,7 @@ class GridArchive:
                 source = self._storage.directory / f"loaded_{cid:06d}"
                 shutil.copytree(chunk_dir, source)
             try:
-                data = TensorDict.load_memmap(str(source),
+                data = TensorDict.load_memmap(str(source), allow_pickle=False,
                                               mode="r+" if source is not chunk_dir else "r")
             except Exception as err:  # tensordict raises various types on damaged dirs
                 raise ArchiveFormatError(f"cannot read snapshot chunk {str(chunk_dir)!r}: "

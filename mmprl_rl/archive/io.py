@@ -346,8 +346,12 @@ def _write_version(tmp: Path, root: Path, previous: str | None, *, meta: Mapping
     reusable: dict[int, int] = {}
     old_files: dict[str, Any] = {}
     if reuse_from is not None and previous == reuse_from[0]:
-        reusable = dict(reuse_from[1])
-        old_files = _read_json(root / previous / META_FILE, "archive metadata")["files"]
+        try:
+            old_files = dict(_read_json(root / previous / META_FILE, "archive metadata")
+                             ["files"])
+            reusable = dict(reuse_from[1])
+        except (ArchiveFormatError, KeyError, TypeError, ValueError):
+            reusable = {}  # an unreadable previous version: write everything anew
     chunk_list = []
     (tmp / SNAPSHOT_DIR).mkdir()
     for cid, data, rows in chunks:
