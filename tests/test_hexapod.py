@@ -139,6 +139,8 @@ def test_T3_shortens_leg_3_so_its_foot_no_longer_reaches_the_ground():
 def test_two_toe_scenario_is_unordered_and_shortens_exactly_those_legs():
     assert SCENARIOS.parse("T52") == SCENARIOS.parse("T25")
     assert SCENARIOS.parse("T52").name == "T25"
+    assert SCENARIOS.parse("S05").name == "S5" and SCENARIOS.parse("D03").name == "D3"
+    assert SCENARIOS.parse("S7.5").params["stair_amplitude"] == pytest.approx(0.075)
     env = load("walk", scenario="T52", random=0)
     half = env.physics.named.model.geom_size
     short = [leg for leg in range(6) if half[f"tibia_{leg}"][1] < 0.01]
@@ -161,6 +163,20 @@ def test_D2_returns_at_step_t_the_observation_of_step_t_minus_2():
                                       plain[t].observation["x_position"])
     assert not np.array_equal(plain[5].observation["observation"],
                               plain[3].observation["observation"])
+
+
+def test_a_users_own_scenario_object_edits_the_model_before_compiling():
+    from domains.common.scenarios import Scenario
+
+    def heavy(root):
+        root.find(".//geom[@name='torso']").set("mass", "1.96")
+
+    env = load("walk", scenario=Scenario("H2", "heavy_body", {"terrain": "flat"},
+                                         mjcf_edit=heavy), random=0)
+    assert env.physics.named.model.body_mass["torso"] == pytest.approx(1.96)
+    heights = [ts.observation["observation"][0] for ts in _rollout(env, [ZERO] * 40)[1:]]
+    assert heights[-1] < 0.197  # the servos sag more under twice the weight
+    assert not env.task.terminated(env.physics)
 
 
 def test_bad_names_raise_clear_errors():

@@ -374,6 +374,9 @@ class Walk(base.Task):
         super().__init__(random=random)
         self.scenario = SCENARIOS.parse(scenario)
         self.terrain = resolve_terrain(self.scenario, terrain)
+        if self.terrain == "staircase" and not self.scenario.params.get("stair_amplitude"):
+            raise ValueError(f"scenario {self.scenario.name!r} asks for a staircase but sets "
+                             f"no positive params['stair_amplitude'] (m)")
         self.delay = int(self.scenario.params.get("delay", 0))
         if self.delay < 0:
             raise ValueError(f"delay must be >= 0 control steps, got {self.delay}")

@@ -73,7 +73,7 @@ def _stairs(match: re.Match[str]) -> Scenario:
     if not 0 < a_cm <= MAX_STAIR_AMPLITUDE_CM:
         raise ValueError(f"step amplitude must be in (0, {MAX_STAIR_AMPLITUDE_CM:g}] cm, got "
                          f"{match.group(1)} (use N for flat ground)")
-    return Scenario(f"S{match.group(1)}", "stairs",
+    return Scenario(f"S{a_cm:g}", "stairs",
                     {"terrain": "staircase", "stair_amplitude": a_cm / 100.0},
                     f"staircase, each step rising by U(-{a_cm:g}, {a_cm:g}) cm")
 
