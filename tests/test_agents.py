@@ -446,11 +446,11 @@ def test_batched_loss_equals_torchrl_ddpg_loss_per_agent(n: int) -> None:
         for td in (ens.target_actor_params, ens.target_critic_params):
             td.apply_(lambda x: x + 0.01 * torch.randn_like(x))
     b = _stacked_batch(n, 5)
-    y = td0_target(ens.batched_actor, ens.batched_critic, ens._target_actor_flat,
-                   ens._target_critic_flat, next_obs=b["next_observation"],
+    y = td0_target(ens.batched_actor, ens.batched_critic, ens._target_actor_compute,
+                   ens._target_critic_compute, next_obs=b["next_observation"],
                    reward=b["next_reward"], terminated=b["next_terminated"], gamma=0.99)
-    la, lv, _ = ddpg_losses(ens.batched_actor, ens.batched_critic, ens._actor_flat,
-                            ens._critic_flat, obs=b["observation"], action=b["action"], target=y)
+    la, lv, _ = ddpg_losses(ens.batched_actor, ens.batched_critic, ens._actor_compute,
+                            ens._critic_compute, obs=b["observation"], action=b["action"], target=y)
     (la + lv).sum().backward()
     for i in range(n):
         actor, critic = build_actor(WALKER), build_critic(WALKER)
@@ -470,11 +470,13 @@ def test_batched_loss_equals_torchrl_ddpg_loss_per_agent(n: int) -> None:
         assert float(out["loss_actor"].detach()) == pytest.approx(float(la[i]), rel=1e-5)
         assert float(out["loss_value"].detach()) == pytest.approx(float(lv[i]), rel=1e-5)
         (out["loss_actor"] + out["loss_value"]).backward()
-        for mine, params in ((ens.actor_params, loss.actor_network_params),
-                             (ens.critic_params, loss.value_network_params)):
+        for mine, params in ((ens._actor_compute, loss.actor_network_params),
+                             (ens._critic_compute, loss.value_network_params)):
             for key, p in params.items(True, True):
                 if p.requires_grad:
-                    assert torch.allclose(mine.get(key).grad[i], p.grad, atol=1e-6), key
+                    grad = mine[".".join(key[1:])].grad
+                    grad = grad.transpose(-1, -2) if grad.ndim == 3 else grad
+                    assert torch.allclose(grad[i], p.grad, atol=1e-6), key
 
 
 def test_one_adam_over_stacked_params_equals_independent_adams() -> None:
@@ -493,6 +495,25 @@ def test_one_adam_over_stacked_params_equals_independent_adams() -> None:
             o.step()
     for i, p in enumerate(singles):
         assert torch.equal(stacked.detach()[i], p.detach())
+
+
+def test_ensemble_fast_adam_step_is_bit_identical_to_optimizer_step() -> None:
+    cfg = small_config(updates_per_block=6, lr_critic=3e-4)
+    runs = []
+    for fast in (True, False):
+        ens = DDPGEnsemble(cfg, WALKER, 2, seed=5)
+        ens.fast_adam = fast
+        ens.observe(torch.stack([transitions([30, 30], obs_dim=17, action_dim=6, seed=i)
+                                 for i in range(2)]))
+        ens.train_block()
+        ens.train_block()
+        runs.append(ens)
+    for i in range(2):
+        assert_td_equal(runs[0].snapshot(i), runs[1].snapshot(i))
+    for p, q in zip(runs[0].optimizer.state.values(), runs[1].optimizer.state.values(),
+                    strict=True):
+        assert torch.equal(p["exp_avg_sq"], q["exp_avg_sq"]) and torch.equal(p["step"],
+                                                                             q["step"])
 
 
 @pytest.mark.parametrize("target_update", ["block", "update"])

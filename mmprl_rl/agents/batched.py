@@ -20,8 +20,12 @@ The layer walk reads the module structure from :mod:`mmprl_rl.networks` (the Seq
 bodies), so it follows changes to layer sizes; a new kind of layer raises ``TypeError``.
 
 Parameters are flat ``dict[str, Tensor]`` keyed like ``module.named_parameters()`` (e.g.
-``"body.0.weight"``), each with a leading agent dimension ``n``; inputs are
-``[n, B, features]``.
+``"body.0.weight"``), each with a leading agent dimension ``n``, and with every Linear
+weight stored TRANSPOSED, ``[n, in, out]`` (the "compute layout"): then the forward is one
+``baddbmm`` on contiguous operands and the weight gradient ``x^T g`` arrives contiguous
+(with ``[n, out, in]`` weights seen through a transpose, autograd spent more time copying
+gradients into the parameters' layout than multiplying). :func:`to_compute_layout` and
+:func:`to_module_layout` convert.  Inputs are ``[n, B, features]``.
 """
 
 from __future__ import annotations
@@ -33,14 +37,32 @@ from torch import nn
 
 from mmprl_rl.networks import ActorNet, CriticNet, NetworkConfig
 
-__all__ = ["BatchedActor", "BatchedCritic", "ddpg_losses", "td0_target"]
+__all__ = ["BatchedActor", "BatchedCritic", "ddpg_losses", "is_linear_weight", "td0_target",
+           "to_compute_layout", "to_module_layout"]
 
 Params = Mapping[str, torch.Tensor]
 
 
-def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-    """``x @ W^T + b`` per agent: x ``[n, B, in]``, W ``[n, out, in]``, b ``[n, out]``."""
-    return torch.baddbmm(bias.unsqueeze(-2), x, weight.transpose(-1, -2))
+def _linear(x: torch.Tensor, weight_t: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """``x @ W^T + b`` per agent: x ``[n, B, in]``, W^T ``[n, in, out]``, b ``[n, out]``."""
+    return torch.baddbmm(bias.unsqueeze(-2), x, weight_t)
+
+
+def is_linear_weight(name: str, value: torch.Tensor) -> bool:
+    """Whether a flat parameter entry is a Linear weight (stored transposed)."""
+    return name.endswith(".weight") and value.ndim == 3
+
+
+def to_compute_layout(params: Params) -> dict[str, torch.Tensor]:
+    """``[n, out, in]`` module-layout weights -> ``[n, in, out]`` contiguous copies."""
+    return {k: (v.transpose(-1, -2).contiguous() if is_linear_weight(k, v) else v)
+            for k, v in params.items()}
+
+
+def to_module_layout(params: Params) -> dict[str, torch.Tensor]:
+    """Views of compute-layout params in the module layout (``[n, out, in]`` weights)."""
+    return {k: (v.transpose(-1, -2) if is_linear_weight(k, v) else v)
+            for k, v in params.items()}
 
 
 def _compile_sequential(seq: nn.Sequential, prefix: str

@@ -37,7 +37,14 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from mmprl_rl.agents.batched import BatchedActor, BatchedCritic, ddpg_losses, td0_target
+from mmprl_rl.agents.batched import (
+    BatchedActor,
+    BatchedCritic,
+    ddpg_losses,
+    td0_target,
+    to_compute_layout,
+    to_module_layout,
+)
 from mmprl_rl.agents.config import DDPGConfig
 from mmprl_rl.agents.ddpg import (
     TRANSITION_KEYS,
@@ -57,6 +64,13 @@ __all__ = ["DDPGEnsemble"]
 def _flat(td: TensorDictBase) -> dict[str, torch.Tensor]:
     """``{"body.0.weight": tensor}`` view of a ``from_module`` TensorDict (same tensors)."""
     return {".".join(key[1:]): td.get(key) for key in td.keys(True, True)}
+
+
+def _unflat(compute: dict[str, torch.Tensor], n: int) -> TensorDict:
+    """The ``from_module`` layout (``[n, out, in]`` weights) as views of compute tensors."""
+    views = to_module_layout(compute)
+    return TensorDict({("module", *k.split(".")): v for k, v in views.items()},
+                      batch_size=[n])
 
 
 class _EnsembleActorNet(nn.Module):
@@ -84,8 +98,10 @@ class DDPGEnsemble:
 
     Attributes:
         actor_params, critic_params: Stacked online parameters (TensorDicts of batch
-            size ``[n]``, the layout of ``TensorDict.from_module`` per agent).
-        target_actor_params, target_critic_params: Stacked target parameters.
+            size ``[n]``, the layout of ``TensorDict.from_module`` per agent; views of the
+            trained tensors, which hold Linear weights transposed, see
+            :mod:`mmprl_rl.agents.batched`).
+        target_actor_params, target_critic_params: Stacked target parameters (views too).
         optimizer: One fused Adam over the stacked parameters (actor and critic groups).
         noise: Per-agent scheduled exploration (``num_agents=n``).
         exploration_policy: TensorDict module ``"observation" [n, ..., o] -> "action"``
@@ -107,24 +123,33 @@ class DDPGEnsemble:
         self.network_config = network_config
         derived = [agent_seeds(s) for s in self.seeds]
         nets = [init_networks(network_config, d["networks"]) for d in derived]
-        self.actor_params = self._stack([TensorDict.from_module(a) for a, _ in nets], nets[0][0])
-        self.critic_params = self._stack([TensorDict.from_module(c) for _, c in nets],
-                                         nets[0][1])
-        self.target_actor_params = self.actor_params.detach().clone()
-        self.target_critic_params = self.critic_params.detach().clone()
-        self._actor_flat = _flat(self.actor_params)
-        self._critic_flat = _flat(self.critic_params)
-        self._target_actor_flat = _flat(self.target_actor_params)
-        self._target_critic_flat = _flat(self.target_critic_params)
-        self._actor_trainable = [v for v in self._actor_flat.values() if v.requires_grad]
-        self._critic_trainable = [v for v in self._critic_flat.values() if v.requires_grad]
-        self._sources = list(self._actor_flat.values()) + list(self._critic_flat.values())
-        self._targets = (list(self._target_actor_flat.values())
-                         + list(self._target_critic_flat.values()))
+        actor = torch.stack([TensorDict.from_module(a).detach() for a, _ in nets])
+        critic = torch.stack([TensorDict.from_module(c).detach() for _, c in nets])
+        # the tensors that are trained: flat dicts in the compute layout (batched.py)
+        self._actor_compute = to_compute_layout(_flat(actor))
+        self._critic_compute = to_compute_layout(_flat(critic))
+        self._target_actor_compute = {k: v.clone() for k, v in self._actor_compute.items()}
+        self._target_critic_compute = {k: v.clone() for k, v in self._critic_compute.items()}
+        for compute, module in ((self._actor_compute, nets[0][0]),
+                                (self._critic_compute, nets[0][1])):
+            for name, _ in module.module.named_parameters():
+                compute[name].requires_grad_(True)
+        # module-layout views of the same memory (snapshots, checkpoints, loading elites)
+        self.actor_params = _unflat(self._actor_compute, n)
+        self.critic_params = _unflat(self._critic_compute, n)
+        self.target_actor_params = _unflat(self._target_actor_compute, n)
+        self.target_critic_params = _unflat(self._target_critic_compute, n)
+        self._actor_trainable = [v for v in self._actor_compute.values() if v.requires_grad]
+        self._critic_trainable = [v for v in self._critic_compute.values() if v.requires_grad]
+        self._sources = list(self._actor_compute.values()) + list(
+            self._critic_compute.values())
+        self._targets = (list(self._target_actor_compute.values())
+                         + list(self._target_critic_compute.values()))
         self.optimizer = torch.optim.Adam([
             {"params": self._actor_trainable, "lr": config.lr_actor},
             {"params": self._critic_trainable, "lr": config.lr_critic},
         ], fused=True)
+        self.fast_adam = True  # see _adam_step
         # the same weight SoftUpdate(tau=...) uses: lerp by 1 - (1 - tau)
         self._lerp_weight = 1 - (1 - config.tau)
         self.batched_actor = BatchedActor(network_config)
@@ -148,15 +173,6 @@ class DDPGEnsemble:
         self.updates = 0
         self.blocks = 0
 
-    @staticmethod
-    def _stack(tds: list[TensorDictBase], module: nn.Module) -> TensorDict:
-        stacked = torch.stack([td.detach() for td in tds]).clone()
-        trainable = {("module", *name.split(".")) for name, _ in module.module.named_parameters()}
-        for key in stacked.keys(True, True):
-            if key in trainable:
-                stacked.get(key).requires_grad_(True)
-        return stacked
-
     # -- acting -------------------------------------------------------------------------
     def actor_forward(self, observation: torch.Tensor) -> torch.Tensor:
         """Deterministic actions of all agents: ``[n, ..., obs_dim] -> [n, ..., act_dim]``."""
@@ -165,7 +181,7 @@ class DDPGEnsemble:
             raise ValueError(f"DDPGEnsemble needs observations [num_agents={n}, ..., obs_dim],"
                              f" got {tuple(observation.shape)}")
         flat = observation.reshape(n, -1, observation.shape[-1]).to(torch.float32)
-        action = self.batched_actor(self._actor_flat, flat)
+        action = self.batched_actor(self._actor_compute, flat)
         return action.reshape(*observation.shape[:-1], action.shape[-1])
 
     @torch.no_grad()
@@ -244,10 +260,48 @@ class DDPGEnsemble:
         return out
 
     def _targets_for(self, batch: dict[str, torch.Tensor], sl: Any) -> torch.Tensor:
-        return td0_target(self.batched_actor, self.batched_critic, self._target_actor_flat,
-                          self._target_critic_flat, next_obs=batch["next_observation"][sl],
+        return td0_target(self.batched_actor, self.batched_critic, self._target_actor_compute,
+                          self._target_critic_compute, next_obs=batch["next_observation"][sl],
                           reward=batch["next_reward"][sl],
                           terminated=batch["next_terminated"][sl], gamma=self.config.gamma)
+
+    def _adam_step(self, loss: torch.Tensor) -> None:
+        """Gradient of ``loss`` and one step of :attr:`optimizer`.
+
+        Same arithmetic as ``loss.backward(); optimizer.step()`` of fused Adam, minus
+        about half a millisecond of Python per update (a third of a batch-1 update for 8
+        Walker2D agents): gradients come from ``torch.autograd.grad`` (no accumulation
+        into ``.grad``, no ``zero_grad``) and go straight to the kernel that
+        ``torch.optim.Adam(fused=True).step`` calls per parameter group,
+        ``torch._fused_adam_``. The optimizer object keeps the state (its
+        ``state_dict`` / ``load_state_dict`` work as usual); the first step, which
+        creates that state, goes through ``optimizer.step()``. A test checks bit-equality
+        with ``optimizer.step()``.
+        """
+        params = self._actor_trainable + self._critic_trainable
+        grads = torch.autograd.grad(loss, params)
+        state = self.optimizer.state
+        if not self.fast_adam or any(p not in state for p in params):
+            for p, g in zip(params, grads, strict=True):
+                p.grad = g
+            self.optimizer.step()
+            self.optimizer.zero_grad(set_to_none=True)
+            return
+        start = 0
+        for group in self.optimizer.param_groups:
+            group_params = group["params"]
+            stop = start + len(group_params)
+            beta1, beta2 = group["betas"]
+            steps = [state[p]["step"] for p in group_params]
+            torch._foreach_add_(steps, 1)
+            torch._fused_adam_(
+                group_params, list(grads[start:stop]),
+                [state[p]["exp_avg"] for p in group_params],
+                [state[p]["exp_avg_sq"] for p in group_params], [], steps,
+                amsgrad=group["amsgrad"], lr=group["lr"], beta1=beta1, beta2=beta2,
+                weight_decay=group["weight_decay"], eps=group["eps"],
+                maximize=group["maximize"], grad_scale=None, found_inf=None)
+            start = stop
 
     def _soft_update(self) -> None:
         with torch.no_grad():
@@ -284,7 +338,7 @@ class DDPGEnsemble:
                                                      *x.shape[3:])
 
                 y = td0_target(self.batched_actor, self.batched_critic,
-                               self._target_actor_flat, self._target_critic_flat,
+                               self._target_actor_compute, self._target_critic_compute,
                                next_obs=merge(nb), reward=merge(batch["next_reward"][sl]),
                                terminated=merge(batch["next_terminated"][sl]),
                                gamma=cfg.gamma)
@@ -295,11 +349,9 @@ class DDPGEnsemble:
         for u in range(U):
             y = targets[u] if targets is not None else self._targets_for(batch, u)
             loss_actor, loss_value, pred = ddpg_losses(
-                self.batched_actor, self.batched_critic, self._actor_flat, self._critic_flat,
+                self.batched_actor, self.batched_critic, self._actor_compute, self._critic_compute,
                 obs=obs[u], action=action[u], target=y)
-            (loss_actor + loss_value).sum().backward()
-            self.optimizer.step()
-            self.optimizer.zero_grad(set_to_none=True)
+            self._adam_step((loss_actor + loss_value).sum())
             if per_update:
                 self._soft_update()
             with torch.no_grad():
