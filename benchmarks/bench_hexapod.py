@@ -196,7 +196,8 @@ def facts() -> None:
           f"{np.round(env.physics.joint_angles()[:3], 4)} (leg 0), "
           f"reward/step {np.mean(rewards[100:]):.4f}, ||tau||^2 {terms['tau_sq']:.2f} "
           f"(w1 term {hexapod.REWARD_WEIGHTS[1] * terms['tau_sq']:.4f}), "
-          f"wrench norms leg 0 {np.round(env.physics.joint_wrench_norms()[:3], 3)} N")
+          f"wrench norms leg 0 {np.round(env.physics.joint_wrench_norms()[:3], 3)} N, "
+          f"servo torques leg 0 {np.round(env.physics.data.actuator_force[:3], 3)} N m")
     for frequency in (1.0, 1.5, 2.0, 2.5):
         env.reset()
         x0 = env.physics.body_position()[0]

@@ -85,7 +85,7 @@ MOUNT_Z = 0.001116
 
 # Actuation (AX-12 servos): position servos, targets in [-0.785, 0.785] rad (paper).
 CTRL_LIMIT = 0.785
-ACTUATOR_KP = 10.0  # N m / rad; holding the pose needs ~0.17 N m at the femur.
+ACTUATOR_KP = 10.0  # N m / rad; holding the pose takes 0.15 N m at a femur.
 ACTUATOR_FORCE_LIMIT = 1.5  # N m, the AX-12's stall torque.
 # Rotor inertia reflected through the gearbox. Without it the 24 g links make the joint
 # dynamics far too fast for a 0.01 s step and every integrator diverges (SPEC probe).
