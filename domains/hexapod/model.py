@@ -256,8 +256,8 @@ def build_xml(*, terrain: terrain_lib.TerrainLayout = _FLAT) -> etree._Element:
     root = etree.Element("mujoco", model="hexapod")
     etree.SubElement(root, "compiler", angle="radian", autolimits="true")
     # implicitfast: joint damping (and any actuator kv) is integrated implicitly, stable at
-    # the paper's 0.01 s step; at kv = 0 it matched Euler bit for bit and ran 3.5x faster
-    # than RK4 in the feasibility probe (docs/hexapod.md has the measurements).
+    # the paper's 0.01 s step; at kv = 0 it matches Euler bit for bit over a 1000-step gait
+    # and runs 3x faster than RK4 (docs/hexapod.md has the measurements).
     etree.SubElement(root, "option", timestep=_f(TIMESTEP), integrator="implicitfast")
     etree.SubElement(root, "size", memory="4M")
     # Fixed scene statistics: the parked and "unbounded" terrain boxes would otherwise

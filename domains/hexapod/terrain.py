@@ -5,7 +5,7 @@ once and then moved and resized in ``Task.initialize_episode`` (``model.geom_pos
 ``geom_size`` and the bounding volumes MuJoCo's collision uses), so one compiled model
 serves every episode of a terrain kind without recompiling. Measured against the
 alternative, a height field regenerated each episode, boxes gave exact vertical step edges
-and 1.5x the physics speed (docs/hexapod.md, "Terrain").
+and 1.6x the physics speed (docs/hexapod.md, "Terrain").
 
 Terrain kinds (each a model layout: box count and floor depth):
 
