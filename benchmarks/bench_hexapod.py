@@ -100,6 +100,7 @@ def domain_vs_raw(task: str, scenario: str, steps: int, repeats: int) -> None:
 
 def integrators(repeats: int) -> None:
     """Stability and speed of each integrator, with and without armature (docs table)."""
+    reference: dict[float, np.ndarray] = {}
     for integrator in ("implicitfast", "implicit", "Euler", "RK4"):
         for armature in (hexapod_model.JOINT_ARMATURE, 0.0):
             xml, _ = hexapod.get_model_and_assets("N")
@@ -128,10 +129,12 @@ def integrators(repeats: int) -> None:
                 d.ctrl[:] = tripod_gait(k * hexapod.CONTROL_TIMESTEP, frequency=1.0)
                 mujoco.mj_step(m, d, hexapod.N_SUB_STEPS)
             gait_warn = int(sum(w.number for w in d.warning))
+            final = reference.setdefault(armature, d.qpos.copy())
             print(f"{integrator:12s} armature {armature:5.3f}: random targets {rate:7.0f} "
                   f"steps/s, warnings {stats['warnings']}, max |qdot| {stats['qdot']:.3g} "
                   f"rad/s | tripod 1 Hz, 50 s: x {d.qpos[0]:6.2f} m, z {d.qpos[2]:.3f} m, "
-                  f"warnings {gait_warn}")
+                  f"warnings {gait_warn}, max |qpos - implicitfast's| "
+                  f"{np.abs(d.qpos - final).max():.3g}")
 
 
 def terrain(repeats: int) -> None:
