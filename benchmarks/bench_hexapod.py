@@ -201,6 +201,20 @@ def facts() -> None:
           f"(w1 term {hexapod.REWARD_WEIGHTS[1] * terms['tau_sq']:.4f}), "
           f"wrench norms leg 0 {np.round(env.physics.joint_wrench_norms()[:3], 3)} N, "
           f"servo torques leg 0 {np.round(env.physics.data.actuator_force[:3], 3)} N m")
+    w1 = hexapod.REWARD_WEIGHTS[1]
+    per_joint_sq = np.sum(env.physics.joint_wrenches() ** 2, axis=1)
+    print(f"if tau_j were |F|^2 + |T|^2 (then squared again): w1 ||tau||^2 = "
+          f"{w1 * np.sum(per_joint_sq ** 2):.3f} per standing step")
+    env.reset()
+    norm_terms, quartic_terms = [], []
+    for k in range(hexapod.EPISODE_STEPS):
+        env.step(tripod_gait(k * hexapod.CONTROL_TIMESTEP, frequency=1.0))
+        per_joint_sq = np.sum(env.physics.joint_wrenches() ** 2, axis=1)
+        norm_terms.append(w1 * per_joint_sq.sum())
+        quartic_terms.append(w1 * np.sum(per_joint_sq ** 2))
+    print(f"1 Hz tripod gait, w1 ||tau||^2 per step: as implemented mean "
+          f"{np.mean(norm_terms):.3f} max {np.max(norm_terms):.3f}; quartic reading mean "
+          f"{np.mean(quartic_terms):.3f} max {np.max(quartic_terms):.3f}")
     for frequency in (1.0, 1.5, 2.0, 2.5):
         env.reset()
         x0 = env.physics.body_position()[0]
