@@ -1,13 +1,13 @@
 # Two commands do everything on a fresh machine with only Python 3.11:
 #   make demo   - create .venv, install, run the main job on its default preset
-#   make test   - create .venv, install, run ruff and the test suite
+#   make test   - create .venv, install, run ruff, the strict docs build and the tests
 PYTHON ?= python3.11
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint install clean
+.PHONY: demo test lint docs install clean
 
 install: $(STAMP)
 
@@ -25,8 +25,11 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict --quiet
+
 # pytest exits 5 when it collects nothing; make treats any non-zero exit as failure.
-test: lint
+test: lint docs
 	$(BIN)/python -m pytest -n 2 --dist loadfile -q
 
 clean:
