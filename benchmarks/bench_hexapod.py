@@ -218,9 +218,10 @@ def facts() -> None:
     for frequency in (1.0, 1.5, 2.0, 2.5):
         env.reset()
         x0 = env.physics.body_position()[0]
-        beh, heights = [], []
+        beh, heights, rewards = [], [], []
         for k in range(hexapod.EPISODE_STEPS):
             ts = env.step(tripod_gait(k * hexapod.CONTROL_TIMESTEP, frequency=frequency))
+            rewards.append(ts.reward)
             beh.append(ts.observation["behavior"])
             heights.append(ts.observation["observation"][0])
             if ts.last():
@@ -230,7 +231,7 @@ def facts() -> None:
         print(f"tripod gait {frequency} Hz: {k + 1} steps, x {distance:.2f} m, y {y:.2f} m, "
               f"stance "
               f"{np.round(hexapod.raw_descriptor(np.array(beh)), 2)}, "
-              f"terminated {ts.discount == 0}")
+              f"terminated {ts.discount == 0}, mean reward {np.mean(rewards):.4f}")
     for scenario in ("T3", "T25"):
         env = hexapod.load("walk", scenario=scenario, random=0)
         env.reset()
