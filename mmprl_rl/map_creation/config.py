@@ -106,11 +106,16 @@ PRESETS: dict[str, dict[str, MapCreationConfig]] = {
             ddpg_overrides={"updates_per_block": 3, "batch_size": 16, "warmup_steps": 50,
                             "buffer_size": 10_000}, checkpoint_every=2,
             log_every=1),
+        # The hexapod's networks are 150x the Walker2D's (0.5 M parameters an agent):
+        # one update of 8 agents at batch 256 took about 0.2 s here, so the demo uses
+        # batches of 64 and 100 updates per 1000 steps (docs/map_creation.md).
         "demo": MapCreationConfig(
-            domain="hexapod", num_agents=8, i_init=_split(8, 30, 60), freq=5,
-            total_map_updates=1_600, steps_per_iteration=1000,
+            domain="hexapod", num_agents=8, i_init=_split(8, 15, 30), freq=5,
+            total_map_updates=800, steps_per_iteration=1000,
             task_kwargs={"terrain": "stairs"}, ddpg_preset="fast",
-            ddpg_overrides={"buffer_size": 300_000}, checkpoint_every=10, log_every=2),
+            ddpg_overrides={"buffer_size": 200_000, "batch_size": 64,
+                            "updates_per_block": 100},
+            checkpoint_every=10, log_every=2),
         "paper": MapCreationConfig(domain="hexapod", total_map_updates=61_000,
                                    task_kwargs={"terrain": "stairs"}, save_replay=False),
     },
