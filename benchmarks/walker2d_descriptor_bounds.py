@@ -14,10 +14,15 @@ cells spread:
 * ``pd_variants``: random perturbations of the ``pd_cem`` gaits (amplitude, phase, offset,
   frequency, each leg separately), i.e. many different gaits, most of which keep walking.
 
+Every run is seeded (``--seed``) and deterministic. ``--json`` saves every episode's
+steps, distance and raw descriptor; ``--rescore`` scores such a file against the current
+``DESCRIPTOR_SPACE`` (e.g. after changing the bounds) without re-running anything.
+
 Usage::
 
-    .venv/bin/python benchmarks/walker2d_descriptor_bounds.py            # ~3-4 min, 1 core
-    .venv/bin/python benchmarks/walker2d_descriptor_bounds.py --quick     # seconds
+    .venv/bin/python benchmarks/walker2d_descriptor_bounds.py --json out.json  # ~5 min
+    .venv/bin/python benchmarks/walker2d_descriptor_bounds.py --rescore out.json
+    .venv/bin/python benchmarks/walker2d_descriptor_bounds.py --quick  # seconds
 """
 
 from __future__ import annotations
@@ -196,16 +201,38 @@ def print_summary(s: dict) -> None:
               f"{s['distinct_cells_full_length']}")
 
 
+def report(families: dict[str, list[tuple[int, float, np.ndarray]]]) -> list[dict]:
+    """Prints and returns the summaries, plus the two PD families pooled."""
+    families = dict(families)
+    families["pd_all"] = families["pd_cem"] + families["pd_variants"]
+    summaries = [summarise(name, rows) for name, rows in families.items()]
+    for s in summaries:
+        print_summary(s)
+    return summaries
+
+
+def rescore(path: Path) -> dict[str, list[tuple[int, float, np.ndarray]]]:
+    """Episodes saved by ``--json``, to score them against the current bounds."""
+    data = json.loads(path.read_text())
+    return {f["family"]: [(int(n), float(dx), np.asarray(raw)) for n, dx, raw
+                          in zip(f["steps"], f["distance"], f["raw"], strict=True)]
+            for f in data["families"] if f["family"] != "pd_all"}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--random-episodes", type=int, default=200)
     parser.add_argument("--sine-episodes", type=int, default=100)
-    parser.add_argument("--cem-seeds", type=int, default=2)
+    parser.add_argument("--cem-seeds", type=int, default=3)
     parser.add_argument("--cem-generations", type=int, default=25)
-    parser.add_argument("--variants", type=int, default=300)
+    parser.add_argument("--variants", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="tiny budgets (a smoke run)")
-    parser.add_argument("--json", type=Path, default=None, help="write the summaries here")
+    parser.add_argument("--json", type=Path, default=None,
+                        help="write the summaries and every episode's raw descriptor here")
+    parser.add_argument("--rescore", type=Path, default=None,
+                        help="score the episodes of a --json file against the current bounds "
+                             "instead of running new ones")
     args = parser.parse_args(argv)
     if args.quick:
         args.random_episodes, args.sine_episodes, args.cem_seeds = 10, 5, 1
@@ -216,41 +243,40 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(1)
     except ImportError:
         pass
+    print(f"descriptor space {DESCRIPTOR_SPACE.name} v{DESCRIPTOR_SPACE.version}: "
+          f"low {DESCRIPTOR_SPACE.low} high {DESCRIPTOR_SPACE.high} bins {DESCRIPTOR_SPACE.bins}")
+    if args.rescore is not None:
+        report(rescore(args.rescore))
+        return 0
+
     rng = np.random.default_rng(args.seed)
     run = Runner()
     t0 = time.perf_counter()
-    print(f"descriptor space {DESCRIPTOR_SPACE.name} v{DESCRIPTOR_SPACE.version}: "
-          f"low {DESCRIPTOR_SPACE.low} high {DESCRIPTOR_SPACE.high} bins {DESCRIPTOR_SPACE.bins}")
     episode_seed = iter(range(1_000_000))
-
-    rows = [run(random_actions(rng), next(episode_seed)) for _ in range(args.random_episodes)]
-    summaries = [summarise("random", rows)]
-
+    families: dict[str, list[tuple[int, float, np.ndarray]]] = {}
+    families["random"] = [run(random_actions(rng), next(episode_seed))
+                          for _ in range(args.random_episodes)]
     rows = []
     for _ in range(args.sine_episodes):
         ph3 = rng.uniform(0, 2 * np.pi, 3)
         ctrl = open_loop_sine(amp=rng.uniform(0.1, 1.0, 6), f=rng.uniform(0.3, 3.0),
                               ph=np.concatenate([ph3, ph3 + np.pi]), b=rng.uniform(-0.5, 0.5, 6))
         rows.append(run(ctrl, next(episode_seed)))
-    summaries.append(summarise("sine", rows))
-
+    families["sine"] = rows
     gaits = [cem(run, rng, generations=args.cem_generations) for _ in range(args.cem_seeds)]
     # each found gait from 10 reset-noise draws
-    rows = [run(pd_gait(v), next(episode_seed)) for v in gaits for _ in range(10)]
-    summaries.append(summarise("pd_cem", rows))
+    families["pd_cem"] = [run(pd_gait(v), next(episode_seed)) for v in gaits for _ in range(10)]
+    families["pd_variants"] = [run(perturb(gaits[i % len(gaits)], rng), next(episode_seed))
+                               for i in range(args.variants)]
 
-    rows = [run(perturb(gaits[i % len(gaits)], rng), next(episode_seed))
-            for i in range(args.variants)]
-    summaries.append(summarise("pd_variants", rows))
-
-    for s in summaries:
-        print_summary(s)
+    summaries = report(families)
     print(f"\nPD gaits found: {[np.round(v, 3).tolist() for v in gaits]}")
     print(f"total {time.perf_counter() - t0:.0f} s")
     if args.json is not None:
-        args.json.write_text(json.dumps({"space": DESCRIPTOR_SPACE.to_dict(), "args": vars(args)
-                                         | {"json": str(args.json)}, "families": summaries},
-                                        indent=1))
+        args.json.write_text(json.dumps(
+            {"space": DESCRIPTOR_SPACE.to_dict(),
+             "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+             "families": summaries}, indent=1))
     return 0
 
 
