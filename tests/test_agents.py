@@ -343,6 +343,22 @@ def test_ddpg_learns_point_mass_through_a_collector() -> None:
     assert agent.updates == 12 * 50
 
 
+def test_train_ddpg_callback_can_stop_and_sees_each_block() -> None:
+    cfg = small_config(steps_per_update_block=50, updates_per_block=2)
+    agent = DDPGAgent(cfg, POINT_NETS, seed=0)
+    seen: list[int] = []
+
+    def stop_after_three(agent: DDPGAgent, result: object) -> bool:
+        seen.append(agent.env_steps)
+        return len(seen) == 3
+
+    result = train_ddpg(make_point_mass, agent, total_frames=10_000,
+                        callback=stop_after_three)
+    assert seen == [50, 100, 150] and result.frames == 150 and agent.blocks == 3
+    with pytest.raises(ValueError, match="total_frames"):
+        train_ddpg(make_point_mass, agent, total_frames=0)
+
+
 def test_train_block_updates_and_targets_follow_the_mode() -> None:
     data = transitions([50, 50], obs_dim=WALKER.obs_dim, action_dim=WALKER.action_dim)
     block = DDPGAgent(small_config(target_update="block"), WALKER, seed=1)

@@ -331,7 +331,7 @@ class TrainResult:
 def train_ddpg(env_factory: Callable[[], EnvBase], agent: DDPGAgent, *, total_frames: int,
                seed: int | None = None, max_frames_per_traj: int | None = None,
                init_random_frames: int | None = None,
-               callback: Callable[[DDPGAgent, TrainResult], None] | None = None
+               callback: Callable[[DDPGAgent, TrainResult], bool | None] | None = None
                ) -> TrainResult:
     """Trains one agent with a TorchRL :class:`~torchrl.collectors.Collector` (paper loop).
 
@@ -350,7 +350,8 @@ def train_ddpg(env_factory: Callable[[], EnvBase], agent: DDPGAgent, *, total_fr
         max_frames_per_traj: Truncate episodes after this many steps (collector option).
         init_random_frames: Uniformly random actions for the first frames (collector
             option; the paper uses none).
-        callback: Called after every block with the agent and the running result.
+        callback: Called after every block with the agent and the running result;
+            returning ``True`` stops training.
 
     Returns:
         The :class:`TrainResult`.
@@ -384,8 +385,8 @@ def train_ddpg(env_factory: Callable[[], EnvBase], agent: DDPGAgent, *, total_fr
             agent.observe(batch)
             if agent.ready():
                 result.block_stats.append(agent.train_block())
-            if callback is not None:
-                callback(agent, result)
+            if callback is not None and callback(agent, result) is True:
+                break
     finally:
         collector.shutdown()
     return result
