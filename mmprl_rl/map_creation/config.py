@@ -94,7 +94,7 @@ PRESETS: dict[str, dict[str, MapCreationConfig]] = {
             log_every=1),
         "demo": MapCreationConfig(
             domain="walker2d", num_agents=8, i_init=_split(8, 60, 120), freq=5,
-            total_map_updates=6_000, steps_per_iteration=1000, ddpg_preset="fast",
+            total_map_updates=4_000, steps_per_iteration=1000, ddpg_preset="fast",
             ddpg_overrides={"buffer_size": 300_000}, checkpoint_every=25, log_every=5),
         "paper": MapCreationConfig(domain="walker2d", total_map_updates=321_000,
                                    save_replay=False),
