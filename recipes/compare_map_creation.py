@@ -1,0 +1,131 @@
+"""MMPRL vs MAP-Elites map creation on the Walker2D at equal budgets (paper Fig. 3).
+
+    # from two finished runs (run directories or their metrics.csv)
+    python recipes/compare_map_creation.py --mmprl runs/mmprl_walker2d_demo \
+        --map-elites runs/map_elites_walker2d_demo --out runs/compare
+    # or run both at a small budget first (MAP-Elites gets MMPRL's environment steps)
+    python recipes/compare_map_creation.py --run --map-updates 200 --out runs/compare_small
+
+Writes to --out: fig3_map_updates.png (the paper's axes: occupancy ratio and median
+performance with the 25-75% band vs map updates), fig3_env_steps.png (the same vs
+environment steps), comparison.md / comparison.json (both methods at MMPRL's final map
+updates and at its final environment steps) and, when the runs' maps are found,
+heatmap_mmprl.png / heatmap_map_elites.png.
+"""
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--mmprl", type=Path, help="MMPRL run directory or metrics.csv")
+    parser.add_argument("--map-elites", type=Path, help="MAP-Elites run directory or "
+                                                        "metrics.csv")
+    parser.add_argument("--out", type=Path, default=Path("runs/compare_map_creation"))
+    parser.add_argument("--run", action="store_true",
+                        help="run MMPRL and then MAP-Elites (at MMPRL's env steps) into "
+                             "--out/mmprl and --out/map_elites first")
+    parser.add_argument("--map-updates", type=int, default=200,
+                        help="with --run: MMPRL's map-update budget")
+    parser.add_argument("--mmprl-preset", default="demo",
+                        help="with --run: MMPRL preset (its budget is --map-updates)")
+    parser.add_argument("--map-elites-preset", default="demo",
+                        help="with --run: MAP-Elites preset (its budget: MMPRL's env steps)")
+    parser.add_argument("--random-init", type=int, default=None,
+                        help="with --run: MAP-Elites' uniformly sampled policies")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    if not args.run and (args.mmprl is None or args.map_elites is None):
+        parser.error("give --mmprl and --map-elites, or --run")
+    return args
+
+
+def _metrics(path: Path) -> Path:
+    path = Path(path)
+    return path / "metrics.csv" if path.is_dir() else path
+
+
+def _map_dir(metrics: Path) -> Path | None:
+    candidate = metrics.parent / "map"
+    return candidate if candidate.is_dir() else None
+
+
+def run_both(args) -> tuple[Path, Path]:
+    """Runs MMPRL at --map-updates, then MAP-Elites at MMPRL's environment steps."""
+    from mmprl_rl.baselines.map_elites import MapElites, map_elites_preset
+    from mmprl_rl.map_creation import MapCreation, map_creation_preset
+
+    mm_dir, me_dir = args.out / "mmprl", args.out / "map_elites"
+    for d in (mm_dir, me_dir):
+        if (d / "metrics.csv").exists():
+            raise SystemExit(f"{d} already holds a run; choose another --out")
+    mm = MapCreation(map_creation_preset("walker2d", args.mmprl_preset, seed=args.seed,
+                                         total_map_updates=args.map_updates),
+                     out_dir=mm_dir, tensorboard=False)
+    mm.run(progress=not args.no_progress)
+    overrides = {"seed": args.seed, "total_env_steps": mm.env_steps,
+                 "total_map_updates": 10**12}
+    if args.random_init is not None:
+        overrides["random_init_policies"] = args.random_init
+    me = MapElites(map_elites_preset(args.map_elites_preset, **overrides), out_dir=me_dir)
+    me.run(progress=not args.no_progress)
+    return mm_dir / "metrics.csv", me_dir / "metrics.csv"
+
+
+def main(argv=None) -> int:
+    import torch
+
+    from mmprl_rl.archive import GridArchive
+    from mmprl_rl.baselines.compare import (
+        compare_at_budgets,
+        format_comparison,
+        plot_map_creation_by,
+    )
+    from mmprl_rl.map_plots import plot_map_heatmap
+    from mmprl_rl.plotting import plot_map_creation
+
+    args = parse_args(argv)
+    torch.set_num_threads(1)
+    if args.run:
+        mm_csv, me_csv = run_both(args)
+    else:
+        mm_csv, me_csv = _metrics(args.mmprl), _metrics(args.map_elites)
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    runs = {"MMPRL": mm_csv, "MAP-Elites": me_csv}
+    written = [plot_map_creation(runs, out / "fig3_map_updates.png"),
+               plot_map_creation_by(runs, out / "fig3_env_steps.png", x="env_steps")]
+    comparisons = compare_at_budgets(mm_csv, me_csv)
+    table = format_comparison(comparisons)
+    (out / "comparison.md").write_text(table + "\n")
+    (out / "comparison.json").write_text(json.dumps(
+        [{"budget": c.budget, "value": c.value, "map_elites_reached": c.reached,
+          "note": c.note,
+          "mmprl": c.mmprl, "map_elites": c.map_elites, "mmprl_ahead": c.ahead()}
+         for c in comparisons], indent=2))
+    for (label, csv_path), name in zip(runs.items(), ("mmprl", "map_elites"), strict=True):
+        map_dir = _map_dir(Path(csv_path))
+        if map_dir is not None:
+            archive = GridArchive.load(map_dir)
+            s = archive.stats
+            title = (f"{label}: {s.num_elites} elites ({100 * s.coverage:.2f}%), best "
+                     f"{s.obj_max:.2f} m, {s.map_updates:,} map updates")
+            written.append(plot_map_heatmap(archive, out / f"heatmap_{name}.png",
+                                            title=title))
+            archive.close()
+    print(table)
+    for path in written + [out / "comparison.md", out / "comparison.json"]:
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""Time-lapse renders of a policy's walk (paper Figs. 1 and 6), offscreen (EGL).
+
+    python recipes/render_policy.py --map runs/mmprl_walker2d_demo --best --out best.png
+    python recipes/render_policy.py --map runs/mmprl_walker2d_demo --cell 2,1,0,3,2,1 \
+        --scenario L3 --overlay overlay.png --gif walk.gif
+    python recipes/render_policy.py --baselines runs/ddpg_walker2d_demo --policy ddpg_seed3
+    python recipes/render_policy.py --map runs/mmprl_walker2d_demo --heatmap map.png
+
+--out: a strip of frames from the tracking camera (PNG); --overlay: the poses composited
+in one wide image from a fixed side camera (PNG); --gif: an animation; --heatmap: the map
+as a nested 2-D heatmap. Prints the rendered episode's distance and return.
+"""
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control / mujoco are imported
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    source = parser.add_argument_group("policy source")
+    source.add_argument("--map", type=Path, help="a saved map (or the run directory with "
+                                                 "map/)")
+    source.add_argument("--cell", help="grid coordinates of the elite, e.g. 2,1,0,3,2,1")
+    source.add_argument("--best", action="store_true", help="the map's best elite")
+    source.add_argument("--baselines", type=Path, help="a DDPG baseline directory")
+    source.add_argument("--policy", help="name of the baseline policy (default: the first)")
+    parser.add_argument("--scenario", default="N", help="scenario to render in (e.g. L3)")
+    parser.add_argument("--seed", type=int, default=0, help="initial-state noise seed")
+    parser.add_argument("--steps", type=int, default=None, help="episode cap (default: the "
+                                                                "domain's 1000)")
+    parser.add_argument("--frames", type=int, default=8, help="poses in the strip/overlay")
+    parser.add_argument("--first", type=int, default=50, help="first step shown (paper: 50)")
+    parser.add_argument("--last", type=int, default=500, help="last step shown (paper: 500)")
+    parser.add_argument("--out", type=Path, default=None, help="strip PNG")
+    parser.add_argument("--overlay", type=Path, default=None, help="overlay time-lapse PNG")
+    parser.add_argument("--gif", type=Path, default=None, help="animated GIF")
+    parser.add_argument("--gif-every", type=int, default=4, help="control steps per GIF frame")
+    parser.add_argument("--heatmap", type=Path, default=None, help="map heatmap PNG (--map)")
+    parser.add_argument("--width", type=int, default=320)
+    parser.add_argument("--height", type=int, default=240)
+    args = parser.parse_args(argv)
+    if (args.map is None) == (args.baselines is None):
+        parser.error("give exactly one of --map and --baselines")
+    wants_policy = any(p is not None for p in (args.out, args.overlay, args.gif))
+    if args.map is not None and wants_policy and (args.cell is None) == (not args.best):
+        parser.error("with --map give exactly one of --cell and --best")
+    if args.heatmap is not None and args.map is None:
+        parser.error("--heatmap needs --map")
+    if not wants_policy and args.heatmap is None:
+        args.out = Path("render.png")
+    return args
+
+
+def _parse_cell(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.replace(" ", "").split(","))
+    except ValueError:
+        raise SystemExit(f"--cell must be comma-separated integers, got {text!r}") from None
+
+
+def main(argv=None) -> int:
+    import torch
+
+    from mmprl_rl.render import record_rollout, save_gif, save_overlay, save_strip
+
+    args = parse_args(argv)
+    torch.set_num_threads(1)
+    written, label, domain, actor = [], "", None, None
+    if args.map is not None:
+        from mmprl_rl.archive import GridArchive
+
+        path = args.map / "map" if (args.map / "map").is_dir() else args.map
+        archive = GridArchive.load(path)
+        domain = archive.domain
+        if args.heatmap is not None:
+            from mmprl_rl.map_plots import plot_map_heatmap
+
+            written.append(plot_map_heatmap(archive, args.heatmap))
+        if args.cell is not None or args.best:
+            cell = archive.best().cell if args.best else _parse_cell(args.cell)
+            if len(cell) != len(archive.grid_shape):
+                raise SystemExit(f"--cell needs {len(archive.grid_shape)} coordinates for "
+                                 f"grid {archive.grid_shape}, got {cell}")
+            if cell not in archive:
+                raise SystemExit(f"cell {cell} of {path} is empty ({len(archive)} elites; "
+                                 f"use --best or a cell of archive.as_columns()['cell'])")
+            elite = archive.elite(cell, with_snapshot=False)
+            actor = archive.policy(cell)
+            label = f"cell {cell}, map performance {elite.performance:.2f} m"
+    else:
+        from mmprl_rl.baselines.ddpg import load_baseline_policies, read_baseline_meta
+
+        meta = read_baseline_meta(args.baselines)
+        domain = meta["domain"]
+        policies = dict(load_baseline_policies(args.baselines))
+        name = args.policy or next(iter(policies))
+        if name not in policies:
+            raise SystemExit(f"no policy {name!r}; the directory holds {sorted(policies)}")
+        actor, label = policies[name], name
+    summary = {"domain": domain, "scenario": args.scenario}
+    if actor is not None:
+        # in the scenario's own world (the hexapod's N is flat ground, not the training
+        # stairs), as in the adaptation experiments
+        rollout = record_rollout(actor, domain, scenario=args.scenario, seed=args.seed,
+                                 max_steps=args.steps)
+        title = f"{domain} {args.scenario}: {label}; this episode {rollout.performance:.2f} m"
+        size = {"width": args.width, "height": args.height}
+        if args.out is not None:
+            written.append(save_strip(rollout, args.out, num_frames=args.frames,
+                                      first=args.first, last=args.last, title=title, **size))
+        if args.overlay is not None:
+            written.append(save_overlay(rollout, args.overlay, num_frames=args.frames,
+                                        first=args.first, last=args.last, title=title))
+        if args.gif is not None:
+            written.append(save_gif(rollout, args.gif, every=args.gif_every, **size))
+        summary.update(policy=label, distance_m=rollout.performance,
+                       episode_return=rollout.episode_return, steps=rollout.steps,
+                       fell=rollout.terminated)
+    print(json.dumps({**summary, "written": [str(p) for p in written]}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
