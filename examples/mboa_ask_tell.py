@@ -135,7 +135,8 @@ def main(*, map_path: str | Path | None = None, robot: str | None = None,
     best = mboa.best
     print(f"stopped after {mboa.num_trials} trials ({mboa.stop_reason}): cell {best.id}, "
           f"{best.performance:.2f} m measured")
-    return {"archive": archive, "mboa": mboa, "best_cell": best.id, "robot": robot,
+    return {"archive": archive, "map_path": Path(map_path), "mboa": mboa,
+            "best_cell": best.id, "robot": robot,
             "suggestions": suggestions, "measure": measure}
 
 
