@@ -35,7 +35,6 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from mmprl_rl.agents.batched import (
     BatchedActor,
@@ -191,10 +190,7 @@ class DDPGEnsemble:
         With ``explore`` each agent adds its own scheduled Gaussian noise.
         """
         action = self.actor_forward(observation)
-        if explore:
-            with set_exploration_type(ExplorationType.RANDOM):
-                action = self.noise._add_noise(action)
-        return action
+        return self.noise._add_noise(action) if explore else action
 
     # -- data ---------------------------------------------------------------------------
     def observe(self, transitions: TensorDictBase, *, agent: int | None = None
