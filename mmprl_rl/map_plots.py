@@ -103,8 +103,7 @@ def plot_map_heatmap(source: object, path: str | Path, *, labels: Sequence[str] 
     x, y = _split_dims(values.ndim, x_dims, y_dims)
     image = nested_grid(values, x_dims=x, y_dims=y)
     fig, ax = plt.subplots(figsize=(7.2, 6.4))
-    colours = plt.get_cmap(cmap).copy()
-    colours.set_bad("white")
+    colours = plt.get_cmap(cmap).with_extremes(bad="white")
     mesh = ax.imshow(np.ma.masked_invalid(image), origin="lower", cmap=colours, vmin=vmin,
                      vmax=vmax, interpolation="nearest", aspect="equal")
     for dims, draw in ((x, ax.axvline), (y, ax.axhline)):

@@ -1,0 +1,399 @@
+"""Baselines (paper Sec. IV-E): MAP-Elites, standalone DDPG, comparison, renders, heatmaps."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from mmprl_rl.archive import GridArchive
+from mmprl_rl.baselines.compare import compare_at_budgets, format_comparison, row_at
+from mmprl_rl.baselines.ddpg import (
+    BestPolicyTracker,
+    DDPGBaselines,
+    ddpg_baseline_preset,
+    load_baseline_policies,
+    read_baseline_meta,
+)
+from mmprl_rl.baselines.map_elites import (
+    MAP_ELITES_PRESETS,
+    MapElites,
+    MapElitesConfig,
+    map_elites_preset,
+)
+from mmprl_rl.map_creation.driver import METRIC_FIELDS
+from mmprl_rl.map_plots import nested_grid, nested_position, plot_map_heatmap
+
+ROOT = Path(__file__).resolve().parents[1]
+WALKER_PARAMS = 3306  # the paper (Sec. V-A): "The policies contain 3306 parameters"
+
+
+def _recipe(name: str):
+    """A recipe script as a module (its ``main(argv)`` runs in this process)."""
+    spec = importlib.util.spec_from_file_location(f"recipe_{name}", ROOT / "recipes" /
+                                                  f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _small(**changes) -> MapElitesConfig:
+    base = MapElitesConfig(total_map_updates=40, random_init_policies=3, policies_per_batch=2,
+                           episodes_per_policy=10, max_steps=30, checkpoint_every=0)
+    return replace(base, **changes)
+
+
+def _flat_params(params: TensorDict, keys) -> torch.Tensor:
+    return torch.cat([params.get(k).reshape(params.batch_size[0], -1) for k in keys], dim=1)
+
+
+def _run_batch(me: MapElites, n: int | None = None):
+    proposal = me.ask(n)
+    result = me.evaluate(proposal)
+    added = me.tell(proposal, result)
+    return proposal, result, added
+
+
+# -- MAP-Elites -------------------------------------------------------------------------------
+
+def test_paper_settings_of_the_presets():
+    paper = MAP_ELITES_PRESETS["paper"]
+    assert (paper.random_init_policies, paper.init_low, paper.init_high, paper.mutation_std,
+            paper.episodes_per_policy, paper.total_map_updates) == (4000, -5.0, 5.0, 0.1, 10,
+                                                                    321_000)
+    with pytest.raises(ValueError, match="unknown MAP-Elites preset 'nope'"):
+        map_elites_preset("nope")
+    with pytest.raises(ValueError, match="mutation_std"):
+        MapElitesConfig(mutation_std=0.0)
+
+
+def test_random_phase_samples_every_parameter_uniformly_in_range():
+    me = MapElites(_small(policies_per_batch=4))
+    proposal = me.ask()
+    assert not proposal.from_map.any()
+    keys = me._keys
+    flat = _flat_params(proposal.params, keys)
+    assert flat.shape == (4, WALKER_PARAMS)
+    assert flat.min() >= -5.0 and flat.max() <= 5.0
+    assert flat.min() < -4.99 and flat.max() > 4.99  # the whole range is used
+    # U(-5, 5): mean 0, std 10 / sqrt(12) = 2.887 (13,224 draws: s.e. 0.025 and 0.018)
+    assert abs(float(flat.mean())) < 0.1
+    assert abs(float(flat.std()) - 10 / 12**0.5) < 0.06
+    # policies differ from each other; buffers (action scale/bias) are untouched
+    assert not torch.equal(flat[0], flat[1])
+    module = proposal.params["module"]
+    assert torch.all(module["action_scale"] == 1.0) and torch.all(module["action_bias"] == 0.0)
+
+
+def test_switches_to_mutation_after_the_stated_number_of_policies():
+    me = MapElites(_small(random_init_policies=3))
+    origins = []
+    for _ in range(3):
+        proposal, _, _ = _run_batch(me)
+        origins.append((proposal.index.tolist(), proposal.from_map.tolist()))
+    # policies 1..3 uniform, from policy 4 on a mutated elite
+    assert origins == [([1, 2], [False, False]), ([3, 4], [False, True]),
+                       ([5, 6], [True, True])]
+
+
+def test_mutation_perturbs_every_parameter_of_an_elite_with_std_0_1():
+    me = MapElites(_small(random_init_policies=1, policies_per_batch=4))
+    _run_batch(me, 1)
+    proposal = me.ask()
+    assert proposal.from_map.all()
+    keys = me._keys
+    children = _flat_params(proposal.params, keys)
+    diffs = []
+    for i, cell in enumerate(proposal.parent_cells):
+        parent = me.archive.snapshot(tuple(int(c) for c in cell))["actor"]
+        parent_flat = _flat_params(parent.unsqueeze(0), keys)[0]
+        diffs.append(children[i] - parent_flat)
+        # buffers are copied, not perturbed
+        assert torch.equal(proposal.params[i]["module", "action_scale"],
+                           parent["module", "action_scale"])
+    diff = torch.stack(diffs)
+    assert torch.all(diff != 0)  # every parameter is perturbed
+    # N(0, 0.1^2) on 4 x 3306 parameters: s.e. of the std about 0.0006
+    assert abs(float(diff.std()) - 0.1) < 0.004
+    assert abs(float(diff.mean())) < 0.005
+
+
+def test_each_policy_runs_ten_episodes_and_each_episode_updates_the_map():
+    me = MapElites(_small(policies_per_batch=2))
+    proposal, result, added = _run_batch(me)
+    # 2 policies x 10 episodes = 20 map updates; env steps are the episodes' steps
+    assert me.archive.map_updates == me.map_updates == 20
+    assert me.env_steps == int(result.steps.sum()) and result.steps.shape == (20,)
+    for p in range(2):
+        rows = slice(10 * p, 10 * p + 10)
+        # the same policy, ten different initial states: ten different episodes
+        assert np.unique(np.round(result.performance[rows], 9)).size == 10
+    # map updated per episode: each touched cell holds the best episode that reached it,
+    # with that episode's policy and provenance
+    cells = added.cell
+    for cell in np.unique(cells):
+        members = np.flatnonzero(cells == cell)
+        best = members[np.argmax(result.performance[members])]
+        elite = me.archive[int(cell)]
+        assert elite.performance == pytest.approx(result.performance[best])
+        assert elite.iteration == proposal.index[best // 10]
+        stored = _flat_params(elite.snapshot["actor"].unsqueeze(0), me._keys)
+        policy = _flat_params(proposal.params[best // 10].unsqueeze(0), me._keys)
+        assert torch.equal(stored, policy)
+    # every elite carries the same untrained critic (the archive's format needs one)
+    critic = me.archive[int(cells[0])].snapshot["critic"]
+    assert torch.equal(critic.flatten_keys(".")["module.obs_branch.weight"],
+                       me._critic_params.flatten_keys(".")["module.obs_branch.weight"])
+
+
+def test_the_ten_episodes_of_a_policy_are_that_policy_s():
+    # Without initial-state noise the ten episodes of one policy are the same episode, and
+    # two policies give different ones: the rows of a policy really ran its parameters.
+    me = MapElites(_small(task_kwargs={"reset_noise_scale": 0.0}))
+    _, result, _ = _run_batch(me)
+    for p in range(2):
+        rows = slice(10 * p, 10 * p + 10)
+        assert np.all(result.performance[rows] == result.performance[10 * p])
+        assert np.all(result.raw_descriptor[rows] == result.raw_descriptor[10 * p])
+    assert result.performance[0] != result.performance[10]
+
+
+def test_run_stops_at_the_env_step_budget_and_logs_mmprl_columns(tmp_path):
+    me = MapElites(_small(total_map_updates=10**9, total_env_steps=300), out_dir=tmp_path)
+    me.run(progress=False)
+    with open(tmp_path / "metrics.csv", newline="") as handle:
+        reader = csv.DictReader(handle)
+        rows = list(reader)
+        assert tuple(reader.fieldnames) == METRIC_FIELDS
+    steps = [int(r["env_steps"]) for r in rows]
+    assert steps[-1] >= 300 > steps[-2]  # stopped at the first batch past the budget
+    assert [int(r["map_updates"]) for r in rows] == [20 * (i + 1) for i in range(len(rows))]
+    loaded = GridArchive.load(tmp_path / "map", expected_domain="walker2d")
+    assert loaded.map_updates == me.map_updates and len(loaded) == len(me.archive)
+
+
+def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):
+    whole = MapElites(_small(total_map_updates=60), out_dir=tmp_path / "whole")
+    whole.run(progress=False)
+    first = MapElites(_small(total_map_updates=20), out_dir=tmp_path / "split")
+    first.run(progress=False)
+    resumed = MapElites.resume(tmp_path / "split", total_map_updates=60)
+    resumed.run(progress=False)
+    a, b = whole.archive.as_columns(), resumed.archive.as_columns()
+    for key in ("cell", "performance", "raw_descriptor", "iteration", "map_update"):
+        np.testing.assert_array_equal(a[key], b[key])
+    assert whole.env_steps == resumed.env_steps
+
+    def rows(path):
+        with open(path / "metrics.csv", newline="") as handle:
+            return [{k: v for k, v in r.items() if k != "wall_time"}
+                    for r in csv.DictReader(handle)]
+    assert rows(tmp_path / "whole") == rows(tmp_path / "split")
+
+
+# -- DDPG baselines ---------------------------------------------------------------------------
+
+def test_tracker_keeps_the_best_policy_not_the_last():
+    tracker = BestPolicyTracker(2)
+    history = [[1.0, 5.0], [3.0, 2.0], [2.0, 5.0]]  # agent 0 peaks in the middle; agent 1 ties
+    for step, scores in enumerate(history):
+        params = TensorDict({"w": torch.full((2, 3), float(step))}, batch_size=[2])
+        tracker.update(scores, params, step=[step, step])
+        params["w"].add_(100.0)  # training on must not change what was kept
+    assert tracker.best_score.tolist() == [3.0, 5.0]
+    assert tracker.last_score.tolist() == [2.0, 5.0]
+    assert [info["step"] for info in tracker.info] == [1, 0]  # best, and earliest of a tie
+    assert torch.all(tracker.params[0]["w"] == 1.0) and torch.all(tracker.params[1]["w"] == 0.0)
+    with pytest.raises(ValueError, match="finite"):
+        tracker.update([np.nan, 1.0], TensorDict({"w": torch.zeros(2, 3)}, batch_size=[2]))
+
+
+@pytest.fixture(scope="module")
+def ddpg_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ddpg")
+    run = DDPGBaselines(ddpg_baseline_preset("walker2d", "smoke"), out_dir=out)
+    run.run(progress=False)
+    return run, out
+
+
+def test_ddpg_smoke_keeps_each_seeds_highest_evaluation(ddpg_run):
+    run, out = ddpg_run
+    with open(out / "evaluations.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    meta = read_baseline_meta(out)
+    assert meta["domain"] == "walker2d" and len(meta["policies"]) == 2
+    assert run.frames >= run.config.frames
+    for agent, entry in enumerate(meta["policies"]):
+        mine = [r for r in rows if int(r["agent"]) == agent]
+        returns = [float(r["eval_return"]) for r in mine]
+        assert len(mine) == run.evaluations >= 2
+        best = int(np.argmax(returns))  # the first of equal maxima
+        assert entry["eval_return"] == pytest.approx(returns[best])
+        assert entry["evaluation"] == best + 1
+        assert entry["last_eval_return"] == pytest.approx(returns[-1])
+    policies = load_baseline_policies(out, expected_domain="walker2d")
+    assert [name for name, _ in policies] == ["ddpg_seed0", "ddpg_seed1"]
+    for (_, actor), kept in zip(policies, run.tracker.params, strict=True):
+        loaded = TensorDict.from_module(actor)
+        for key in kept.keys(True, True):
+            assert torch.equal(loaded[key], kept[key])
+        action = actor(TensorDict({"observation": torch.randn(17)}, batch_size=[]))["action"]
+        assert action.shape == (6,) and bool(torch.all(action.abs() <= 1.0))
+
+
+def test_ddpg_episode_budget_stops_when_every_seed_has_its_episodes(tmp_path):
+    config = ddpg_baseline_preset("walker2d", "smoke", episodes=6, frames=None)
+    run = DDPGBaselines(config, out_dir=tmp_path)
+    run.run(progress=False)
+    assert int(run.ensemble.episodes.min()) >= 6
+    # evaluated after every block: one block earlier, some seed still had fewer than 6
+    with open(tmp_path / "evaluations.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    before = [int(r["episodes"]) for r in rows if int(r["block"]) == run.blocks - 1]
+    assert len(before) == 2 and min(before) < 6
+
+
+def test_load_baseline_policies_errors(ddpg_run, tmp_path):
+    _, out = ddpg_run
+    with pytest.raises(FileNotFoundError, match="no baseline policies"):
+        load_baseline_policies(tmp_path / "missing")
+    with pytest.raises(ValueError, match="for domain 'walker2d', expected 'hexapod'"):
+        load_baseline_policies(out, expected_domain="hexapod")
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "meta.json").write_text(json.dumps({"format": "something else"}))
+    with pytest.raises(ValueError, match="not a baseline-policy directory"):
+        load_baseline_policies(bad)
+    with pytest.raises(ValueError, match="needs a budget"):
+        ddpg_baseline_preset("walker2d", "smoke", episodes=None, frames=None)
+
+
+def test_ddpg_recipe_smoke_hexapod(tmp_path, capsys):
+    main = _recipe("ddpg_baselines").main
+    assert main(["--domain", "hexapod", "--preset", "smoke", "--out", str(tmp_path),
+                 "--no-progress"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert len(summary["best_eval_return"]) == 2
+    assert all(b >= last for b, last in zip(summary["best_eval_return"],
+                                            summary["last_eval_return"], strict=True))
+    (name, actor), _ = load_baseline_policies(tmp_path, expected_domain="hexapod")
+    action = actor(TensorDict({"observation": torch.zeros(41)}, batch_size=[]))["action"]
+    assert action.shape == (18,)
+
+
+# -- comparison, figures, renders -------------------------------------------------------------
+
+def _metrics(map_updates, env_steps, coverage):
+    n = len(map_updates)
+    cols = {k: np.zeros(n) for k in METRIC_FIELDS}
+    cols.update(map_updates=np.array(map_updates, float), env_steps=np.array(env_steps, float),
+                coverage=np.array(coverage, float), num_elites=np.array(coverage) * 15625)
+    return cols
+
+
+def test_compare_at_budgets_reads_each_run_at_mmprls_final_budgets():
+    mmprl = _metrics([8, 16], [8000, 16500], [0.001, 0.002])
+    me = _metrics([80, 160, 240, 320], [2000, 9000, 16400, 17000], [0.01, 0.02, 0.03, 0.04])
+    by_updates, by_steps = compare_at_budgets(mmprl, me)
+    assert by_updates.budget == "map_updates" and by_updates.value == 16
+    assert by_updates.note == "first logged row beyond the budget"
+    assert by_updates.map_elites["map_updates"] == 80
+    assert by_steps.value == 16500 and by_steps.reached and by_steps.note == ""
+    assert by_steps.map_elites["env_steps"] == 16400  # last row at or below the budget
+    assert by_steps.ahead()["coverage"] is False
+    with pytest.raises(ValueError, match="no logged row"):
+        row_at(me, x="env_steps", budget=10)
+    short = _metrics([80], [2000], [0.01])
+    assert compare_at_budgets(mmprl, short)[1].note == "budget not reached"
+    assert "equal env steps (16,500)" in format_comparison([by_steps])
+
+
+@pytest.fixture(scope="module")
+def logged_runs(tmp_path_factory):
+    from mmprl_rl.map_creation import MapCreation, map_creation_preset
+
+    root = tmp_path_factory.mktemp("runs")
+    mm = MapCreation(map_creation_preset("walker2d", "smoke"), out_dir=root / "mmprl",
+                     tensorboard=False)
+    mm.run(progress=False)
+    me = MapElites(map_elites_preset("smoke", total_env_steps=mm.env_steps,
+                                     total_map_updates=10**9), out_dir=root / "map_elites")
+    me.run(progress=False)
+    return root
+
+
+def test_compare_recipe_draws_fig3_from_logged_runs(logged_runs, tmp_path):
+    main = _recipe("compare_map_creation").main
+    out = tmp_path / "cmp"
+    assert main(["--mmprl", str(logged_runs / "mmprl"), "--map-elites",
+                 str(logged_runs / "map_elites" / "metrics.csv"), "--out", str(out)]) == 0
+    for name in ("fig3_map_updates.png", "fig3_env_steps.png", "heatmap_mmprl.png",
+                 "heatmap_map_elites.png"):
+        assert (out / name).stat().st_size > 1000, name
+    assert "| equal env steps" in (out / "comparison.md").read_text()
+    comparison = json.loads((out / "comparison.json").read_text())
+    assert [c["budget"] for c in comparison] == ["map_updates", "env_steps"]
+    assert comparison[1]["map_elites"]["env_steps"] <= comparison[1]["value"]
+
+
+def test_nested_grid_places_each_cell_at_its_nested_position():
+    rng = np.random.default_rng(0)
+    values = rng.normal(size=(5, 5, 5, 5, 5, 5))
+    image = nested_grid(values)
+    assert image.shape == (125, 125)
+    for cell in [(0, 0, 0, 0, 0, 0), (4, 3, 2, 1, 0, 4), (1, 2, 3, 4, 0, 1)]:
+        row, col = nested_position(cell, values.shape)
+        # outer entries (0 across, 1 up) step by 25 cells, the innermost by 1
+        assert col == 25 * cell[0] + 5 * cell[2] + cell[4]
+        assert row == 25 * cell[1] + 5 * cell[3] + cell[5]
+        assert image[row, col] == values[cell]
+    other = nested_grid(values, x_dims=(5, 4, 3), y_dims=(2, 1, 0))
+    assert other[nested_position((1, 2, 3, 4, 0, 1), values.shape, x_dims=(5, 4, 3),
+                                 y_dims=(2, 1, 0))] == values[1, 2, 3, 4, 0, 1]
+    with pytest.raises(ValueError, match="must split"):
+        nested_grid(values, x_dims=(0, 1), y_dims=(1, 2, 3, 4, 5))
+
+
+def test_heatmap_and_time_lapse_files(logged_runs, tmp_path):
+    from PIL import Image
+
+    from mmprl_rl.render import record_rollout, render_frames, save_gif, save_strip
+
+    archive = GridArchive.load(logged_runs / "map_elites" / "map")
+    assert plot_map_heatmap(archive, tmp_path / "heat.png").stat().st_size > 1000
+    actor = archive.policy(archive.best().cell)
+    rollout = record_rollout(actor, "walker2d", seed=3, max_steps=12)
+    assert rollout.states.shape[0] == rollout.steps + 1
+    assert rollout.performance == pytest.approx(rollout.x_positions[-1]
+                                                - rollout.x_positions[0])
+    first, last = render_frames(rollout, [0, rollout.steps], width=64, height=48)
+    assert first.shape == (48, 64, 3) and first.dtype == np.uint8
+    assert np.abs(first.astype(int) - last.astype(int)).sum() > 0  # the robot moved
+    save_strip(rollout, tmp_path / "strip.png", num_frames=3, first=0, width=64, height=48)
+    assert Image.open(tmp_path / "strip.png").size[0] > 64 * 3
+    save_gif(rollout, tmp_path / "walk.gif", every=4, width=64, height=48)
+    gif = Image.open(tmp_path / "walk.gif")
+    assert gif.n_frames == len(range(0, rollout.steps + 1, 4))
+    with pytest.raises(ValueError, match="outside the recorded episode"):
+        render_frames(rollout, [rollout.steps + 1])
+
+
+def test_render_recipe_best_elite(logged_runs, tmp_path, capsys):
+    main = _recipe("render_policy").main
+    out = tmp_path / "best.png"
+    overlay = tmp_path / "overlay.png"
+    assert main(["--map", str(logged_runs / "mmprl"), "--best", "--steps", "20", "--frames",
+                 "2", "--first", "0", "--width", "64", "--height", "48", "--out", str(out),
+                 "--overlay", str(overlay)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["steps"] <= 20 and out.stat().st_size > 1000
+    assert overlay.stat().st_size > 1000
+    with pytest.raises(SystemExit):
+        main(["--map", str(logged_runs / "mmprl"), "--cell", "9,9", "--out", str(out)])
