@@ -6,7 +6,7 @@ methods can also be used". In mmprl-rl the agents are a pluggable part: the driv
 logs, and calls an :class:`~mmprl_rl.AgentBackend` once per round. This script writes a
 small backend whose agents are TorchRL ``TD3Loss`` learners and hands it to the driver:
 
-    python examples/map_creation_with_td3.py                 # Walker2D, 2,000 map updates
+    python examples/map_creation_with_td3.py                 # Walker2D, 400 map updates
     python examples/map_creation_with_td3.py --smoke         # seconds (the test suite)
 
 Each agent is one TD3 learner with its own simulation, ``Collector`` and replay buffer.
@@ -225,14 +225,16 @@ SMOKE_TD3 = TD3Settings(batch_size=32, buffer_size=10_000, warmup_steps=100,
                         updates_per_iteration=10)
 
 
-def main(*, smoke: bool = False, out: str | Path | None = None, seed: int = 0) -> dict:
+def main(*, smoke: bool = False, out: str | Path | None = None, seed: int = 0,
+         map_updates: int = 400) -> dict:
     torch.set_num_threads(1)
     if smoke:  # the driver's counters of the map-creation smoke preset: 2 agents, 6 rounds
         config = map_creation_preset("walker2d", "smoke", seed=seed)
         settings = SMOKE_TD3
-    else:
-        config = map_creation_preset("walker2d", "demo", seed=seed, total_map_updates=2_000)
-        settings = TD3Settings()
+    else:  # 4 agents (2 start from the map after 10 iterations, 2 after 20), 1000 steps each
+        config = map_creation_preset("walker2d", "demo", seed=seed, num_agents=4,
+                                     i_init=(10, 10, 20, 20), total_map_updates=map_updates)
+        settings = TD3Settings(updates_per_iteration=250)
     out = Path(out or f"runs/td3_map_{'smoke' if smoke else 'demo'}")
 
     backend = TD3Backend(config, settings)
@@ -260,5 +262,7 @@ if __name__ == "__main__":
     parser.add_argument("--smoke", action="store_true", help="a few seconds (the tests)")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--map-updates", type=int, default=400,
+                        help="stop after this many map updates (4 per round)")
     ns = parser.parse_args()
-    main(smoke=ns.smoke, out=ns.out, seed=ns.seed)
+    main(smoke=ns.smoke, out=ns.out, seed=ns.seed, map_updates=ns.map_updates)

@@ -95,10 +95,10 @@ def simulated_robot(archive: GridArchive, *, scenario: str, seed: int = 0,
 
 def main(*, map_path: str | Path | None = None, robot: str | None = None,
          scenario: str = "L3", max_trials: int = 20, max_steps: int = 1000, seed: int = 0,
-         smoke: bool = False) -> dict:
+         smoke: bool = False, workdir: str | Path | None = None) -> dict:
     torch.set_num_threads(1)
-    if map_path is None:
-        map_path = write_synthetic_map(Path(tempfile.mkdtemp()) / "map", seed=seed)
+    if map_path is None:  # the synthetic map goes to workdir (default: a new temp dir)
+        map_path = write_synthetic_map(Path(workdir or tempfile.mkdtemp()) / "map", seed=seed)
     if smoke:
         max_steps = min(max_steps, 100)
 

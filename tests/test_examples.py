@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from domains.common import UnknownScenarioError
-from mmprl_rl import NETWORK_PRESETS, build_actor, build_critic
+from mmprl_rl import NETWORK_PRESETS
 from mmprl_rl.envs import make_dm_env
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -105,9 +105,10 @@ def test_map_creation_with_a_td3_backend(tmp_path):
 
 
 # -- 3. M-BOA ask/tell on a map from disk -------------------------------------------------------
-def test_mboa_ask_tell_recovers_from_damage_on_a_saved_map():
+def test_mboa_ask_tell_recovers_from_damage_on_a_saved_map(tmp_path):
     example = load_example("mboa_ask_tell")
-    result = example.main(smoke=True)  # synthetic map on disk, synthetic damaged robot
+    result = example.main(smoke=True, workdir=tmp_path)  # synthetic map and damaged robot
+    assert result["map_path"] == tmp_path / "map"
     mboa, archive = result["mboa"], result["archive"]
     history = mboa.history
     cfg = mboa.config
@@ -127,10 +128,9 @@ def test_mboa_ask_tell_recovers_from_damage_on_a_saved_map():
     assert mboa.best.performance > history[0].performance + 5.0
 
 
-def test_mboa_ask_tell_with_the_simulated_damaged_robot():
+def test_mboa_ask_tell_with_the_simulated_damaged_robot(tmp_path):
     example = load_example("mboa_ask_tell")
-    map_path = example.write_synthetic_map(Path(example.tempfile.mkdtemp()) / "map",
-                                           num_elites=30)
+    map_path = example.write_synthetic_map(tmp_path / "map", num_elites=30)
     result = example.main(map_path=map_path, robot="sim", scenario="L3", max_trials=3,
                           smoke=True)
     mboa = result["mboa"]
@@ -143,10 +143,15 @@ def test_mboa_ask_tell_with_the_simulated_damaged_robot():
 
 
 # -- 4. a user-registered scenario used by adapt_eval ------------------------------------------
-def test_custom_scenario_registered_from_outside_runs_through_adapt_eval(tmp_path):
+def test_custom_scenario_registered_from_outside_runs_through_adapt_eval(tmp_path,
+                                                                         monkeypatch):
+    from domains.walker2d import SCENARIOS
+
+    # The registry is process-wide: give the example a copy of the form list that is put
+    # back after this test, so that no other test of this worker sees F<p>.
+    monkeypatch.setattr(SCENARIOS, "_forms", list(SCENARIOS._forms))
     example = load_example("custom_scenario")
     load_example("custom_scenario")  # registering again (a second import) is harmless
-    from domains.walker2d import SCENARIOS
 
     scenario = SCENARIOS.parse("F10")
     assert scenario.kind == "foot_friction" and scenario.params["factor"] == pytest.approx(0.1)
@@ -181,7 +186,5 @@ def test_custom_scenario_registered_from_outside_runs_through_adapt_eval(tmp_pat
     assert list(result["summary"]) == ["F10"]
     with open(result["recipe_out"] / "runs.csv", newline="") as handle:
         assert {row["scenario"] for row in csv.DictReader(handle)} == {"F10"}
-    # The map was built from real evaluations of the actors it stores.
-    cfg = NETWORK_PRESETS["walker2d"]
-    assert archive.network_config == cfg
-    build_actor(cfg), build_critic(cfg)  # the networks the snapshots load into
+    # The map the example built holds the paper's Walker2D networks.
+    assert archive.network_config == NETWORK_PRESETS["walker2d"]
