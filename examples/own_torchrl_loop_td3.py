@@ -7,7 +7,7 @@ IV-B-2). Everything else is the user's: TorchRL's ``MLP`` networks, ``TD3Loss``,
 ``Collector``, replay buffer, Adam and ``SoftUpdate``, in the usual TD3 order (critic
 every update, actor and targets every ``policy_delay`` updates; Fujimoto et al. 2018).
 
-    python examples/own_torchrl_loop_td3.py                  # 100k frames, about 15 min
+    python examples/own_torchrl_loop_td3.py                  # 100k frames (~45 min on 2 busy cores)
     python examples/own_torchrl_loop_td3.py --scenario H20   # any scenario name works
     python examples/own_torchrl_loop_td3.py --smoke          # seconds (the test suite)
 
