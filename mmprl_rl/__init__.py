@@ -12,14 +12,16 @@ One import per concept (paper sections in brackets):
 - :func:`evaluate_actors`: performance and descriptor of policies in simulation.
 """
 
+from mmprl_rl.adapt_eval import adapt_in_scenario, mboa_for_archive
 from mmprl_rl.adaptation import MBOA, MBOAConfig, run_adaptation
 from mmprl_rl.agents import DDPGAgent, DDPGConfig, DDPGEnsemble, ddpg_preset
 from mmprl_rl.archive import ArchiveFormatError, GridArchive
 from mmprl_rl.descriptors import DescriptorSpace
-from mmprl_rl.envs import BatchedDomainEnv, load_domain, make_env, register_domain
+from mmprl_rl.envs import BatchedDomainEnv, load_domain, make_dm_env, make_env, register_domain
 from mmprl_rl.evaluation import EvaluationResult, evaluate_actors
 from mmprl_rl.map_creation import (
     AgentBackend,
+    Candidates,
     LocalBackend,
     MapCreation,
     MapCreationConfig,
@@ -33,6 +35,7 @@ __all__ = [
     "AgentBackend",
     "ArchiveFormatError",
     "BatchedDomainEnv",
+    "Candidates",
     "DDPGAgent",
     "DDPGConfig",
     "DDPGEnsemble",
@@ -46,12 +49,15 @@ __all__ = [
     "MapCreationConfig",
     "NETWORK_PRESETS",
     "NetworkConfig",
+    "adapt_in_scenario",
     "build_actor",
     "build_critic",
     "ddpg_preset",
     "evaluate_actors",
     "load_domain",
+    "make_dm_env",
     "make_env",
+    "mboa_for_archive",
     "map_creation_preset",
     "register_domain",
     "run_adaptation",

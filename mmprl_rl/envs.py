@@ -9,9 +9,10 @@ very same dm_control ``Environment`` objects, so the domain module stays the sin
 of truth for physics, observation, reward and termination.
 
 Entries every env of this module writes: ``observation`` (float32, the policy input),
-``behavior`` (float64, the per-step data of the behaviour descriptor) and ``x_position``
-(float64, forward position, for the performance = distance), plus TorchRL's ``reward``,
-``done``, ``terminated`` and ``truncated``.
+``behavior`` (the per-step data of the behaviour descriptor) and ``x_position`` (forward
+position, for the performance = distance), plus TorchRL's ``reward``, ``done``,
+``terminated`` and ``truncated``. ``make_env`` casts every float entry to float32;
+``BatchedDomainEnv`` keeps ``behavior`` and ``x_position`` in float64.
 """
 
 from __future__ import annotations

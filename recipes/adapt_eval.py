@@ -48,6 +48,9 @@ def parse_args(argv=None):
     parser.add_argument("--mboa-preset", default="paper", help="paper (default) or ite")
     parser.add_argument("--fig7", action="store_true",
                         help="also run the rho in {0.2, 0.3, 0.4} curves (paper Fig. 7)")
+    parser.add_argument("--plugin", action="append", default=[], metavar="MODULE_OR_PATH",
+                        help="import a module (or .py file) first, e.g. one that registers "
+                             "new scenario names; repeatable")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--no-progress", action="store_true")
@@ -62,8 +65,11 @@ def main(argv=None):
     from mmprl_rl.archive import GridArchive
     from mmprl_rl.envs import load_domain
     from mmprl_rl.plotting import plot_adaptation, plot_trial_curves
+    from mmprl_rl.plugins import import_plugin
 
     args = parse_args(argv)
+    for plugin in args.plugin:
+        import_plugin(plugin)
     torch.set_num_threads(1)
     preset = PRESETS[args.preset]
     domain = load_domain(args.domain)
@@ -86,7 +92,8 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     config = {"domain": args.domain, "map": str(map_path), "scenarios": scenarios,
               "runs": runs, "preset": args.preset, "mboa": options,
-              "max_steps": preset["max_steps"], "seed": args.seed, "map_elites": len(archive),
+              "max_steps": preset["max_steps"], "seed": args.seed, "plugins": args.plugin,
+              "map_elites": len(archive),
               "map_best": archive.stats.obj_max}
     (out / "config.json").write_text(json.dumps(config, indent=2))
 

@@ -78,3 +78,27 @@ def test_actor_respects_action_bounds_and_critic_is_unbounded():
     critic(td)
     assert td["state_action_value"].shape == (64, 1)
     assert td["state_action_value"].abs().max() > 1.0  # no tanh on the critic output
+
+
+def test_registry_contains_and_unregister():
+    reg = _registry()
+    assert "limited" in reg and "slope" not in reg
+    reg.unregister("limited")
+    assert "limited" not in reg
+    with pytest.raises(UnknownScenarioError):
+        reg.parse("L1")
+    with pytest.raises(KeyError, match="no scenario form 'limited'"):
+        reg.unregister("limited")
+
+
+def test_import_plugin_by_path_and_bad_values(tmp_path):
+    from mmprl_rl.plugins import import_plugin
+
+    plugin = tmp_path / "my_plugin.py"
+    plugin.write_text("VALUE = 42\n")
+    assert import_plugin(str(plugin)).VALUE == 42
+    assert import_plugin("json").dumps([1]) == "[1]"
+    with pytest.raises(ValueError, match="'missing.py' does not exist"):
+        import_plugin("missing.py")
+    with pytest.raises(ValueError, match="cannot import plugin module 'no_such_mod_xyz'"):
+        import_plugin("no_such_mod_xyz")

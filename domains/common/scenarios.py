@@ -85,6 +85,21 @@ class ScenarioRegistry:
             raise ValueError(f"{self.domain}: scenario form {kind!r} is already registered")
         self._forms.append(_Form(kind, re.compile(pattern), builder, usage))
 
+    def __contains__(self, kind: str) -> bool:
+        """Whether a form of this kind is registered."""
+        return any(f.kind == kind for f in self._forms)
+
+    def unregister(self, kind: str) -> None:
+        """Removes a registered form.
+
+        Raises:
+            KeyError: If no form of this kind is registered.
+        """
+        if kind not in self:
+            raise KeyError(f"{self.domain}: no scenario form {kind!r}; registered: "
+                           f"{[f.kind for f in self._forms]}")
+        self._forms = [f for f in self._forms if f.kind != kind]
+
     @property
     def forms(self) -> tuple[str, ...]:
         """Usage strings of every registered form."""

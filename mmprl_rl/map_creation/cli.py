@@ -26,6 +26,8 @@ def build_parser(domain: str) -> argparse.ArgumentParser:
                         help="override the preset's total number of map updates")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its last checkpoint")
+    parser.add_argument("--plugin", action="append", default=[], metavar="MODULE_OR_PATH",
+                        help="import a module (or .py file) first; repeatable")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 
@@ -35,8 +37,11 @@ def main(domain: str, argv: Sequence[str] | None = None) -> int:
     import torch
 
     from mmprl_rl.map_creation.driver import MapCreation
+    from mmprl_rl.plugins import import_plugin
 
     args = build_parser(domain).parse_args(argv)
+    for plugin in args.plugin:
+        import_plugin(plugin)
     torch.set_num_threads(1)
     out = args.out or Path("runs") / f"mmprl_{domain}_{args.preset}"
     if args.resume:

@@ -31,7 +31,7 @@ from mmprl_rl.checkpoint import atomic_torch_save, atomic_write_json
 from mmprl_rl.envs import load_domain
 from mmprl_rl.map_creation.backend import AgentBackend
 from mmprl_rl.map_creation.config import MapCreationConfig
-from mmprl_rl.networks import NETWORK_PRESETS
+from mmprl_rl.networks import NETWORK_PRESETS, NetworkConfig
 
 __all__ = ["MapCreation", "RoundReport", "starts_from_map"]
 
@@ -68,22 +68,29 @@ class MapCreation:
     Args:
         config: The run's configuration (saved as ``config.json`` in ``out_dir``).
         out_dir: Where the map, checkpoints and metrics go.
-        backend: Runs the agents; defaults to :class:`LocalBackend` of ``config``.
+        backend: Runs the agents; defaults to :class:`LocalBackend` of ``config``. A
+            backend given here stays the caller's to close; the default one is closed
+            at the end of :meth:`run`.
         tensorboard: Whether to also log to TensorBoard (TorchRL's logger).
+        network_config: Architecture of the snapshots the backend produces (default:
+            the paper's networks of the domain); stored with the map.
     """
 
     def __init__(self, config: MapCreationConfig, *, out_dir: str | Path,
-                 backend: AgentBackend | None = None, tensorboard: bool = True) -> None:
+                 backend: AgentBackend | None = None, tensorboard: bool = True,
+                 network_config: NetworkConfig | None = None) -> None:
         self.config = config
         self.out_dir = Path(out_dir)
         self.domain = load_domain(config.domain)
+        self._owns_backend = backend is None
         if backend is None:
             from mmprl_rl.map_creation.local import LocalBackend
 
             backend = LocalBackend(config)
         self.backend = backend
+        self.network_config = network_config or NETWORK_PRESETS[config.domain]
         self.archive = GridArchive(
-            self.domain.DESCRIPTOR_SPACE, network_config=NETWORK_PRESETS[config.domain],
+            self.domain.DESCRIPTOR_SPACE, network_config=self.network_config,
             domain=config.domain, config=config.to_dict())
         self.generator = torch.Generator().manual_seed(int(config.seed) + 7919)
         self.round = 0
@@ -144,6 +151,7 @@ class MapCreation:
         atomic_write_json(cfg.to_dict(), self.out_dir / "config.json")
         bar = tqdm(total=cfg.total_map_updates, initial=self.map_updates, disable=not progress,
                    desc=f"MMPRL {cfg.domain}", unit="upd")
+        report = None
         try:
             while self.map_updates < cfg.total_map_updates:
                 report = self.run_round()
@@ -156,12 +164,14 @@ class MapCreation:
                     self.checkpoint()
                 if callback is not None:
                     callback(report)
-            if self.round % max(cfg.log_every, 1):
+            if report is not None and self.round % max(cfg.log_every, 1):
                 self._log(report)  # the last round, when it was not a logging round
             self.checkpoint()
             self.archive.save(self.out_dir / "map")
         finally:
             bar.close()
+            if self._owns_backend:
+                self.backend.close()
         return self.archive
 
     def _metrics_row(self, report: RoundReport) -> dict[str, float]:
@@ -249,8 +259,10 @@ class MapCreation:
                                     f"(expected {out_dir / 'checkpoints' / 'latest.json'})")
         state = torch.load(latest / "state.pt", weights_only=False)
         config = MapCreationConfig.from_dict(state["config"])
-        run = cls(config, out_dir=out_dir, backend=backend, tensorboard=tensorboard)
-        run.archive = GridArchive.load(latest / "map", expected_domain=config.domain)
+        archive = GridArchive.load(latest / "map", expected_domain=config.domain)
+        run = cls(config, out_dir=out_dir, backend=backend, tensorboard=tensorboard,
+                  network_config=archive.network_config)
+        run.archive = archive
         run.round = state["round"]
         run.map_updates = state["map_updates"]
         run.env_steps = state["env_steps"]
