@@ -28,6 +28,9 @@ def parse_args(argv=None):
     parser.add_argument("--mmprl", type=Path, help="MMPRL run directory or metrics.csv")
     parser.add_argument("--map-elites", type=Path, help="MAP-Elites run directory or "
                                                         "metrics.csv")
+    parser.add_argument("--mmprl-upto", type=int, default=None,
+                        help="use MMPRL's rows up to this many map updates only (the prefix "
+                             "of a longer or still running run is a shorter run)")
     parser.add_argument("--out", type=Path, default=Path("runs/compare_map_creation"))
     parser.add_argument("--run", action="store_true",
                         help="run MMPRL and then MAP-Elites (at MMPRL's env steps) into "
@@ -56,6 +59,23 @@ def _metrics(path: Path) -> Path:
 def _map_dir(metrics: Path) -> Path | None:
     candidate = metrics.parent / "map"
     return candidate if candidate.is_dir() else None
+
+
+def _prefix(metrics: Path, upto: int, target: Path) -> Path:
+    """Copies the rows of ``metrics`` with ``map_updates <= upto`` to ``target``."""
+    import csv
+
+    with open(metrics, newline="") as handle:
+        reader = csv.DictReader(handle)
+        rows = [r for r in reader if int(float(r["map_updates"])) <= upto]
+        fields = reader.fieldnames
+    if not rows:
+        raise SystemExit(f"{metrics} has no row with map_updates <= {upto}")
+    with open(target, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    return target
 
 
 def run_both(args) -> tuple[Path, Path]:
@@ -100,6 +120,8 @@ def main(argv=None) -> int:
         mm_csv, me_csv = _metrics(args.mmprl), _metrics(args.map_elites)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
+    if args.mmprl_upto is not None:
+        mm_csv = _prefix(mm_csv, args.mmprl_upto, out / "mmprl_metrics_prefix.csv")
     runs = {"MMPRL": mm_csv, "MAP-Elites": me_csv}
     written = [plot_map_creation(runs, out / "fig3_map_updates.png"),
                plot_map_creation_by(runs, out / "fig3_env_steps.png", x="env_steps")]

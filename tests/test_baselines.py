@@ -19,6 +19,7 @@ from mmprl_rl.baselines.ddpg import (
     BestPolicyTracker,
     DDPGBaselines,
     ddpg_baseline_preset,
+    evaluate_baseline_policies,
     load_baseline_policies,
     read_baseline_meta,
 )
@@ -258,6 +259,20 @@ def test_ddpg_episode_budget_stops_when_every_seed_has_its_episodes(tmp_path):
         rows = list(csv.DictReader(handle))
     before = [int(r["episodes"]) for r in rows if int(r["block"]) == run.blocks - 1]
     assert len(before) == 2 and min(before) < 6
+
+
+def test_baseline_crosses_are_each_policys_mean_distance_in_the_scenario(ddpg_run):
+    from mmprl_rl.render import record_rollout
+
+    _, out = ddpg_run
+    policies = load_baseline_policies(out)
+    crosses = evaluate_baseline_policies(policies, "walker2d", "L3", episodes=2, seed=5,
+                                         max_steps=150)
+    assert list(crosses) == ["ddpg_seed0", "ddpg_seed1"]
+    for name, actor in policies:  # lockstep = one at a time, up to float32 rounding
+        alone = [record_rollout(actor, "walker2d", scenario="L3", seed=5 + j,
+                                max_steps=150).performance for j in range(2)]
+        assert crosses[name] == pytest.approx(np.mean(alone), abs=1e-6)
 
 
 def test_load_baseline_policies_errors(ddpg_run, tmp_path):

@@ -29,11 +29,18 @@ import numpy as np  # noqa: E402
 
 from mmprl_rl.plotting import read_metrics  # noqa: E402
 
-__all__ = ["BudgetComparison", "COMPARED", "compare_at_budgets", "format_comparison",
-           "plot_map_creation_by", "row_at"]
+__all__ = ["BudgetComparison", "COMPARED", "DEFAULT_QD_OFFSET", "compare_at_budgets",
+           "format_comparison", "plot_map_creation_by", "row_at"]
 
-COMPARED = ("num_elites", "coverage", "qd_score", "obj_max", "obj_mean", "obj_p50")
-"""Columns compared at each budget."""
+COMPARED = ("num_elites", "coverage", "qd_score", "qd_score_offset", "obj_max", "obj_mean",
+            "obj_p50")
+"""Columns compared at each budget (``qd_score_offset``: see :func:`compare_at_budgets`)."""
+
+DEFAULT_QD_OFFSET = -20.0
+"""Offset of the re-based QD score, below every distance measured in our Walker2D maps
+(the lowest seen: -13.2 m, a MAP-Elites policy thrown backwards; docs/baselines.md). An
+offset below every performance makes the QD score grow with every new cell, which the
+archive's default offset 0 does not when distances are negative (docs/archive.md)."""
 
 _BUDGETS = ("map_updates", "env_steps")
 
@@ -84,17 +91,25 @@ class BudgetComparison:
 
 
 def compare_at_budgets(mmprl: str | Path | Mapping[str, np.ndarray],
-                       map_elites: str | Path | Mapping[str, np.ndarray]
-                       ) -> list[BudgetComparison]:
+                       map_elites: str | Path | Mapping[str, np.ndarray], *,
+                       qd_offset: float = DEFAULT_QD_OFFSET) -> list[BudgetComparison]:
     """Compares two runs at MMPRL's final map updates and at its final environment steps.
 
     Args:
         mmprl: MMPRL's ``metrics.csv`` (or its columns from
             :func:`~mmprl_rl.plotting.read_metrics`).
         map_elites: MAP-Elites' ``metrics.csv`` (or columns).
+        qd_offset: Offset of the re-based QD score added to each row as
+            ``qd_score_offset = qd_score - num_elites * qd_offset`` (both runs' archives
+            use the default offset 0, so their ``qd_score`` is the sum of distances).
     """
-    m = mmprl if isinstance(mmprl, Mapping) else read_metrics(mmprl)
-    e = map_elites if isinstance(map_elites, Mapping) else read_metrics(map_elites)
+    def load(source: str | Path | Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        cols = dict(source) if isinstance(source, Mapping) else read_metrics(source)
+        cols["qd_score_offset"] = (np.asarray(cols["qd_score"], dtype=np.float64)
+                                   - np.asarray(cols["num_elites"], np.float64) * qd_offset)
+        return cols
+
+    m, e = load(mmprl), load(map_elites)
     out = []
     for budget in _BUDGETS:
         value = float(m[budget][-1])
@@ -114,8 +129,8 @@ def compare_at_budgets(mmprl: str | Path | Mapping[str, np.ndarray],
 def format_comparison(comparisons: Sequence[BudgetComparison]) -> str:
     """A Markdown table of :func:`compare_at_budgets` (one row per budget and method)."""
     head = ("| budget | method | map updates | env steps | elites | coverage | QD score "
-            "| best (m) | mean (m) | median (m) |")
-    lines = [head, "|" + "---|" * 10]
+            "| QD score (offset) | best (m) | mean (m) | median (m) |")
+    lines = [head, "|" + "---|" * 11]
     for c in comparisons:
         label = f"equal {c.budget.replace('_', ' ')} ({c.value:,.0f})"
         for name, row in (("MMPRL", c.mmprl), ("MAP-Elites", c.map_elites)):
@@ -124,6 +139,7 @@ def format_comparison(comparisons: Sequence[BudgetComparison]) -> str:
                 f"| {label} | {name}{note} | {row['map_updates']:,.0f} | "
                 f"{row['env_steps']:,.0f} | {row['num_elites']:,.0f} | "
                 f"{100 * row['coverage']:.2f}% | {row['qd_score']:.1f} | "
+                f"{row['qd_score_offset']:.1f} | "
                 f"{row['obj_max']:.2f} | {row['obj_mean']:.2f} | {row['obj_p50']:.2f} |")
     return "\n".join(lines)
 

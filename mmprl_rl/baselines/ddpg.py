@@ -62,6 +62,7 @@ __all__ = [
     "DDPGBaselineConfig",
     "DDPGBaselines",
     "ddpg_baseline_preset",
+    "evaluate_baseline_policies",
     "load_baseline_policies",
     "read_baseline_meta",
     "save_baseline_policies",
@@ -367,6 +368,42 @@ def load_baseline_policies(path: str | Path, *, expected_domain: str | None = No
         actor.eval()
         out.append((str(entry["name"]), actor))
     return out
+
+
+def evaluate_baseline_policies(policies: Sequence[tuple[str, TensorDictModule]], domain: str,
+                               scenario: str = "N", *, episodes: int = 1, seed: int = 0,
+                               max_steps: int | None = None) -> dict[str, float]:
+    """Mean distance of each baseline policy in a scenario (the crosses of Figs. 5 and 8).
+
+    All policies run in lockstep (:func:`~mmprl_rl.evaluation.evaluate_actors`); episode
+    ``j`` of every policy starts from the initial state of task seed ``seed + j``, so the
+    policies are compared on the same initial states.
+
+    Args:
+        policies: ``[(name, actor)]`` as :func:`load_baseline_policies` returns.
+        domain: Domain name.
+        scenario: Scenario name (e.g. ``"L3"``).
+        episodes: Episodes per policy (their distances are averaged).
+        seed: Seed of the first episode's initial state.
+        max_steps: Episode cap (None: the domain's episode length).
+
+    Returns:
+        ``{name: mean distance (m)}`` in the order of ``policies``.
+    """
+    from mmprl_rl.envs import make_dm_env
+
+    if not policies:
+        raise ValueError("evaluate_baseline_policies needs at least one policy")
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    module = load_domain(domain)
+    params = torch.stack([TensorDict.from_module(actor).detach() for _, actor in policies])
+    params = params.repeat_interleave(episodes, dim=0)
+    envs = [make_dm_env(domain, scenario=scenario, seed=seed + j)
+            for _ in policies for j in range(episodes)]
+    result = evaluate_actors(policies[0][1], params, envs, module, max_steps=max_steps)
+    means = result.performance.reshape(len(policies), episodes).mean(axis=1)
+    return {name: float(m) for (name, _), m in zip(policies, means, strict=True)}
 
 
 # -- the run ----------------------------------------------------------------------------------
