@@ -212,10 +212,10 @@ def save_overlay(rollout: Rollout, path: str | Path, *, num_frames: int = 8, fir
                  elevation: float = -5.0, threshold: int = 24, title: str = "") -> Path:
     """One wide time-lapse image: the poses at ``num_frames`` steps over the empty scene.
 
-    A fixed side camera frames the whole path; each pose is rendered, and the pixels that
-    differ from a render of the scene without the robot (moved 1 km away) by more than
-    ``threshold`` (0-255, summed over the colour channels) are pasted onto that
-    background, later poses over earlier ones.
+    A fixed side camera frames the whole path (at least 5 centre-of-mass heights away); each pose
+    is rendered, and the pixels that differ from a render of the scene without the robot
+    (moved 1 km away) by more than ``threshold`` (0-255, summed over the colour channels)
+    are pasted onto that background, later poses over earlier ones.
     """
     from PIL import Image
 
@@ -223,10 +223,12 @@ def save_overlay(rollout: Rollout, path: str | Path, *, num_frames: int = 8, fir
     physics = rollout.env.physics
     xs = rollout.x_positions[steps]
     fovy = float(physics.model.vis.global_.fovy)
-    span = float(xs.max() - xs.min()) + 2.0
-    distance = max(2.5, span / (2 * np.tan(np.radians(fovy) / 2) * width / height) * 1.05)
     _set_state(rollout, steps[0])
     com = physics.data.subtree_com[1]  # the robot's root body
+    size = max(float(com[2]), 0.1)  # height of its centre of mass: the robot's scale
+    span = float(xs.max() - xs.min()) + 2.0 * size
+    distance = max(5.0 * size,
+                   span / (2 * np.tan(np.radians(fovy) / 2) * width / height) * 1.05)
     lookat = np.array([float(xs.mean()), float(com[1]), 0.6 * float(com[2])])
 
     import mujoco

@@ -10,7 +10,10 @@ Writes to --out: fig3_map_updates.png (the paper's axes: occupancy ratio and med
 performance with the 25-75% band vs map updates), fig3_env_steps.png (the same vs
 environment steps), comparison.md / comparison.json (both methods at MMPRL's final map
 updates and at its final environment steps) and, when the runs' maps are found,
-heatmap_mmprl.png / heatmap_map_elites.png.
+heatmap_mmprl.png / heatmap_map_elites.png. With --reevaluate K, each map's K best elites
+are re-run for 10 fresh episodes each (reevaluation.json, and a second table in
+comparison.md): a map stores the best of its noisy evaluations, so stored distances are
+optimistic.
 """
 
 import argparse
@@ -31,6 +34,13 @@ def parse_args(argv=None):
     parser.add_argument("--mmprl-upto", type=int, default=None,
                         help="use MMPRL's rows up to this many map updates only (the prefix "
                              "of a longer or still running run is a shorter run)")
+    parser.add_argument("--mmprl-map", type=Path, default=None,
+                        help="MMPRL's map for the heatmap / --reevaluate (default: the run "
+                             "directory's map/; with --mmprl-upto pass a checkpoint's map)")
+    parser.add_argument("--map-elites-map", type=Path, default=None,
+                        help="MAP-Elites' map (default: the run directory's map/)")
+    parser.add_argument("--reevaluate", type=int, default=0, metavar="K",
+                        help="re-run each map's K best elites for 10 fresh episodes each")
     parser.add_argument("--out", type=Path, default=Path("runs/compare_map_creation"))
     parser.add_argument("--run", action="store_true",
                         help="run MMPRL and then MAP-Elites (at MMPRL's env steps) into "
@@ -108,6 +118,7 @@ def main(argv=None) -> int:
         compare_at_budgets,
         format_comparison,
         plot_map_creation_by,
+        reevaluate_elites,
     )
     from mmprl_rl.map_plots import plot_map_heatmap
     from mmprl_rl.plotting import plot_map_creation
@@ -133,16 +144,35 @@ def main(argv=None) -> int:
           "note": c.note,
           "mmprl": c.mmprl, "map_elites": c.map_elites, "mmprl_ahead": c.ahead()}
          for c in comparisons], indent=2))
-    for (label, csv_path), name in zip(runs.items(), ("mmprl", "map_elites"), strict=True):
-        map_dir = _map_dir(Path(csv_path))
-        if map_dir is not None:
-            archive = GridArchive.load(map_dir)
-            s = archive.stats
-            title = (f"{label}: {s.num_elites} elites ({100 * s.coverage:.2f}%), best "
-                     f"{s.obj_max:.2f} m, {s.map_updates:,} map updates")
-            written.append(plot_map_heatmap(archive, out / f"heatmap_{name}.png",
-                                            title=title))
-            archive.close()
+    maps = {"mmprl": args.mmprl_map or (None if args.mmprl_upto else _map_dir(Path(mm_csv))),
+            "map_elites": args.map_elites_map or _map_dir(Path(me_csv))}
+    reevaluated = {}
+    for label, name in (("MMPRL", "mmprl"), ("MAP-Elites", "map_elites")):
+        if maps[name] is None:
+            continue
+        archive = GridArchive.load(maps[name])
+        s = archive.stats
+        title = (f"{label}: {s.num_elites} elites ({100 * s.coverage:.2f}%), best "
+                 f"{s.obj_max:.2f} m, {s.map_updates:,} map updates")
+        written.append(plot_map_heatmap(archive, out / f"heatmap_{name}.png", title=title))
+        if args.reevaluate:
+            r = reevaluate_elites(archive, top=args.reevaluate, episodes=10)
+            reevaluated[label] = {"map": str(maps[name]), "map_updates": s.map_updates,
+                                  "cells": r["cells"].tolist(),
+                                  "map_performance": r["map_performance"].tolist(),
+                                  "mean": r["mean"].tolist(), "std": r["std"].tolist()}
+        archive.close()
+    if reevaluated:
+        lines = ["| method | map (map updates) | stored distance of the K best (mean) | "
+                 "re-evaluated, 10 episodes each (mean of means) | re-evaluated best |",
+                 "|---|---|---|---|---|"]
+        for label, r in reevaluated.items():
+            lines.append(f"| {label} | {r['map_updates']:,} | "
+                         f"{sum(r['map_performance']) / len(r['mean']):.2f} | "
+                         f"{sum(r['mean']) / len(r['mean']):.2f} | {max(r['mean']):.2f} |")
+        table += f"\n\nK = {args.reevaluate} best elites by stored distance\n\n" + "\n".join(lines)
+        (out / "comparison.md").write_text(table + "\n")
+        (out / "reevaluation.json").write_text(json.dumps(reevaluated, indent=2))
     print(table)
     for path in written + [out / "comparison.md", out / "comparison.json"]:
         print(path)

@@ -7,6 +7,13 @@
 Writes to --out: config.json, evaluations.csv (every noise-free evaluation of every seed)
 and policies/ (meta.json and one actor per seed: the one with the highest evaluation
 return, not the last), which ``recipes/adapt_eval.py --baselines`` reads.
+
+    # the crosses of the paper's Figs. 5 / 8: each saved policy's distance per scenario
+    python recipes/ddpg_baselines.py --evaluate runs/ddpg_walker2d_demo --all-scenarios
+
+With --evaluate nothing is trained: the policies of DIR run --episodes noise-free episodes
+in each scenario (the same initial states for every policy) and DIR/crosses.json gets
+{scenario: {policy: mean distance}}.
 """
 
 import argparse
@@ -36,7 +43,45 @@ def parse_args(argv=None):
     parser.add_argument("--eval-every", type=int, default=None,
                         help="update blocks between noise-free evaluations")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--evaluate", type=Path, default=None, metavar="DIR",
+                        help="evaluate the saved policies of DIR instead of training")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--scenario", nargs="+", default=None, help="with --evaluate")
+    group.add_argument("--all-scenarios", action="store_true",
+                       help="with --evaluate: the domain's default scenario list")
+    parser.add_argument("--episodes-per-scenario", type=int, default=5,
+                        help="with --evaluate: episodes per policy and scenario")
     return parser.parse_args(argv)
+
+
+def evaluate(args) -> int:
+    """The saved policies' mean distance in each scenario (the paper's crosses)."""
+    from mmprl_rl.baselines.ddpg import (
+        evaluate_baseline_policies,
+        load_baseline_policies,
+        read_baseline_meta,
+    )
+    from mmprl_rl.envs import load_domain
+
+    meta = read_baseline_meta(args.evaluate)
+    domain = meta["domain"]
+    module = load_domain(domain)
+    scenarios = (list(module.SCENARIOS.default_set) if args.all_scenarios
+                 else args.scenario or ["N"])
+    for name in scenarios:  # fail on a bad name before any work
+        module.SCENARIOS.parse(name)
+    policies = load_baseline_policies(args.evaluate)
+    crosses = {name: evaluate_baseline_policies(policies, domain, name,
+                                                episodes=args.episodes_per_scenario,
+                                                seed=args.seed)
+               for name in scenarios}
+    target = Path(meta["_dir"]).parent / "crosses.json"
+    target.write_text(json.dumps({"domain": domain, "episodes": args.episodes_per_scenario,
+                                  "seed": args.seed, "crosses": crosses}, indent=2))
+    for name, values in crosses.items():
+        print(f"{name:>6}: " + "  ".join(f"{v:6.2f}" for v in values.values()))
+    print(target)
+    return 0
 
 
 def main(argv=None) -> int:
@@ -46,6 +91,8 @@ def main(argv=None) -> int:
 
     args = parse_args(argv)
     torch.set_num_threads(1)
+    if args.evaluate is not None:
+        return evaluate(args)
     out = args.out or Path("runs") / f"ddpg_{args.domain}_{args.preset}"
     if (out / "policies" / "meta.json").exists():
         raise SystemExit(f"{out} already holds baseline policies; choose another --out "

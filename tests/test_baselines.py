@@ -13,6 +13,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from domains.common import UnknownScenarioError
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.baselines.compare import compare_at_budgets, format_comparison, row_at
 from mmprl_rl.baselines.ddpg import (
@@ -275,6 +276,20 @@ def test_baseline_crosses_are_each_policys_mean_distance_in_the_scenario(ddpg_ru
         assert crosses[name] == pytest.approx(np.mean(alone), abs=1e-6)
 
 
+def test_ddpg_recipe_evaluate_writes_the_crosses(ddpg_run, capsys):
+    _, out = ddpg_run
+    main = _recipe("ddpg_baselines").main
+    assert main(["--evaluate", str(out), "--scenario", "N", "L3",
+                 "--episodes-per-scenario", "1"]) == 0
+    crosses = json.loads((out / "crosses.json").read_text())["crosses"]
+    assert list(crosses) == ["N", "L3"] and list(crosses["L3"]) == ["ddpg_seed0",
+                                                                    "ddpg_seed1"]
+    assert crosses["L3"] == pytest.approx(evaluate_baseline_policies(
+        load_baseline_policies(out), "walker2d", "L3", episodes=1, seed=0))
+    with pytest.raises(UnknownScenarioError, match="X9"):
+        main(["--evaluate", str(out), "--scenario", "X9"])
+
+
 def test_load_baseline_policies_errors(ddpg_run, tmp_path):
     _, out = ddpg_run
     with pytest.raises(FileNotFoundError, match="no baseline policies"):
@@ -348,11 +363,17 @@ def test_compare_recipe_draws_fig3_from_logged_runs(logged_runs, tmp_path):
     main = _recipe("compare_map_creation").main
     out = tmp_path / "cmp"
     assert main(["--mmprl", str(logged_runs / "mmprl"), "--map-elites",
-                 str(logged_runs / "map_elites" / "metrics.csv"), "--out", str(out)]) == 0
+                 str(logged_runs / "map_elites" / "metrics.csv"), "--out", str(out),
+                 "--reevaluate", "1"]) == 0
     for name in ("fig3_map_updates.png", "fig3_env_steps.png", "heatmap_mmprl.png",
                  "heatmap_map_elites.png"):
         assert (out / name).stat().st_size > 1000, name
     assert "| equal env steps" in (out / "comparison.md").read_text()
+    again = json.loads((out / "reevaluation.json").read_text())
+    for label, run in (("MMPRL", "mmprl"), ("MAP-Elites", "map_elites")):
+        best = GridArchive.load(logged_runs / run / "map").best()
+        assert again[label]["cells"] == [list(best.cell)]  # the K = 1 best elite
+        assert again[label]["map_performance"] == [pytest.approx(best.performance)]
     comparison = json.loads((out / "comparison.json").read_text())
     assert [c["budget"] for c in comparison] == ["map_updates", "env_steps"]
     assert comparison[1]["map_elites"]["env_steps"] <= comparison[1]["value"]
