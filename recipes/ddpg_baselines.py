@@ -51,6 +51,9 @@ def parse_args(argv=None):
                        help="with --evaluate: the domain's default scenario list")
     parser.add_argument("--episodes-per-scenario", type=int, default=5,
                         help="with --evaluate: episodes per policy and scenario")
+    parser.add_argument("--map", type=Path, default=None,
+                        help="with --evaluate: also run this map's best elite (the paper's "
+                             "initial policy, the stars) on the same initial states")
     return parser.parse_args(argv)
 
 
@@ -71,15 +74,29 @@ def evaluate(args) -> int:
     for name in scenarios:  # fail on a bad name before any work
         module.SCENARIOS.parse(name)
     policies = load_baseline_policies(args.evaluate)
-    crosses = {name: evaluate_baseline_policies(policies, domain, name,
+    extra = {}
+    if args.map is not None:
+        from mmprl_rl.archive import GridArchive
+
+        path = args.map / "map" if (args.map / "map").is_dir() else args.map
+        archive = GridArchive.load(path, expected_domain=domain)
+        best = archive.best()
+        policies = policies + [("map_best", archive.policy(best.cell))]
+        extra = {"map": str(path), "map_best_cell": list(best.cell),
+                 "map_best_stored": best.performance}
+    results = {name: evaluate_baseline_policies(policies, domain, name,
                                                 episodes=args.episodes_per_scenario,
                                                 seed=args.seed)
                for name in scenarios}
+    crosses = {s: {k: v for k, v in r.items() if k != "map_best"} for s, r in results.items()}
+    if extra:
+        extra["initial"] = {s: r["map_best"] for s, r in results.items()}
     target = Path(meta["_dir"]).parent / "crosses.json"
     target.write_text(json.dumps({"domain": domain, "episodes": args.episodes_per_scenario,
-                                  "seed": args.seed, "crosses": crosses}, indent=2))
+                                  "seed": args.seed, "crosses": crosses, **extra}, indent=2))
     for name, values in crosses.items():
-        print(f"{name:>6}: " + "  ".join(f"{v:6.2f}" for v in values.values()))
+        star = f"   map best {extra['initial'][name]:6.2f}" if extra else ""
+        print(f"{name:>6}: " + "  ".join(f"{v:6.2f}" for v in values.values()) + star)
     print(target)
     return 0
 
