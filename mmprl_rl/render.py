@@ -12,9 +12,10 @@ offscreen renderer:
   composited over the empty scene, the classic time lapse of the paper's figures (PNG);
 * :func:`save_gif`: an animation of the episode (GIF, through Pillow).
 
-Rendering needs an OpenGL backend; on a machine without a display use EGL
-(``MUJOCO_GL=egl``, set before dm_control is first imported; this module sets it as a
-default when it is imported first).
+Rendering needs an OpenGL backend; on a machine without a display use EGL: set
+``MUJOCO_GL=egl`` in the environment, or in ``os.environ`` before anything imports
+``mmprl_rl`` (which imports dm_control); the recipes do. This module sets it as a default
+too, which only helps when nothing imported dm_control before it.
 """
 
 from __future__ import annotations
@@ -170,7 +171,13 @@ class _renderer:
         model = rollout.env.physics.model.ptr
         model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), int(width))
         model.vis.global_.offheight = max(int(model.vis.global_.offheight), int(height))
-        self.renderer = mujoco.Renderer(model, height=int(height), width=int(width))
+        try:
+            self.renderer = mujoco.Renderer(model, height=int(height), width=int(width))
+        except mujoco.FatalError as err:
+            raise RuntimeError(
+                f"MuJoCo could not create an offscreen OpenGL context ({err}); on a machine "
+                f"without a display set MUJOCO_GL=egl in the environment, before Python "
+                f"imports dm_control or mmprl_rl") from err
 
     def __enter__(self) -> Any:
         return self.renderer
