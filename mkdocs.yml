@@ -15,6 +15,8 @@ nav:
   - DDPG agents: agents.md
   - Map creation: map_creation.md
   - M-BOA adaptation: adaptation.md
+  - Baselines: baselines.md
+  - Examples: examples.md
   - Design decisions: design.md
   - Results: results.md
   - API reference: api.md

@@ -46,6 +46,9 @@ def parse_args(argv=None):
     parser.add_argument("--alpha", type=float, default=None)
     parser.add_argument("--max-trials", type=int, default=None)
     parser.add_argument("--mboa-preset", default="paper", help="paper (default) or ite")
+    parser.add_argument("--baselines", type=Path, default=None,
+                        help="standalone DDPG policies (recipes/ddpg_baselines.py output): "
+                             "their distances per scenario are drawn as crosses")
     parser.add_argument("--fig7", action="store_true",
                         help="also run the rho in {0.2, 0.3, 0.4} curves (paper Fig. 7)")
     parser.add_argument("--plugin", action="append", default=[], metavar="MODULE_OR_PATH",
@@ -114,11 +117,24 @@ def main(argv=None):
         writer.writeheader()
         writer.writerows(rows)
     summary = {name: summarise(recs) for name, recs in records.items()}
+    crosses = None
+    if args.baselines is not None:
+        from mmprl_rl.baselines.ddpg import evaluate_baseline_policies, load_baseline_policies
+
+        policies = load_baseline_policies(args.baselines, expected_domain=args.domain)
+        crosses = {}
+        for name in scenarios:
+            per_policy = evaluate_baseline_policies(policies, args.domain, name, episodes=runs,
+                                                    seed=args.seed,
+                                                    max_steps=preset["max_steps"])
+            crosses[name] = list(per_policy.values())
+            summary[name]["ddpg_baselines"] = per_policy
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_adaptation({n: [r.post_adaptation for r in recs] for n, recs in records.items()},
                     {n: [r.trials for r in recs] for n, recs in records.items()},
                     out / "adaptation.png",
                     initial={n: summary[n]["initial"]["median"] for n in records},
+                    baselines=crosses,
                     title=f"M-BOA on the {args.domain} map ({len(archive)} elites)")
 
     if args.fig7:

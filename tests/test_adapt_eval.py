@@ -87,3 +87,29 @@ def test_recipe_rejects_a_bad_scenario_before_any_work(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode != 0 and "Q7" in proc.stderr and "Valid forms" in proc.stderr
     assert not (tmp_path / "o" / "runs.json").exists()
+
+
+def test_recipe_draws_ddpg_baseline_crosses(tmp_path):
+    from mmprl_rl.baselines.ddpg import BestPolicyTracker, save_baseline_policies
+
+    cfg = NETWORK_PRESETS["walker2d"]
+    small_map("walker2d", n=3).save(tmp_path / "map")
+    torch.manual_seed(1)
+    params = torch.stack([TensorDict.from_module(build_actor(cfg)).detach().clone()
+                          for _ in range(2)])
+    tracker = BestPolicyTracker(2)
+    tracker.update(np.array([1.0, 2.0]), params, frames=np.array([0, 0]))
+    save_baseline_policies(tmp_path / "ddpg", tracker, domain="walker2d", network_config=cfg,
+                           seeds=[0, 1])
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "adapt_eval.py"),
+                           "--domain", "walker2d", "--map", str(tmp_path / "map"),
+                           "--scenario", "N", "L3", "--preset", "smoke", "--baselines",
+                           str(tmp_path / "ddpg"), "--out", str(out), "--no-progress"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    for name in ("N", "L3"):
+        crosses = summary[name]["ddpg_baselines"]
+        assert len(crosses) == 2 and all(np.isfinite(v) for v in crosses.values())
+    assert summary["N"]["ddpg_baselines"] != summary["L3"]["ddpg_baselines"]
