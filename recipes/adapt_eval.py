@@ -16,9 +16,11 @@ with the initial policy as a star, and of trials) and, with --fig7, trial_curves
 import argparse
 import csv
 import json
+import os
 import sys
 from pathlib import Path
 
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; set before MuJoCo loads
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 PRESETS = {

@@ -10,9 +10,11 @@ map), metrics.csv (one row per logging interval), logs/ (TorchRL CSV and TensorB
 loggers) and checkpoints/ (the latest checkpoint, for --resume).
 """
 
+import os
 import sys
 from pathlib import Path
 
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; set before MuJoCo loads
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mmprl_rl.map_creation.cli import main  # noqa: E402
