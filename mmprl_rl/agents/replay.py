@@ -144,9 +144,11 @@ class NewestEpisodeSampler(Sampler):
         self._drawn = 0
 
     def add(self, index: int) -> None:
+        """Records one written storage index (the replay buffer calls this on add)."""
         self._pending.append(torch.as_tensor(index, dtype=torch.long).reshape(1))
 
     def extend(self, index: torch.Tensor) -> None:
+        """Records written storage indices, in time order (called by the buffer)."""
         index = torch.as_tensor(index, dtype=torch.long)
         if index.ndim != 1:
             raise ValueError(f"NewestEpisodeSampler needs a 1-D storage (one time-ordered "
@@ -210,6 +212,7 @@ class NewestEpisodeSampler(Sampler):
 
     # -- sampling -----------------------------------------------------------------------
     def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        """Draws ``batch_size`` indices honouring the newest-episode guarantee."""
         if storage.ndim != 1:
             raise ValueError(f"NewestEpisodeSampler needs a 1-D storage, got ndim="
                              f"{storage.ndim}")
@@ -235,6 +238,7 @@ class NewestEpisodeSampler(Sampler):
 
     # -- state --------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
+        """Options, episode bookkeeping and block position, for checkpoints."""
         return {
             "fraction": self.fraction,
             "batch_size": self.batch_size,
@@ -248,6 +252,7 @@ class NewestEpisodeSampler(Sampler):
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Restores :meth:`state_dict` (the options must match)."""
         for key in ("fraction", "batch_size", "newest"):
             if state_dict[key] != getattr(self, key):
                 raise ValueError(f"NewestEpisodeSampler state has {key}={state_dict[key]!r},"
@@ -261,11 +266,13 @@ class NewestEpisodeSampler(Sampler):
         self._drawn = int(state_dict["drawn"])
 
     def dumps(self, path: str | Path) -> None:
+        """Saves :meth:`state_dict` under the directory ``path`` (TorchRL buffer dumps)."""
         path = Path(path)
         path.mkdir(parents=True, exist_ok=True)
         torch.save(self.state_dict(), path / "sampler_state.pt")
 
     def loads(self, path: str | Path) -> None:
+        """Loads what :meth:`dumps` wrote."""
         self.load_state_dict(torch.load(Path(path) / "sampler_state.pt", weights_only=False))
 
     def __repr__(self) -> str:
