@@ -1,0 +1,45 @@
+"""Where a map-creation round's time goes: collection, updates, evaluation.
+
+    python benchmarks/profile_map_creation_round.py walker2d
+    python benchmarks/profile_map_creation_round.py hexapod
+
+Runs three rounds of the local backend on the domain's ``demo`` preset and prints the
+seconds each part of one round took (8 agents: 8 map updates a round).
+"""
+
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def main(domain: str) -> None:
+    import torch
+
+    from mmprl_rl.evaluation import evaluate_actors
+    from mmprl_rl.map_creation import LocalBackend, map_creation_preset
+
+    torch.set_num_threads(1)
+    backend = LocalBackend(map_creation_preset(domain, "demo"))
+    for _ in range(3):
+        t0 = time.perf_counter()
+        batch = next(backend._batches)
+        t1 = time.perf_counter()
+        backend.ensemble.observe(batch)
+        if backend.ensemble.ready():
+            backend.ensemble.train_block()
+        t2 = time.perf_counter()
+        result = evaluate_actors(backend._actor_template, backend.ensemble.actor_params,
+                                 backend.eval_env.envs, backend.domain)
+        t3 = time.perf_counter()
+        print(f"{domain}: collect {t1 - t0:.2f} s ({batch.numel() / (t1 - t0):.0f} frames/s)"
+              f"  updates {t2 - t1:.2f} s  evaluation {t3 - t2:.2f} s "
+              f"({int(result.steps.sum())} steps)")
+    backend.close()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1] if len(sys.argv) > 1 else "walker2d")
