@@ -611,7 +611,11 @@ def test_sigkill_during_save_leaves_the_previous_copy_loadable(tmp_path):
                 child.kill()
         assert child.exitcode == -signal.SIGKILL
         if (root / "current.json").read_text() == pointer:
-            assert any(p.name.startswith(".tmp-") for p in root.iterdir())
+            # the unfinished save left debris: its temp dir, or (killed between the
+            # rename and the pointer swap) a complete version nothing points to yet
+            assert any(p.name.startswith(".tmp-")
+                       or (p.name.startswith("v") and p.name not in pointer)
+                       for p in root.iterdir())
             interrupted += 1
             assert_same_archive(GridArchive.load(root, verify=True), old)
         else:  # the save completed before the kill: the new copy is whole
