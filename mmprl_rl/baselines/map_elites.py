@@ -37,10 +37,7 @@ from the map all read it alike).
 
 from __future__ import annotations
 
-import csv
-import json
 import math
-import shutil
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
@@ -54,7 +51,14 @@ from tqdm.auto import tqdm
 
 from mmprl_rl.agents.ddpg import init_networks
 from mmprl_rl.archive import AddResult, GridArchive
-from mmprl_rl.checkpoint import atomic_torch_save, atomic_write_json
+from mmprl_rl.checkpoint import (
+    append_metrics_row,
+    atomic_torch_save,
+    atomic_write_json,
+    latest_checkpoint,
+    truncate_metrics,
+    write_checkpoint_dir,
+)
 from mmprl_rl.envs import BatchedDomainEnv, load_domain
 from mmprl_rl.evaluation import EvaluationResult, evaluate_actors
 from mmprl_rl.map_creation.driver import METRIC_FIELDS
@@ -426,13 +430,7 @@ class MapElites:
 
     def _log(self, row: Mapping[str, float]) -> None:
         assert self.out_dir is not None
-        path = self.out_dir / "metrics.csv"
-        new = not path.exists()
-        with open(path, "a", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=METRIC_FIELDS)
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+        append_metrics_row(self.out_dir / "metrics.csv", row, METRIC_FIELDS)
 
     # -- checkpoints --------------------------------------------------------------------
     def checkpoint(self) -> Path:
@@ -445,24 +443,17 @@ class MapElites:
         """
         if self.out_dir is None:
             raise ValueError("MapElites.checkpoint needs an out_dir")
-        root = self.out_dir / "checkpoints"
-        target = root / f"batch_{self.batches:08d}"
-        if target.exists():
-            shutil.rmtree(target)
-        target.mkdir(parents=True)
-        self.archive.save(target / "map")
-        state = {"batches": self.batches, "policies": self.policies,
-                 "map_updates": self.map_updates, "env_steps": self.env_steps,
-                 "wall_time": self.wall_time, "generator": self.generator.get_state(),
-                 "env_rng": [env.task.random.get_state() for env in self._envs],
-                 "config": self.config.to_dict()}
-        atomic_torch_save(state, target / "state.pt")
-        pointer = root / "latest.json"
-        previous = root / json.loads(pointer.read_text())["dir"] if pointer.exists() else None
-        atomic_write_json({"batch": self.batches, "dir": target.name}, pointer)
-        if previous is not None and previous != target:
-            shutil.rmtree(previous, ignore_errors=True)
-        return target
+        def fill(target: Path) -> None:
+            self.archive.save(target / "map")
+            state = {"batches": self.batches, "policies": self.policies,
+                     "map_updates": self.map_updates, "env_steps": self.env_steps,
+                     "wall_time": self.wall_time, "generator": self.generator.get_state(),
+                     "env_rng": [env.task.random.get_state() for env in self._envs],
+                     "config": self.config.to_dict()}
+            atomic_torch_save(state, target / "state.pt")
+
+        return write_checkpoint_dir(self.out_dir / "checkpoints", f"batch_{self.batches:08d}",
+                                    fill, {"batch": self.batches})
 
     @classmethod
     def resume(cls, out_dir: str | Path, **overrides: Any) -> MapElites:
@@ -477,11 +468,10 @@ class MapElites:
             FileNotFoundError: ``out_dir`` holds no checkpoint.
         """
         out_dir = Path(out_dir)
-        pointer = out_dir / "checkpoints" / "latest.json"
-        if not pointer.exists():
+        latest = latest_checkpoint(out_dir / "checkpoints")
+        if latest is None:
             raise FileNotFoundError(f"no checkpoint to resume in {out_dir} (expected "
-                                    f"{pointer})")
-        latest = pointer.parent / json.loads(pointer.read_text())["dir"]
+                                    f"{out_dir / 'checkpoints' / 'latest.json'})")
         state = torch.load(latest / "state.pt", weights_only=False)
         config = replace(MapElitesConfig.from_dict(state["config"]), **overrides)
         run = cls(config, out_dir=out_dir)
@@ -491,12 +481,6 @@ class MapElites:
         run.generator.set_state(state["generator"])
         for env, rng in zip(run._envs, state["env_rng"], strict=True):
             env.task.random.set_state(rng)
-        path = out_dir / "metrics.csv"
-        if path.exists():  # rows after the checkpoint are logged again by the resumed run
-            with open(path, newline="") as handle:
-                rows = [r for r in csv.DictReader(handle) if int(r["round"]) <= run.batches]
-            with open(path, "w", newline="") as handle:
-                writer = csv.DictWriter(handle, fieldnames=METRIC_FIELDS)
-                writer.writeheader()
-                writer.writerows(rows)
+        truncate_metrics(out_dir / "metrics.csv", last_round=run.batches,
+                         fieldnames=METRIC_FIELDS)
         return run

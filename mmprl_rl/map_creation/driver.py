@@ -13,9 +13,6 @@ TensorBoard loggers.
 
 from __future__ import annotations
 
-import csv
-import json
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,7 +24,14 @@ import torch
 from tqdm.auto import tqdm
 
 from mmprl_rl.archive import GridArchive
-from mmprl_rl.checkpoint import atomic_torch_save, atomic_write_json
+from mmprl_rl.checkpoint import (
+    append_metrics_row,
+    atomic_torch_save,
+    atomic_write_json,
+    latest_checkpoint,
+    truncate_metrics,
+    write_checkpoint_dir,
+)
 from mmprl_rl.envs import load_domain
 from mmprl_rl.map_creation.backend import AgentBackend
 from mmprl_rl.map_creation.config import MapCreationConfig
@@ -186,13 +190,7 @@ class MapCreation:
 
     def _log(self, report: RoundReport) -> None:
         row = self._metrics_row(report)
-        path = self.out_dir / "metrics.csv"
-        new = not path.exists()
-        with open(path, "a", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=METRIC_FIELDS)
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+        append_metrics_row(self.out_dir / "metrics.csv", row, METRIC_FIELDS)
         for logger in self._get_loggers():
             for key, value in row.items():
                 if key not in ("round", "map_updates"):
@@ -218,31 +216,19 @@ class MapCreation:
         ``out_dir/checkpoints/latest.json`` is replaced atomically only after both are
         complete, so a crash at any point leaves the previous checkpoint in force.
         """
-        root = self.out_dir / "checkpoints"
-        target = root / f"round_{self.round:08d}"
-        if target.exists():
-            shutil.rmtree(target)
-        target.mkdir(parents=True)
-        self.archive.save(target / "map")
-        state = {
-            "round": self.round, "map_updates": self.map_updates, "env_steps": self.env_steps,
-            "wall_time": self.wall_time, "generator": self.generator.get_state(),
-            "backend": self.backend.state_dict(include_replay=self.config.save_replay),
-            "config": self.config.to_dict(),
-        }
-        atomic_torch_save(state, target / "state.pt")
-        previous = self._latest(root)
-        atomic_write_json({"round": self.round, "dir": target.name}, root / "latest.json")
-        if previous is not None and previous != target:
-            shutil.rmtree(previous, ignore_errors=True)
-        return target
+        def fill(target: Path) -> None:
+            self.archive.save(target / "map")
+            state = {
+                "round": self.round, "map_updates": self.map_updates,
+                "env_steps": self.env_steps, "wall_time": self.wall_time,
+                "generator": self.generator.get_state(),
+                "backend": self.backend.state_dict(include_replay=self.config.save_replay),
+                "config": self.config.to_dict(),
+            }
+            atomic_torch_save(state, target / "state.pt")
 
-    @staticmethod
-    def _latest(root: Path) -> Path | None:
-        pointer = root / "latest.json"
-        if not pointer.exists():
-            return None
-        return root / json.loads(pointer.read_text())["dir"]
+        return write_checkpoint_dir(self.out_dir / "checkpoints", f"round_{self.round:08d}",
+                                    fill, {"round": self.round})
 
     @classmethod
     def resume(cls, out_dir: str | Path, *, backend: AgentBackend | None = None,
@@ -253,7 +239,7 @@ class MapCreation:
             FileNotFoundError: If ``out_dir`` holds no checkpoint.
         """
         out_dir = Path(out_dir)
-        latest = cls._latest(out_dir / "checkpoints")
+        latest = latest_checkpoint(out_dir / "checkpoints")
         if latest is None or not (latest / "state.pt").exists():
             raise FileNotFoundError(f"no checkpoint to resume in {out_dir} "
                                     f"(expected {out_dir / 'checkpoints' / 'latest.json'})")
@@ -269,18 +255,6 @@ class MapCreation:
         run.wall_time = state["wall_time"]
         run.generator.set_state(state["generator"])
         run.backend.load_state_dict(state["backend"])
-        run._truncate_metrics()
+        truncate_metrics(out_dir / "metrics.csv", last_round=run.round,
+                         fieldnames=METRIC_FIELDS)
         return run
-
-    def _truncate_metrics(self) -> None:
-        # Rows logged after the checkpoint we resume from are dropped: they will be
-        # logged again, identically, by the resumed run.
-        path = self.out_dir / "metrics.csv"
-        if not path.exists():
-            return
-        with open(path, newline="") as handle:
-            rows = [r for r in csv.DictReader(handle) if int(r["round"]) <= self.round]
-        with open(path, "w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=METRIC_FIELDS)
-            writer.writeheader()
-            writer.writerows(rows)
