@@ -15,10 +15,17 @@ per second (one agent's one gradient update = 1) for:
 
 It also reports whether TorchRL's DDPGLoss runs over ``tensordict.nn.EnsembleModule``.
 
+``--learning SECONDS`` instead compares DDPG settings by learning speed: one
+:class:`~mmprl_rl.agents.DDPGAgent` per setting trains on the Walker2D domain through
+:func:`~mmprl_rl.agents.train_ddpg` for SECONDS of this process's CPU time, and the table
+gives, at each minute, the env steps reached and the mean return of the last 10 training
+episodes (how the ``fast`` preset was chosen, docs/agents.md).
+
 Usage::
 
     .venv/bin/python benchmarks/bench_ddpg_update.py [--agents 8] [--nets walker2d hexapod]
-        [--batch 1 256] [--seconds 2] [--compile]
+        [--batch 1 256] [--seconds 2] [--compile] [--clock cpu|wall]
+    .venv/bin/python benchmarks/bench_ddpg_update.py --learning 360 [--settings paper fast]
 """
 
 from __future__ import annotations
@@ -52,14 +59,18 @@ def fake_stream(nc: NetworkConfig, steps: int, seed: int) -> TensorDict:
     }, [steps])
 
 
+CLOCK = {"cpu": time.process_time, "wall": time.perf_counter}
+clock = time.process_time
+
+
 def timed(fn, updates_per_call: int, seconds: float) -> float:
     """Calls ``fn`` once to warm up, then until ``seconds`` pass; returns updates/s."""
     fn()
-    calls, start = 0, time.perf_counter()
+    calls, start = 0, clock()
     while True:
         fn()
         calls += 1
-        elapsed = time.perf_counter() - start
+        elapsed = clock() - start
         if elapsed >= seconds:
             return calls * updates_per_call / elapsed
 
@@ -114,6 +125,46 @@ def torchrl_ensemble_check(nc: NetworkConfig, n: int) -> str:
     return "runs"
 
 
+LEARNING_SETTINGS: dict[str, DDPGConfig] = {
+    "paper": DDPGConfig(buffer_size=1_000_000),
+    "fast": DDPGConfig(lr_actor=1e-3, lr_critic=1e-3, tau=0.005, batch_size=256,
+                       updates_per_block=250, target_update="update", warmup_steps=1000,
+                       buffer_size=1_000_000),
+    "b256_u100_lr1e-3": DDPGConfig(lr_actor=1e-3, lr_critic=1e-3, tau=0.005, batch_size=256,
+                                   updates_per_block=100, target_update="update",
+                                   warmup_steps=1000, buffer_size=1_000_000),
+    "b64_u500_lr3e-4": DDPGConfig(lr_actor=3e-4, lr_critic=3e-4, tau=0.005, batch_size=64,
+                                  updates_per_block=500, target_update="update",
+                                  warmup_steps=1000, buffer_size=1_000_000),
+}
+"""Settings compared by ``--learning`` (``paper`` and ``fast`` as the presets, with a 1e6
+buffer, which a run of this length never fills)."""
+
+
+def learning_curve(name: str, budget: float, seed: int) -> str:
+    from mmprl_rl.agents import train_ddpg
+    from mmprl_rl.envs import make_env
+
+    agent = DDPGAgent(LEARNING_SETTINGS[name], NETWORK_PRESETS["walker2d"], seed=seed)
+    start = time.process_time()
+    marks: list[tuple[float, int]] = []
+
+    def callback(agent: DDPGAgent, result) -> bool:
+        marks.append((time.process_time() - start, result.frames))
+        return marks[-1][0] > budget
+
+    result = train_ddpg(lambda: make_env("walker2d", seed=seed), agent,
+                        total_frames=10**9, callback=callback)
+    cells = []
+    for minute in range(60, int(budget) + 1, 60):
+        frames = max([f for t, f in marks if t <= minute] or [0])
+        window = [r for r, end in zip(result.episode_returns, result.episode_end_steps,
+                                      strict=True) if end <= frames][-10:]
+        mean = sum(window) / len(window) if window else float("nan")
+        cells.append(f"{frames // 1000:4d}k {mean:5.0f}")
+    return f"  {name:18s} " + " | ".join(cells)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--agents", type=int, default=8)
@@ -123,11 +174,29 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0, help="time per measurement")
     parser.add_argument("--compile", action="store_true", help="also measure (c)")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--learning", type=float, default=None, metavar="SECONDS",
+                        help="compare settings by Walker2D learning for SECONDS CPU each")
+    parser.add_argument("--settings", nargs="+", default=list(LEARNING_SETTINGS),
+                        choices=sorted(LEARNING_SETTINGS))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--clock", choices=sorted(CLOCK), default="cpu",
+                        help="cpu: this process's CPU time (robust on a shared machine, "
+                             "with 1 thread); wall: elapsed time")
     args = parser.parse_args()
+    global clock
+    clock = CLOCK[args.clock]
+    if args.learning is not None:
+        torch.set_num_threads(args.threads)
+        minutes = " | ".join(f"{m // 60:2d} min: steps return"
+                             for m in range(60, int(args.learning) + 1, 60))
+        print(f"Walker2D, seed {args.seed}, CPU time of this process; at {minutes}")
+        for name in args.settings:
+            print(learning_curve(name, args.learning, args.seed), flush=True)
+        return
     torch.set_num_threads(args.threads)
     n = args.agents
-    print(f"torch {torch.__version__}, {args.threads} thread(s), n = {n} agents; "
-          "agent-updates/s (ratio vs the lone TorchRL agent)")
+    print(f"torch {torch.__version__}, {args.threads} thread(s), {args.clock} clock, n = {n} "
+          "agents; agent-updates/s (ratio vs the lone TorchRL agent)")
     print("TorchRL DDPGLoss over EnsembleModule:",
           torchrl_ensemble_check(NETWORK_PRESETS["walker2d"], n))
     for net in args.nets:
@@ -164,7 +233,7 @@ def main() -> None:
                     start = time.perf_counter()
                     ens.train_block()
                     print(f"  (compiling {net}, batch {batch}: "
-                          f"{time.perf_counter() - start:.0f} s)")
+                          f"{time.perf_counter() - start:.0f} s wall)")
                     rows.append(("(c) ensemble bmm compiled",
                                  timed(ens.train_block, n * ens_updates, args.seconds)))
             print(f"\n{net} nets, batch {batch}:")

@@ -27,6 +27,7 @@ from mmprl_rl.agents import (
     train_ddpg,
 )
 from mmprl_rl.agents.batched import ddpg_losses, td0_target
+from mmprl_rl.agents.numerics import flush_denormal, flush_denormal_is_on
 from mmprl_rl.networks import NETWORK_PRESETS, NetworkConfig, build_actor, build_critic
 
 torch.set_num_threads(1)
@@ -299,6 +300,16 @@ def test_noise_module_per_agent_counters() -> None:
     assert torch.allclose(out.std(dim=(1, 2)), torch.tensor([0.2, 0.2, 0.1]), rtol=0.03)
     with pytest.raises(ValueError, match="num_agents"):
         noise._add_noise(torch.zeros(2, 6))
+
+
+def test_flush_denormal_context_sets_and_restores() -> None:
+    tiny = torch.tensor([1e-39])  # subnormal in float32
+    assert not flush_denormal_is_on()
+    with flush_denormal():
+        assert flush_denormal_is_on() and float(tiny * 1.0) == 0.0
+    assert not flush_denormal_is_on() and float(tiny * 1.0) > 0.0
+    with flush_denormal(enabled=False):
+        assert not flush_denormal_is_on()
 
 
 # -- configs -----------------------------------------------------------------------------

@@ -40,6 +40,9 @@ class DDPGConfig:
             ``"update"``: one after every gradient update (the usual DDPG/TD3 practice).
         warmup_steps: Transitions the buffer must hold before the first update block.
         seed: Seed of network initialisation, replay sampling and exploration noise.
+        flush_denormal: Flush subnormal floats to zero during update blocks (not a
+            hyper-parameter of the paper: a CPU speed setting; see
+            :mod:`mmprl_rl.agents.numerics`).
     """
 
     lr_actor: float = 1e-4
@@ -56,6 +59,7 @@ class DDPGConfig:
     target_update: Literal["block", "update"] = "block"
     warmup_steps: int = 0
     seed: int = 0
+    flush_denormal: bool = True
 
     def __post_init__(self) -> None:
         for name in ("lr_actor", "lr_critic"):

@@ -35,6 +35,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from mmprl_rl.agents.config import DDPGConfig
 from mmprl_rl.agents.noise import ScheduledGaussianNoise
+from mmprl_rl.agents.numerics import flush_denormal
 from mmprl_rl.agents.replay import NewestEpisodeSampler
 from mmprl_rl.networks import NetworkConfig, build_actor, build_critic
 
@@ -194,6 +195,10 @@ class DDPGAgent:
         if not len(self.replay):
             raise RuntimeError("DDPGAgent.train_block: the replay buffer is empty; call "
                                "observe() first")
+        with flush_denormal(self.config.flush_denormal):
+            return self._train_block()
+
+    def _train_block(self) -> dict[str, float]:
         cfg = self.config
         per_update = cfg.target_update == "update"
         self.replay.sampler.start_block()

@@ -54,6 +54,7 @@ from mmprl_rl.agents.ddpg import (
     sample_chunk_updates,
 )
 from mmprl_rl.agents.noise import ScheduledGaussianNoise
+from mmprl_rl.agents.numerics import flush_denormal
 from mmprl_rl.agents.replay import NewestEpisodeSampler
 from mmprl_rl.networks import NetworkConfig
 
@@ -313,6 +314,10 @@ class DDPGEnsemble:
         if not all(len(rb) for rb in self.replays):
             raise RuntimeError("DDPGEnsemble.train_block: an agent's replay buffer is empty;"
                                " call observe() first")
+        with flush_denormal(self.config.flush_denormal):
+            return self._train_block()
+
+    def _train_block(self) -> dict[str, torch.Tensor]:
         cfg = self.config
         per_update = cfg.target_update == "update"
         batch = self._sample_block()
