@@ -3,8 +3,6 @@ site_description: Map-based Multi-Policy Reinforcement Learning on TorchRL, dm_c
 docs_dir: docs
 site_dir: build/site
 strict: true
-exclude_docs: |
-  _helper_brief.md
 nav:
   - Home: index.md
   - Quickstart: quickstart.md
