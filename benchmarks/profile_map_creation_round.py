@@ -2,9 +2,11 @@
 
     python benchmarks/profile_map_creation_round.py walker2d
     python benchmarks/profile_map_creation_round.py hexapod
+    python benchmarks/profile_map_creation_round.py walker2d --cprofile
 
 Runs three rounds of the local backend on the domain's ``demo`` preset and prints the
-seconds each part of one round took (8 agents: 8 map updates a round).
+seconds each part of one round took (8 agents: 8 map updates a round). With
+``--cprofile`` it then profiles one collection batch and prints the top functions.
 """
 
 import os
@@ -16,7 +18,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def main(domain: str) -> None:
+def main(domain: str, cprofile: bool = False) -> None:
     import torch
 
     from mmprl_rl.evaluation import evaluate_actors
@@ -38,8 +40,18 @@ def main(domain: str) -> None:
         print(f"{domain}: collect {t1 - t0:.2f} s ({batch.numel() / (t1 - t0):.0f} frames/s)"
               f"  updates {t2 - t1:.2f} s  evaluation {t3 - t2:.2f} s "
               f"({int(result.steps.sum())} steps)")
+    if cprofile:
+        import cProfile
+        import pstats
+
+        profiler = cProfile.Profile()
+        profiler.enable()
+        next(backend._batches)
+        profiler.disable()
+        pstats.Stats(profiler).sort_stats("cumulative").print_stats(25)
     backend.close()
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "walker2d")
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    main(args[0] if args else "walker2d", cprofile="--cprofile" in sys.argv)
