@@ -6,8 +6,9 @@ One import per concept (paper sections in brackets):
 - :class:`GridArchive`: the behaviour-performance map (II-B-1, Algorithm 1);
 - :class:`DDPGAgent`, :class:`DDPGEnsemble`, :class:`DDPGConfig`: the DDPG agents (II-A,
   IV-D);
-- :class:`MapCreation`, :class:`MapCreationConfig`, :class:`LocalBackend`: map creation,
-  Algorithm 1 with several agents (III-C);
+- :class:`MapCreation`, :class:`MapCreationConfig`, :class:`LocalBackend`,
+  :class:`RayBackend`: map creation, Algorithm 1 with several agents (III-C), in one
+  process or on a Ray cluster;
 - :class:`MBOA`, :func:`run_adaptation`: adaptation by M-BOA (II-B-2);
 - :func:`evaluate_actors`: performance and descriptor of policies in simulation.
 """
@@ -25,6 +26,7 @@ from mmprl_rl.map_creation import (
     LocalBackend,
     MapCreation,
     MapCreationConfig,
+    RayBackend,
     map_creation_preset,
 )
 from mmprl_rl.networks import NETWORK_PRESETS, NetworkConfig, build_actor, build_critic
@@ -49,6 +51,7 @@ __all__ = [
     "MapCreationConfig",
     "NETWORK_PRESETS",
     "NetworkConfig",
+    "RayBackend",
     "adapt_in_scenario",
     "build_actor",
     "build_critic",

@@ -100,10 +100,12 @@ def make_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = 
     return TransformedEnv(base, DoubleToFloat())
 
 
-def _spawn_seeds(seed: int | None, n: int) -> list[int | None]:
+def _spawn_seeds(seed: int | None, n: int, first: int = 0) -> list[int | None]:
+    # Child i of SeedSequence(seed) does not depend on how many children are spawned,
+    # so simulations first..first+n-1 get the same seeds in any split of a batch.
     if seed is None:
         return [None] * n
-    children = np.random.SeedSequence(seed).spawn(n)
+    children = np.random.SeedSequence(seed).spawn(first + n)[first:]
     return [int(c.generate_state(1)[0]) for c in children]
 
 
@@ -112,14 +114,16 @@ class BatchedDomainEnv(EnvBase):
 
     Each simulation is the domain's own dm_control ``Environment`` and is stepped by its
     own ``step``; sub-envs that end are reset by TorchRL's partial-reset protocol
-    (``"_reset"`` mask). Simulation ``i`` is seeded with the ``i``-th child of
-    ``numpy.random.SeedSequence(seed)``.
+    (``"_reset"`` mask). Simulation ``i`` is seeded with child ``seed_index + i`` of
+    ``numpy.random.SeedSequence(seed)``, so a batch split over several processes (the
+    Ray backend) seeds every simulation as one batch would.
 
     Args:
         domain: Domain name.
         num_envs: Number of simulations.
         scenario: Scenario of every simulation.
         seed: Base seed.
+        seed_index: Index of this batch's first simulation among all the run's (default 0).
         task: Task name of the domain's ``SUITE``.
         env_factory: Optional ``f(i) -> control.Environment`` replacing the domain's
             ``load`` (for users' own variants).
@@ -127,12 +131,15 @@ class BatchedDomainEnv(EnvBase):
     """
 
     def __init__(self, domain: str, num_envs: int, *, scenario: str | Scenario = "N",
-                 seed: int | None = None, task: str = "walk",
+                 seed: int | None = None, seed_index: int = 0, task: str = "walk",
                  env_factory: Callable[[int], control.Environment] | None = None,
                  **task_kwargs: Any) -> None:
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if int(seed_index) < 0:
+            raise ValueError(f"seed_index must be >= 0, got {seed_index}")
         super().__init__(batch_size=torch.Size([int(num_envs)]), device="cpu")
+        self.seed_index = int(seed_index)
         self.domain = domain
         self.scenario = scenario
         if env_factory is None:
@@ -165,7 +172,8 @@ class BatchedDomainEnv(EnvBase):
                                    shape=n)
 
     def _set_seed(self, seed: int | None) -> None:
-        for env, s in zip(self.envs, _spawn_seeds(seed, len(self.envs)), strict=True):
+        seeds = _spawn_seeds(seed, len(self.envs), self.seed_index)
+        for env, s in zip(self.envs, seeds, strict=True):
             if s is not None:
                 env.task._random = np.random.RandomState(s)
 

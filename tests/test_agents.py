@@ -524,7 +524,36 @@ def test_one_adam_over_stacked_params_equals_independent_adams() -> None:
         assert torch.equal(stacked.detach()[i], p.detach())
 
 
-def test_ensemble_fast_adam_step_is_bit_identical_to_optimizer_step() -> None:
+@pytest.mark.parametrize("nets", ["walker2d", "hexapod"])
+def test_ensemble_agents_do_not_depend_on_the_ensemble_size(nets: str) -> None:
+    """Agent i of an n-agent ensemble is bit-identical to the same agent in a 1-agent one.
+
+    This is what lets a run split its agents over processes (the Ray backend) and still
+    give the same map. The hexapod's tensors (e.g. 300-element biases) are where fused
+    Adam over stacked tensors broke it: its scalar tail rounds differently.
+    """
+    net = WALKER if nets == "walker2d" else NETWORK_PRESETS["hexapod"]
+    cfg = small_config(updates_per_block=4, lr_critic=3e-4, batch_size=8)
+    data = [transitions([30, 30], obs_dim=net.obs_dim, action_dim=net.action_dim, seed=i)
+            for i in range(3)]
+    whole = DDPGEnsemble(cfg, net, 3, seed=5)
+    whole.observe(torch.stack(data))
+    singles = [DDPGEnsemble(cfg, net, 1, seed=5 + i) for i in range(3)]
+    for i, single in enumerate(singles):
+        single.observe(torch.stack(data[i:i + 1]))
+    for _ in range(3):
+        whole.train_block()
+        for single in singles:
+            single.train_block()
+    for i, single in enumerate(singles):
+        assert_td_equal(whole.snapshot(i), single.snapshot(0))
+    for p, q in zip(whole.optimizer.state.values(), singles[2].optimizer.state.values(),
+                    strict=True):
+        assert torch.equal(p["exp_avg_sq"][2], q["exp_avg_sq"][0])
+        assert torch.equal(p["step"], q["step"])
+
+
+def test_ensemble_fast_adam_step_matches_optimizer_step() -> None:
     cfg = small_config(updates_per_block=6, lr_critic=3e-4)
     runs = []
     for fast in (True, False):
@@ -536,11 +565,16 @@ def test_ensemble_fast_adam_step_is_bit_identical_to_optimizer_step() -> None:
         ens.train_block()
         runs.append(ens)
     for i in range(2):
-        assert_td_equal(runs[0].snapshot(i), runs[1].snapshot(i))
+        a, b = runs[0].snapshot(i), runs[1].snapshot(i)
+        for key in a.keys(True, True):
+            torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
     for p, q in zip(runs[0].optimizer.state.values(), runs[1].optimizer.state.values(),
                     strict=True):
-        assert torch.equal(p["exp_avg_sq"], q["exp_avg_sq"]) and torch.equal(p["step"],
-                                                                             q["step"])
+        assert p.keys() == q.keys() and p["step"].dtype == q["step"].dtype
+        torch.testing.assert_close(p["exp_avg_sq"], q["exp_avg_sq"], rtol=1e-4, atol=1e-9)
+        assert torch.equal(p["step"], q["step"])
+    # the state written by the fast path loads into a plain fused Adam
+    runs[1].optimizer.load_state_dict(runs[0].optimizer.state_dict())
 
 
 @pytest.mark.parametrize("target_update", ["block", "update"])

@@ -44,7 +44,15 @@ Params = Mapping[str, torch.Tensor]
 
 
 def _linear(x: torch.Tensor, weight_t: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-    """``x @ W^T + b`` per agent: x ``[n, B, in]``, W^T ``[n, in, out]``, b ``[n, out]``."""
+    """``x @ W^T + b`` per agent: x ``[n, B, in]``, W^T ``[n, in, out]``, b ``[n, out]``.
+
+    A one-output layer (the critic's head) is a product and a sum instead: with a single
+    agent, ``baddbmm`` to one column takes another BLAS path (a matrix-vector product)
+    whose rounding differs from the batched one, which would make an agent's learning
+    depend on how many agents share its process (tests/test_agents.py).
+    """
+    if weight_t.shape[-1] == 1:
+        return (x * weight_t.transpose(-1, -2)).sum(-1, keepdim=True) + bias.unsqueeze(-2)
     return torch.baddbmm(bias.unsqueeze(-2), x, weight_t)
 
 

@@ -150,6 +150,7 @@ class DDPGEnsemble:
             {"params": self._critic_trainable, "lr": config.lr_critic},
         ], fused=True)
         self.fast_adam = True  # see _adam_step
+        self._adam_cache: list[dict[str, list[torch.Tensor]]] | None = None
         # the same weight SoftUpdate(tau=...) uses: lerp by 1 - (1 - tau)
         self._lerp_weight = 1 - (1 - config.tau)
         self.batched_actor = BatchedActor(network_config)
@@ -263,42 +264,73 @@ class DDPGEnsemble:
                           terminated=batch["next_terminated"][sl], gamma=self.config.gamma)
 
     def _adam_step(self, loss: torch.Tensor) -> None:
-        """Gradient of ``loss`` and one step of :attr:`optimizer`.
+        """Gradient of ``loss`` and one Adam step, agent by agent.
 
-        Same arithmetic as ``loss.backward(); optimizer.step()`` of fused Adam, minus
-        about half a millisecond of Python per update (a third of a batch-1 update for 8
-        Walker2D agents): gradients come from ``torch.autograd.grad`` (no accumulation
-        into ``.grad``, no ``zero_grad``) and go straight to the kernel that
-        ``torch.optim.Adam(fused=True).step`` calls per parameter group,
-        ``torch._fused_adam_``. The optimizer object keeps the state (its
-        ``state_dict`` / ``load_state_dict`` work as usual); the first step, which
-        creates that state, goes through ``optimizer.step()``. A test checks bit-equality
-        with ``optimizer.step()``.
+        ``loss.backward(); optimizer.step()`` of fused Adam on the stacked tensors would
+        give agent ``i`` a result that depends on how many agents share the tensors: the
+        fused kernel treats the last ``len % vector_width`` elements of each tensor in a
+        scalar loop whose rounding differs from its vector loop (1 ulp, measured), and
+        which elements those are moves with ``n``. So the fast path hands
+        ``torch._fused_adam_`` (the kernel ``Adam(fused=True).step`` calls per parameter
+        group) one view per agent of every tensor: each agent's arithmetic is then that
+        of a lone fused Adam on its own parameters, whatever the ensemble's size (what
+        makes a run split over processes give the same map; tested). It also skips
+        about half a millisecond of Python per update: gradients come from
+        ``torch.autograd.grad`` (no ``.grad`` accumulation, no ``zero_grad``). The
+        optimizer object keeps the state in its usual layout (``state_dict`` /
+        ``load_state_dict`` work as usual); missing state is created as
+        ``Adam._init_group`` creates it. ``fast_adam = False`` falls back to
+        ``optimizer.step()`` on the stacked tensors.
         """
         params = self._actor_trainable + self._critic_trainable
         grads = torch.autograd.grad(loss, params)
-        state = self.optimizer.state
-        if not self.fast_adam or any(p not in state for p in params):
+        if not self.fast_adam:
             for p, g in zip(params, grads, strict=True):
                 p.grad = g
             self.optimizer.step()
             self.optimizer.zero_grad(set_to_none=True)
             return
         start = 0
-        for group in self.optimizer.param_groups:
-            group_params = group["params"]
-            stop = start + len(group_params)
+        for group, views in zip(self.optimizer.param_groups, self._adam_views(),
+                                strict=True):
+            stop = start + len(group["params"])
             beta1, beta2 = group["betas"]
-            steps = [state[p]["step"] for p in group_params]
-            torch._foreach_add_(steps, 1)
+            torch._foreach_add_(views["steps"], 1)
+            grad_views = [v for g in grads[start:stop] for v in g.unbind(0)]
             torch._fused_adam_(
-                group_params, list(grads[start:stop]),
-                [state[p]["exp_avg"] for p in group_params],
-                [state[p]["exp_avg_sq"] for p in group_params], [], steps,
-                amsgrad=group["amsgrad"], lr=group["lr"], beta1=beta1, beta2=beta2,
-                weight_decay=group["weight_decay"], eps=group["eps"],
+                views["params"], grad_views, views["exp_avg"], views["exp_avg_sq"], [],
+                views["agent_steps"], amsgrad=group["amsgrad"], lr=group["lr"], beta1=beta1,
+                beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
                 maximize=group["maximize"], grad_scale=None, found_inf=None)
             start = stop
+
+    def _adam_views(self) -> list[dict[str, list[torch.Tensor]]]:
+        """Per parameter group: per-agent views of parameters and Adam moments (cached)."""
+        if self._adam_cache is not None:
+            return self._adam_cache
+        state = self.optimizer.state
+        cache = []
+        for group in self.optimizer.param_groups:
+            if group["amsgrad"] or group["capturable"] or group["differentiable"]:
+                raise ValueError("DDPGEnsemble's fast Adam supports plain fused Adam only")
+            for p in group["params"]:
+                if len(state[p]) == 0:  # as Adam._init_group does for fused=True
+                    state[p]["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+                    state[p]["exp_avg"] = torch.zeros_like(p,
+                                                           memory_format=torch.preserve_format)
+                    state[p]["exp_avg_sq"] = torch.zeros_like(
+                        p, memory_format=torch.preserve_format)
+            ps = group["params"]
+            cache.append({
+                "params": [v for p in ps for v in p.detach().unbind(0)],
+                "exp_avg": [v for p in ps for v in state[p]["exp_avg"].unbind(0)],
+                "exp_avg_sq": [v for p in ps for v in state[p]["exp_avg_sq"].unbind(0)],
+                "steps": [state[p]["step"] for p in ps],
+                # the kernel only reads the step; every agent's view shares its tensor's
+                "agent_steps": [state[p]["step"] for p in ps for _ in range(self.num_agents)],
+            })
+        self._adam_cache = cache
+        return cache
 
     def _soft_update(self) -> None:
         with torch.no_grad():
@@ -428,6 +460,7 @@ class DDPGEnsemble:
             _check_same_structure(td, state[name], name)
             td.update_(state[name])
         self.optimizer.load_state_dict(state["optimizer"])
+        self._adam_cache = None  # the optimizer now holds new state tensors
         self.noise.load_state_dict(state["noise"])
         for i, rb in enumerate(self.replays):
             if state["replays"] is not None:

@@ -4,6 +4,7 @@ from mmprl_rl.map_creation.backend import AgentBackend, Candidates
 from mmprl_rl.map_creation.config import PRESETS, MapCreationConfig, map_creation_preset
 from mmprl_rl.map_creation.driver import MapCreation, RoundReport, starts_from_map
 from mmprl_rl.map_creation.local import LocalBackend
+from mmprl_rl.map_creation.ray_backend import RayBackend, agent_groups
 
 __all__ = [
     "AgentBackend",
@@ -12,7 +13,9 @@ __all__ = [
     "MapCreation",
     "MapCreationConfig",
     "PRESETS",
+    "RayBackend",
     "RoundReport",
+    "agent_groups",
     "map_creation_preset",
     "starts_from_map",
 ]

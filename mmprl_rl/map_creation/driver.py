@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -72,21 +72,22 @@ class MapCreation:
     Args:
         config: The run's configuration (saved as ``config.json`` in ``out_dir``).
         out_dir: Where the map, checkpoints and metrics go.
-        backend: Runs the agents; defaults to :class:`LocalBackend` of ``config``. A
-            backend given here stays the caller's to close; the default one is closed
-            at the end of :meth:`run`.
+        backend: Runs the agents; defaults to :class:`LocalBackend` of ``config``.
+        close_backend: Whether :meth:`run` closes the backend at its end (default: only
+            the default one; a backend given here stays the caller's to close).
         tensorboard: Whether to also log to TensorBoard (TorchRL's logger).
         network_config: Architecture of the snapshots the backend produces (default:
             the paper's networks of the domain); stored with the map.
     """
 
     def __init__(self, config: MapCreationConfig, *, out_dir: str | Path,
-                 backend: AgentBackend | None = None, tensorboard: bool = True,
-                 network_config: NetworkConfig | None = None) -> None:
+                 backend: AgentBackend | None = None, close_backend: bool | None = None,
+                 tensorboard: bool = True, network_config: NetworkConfig | None = None
+                 ) -> None:
         self.config = config
         self.out_dir = Path(out_dir)
         self.domain = load_domain(config.domain)
-        self._owns_backend = backend is None
+        self._owns_backend = backend is None if close_backend is None else bool(close_backend)
         if backend is None:
             from mmprl_rl.map_creation.local import LocalBackend
 
@@ -232,12 +233,27 @@ class MapCreation:
 
     @classmethod
     def resume(cls, out_dir: str | Path, *, backend: AgentBackend | None = None,
-               tensorboard: bool = True) -> MapCreation:
+               backend_factory: Callable[[MapCreationConfig], AgentBackend] | None = None,
+               total_map_updates: int | None = None, tensorboard: bool = True
+               ) -> MapCreation:
         """Rebuilds a run from its last checkpoint in ``out_dir``.
+
+        Args:
+            out_dir: The run's directory.
+            backend: Runs the agents (the caller's to close); default: a
+                :class:`LocalBackend` of the checkpoint's configuration.
+            backend_factory: Instead of ``backend``: builds the backend from the
+                checkpoint's configuration (the run closes it at the end).
+            total_map_updates: A new stopping point (e.g. to extend a finished run).
+            tensorboard: Whether to also log to TensorBoard.
 
         Raises:
             FileNotFoundError: If ``out_dir`` holds no checkpoint.
+            ValueError: If both ``backend`` and ``backend_factory`` are given, or the
+                checkpoint was written by another kind of backend.
         """
+        if backend is not None and backend_factory is not None:
+            raise ValueError("give resume() a backend or a backend_factory, not both")
         out_dir = Path(out_dir)
         latest = latest_checkpoint(out_dir / "checkpoints")
         if latest is None or not (latest / "state.pt").exists():
@@ -245,8 +261,13 @@ class MapCreation:
                                     f"(expected {out_dir / 'checkpoints' / 'latest.json'})")
         state = torch.load(latest / "state.pt", weights_only=False)
         config = MapCreationConfig.from_dict(state["config"])
+        if total_map_updates is not None:
+            config = replace(config, total_map_updates=int(total_map_updates))
         archive = GridArchive.load(latest / "map", expected_domain=config.domain)
+        if backend_factory is not None:
+            backend = backend_factory(config)
         run = cls(config, out_dir=out_dir, backend=backend, tensorboard=tensorboard,
+                  close_backend=backend is None or backend_factory is not None,
                   network_config=archive.network_config)
         run.archive = archive
         run.round = state["round"]
@@ -254,7 +275,12 @@ class MapCreation:
         run.env_steps = state["env_steps"]
         run.wall_time = state["wall_time"]
         run.generator.set_state(state["generator"])
-        run.backend.load_state_dict(state["backend"])
+        try:
+            run.backend.load_state_dict(state["backend"])
+        except Exception:
+            if run._owns_backend:
+                run.backend.close()
+            raise
         truncate_metrics(out_dir / "metrics.csv", last_round=run.round,
                          fieldnames=METRIC_FIELDS)
         return run

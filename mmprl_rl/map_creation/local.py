@@ -19,7 +19,7 @@ One iteration of every agent (docs/design.md):
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -38,25 +38,43 @@ __all__ = ["LocalBackend"]
 
 
 class LocalBackend:
-    """Runs every agent of a map-creation run in this process (see module docstring).
+    """Runs the agents of a map-creation run in this process (see module docstring).
 
     Args:
         config: The run's configuration.
+        agents: Which of the run's agents (indices into ``range(config.num_agents)``,
+            contiguous and increasing) this backend runs; default all of them. Agent
+            ``i`` gets the same seeds (networks, noise, replay draws, simulations)
+            whichever group runs it, so a run split over processes (the Ray backend)
+            gives the same agents as one process.
+
+    Raises:
+        ValueError: If ``agents`` is empty, not contiguous and increasing, or out of range.
     """
 
-    def __init__(self, config: MapCreationConfig) -> None:
+    def __init__(self, config: MapCreationConfig, *, agents: Sequence[int] | None = None
+                 ) -> None:
         self.config = config
-        self.num_agents = n = config.num_agents
+        agents = list(range(config.num_agents)) if agents is None else [int(a) for a in agents]
+        if (not agents or agents != list(range(agents[0], agents[0] + len(agents)))
+                or agents[0] < 0 or agents[-1] >= config.num_agents):
+            raise ValueError(f"agents must be a non-empty contiguous increasing range inside "
+                             f"[0, {config.num_agents}), got {agents}")
+        self.agents = agents
+        self.num_agents = n = len(agents)
         self.domain = load_domain(config.domain)
         self.network_config = NETWORK_PRESETS[config.domain]
         ddpg = ddpg_preset(config.ddpg_preset, **config.ddpg_overrides)
-        self.ensemble = DDPGEnsemble(ddpg, self.network_config, n, seed=config.seed)
+        self.ensemble = DDPGEnsemble(ddpg, self.network_config, n,
+                                     seeds=[config.seed + a for a in agents])
         seeds = np.random.SeedSequence(config.seed).spawn(2)
         train_seed, eval_seed = (int(s.generate_state(1)[0]) for s in seeds)
         self.train_env = BatchedDomainEnv(config.domain, n, scenario=config.scenario,
-                                          seed=train_seed, **config.task_kwargs)
+                                          seed=train_seed, seed_index=agents[0],
+                                          **config.task_kwargs)
         self.eval_env = BatchedDomainEnv(config.domain, n, scenario=config.scenario,
-                                         seed=eval_seed, **config.task_kwargs)
+                                         seed=eval_seed, seed_index=agents[0],
+                                         **config.task_kwargs)
         self.collector = Collector(
             self.train_env, self.ensemble.exploration_policy,
             frames_per_batch=n * config.steps_per_iteration, total_frames=-1,
@@ -65,9 +83,16 @@ class LocalBackend:
         self._actor_template = build_actor(self.network_config)
 
     def run_iteration(self, starts: Mapping[int, TensorDictBase]) -> Candidates:
-        """One iteration of every agent (see the module docstring)."""
+        """One iteration of this backend's agents (see the module docstring).
+
+        Args:
+            starts: Elite snapshot per agent (the run's agent indices) to load first.
+        """
         for agent, snapshot in starts.items():
-            self.ensemble.load_snapshot(int(agent), snapshot)
+            if int(agent) not in self.agents:
+                raise ValueError(f"start given for agent {agent}, this backend runs agents "
+                                 f"{self.agents}")
+            self.ensemble.load_snapshot(int(agent) - self.agents[0], snapshot)
         batch = next(self._batches)
         # The iteration boundary ends every training episode (truncation, not a fall).
         batch[:, -1].set(("next", "truncated"), torch.ones_like(batch[:, -1]["next", "done"]))
@@ -90,13 +115,26 @@ class LocalBackend:
     def state_dict(self, *, include_replay: bool = False) -> dict[str, Any]:
         """Agents (networks, optimisers, noise, replay RNGs) and simulation RNG states."""
         return {
+            "backend": "local",
+            "agents": list(self.agents),
             "ensemble": self.ensemble.state_dict(include_replay=include_replay),
             "train_rng": [env.task.random.get_state() for env in self.train_env.envs],
             "eval_rng": [env.task.random.get_state() for env in self.eval_env.envs],
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        """Restores :meth:`state_dict`."""
+        """Restores :meth:`state_dict`.
+
+        Raises:
+            ValueError: If ``state`` was written by another backend or for other agents.
+        """
+        kind = state.get("backend", "local")
+        if kind != "local":
+            raise ValueError(f"this checkpoint was written by the {kind!r} backend; resume it "
+                             f"with that backend (the local backend reads only its own)")
+        if list(state.get("agents", self.agents)) != self.agents:
+            raise ValueError(f"checkpoint holds agents {state['agents']}, this backend runs "
+                             f"{self.agents}")
         self.ensemble.load_state_dict(state["ensemble"])
         for env, rng in zip(self.train_env.envs, state["train_rng"], strict=True):
             env.task.random.set_state(rng)
