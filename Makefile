@@ -1,5 +1,6 @@
 # Two commands do everything on a fresh machine with only Python 3.11:
-#   make demo   - create .venv, install, run the main job on its default preset
+#   make demo   - create .venv, install, run the main job on its default preset (both
+#                 cores through the Ray backend: the same map as the local backend)
 #   make test   - create .venv, install, run ruff, the strict docs build and the tests
 PYTHON ?= python3.11
 VENV   := .venv
@@ -20,7 +21,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python recipes/mmprl_walker2d.py
+	$(BIN)/python recipes/mmprl_walker2d.py --backend ray
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

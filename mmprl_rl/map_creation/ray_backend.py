@@ -134,7 +134,13 @@ class RayBackend:
         self._owns_ray = not ray.is_initialized()
         if self._owns_ray:
             kwargs = {"include_dashboard": False, **(ray_init_kwargs or {})}
-            ray.init(address=address, **kwargs)
+            try:
+                ray.init(address=address, **kwargs)
+            except ConnectionError as err:
+                raise ConnectionError(
+                    f"no Ray cluster to join at address={address!r}: start one (`ray start "
+                    f"--head` on the head node) or leave the address out to run Ray on this "
+                    f"machine") from err
         if num_workers is None:
             cpus = float(ray.cluster_resources().get("CPU", 1))
             num_workers = max(1, min(self.num_agents, int(cpus // cpus_per_worker)))
@@ -169,19 +175,24 @@ class RayBackend:
             self._ray.get(worker.load_state_dict.remote(self._saved[g]))
         self._workers[g] = worker
 
-    def _call_all(self, method: str, args: Sequence[tuple[Any, ...]]) -> list[Any]:
-        """Calls ``method`` on every worker in parallel; replaces dead ones and re-calls."""
+    def _call_all(self, method: str, args: Sequence[tuple[Any, ...]]
+                  ) -> tuple[list[Any], list[Any]]:
+        """Calls ``method`` on every worker in parallel; replaces dead ones and re-calls.
+
+        Returns:
+            The results in group order, and the object refs that hold them.
+        """
         refs = [getattr(w, method).remote(*a) for w, a in zip(self._workers, args, strict=True)]
         results = []
-        for g, ref in enumerate(refs):
+        for g in range(len(refs)):
             while True:
                 try:
-                    results.append(self._ray.get(ref))
+                    results.append(self._ray.get(refs[g]))
                     break
                 except self._ray.exceptions.RayActorError as error:
                     self._respawn(g, error)
-                    ref = getattr(self._workers[g], method).remote(*args[g])
-        return results
+                    refs[g] = getattr(self._workers[g], method).remote(*args[g])
+        return results, refs
 
     # -- AgentBackend -------------------------------------------------------------------
     def run_iteration(self, starts: Mapping[int, TensorDictBase]) -> Candidates:
@@ -195,12 +206,12 @@ class RayBackend:
             raise ValueError(f"starts given for agents {unknown}; the run has agents "
                              f"0..{self.num_agents - 1}")
         per_group = [({a: starts[a] for a in group if a in starts},) for group in self.groups]
-        return Candidates.concatenate(self._call_all("run_iteration", per_group))
+        return Candidates.concatenate(self._call_all("run_iteration", per_group)[0])
 
     def state_dict(self, *, include_replay: bool = False) -> dict[str, Any]:
         """Every group's state (see :meth:`LocalBackend.state_dict`), kept for restarts."""
-        states = self._call_all("state_dict", [(include_replay,)] * len(self._workers))
-        self._saved = [self._ray.put(s) for s in states]
+        states, refs = self._call_all("state_dict", [(include_replay,)] * len(self._workers))
+        self._saved = refs  # the states stay in the object store, not copied again
         return {"backend": "ray", "groups": [list(g) for g in self.groups], "states": states}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -222,7 +233,7 @@ class RayBackend:
 
     def worker_pids(self) -> list[int]:
         """Process id of each worker (on its own node), in group order."""
-        return self._call_all("pid", [()] * len(self._workers))
+        return self._call_all("pid", [()] * len(self._workers))[0]
 
     def close(self) -> None:
         """Stops the workers, and Ray itself when this backend started it."""
