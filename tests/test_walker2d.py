@@ -412,3 +412,28 @@ def test_descriptor_space_quantisation():
     np.testing.assert_array_equal(space.index(raws), np.repeat(expected[:, None], 6, axis=1))
     # a standing walker's sums stay in the lowest cells; the sums grow with episode length
     assert np.all(space.index(raw_descriptor(np.zeros((EPISODE_STEPS, 6)))) == 0)
+
+
+def test_full_torque_into_the_joint_limits_stops_at_them():
+    """Every hinge driven at full torque ends at its range, not beyond (the limits hold).
+
+    Gymnasium's Walker2d-v5 uses MuJoCo's soft limits: during the fall the joints overshoot
+    by up to 0.4 rad (the same in Gymnasium's own env, measured), and once the walker lies
+    still they sit 0.02-0.04 rad past the bound. Without the limits they would turn on
+    until the bodies collide, far past the range.
+    """
+    env = load(scenario="N", random=0)
+    physics = env.physics
+    ends = {}
+    for push in (1.0, -1.0):
+        env.reset()
+        physics.data.ctrl[:] = push
+        physics.step(2500)
+        for name in ACTUATORS:
+            lo, hi = physics.named.model.jnt_range[name]
+            q = float(physics.named.data.qpos[name][0])
+            assert lo - 0.05 < q < hi + 0.05, (name, push, q, (lo, hi))
+            at = min((abs(q - lo), "lo"), (abs(q - hi), "hi"))
+            assert at[0] < 0.05, (name, push, q, (lo, hi))
+            ends.setdefault(name, set()).add(at[1])
+    assert all(bounds == {"lo", "hi"} for bounds in ends.values()), ends
