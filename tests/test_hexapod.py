@@ -382,3 +382,21 @@ def test_make_env_passes_torchrl_check_env_specs(scenario, terrain):
     check_env_specs(env)
     td = env.reset()
     assert td["observation"].shape == (41,) and td["behavior"].shape == (6,)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_position_targets_are_limited_to_the_papers_range(sign):
+    """An action far outside [-0.785, 0.785] is clamped: the joints go to 0.785 rad.
+
+    The joints' own ranges are wider (coxa +-1.0, femur and tibia +-1.6 rad), so a missing
+    control limit would let them swing there.
+    """
+    env = load(scenario="N", random=0)
+    env.reset()
+    for _ in range(100):
+        if env.step(np.full(18, 3.0 * sign)).last():  # (+: stretched legs can end it)
+            break
+    physics = env.physics
+    np.testing.assert_allclose(physics.data.ctrl, np.full(18, 0.785 * sign), rtol=0, atol=1e-9)
+    joints = physics.data.qpos[7:25]
+    assert np.all(np.abs(joints - 0.785 * sign) < 0.1), joints
