@@ -37,6 +37,7 @@ from __future__ import annotations
 import os
 import warnings
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -147,7 +148,9 @@ class RayBackend:
         self.groups = agent_groups(self.num_agents, num_workers)
         self.restarts = 0
         self.max_restarts = int(max_restarts)
-        self._worker_args = (config.to_dict(), int(torch_threads), list(plugins))
+        # workers may start in another directory (or on another node): absolute paths
+        plugins = [str(Path(p).resolve()) if p.endswith(".py") else p for p in plugins]
+        self._worker_args = (config.to_dict(), int(torch_threads), plugins)
         self._actor_class = ray.remote(num_cpus=cpus_per_worker, max_restarts=0,
                                        max_task_retries=0)(_AgentGroup)
         self._workers = [self._spawn(g) for g in range(len(self.groups))]
