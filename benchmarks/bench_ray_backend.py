@@ -3,9 +3,10 @@
     python benchmarks/bench_ray_backend.py --domain walker2d --rounds 3
     python benchmarks/bench_ray_backend.py --domain hexapod --rounds 2
 
-Both run the same rounds of the ``demo`` preset (8 agents, 1000 steps per iteration, a
-block of DDPG updates, an evaluation episode) through the same driver, which inserts
-the candidates into the map; the first round of each is a warm-up and not timed. The
+Both run the same rounds of the ``demo`` preset (or ``--preset paper``: 8 agents, 1000
+steps per iteration, a block of DDPG updates, an evaluation episode) through the same
+driver, which inserts the candidates into the map; the first round of each is a warm-up
+and not timed. The
 local backend runs all agents in this process with one torch thread; the Ray backend
 starts Ray on this machine and runs each of ``--workers`` (default: 1 and one per CPU)
 groups of agents, one torch thread each. With one worker, Ray does the local backend's
@@ -38,6 +39,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--domain", default="walker2d", choices=["walker2d", "hexapod"])
     parser.add_argument("--rounds", type=int, default=3, help="timed rounds per backend")
+    parser.add_argument("--preset", default="demo", choices=["demo", "paper"])
     parser.add_argument("--workers", type=int, nargs="+", default=None,
                         help="worker counts to measure (default: 1 and one per CPU)")
     parser.add_argument("--warmup-steps", type=int, default=1000,
@@ -51,11 +53,11 @@ def main() -> None:
     from mmprl_rl.map_creation.config import map_creation_preset
 
     torch.set_num_threads(1)
-    base = map_creation_preset(args.domain, "demo")
+    base = map_creation_preset(args.domain, args.preset)
     config = map_creation_preset(
-        args.domain, "demo", ddpg_overrides={**base.ddpg_overrides,
-                                             "warmup_steps": args.warmup_steps})
-    print(f"{args.domain} demo preset: {config.num_agents} agents, "
+        args.domain, args.preset, ddpg_overrides={**base.ddpg_overrides,
+                                                  "warmup_steps": args.warmup_steps})
+    print(f"{args.domain} {args.preset} preset: {config.num_agents} agents, "
           f"{config.steps_per_iteration} steps/iteration, {os.cpu_count()} CPUs")
     with tempfile.TemporaryDirectory() as tmp:
         local_backend = LocalBackend(config)
