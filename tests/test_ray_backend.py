@@ -79,7 +79,7 @@ def test_a_group_of_agents_evolves_as_in_the_whole_run():
         assert b.train_stats, "the agents trained"
         with pytest.raises(ValueError, match="runs agents"):
             group.run_iteration({0: previous.snapshots[0]})
-        with pytest.raises(ValueError, match="other|agents"):
+        with pytest.raises(ValueError, match=r"checkpoint holds agents \[1, 2\]"):
             whole.load_state_dict(group.state_dict())
     finally:
         whole.close()

@@ -231,8 +231,11 @@ class RayBackend:
             raise ValueError(f"checkpoint splits the agents as {state['groups']}, this backend "
                              f"as {self.groups}: resume with num_workers="
                              f"{len(state['groups'])}")
-        self._call_all("load_state_dict", [(s,) for s in state["states"]])
-        self._saved = [self._ray.put(s) for s in state["states"]]
+        # each state goes into the object store once: the workers read it from there and
+        # it stays there for restarts
+        refs = [self._ray.put(s) for s in state["states"]]
+        self._call_all("load_state_dict", [(ref,) for ref in refs])
+        self._saved = refs
 
     def worker_pids(self) -> list[int]:
         """Process id of each worker (on its own node), in group order."""
