@@ -4,64 +4,75 @@ One import per concept (paper sections in brackets):
 
 - :func:`make_env`, :class:`BatchedDomainEnv`: the domains as TorchRL envs (IV-A, IV-B);
 - :class:`GridArchive`: the behaviour-performance map (II-B-1, Algorithm 1);
-- :class:`DDPGAgent`, :class:`DDPGEnsemble`, :class:`DDPGConfig`: the DDPG agents (II-A,
-  IV-D);
-- :class:`MapCreation`, :class:`MapCreationConfig`, :class:`LocalBackend`,
-  :class:`RayBackend`: map creation, Algorithm 1 with several agents (III-C), in one
-  process or on a Ray cluster;
+- :class:`QDLoop`, :class:`RunConfig`, :class:`Emitter`: the quality-diversity loop that
+  makes every map, and what an emitter (a mutation operator) is;
+- :class:`MMPRLEmitter` (III-C, Algorithm 1), :class:`GaussianEmitter` (MAP-Elites,
+  IV-E-1), :class:`StandaloneDDPGEmitter` (IV-E-2): the emitters; their DDPG agents run
+  on a :class:`LocalBackend` or a ``RayBackend`` (:mod:`mmprl_rl.emitters.ray_agents`);
+- :class:`DDPGEnsemble`, :class:`DDPGConfig`: the DDPG agents (II-A, IV-D);
 - :class:`MBOA`, :func:`run_adaptation`: adaptation by M-BOA (II-B-2);
-- :func:`evaluate_actors`: performance and descriptor of policies in simulation.
+- :func:`evaluate_actors`: performance and descriptor of policies in simulation;
+- :func:`preset`: the recipes' named configurations.
+
+Names are imported on first use, so ``import mmprl_rl`` stays light.
 """
 
-from mmprl_rl.adapt_eval import adapt_in_scenario, mboa_for_archive
-from mmprl_rl.adaptation import MBOA, MBOAConfig, run_adaptation
-from mmprl_rl.agents import DDPGAgent, DDPGConfig, DDPGEnsemble, ddpg_preset
-from mmprl_rl.archive import ArchiveFormatError, GridArchive
-from mmprl_rl.descriptors import DescriptorSpace
-from mmprl_rl.envs import BatchedDomainEnv, load_domain, make_dm_env, make_env, register_domain
-from mmprl_rl.evaluation import EvaluationResult, evaluate_actors
-from mmprl_rl.map_creation import (
-    AgentBackend,
-    Candidates,
-    LocalBackend,
-    MapCreation,
-    MapCreationConfig,
-    RayBackend,
-    map_creation_preset,
-)
-from mmprl_rl.networks import NETWORK_PRESETS, NetworkConfig, build_actor, build_critic
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "AgentBackend",
-    "ArchiveFormatError",
-    "BatchedDomainEnv",
-    "Candidates",
-    "DDPGAgent",
-    "DDPGConfig",
-    "DDPGEnsemble",
-    "DescriptorSpace",
-    "EvaluationResult",
-    "GridArchive",
-    "LocalBackend",
-    "MBOA",
-    "MBOAConfig",
-    "MapCreation",
-    "MapCreationConfig",
-    "NETWORK_PRESETS",
-    "NetworkConfig",
-    "RayBackend",
-    "adapt_in_scenario",
-    "build_actor",
-    "build_critic",
-    "ddpg_preset",
-    "evaluate_actors",
-    "load_domain",
-    "make_dm_env",
-    "make_env",
-    "mboa_for_archive",
-    "map_creation_preset",
-    "register_domain",
-    "run_adaptation",
-]
+_HOMES = {
+    "AgentBackend": "mmprl_rl.emitters",
+    "ArchiveFormatError": "mmprl_rl.archive",
+    "BatchedDomainEnv": "mmprl_rl.envs",
+    "Candidates": "mmprl_rl.qd",
+    "DDPGConfig": "mmprl_rl.agents",
+    "DDPGEnsemble": "mmprl_rl.agents",
+    "DescriptorSpace": "domains.common",
+    "Emitter": "mmprl_rl.qd",
+    "EmitterConfig": "mmprl_rl.qd",
+    "EvaluationResult": "mmprl_rl.evaluation",
+    "GaussianConfig": "mmprl_rl.emitters",
+    "GaussianEmitter": "mmprl_rl.emitters",
+    "GridArchive": "mmprl_rl.archive",
+    "LocalBackend": "mmprl_rl.emitters",
+    "LoopConfig": "mmprl_rl.qd",
+    "MBOA": "mmprl_rl.adaptation",
+    "MBOAConfig": "mmprl_rl.adaptation",
+    "MMPRLConfig": "mmprl_rl.emitters",
+    "MMPRLEmitter": "mmprl_rl.emitters",
+    "NetworkConfig": "mmprl_rl.networks",
+    "QDLoop": "mmprl_rl.qd",
+    "RunConfig": "mmprl_rl.qd",
+    "StandaloneDDPGConfig": "mmprl_rl.emitters",
+    "StandaloneDDPGEmitter": "mmprl_rl.emitters",
+    "adapt_in_scenario": "mmprl_rl.adapt_eval",
+    "build_actor": "mmprl_rl.networks",
+    "build_critic": "mmprl_rl.networks",
+    "domain_network": "mmprl_rl.networks",
+    "evaluate_actors": "mmprl_rl.evaluation",
+    "load_domain": "mmprl_rl.envs",
+    "make_dm_env": "mmprl_rl.envs",
+    "make_env": "mmprl_rl.envs",
+    "mboa_for_archive": "mmprl_rl.adapt_eval",
+    "preset": "mmprl_rl.presets",
+    "register_domain": "mmprl_rl.envs",
+    "run_adaptation": "mmprl_rl.adaptation",
+}
+
+__all__ = sorted(_HOMES)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _HOMES:
+        value = getattr(importlib.import_module(_HOMES[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'mmprl_rl' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_HOMES))

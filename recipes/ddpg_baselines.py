@@ -4,9 +4,12 @@
     python recipes/ddpg_baselines.py --domain hexapod --preset smoke    # seconds
     python recipes/ddpg_baselines.py --domain walker2d --preset paper   # 30,000 episodes
 
-Writes to --out: config.json, evaluations.csv (every noise-free evaluation of every seed)
-and policies/ (meta.json and one actor per seed: the one with the highest evaluation
-return, not the last), which ``recipes/adapt_eval.py --baselines`` reads.
+The same loop and agents as MMPRL's, with the standalone DDPG emitter: no agent ever
+restarts from the map. Writes to --out what every run writes (config.json, metrics.csv,
+map/, logs/, checkpoints/ for --resume) and policies/ (meta.json and one actor per seed:
+the one with the highest evaluation return, not the last), which
+``recipes/adapt_eval.py --baselines`` reads. ``--help`` lists the training options
+(``--set``, ``--config``, ``--backend``).
 
     # the crosses of the paper's Figs. 5 / 8: each saved policy's distance per scenario
     python recipes/ddpg_baselines.py --evaluate runs/ddpg_walker2d_demo --all-scenarios
@@ -23,37 +26,23 @@ import sys
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--domain", default="walker2d", choices=["walker2d", "hexapod"])
-    parser.add_argument("--preset", default="demo", choices=["smoke", "demo", "paper"],
-                        help="smoke: seconds; demo (default); paper: 30,000 (Walker2D) / "
-                             "20,000 (hexapod) episodes per seed")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="output directory (default: runs/ddpg_<domain>_<preset>)")
-    parser.add_argument("--seed", type=int, default=0, help="seeds are seed .. seed + 7")
-    parser.add_argument("--seeds", type=int, default=None, help="number of seeds (default 8)")
-    parser.add_argument("--episodes", type=int, default=None,
-                        help="override the episode budget per seed")
-    parser.add_argument("--frames", type=int, default=None,
-                        help="override the environment-step budget per seed")
-    parser.add_argument("--eval-every", type=int, default=None,
-                        help="update blocks between noise-free evaluations")
-    parser.add_argument("--no-progress", action="store_true")
-    parser.add_argument("--evaluate", type=Path, default=None, metavar="DIR",
-                        help="evaluate the saved policies of DIR instead of training")
+def parse_evaluate_args(argv):
+    parser = argparse.ArgumentParser(description="Evaluate saved baseline policies in "
+                                                 "scenarios (the paper's crosses).")
+    parser.add_argument("--evaluate", type=Path, required=True, metavar="DIR",
+                        help="the run (or policies/) directory to evaluate")
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--scenario", nargs="+", default=None, help="with --evaluate")
+    group.add_argument("--scenario", nargs="+", default=None)
     group.add_argument("--all-scenarios", action="store_true",
-                       help="with --evaluate: the domain's default scenario list")
+                       help="the domain's default scenario list")
     parser.add_argument("--episodes-per-scenario", type=int, default=5,
-                        help="with --evaluate: episodes per policy and scenario")
+                        help="episodes per policy and scenario")
+    parser.add_argument("--seed", type=int, default=0, help="task seed of the first episode")
     parser.add_argument("--map", type=Path, default=None,
-                        help="with --evaluate: also run this map's best elite (the paper's "
-                             "initial policy, the stars) on the same initial states")
+                        help="also run this map's best elite (the paper's initial policy, "
+                             "the stars) on the same initial states")
     return parser.parse_args(argv)
 
 
@@ -102,36 +91,15 @@ def evaluate(args) -> int:
 
 
 def main(argv=None) -> int:
-    import torch
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--evaluate" in argv:
+        import torch
 
-    from mmprl_rl.baselines.ddpg import DDPGBaselines, ddpg_baseline_preset
+        torch.set_num_threads(1)
+        return evaluate(parse_evaluate_args(argv))
+    from mmprl_rl.cli import main as train
 
-    args = parse_args(argv)
-    torch.set_num_threads(1)
-    if args.evaluate is not None:
-        return evaluate(args)
-    out = args.out or Path("runs") / f"ddpg_{args.domain}_{args.preset}"
-    if (out / "policies" / "meta.json").exists():
-        raise SystemExit(f"{out} already holds baseline policies; choose another --out "
-                         f"(nothing was overwritten)")
-    overrides = {"seed": args.seed}
-    for name, value in (("num_seeds", args.seeds), ("episodes", args.episodes),
-                        ("frames", args.frames), ("eval_every", args.eval_every)):
-        if value is not None:
-            overrides[name] = value
-    config = ddpg_baseline_preset(args.domain, args.preset, **overrides)
-    run = DDPGBaselines(config, out_dir=out)
-    tracker = run.run(progress=not args.no_progress)
-    print(json.dumps({
-        "domain": args.domain, "preset": args.preset, "out": str(out),
-        "policies": str(out / "policies"), "frames_per_seed": run.frames,
-        "episodes_per_seed": run.ensemble.episodes.tolist(),
-        "wall_time_s": round(run.wall_time, 1),
-        "best_eval_return": [round(float(v), 2) for v in tracker.best_score],
-        "last_eval_return": [round(float(v), 2) for v in tracker.last_score],
-        "best_eval_distance_m": [round(float(i["eval_performance"]), 3)
-                                 for i in tracker.info]}, indent=2))
-    return 0
+    return train("ddpg", argv)
 
 
 if __name__ == "__main__":

@@ -3,21 +3,21 @@
     python recipes/mmprl_hexapod.py                    # demo preset (default)
     python recipes/mmprl_hexapod.py --preset smoke     # seconds
     python recipes/mmprl_hexapod.py --preset paper --out runs/paper_hexapod
+    python recipes/mmprl_hexapod.py --set emitter.ddpg.batch_size=128
     python recipes/mmprl_hexapod.py --out runs/x --resume
 
 Writes to --out: config.json (the resolved configuration), map/ (the behaviour-performance
 map), metrics.csv (one row per logging interval), logs/ (TorchRL CSV and TensorBoard
-loggers) and checkpoints/ (the latest checkpoint, for --resume).
+loggers) and checkpoints/ (the latest checkpoint, for --resume). `--help` lists the rest
+(`--config FILE`, `--backend ray`, `--plugin`).
 """
 
 import os
 import sys
-from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; set before MuJoCo loads
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mmprl_rl.map_creation.cli import main  # noqa: E402
+from mmprl_rl.cli import main  # noqa: E402
 
 if __name__ == "__main__":  # the guard torchrl's spawn-based workers need
-    sys.exit(main("hexapod"))
+    sys.exit(main("mmprl", domain="hexapod"))

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from mmprl_rl.agents.noise import NoiseSchedule
+from mmprl_rl.config import Config, lookup
 
 __all__ = ["DDPGConfig", "DDPG_PRESETS", "ddpg_preset"]
 
@@ -14,10 +15,12 @@ _NEWEST_MODES = ("completed", "current")
 
 
 @dataclass(frozen=True)
-class DDPGConfig:
+class DDPGConfig(Config):
     """Everything that sets how one DDPG agent learns.
 
-    The defaults are the paper's values (Sec. IV-D).
+    The defaults are the paper's values (Sec. IV-D). How many environment steps come
+    between two update blocks is the emitter's ``steps_per_iteration`` (the paper: 1000),
+    and the agents' seeds come from the run's seed.
 
     Attributes:
         lr_actor: Adam learning rate of the actor (paper: 1e-4).
@@ -26,8 +29,6 @@ class DDPGConfig:
         tau: Soft target update rate, ``target <- (1 - tau) target + tau online``
             (paper: 0.01).
         buffer_size: Replay capacity in transitions (paper: 2,000,000).
-        steps_per_update_block: Environment steps collected between two update blocks
-            (paper: 1000).
         updates_per_block: Gradient updates per block (paper: 1000).
         batch_size: Transitions per update (paper: 1).
         newest_fraction: Guaranteed share of newest-episode transitions (paper: 0.05);
@@ -39,7 +40,6 @@ class DDPGConfig:
             "after which the soft target policy and critic is also updated");
             ``"update"``: one after every gradient update (the usual DDPG/TD3 practice).
         warmup_steps: Transitions the buffer must hold before the first update block.
-        seed: Seed of network initialisation, replay sampling and exploration noise.
         flush_denormal: Flush subnormal floats to zero during update blocks (not a
             hyper-parameter of the paper: a CPU speed setting; see
             :mod:`mmprl_rl.agents.numerics`).
@@ -50,7 +50,6 @@ class DDPGConfig:
     gamma: float = 0.99
     tau: float = 0.01
     buffer_size: int = 2_000_000
-    steps_per_update_block: int = 1000
     updates_per_block: int = 1000
     batch_size: int = 1
     newest_fraction: float = 0.05
@@ -58,7 +57,6 @@ class DDPGConfig:
     noise: NoiseSchedule = field(default_factory=NoiseSchedule)
     target_update: Literal["block", "update"] = "block"
     warmup_steps: int = 0
-    seed: int = 0
     flush_denormal: bool = True
 
     def __post_init__(self) -> None:
@@ -69,8 +67,7 @@ class DDPGConfig:
             raise ValueError(f"DDPGConfig.gamma must be in [0, 1], got {self.gamma}")
         if not 0.0 < self.tau <= 1.0:
             raise ValueError(f"DDPGConfig.tau must be in (0, 1], got {self.tau}")
-        for name in ("buffer_size", "steps_per_update_block", "updates_per_block",
-                     "batch_size"):
+        for name in ("buffer_size", "updates_per_block", "batch_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"DDPGConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.warmup_steps < 0:
@@ -84,30 +81,6 @@ class DDPGConfig:
         if self.target_update not in _TARGET_UPDATES:
             raise ValueError(f"DDPGConfig.target_update must be one of {_TARGET_UPDATES}, "
                              f"got {self.target_update!r}")
-        if not isinstance(self.noise, NoiseSchedule):
-            object.__setattr__(self, "noise", NoiseSchedule.from_list(self.noise))
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-serialisable form (saved beside results and in checkpoints)."""
-        data = asdict(self)
-        data["noise"] = self.noise.to_list()
-        return data
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> DDPGConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise."""
-        data = dict(data)
-        unknown = set(data) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"DDPGConfig.from_dict: unknown keys {sorted(unknown)}; allowed: "
-                             f"{sorted(cls.__dataclass_fields__)}")
-        if "noise" in data:
-            data["noise"] = NoiseSchedule.from_list(data["noise"])
-        return cls(**data)
-
-    def replace(self, **changes: Any) -> DDPGConfig:
-        """A copy with some fields changed (``dataclasses.replace``)."""
-        return replace(self, **changes)
 
 
 DDPG_PRESETS: dict[str, DDPGConfig] = {
@@ -127,8 +100,6 @@ def ddpg_preset(name: str, **overrides: Any) -> DDPGConfig:
     """Returns the named preset, optionally with some fields changed.
 
     Raises:
-        KeyError: ``name`` is not a preset (the message lists them).
+        ConfigError: ``name`` is not a preset (the message lists them).
     """
-    if name not in DDPG_PRESETS:
-        raise KeyError(f"unknown DDPG preset {name!r}; available: {sorted(DDPG_PRESETS)}")
-    return DDPG_PRESETS[name].replace(**overrides) if overrides else DDPG_PRESETS[name]
+    return lookup(DDPG_PRESETS, name, what="DDPG preset").replace(**overrides)

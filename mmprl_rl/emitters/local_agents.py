@@ -1,13 +1,13 @@
-"""The local backend: all agents of Algorithm 1 batched in one process.
+"""The local backend: a group of DDPG agents batched in one process.
 
-Measured on 2 cores (docs/agents.md, docs/results.md): one vectorised learner over
-stacked parameters (:class:`~mmprl_rl.agents.DDPGEnsemble`) beats one process per agent,
+One vectorised learner over stacked parameters (:class:`~mmprl_rl.agents.DDPGEnsemble`)
 and one TorchRL env whose batch holds a simulation per agent
-(:class:`~mmprl_rl.envs.BatchedDomainEnv`) pays the collector's overhead once per batch.
+(:class:`~mmprl_rl.envs.BatchedDomainEnv`, the collector's overhead paid once per batch);
+docs/agents.md has the measurements.
 
 One iteration of every agent (docs/design.md):
 
-1. agents chosen by the driver load an elite's actor AND critic;
+1. agents chosen by the emitter load an elite's actor AND critic;
 2. a TorchRL ``Collector`` gathers ``steps_per_iteration`` steps per agent with the
    agents' scheduled exploration noise, starting fresh episodes (``reset_at_each_iter``);
    the last step of the batch is marked truncated so that episode bookkeeping (noise
@@ -27,22 +27,24 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 
-from mmprl_rl.agents import DDPGEnsemble, ddpg_preset
+from mmprl_rl.agents import DDPGEnsemble
 from mmprl_rl.envs import BatchedDomainEnv, load_domain
 from mmprl_rl.evaluation import evaluate_actors
-from mmprl_rl.map_creation.backend import Candidates
-from mmprl_rl.map_creation.config import MapCreationConfig
-from mmprl_rl.networks import NETWORK_PRESETS, build_actor
+from mmprl_rl.networks import build_actor, domain_network
+from mmprl_rl.qd.config import RunConfig
+from mmprl_rl.qd.emitter import Candidates
 
 __all__ = ["LocalBackend"]
 
 
 class LocalBackend:
-    """Runs the agents of a map-creation run in this process (see module docstring).
+    """Runs DDPG agents of a run in this process (see module docstring).
 
     Args:
-        config: The run's configuration.
-        agents: Which of the run's agents (indices into ``range(config.num_agents)``,
+        config: The run's configuration; ``config.emitter`` is a
+            :class:`~mmprl_rl.emitters.mmprl.DDPGAgentsConfig` (the MMPRL or the
+            standalone DDPG emitter's).
+        agents: Which of the run's agents (indices into ``range(num_agents)``,
             contiguous and increasing) this backend runs; default all of them. Agent
             ``i`` gets the same seeds (networks, noise, replay draws, simulations)
             whichever group runs it, so a run split over processes (the Ray backend)
@@ -52,20 +54,20 @@ class LocalBackend:
         ValueError: If ``agents`` is empty, not contiguous and increasing, or out of range.
     """
 
-    def __init__(self, config: MapCreationConfig, *, agents: Sequence[int] | None = None
-                 ) -> None:
+    def __init__(self, config: RunConfig, *, agents: Sequence[int] | None = None) -> None:
         self.config = config
-        agents = list(range(config.num_agents)) if agents is None else [int(a) for a in agents]
+        spec = config.emitter
+        total = spec.num_agents
+        agents = list(range(total)) if agents is None else [int(a) for a in agents]
         if (not agents or agents != list(range(agents[0], agents[0] + len(agents)))
-                or agents[0] < 0 or agents[-1] >= config.num_agents):
+                or agents[0] < 0 or agents[-1] >= total):
             raise ValueError(f"agents must be a non-empty contiguous increasing range inside "
-                             f"[0, {config.num_agents}), got {agents}")
+                             f"[0, {total}), got {agents}")
         self.agents = agents
         self.num_agents = n = len(agents)
         self.domain = load_domain(config.domain)
-        self.network_config = NETWORK_PRESETS[config.domain]
-        ddpg = ddpg_preset(config.ddpg_preset, **config.ddpg_overrides)
-        self.ensemble = DDPGEnsemble(ddpg, self.network_config, n,
+        self.network_config = domain_network(config.domain)
+        self.ensemble = DDPGEnsemble(spec.ddpg, self.network_config, n,
                                      seeds=[config.seed + a for a in agents])
         seeds = np.random.SeedSequence(config.seed).spawn(2)
         train_seed, eval_seed = (int(s.generate_state(1)[0]) for s in seeds)
@@ -77,7 +79,7 @@ class LocalBackend:
                                          **config.task_kwargs)
         self.collector = Collector(
             self.train_env, self.ensemble.exploration_policy,
-            frames_per_batch=n * config.steps_per_iteration, total_frames=-1,
+            frames_per_batch=n * spec.steps_per_iteration, total_frames=-1,
             reset_at_each_iter=True, auto_register_policy_transforms=False)
         self._batches = iter(self.collector)
         self._actor_template = build_actor(self.network_config)
@@ -110,6 +112,9 @@ class LocalBackend:
         return Candidates(snapshots=snapshots, performance=result.performance,
                           raw_descriptor=result.raw_descriptor,
                           episode_return=result.episode_return, env_steps=env_steps,
+                          agent_id=np.asarray(self.agents, dtype=np.int64),
+                          iteration=np.zeros(self.num_agents, dtype=np.int64),
+                          from_map=len(starts),
                           train_stats=train_stats)
 
     def state_dict(self, *, include_replay: bool = False) -> dict[str, Any]:

@@ -1,17 +1,17 @@
-"""The Ray backend: groups of agents of Algorithm 1 as Ray actors on a cluster.
+"""The Ray backend: groups of an emitter's DDPG agents as Ray actors on a cluster.
 
 The paper ran its 8 agents on one workstation; this backend spreads them over the CPUs
-of one machine or of many (docs/map_creation.md, "Beyond one machine"). The driver
-(:class:`~mmprl_rl.map_creation.driver.MapCreation`) is unchanged: it holds the map, its
-selection RNG, the switching rule, checkpoints and logs, and calls
-:meth:`RayBackend.run_iteration` once a round, as with the local backend.
+of one machine or of many (docs/map_creation.md, "Beyond one machine"). It is a way to
+execute the MMPRL emitter's agents, not a second loop: the loop holds the map,
+checkpoints and logs, the emitter its selection RNG and the switching rule, and the
+emitter calls :meth:`RayBackend.run_iteration` once a round, as with the local backend.
 
 * The run's agents are split into contiguous groups, one
-  :class:`~mmprl_rl.map_creation.local.LocalBackend` per group, each inside a Ray actor
+  :class:`~mmprl_rl.emitters.local_agents.LocalBackend` per group, each inside a Ray actor
   (a worker process with its own simulations and batched DDPG learner). Agent ``i`` is
   seeded as in the one-process run, so for the same seed and budget the map is the same
   as the local backend's (tested).
-* A round is synchronous: the driver sends each worker the elites its agents start from,
+* A round is synchronous: the emitter sends each worker the elites its agents start from,
   every worker runs its iteration in parallel, and the round ends when all have answered
   (the barrier). The candidates are joined in agent order and inserted into the map in
   one batched, deterministically ordered add, as with the local backend.
@@ -44,8 +44,8 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from mmprl_rl.map_creation.backend import Candidates
-from mmprl_rl.map_creation.config import MapCreationConfig
+from mmprl_rl.qd.config import RunConfig
+from mmprl_rl.qd.emitter import Candidates
 
 __all__ = ["RayBackend", "agent_groups"]
 
@@ -84,9 +84,9 @@ class _AgentGroup:
 
         for plugin in plugins:
             import_plugin(plugin)
-        from mmprl_rl.map_creation.local import LocalBackend
+        from mmprl_rl.emitters.local_agents import LocalBackend
 
-        self.backend = LocalBackend(MapCreationConfig.from_dict(config), agents=agents)
+        self.backend = LocalBackend(RunConfig.from_dict(config), agents=agents)
 
     def run_iteration(self, starts: dict[int, TensorDictBase]) -> Candidates:
         return self.backend.run_iteration(starts)
@@ -105,10 +105,10 @@ class _AgentGroup:
 
 
 class RayBackend:
-    """Runs the agents of a map-creation run as groups in Ray actors (module docstring).
+    """Runs an emitter's DDPG agents as groups in Ray actors (module docstring).
 
     Args:
-        config: The run's configuration.
+        config: The run's configuration (``config.emitter`` a DDPG agents' config).
         address: Ray cluster to join: ``"auto"`` (the cluster this machine belongs to),
             ``"HOST:PORT"``, or ``None`` to use the Ray already initialised in this
             process or else start Ray in-process on the local CPUs.
@@ -122,16 +122,16 @@ class RayBackend:
         ray_init_kwargs: Extra arguments of ``ray.init`` when this backend starts Ray.
 
     Raises:
-        ValueError: For a ``num_workers`` outside ``[1, config.num_agents]``.
+        ValueError: For a ``num_workers`` outside ``[1, num_agents]``.
     """
 
-    def __init__(self, config: MapCreationConfig, *, address: str | None = None,
+    def __init__(self, config: RunConfig, *, address: str | None = None,
                  num_workers: int | None = None, cpus_per_worker: float = 1,
                  torch_threads: int = 1, plugins: Sequence[str] = (), max_restarts: int = 3,
                  ray_init_kwargs: Mapping[str, Any] | None = None) -> None:
         ray = self._ray = _import_ray()
         self.config = config
-        self.num_agents = config.num_agents
+        self.num_agents = config.emitter.num_agents
         self._owns_ray = not ray.is_initialized()
         if self._owns_ray:
             kwargs = {"include_dashboard": False, **(ray_init_kwargs or {})}

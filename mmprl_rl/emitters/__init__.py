@@ -1,0 +1,36 @@
+"""The emitters: what makes new candidates for the map (the mutation operators).
+
+- :class:`MMPRLEmitter` (``kind: mmprl``): the paper's DDPG agents with Algorithm 1's
+  switching rule (Sec. III-C);
+- :class:`GaussianEmitter` (``kind: gaussian``): MAP-Elites' random and Gaussian variation,
+  the map-creation baseline (Sec. IV-E-1);
+- :class:`StandaloneDDPGEmitter` (``kind: ddpg``): DDPG agents that never read the map and
+  keep their best policy, the adaptation baseline (Sec. IV-E-2).
+
+The DDPG agents run on an :class:`AgentBackend`: :class:`LocalBackend` (this process) or
+``RayBackend`` (:mod:`mmprl_rl.emitters.ray_agents`, ``pip install .[ray]``).
+"""
+
+from mmprl_rl.emitters.backend import AgentBackend
+from mmprl_rl.emitters.gaussian import GaussianConfig, GaussianEmitter
+from mmprl_rl.emitters.local_agents import LocalBackend
+from mmprl_rl.emitters.mmprl import (
+    DDPGAgentsConfig,
+    MMPRLConfig,
+    MMPRLEmitter,
+    starts_from_map,
+)
+from mmprl_rl.emitters.standalone_ddpg import StandaloneDDPGConfig, StandaloneDDPGEmitter
+
+__all__ = [
+    "AgentBackend",
+    "DDPGAgentsConfig",
+    "GaussianConfig",
+    "GaussianEmitter",
+    "LocalBackend",
+    "MMPRLConfig",
+    "MMPRLEmitter",
+    "StandaloneDDPGConfig",
+    "StandaloneDDPGEmitter",
+    "starts_from_map",
+]

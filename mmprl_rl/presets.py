@@ -1,0 +1,125 @@
+"""The named run configurations of every recipe: one table, one lookup.
+
+``PRESETS[method][domain][name]`` is a :class:`~mmprl_rl.qd.RunConfig`; ``method`` is
+``"mmprl"`` (paper Algorithm 1), ``"map_elites"`` (the map-creation baseline) or
+``"ddpg"`` (the standalone DDPG adaptation baseline). Every method has ``smoke``
+(seconds, for tests), ``demo`` (the default: a useful result on a 2-core laptop) and
+``paper`` (the paper's values and budget). A recipe's ``--config FILE`` and ``--set
+key=value`` change any field of the preset it starts from.
+"""
+
+from __future__ import annotations
+
+from mmprl_rl.agents import DDPG_PRESETS
+from mmprl_rl.config import ConfigError, lookup
+from mmprl_rl.emitters import GaussianConfig, MMPRLConfig, StandaloneDDPGConfig
+from mmprl_rl.qd import LoopConfig, RunConfig
+
+__all__ = ["PRESETS", "preset"]
+
+_FAST = DDPG_PRESETS["fast"]
+_STAIRS = {"terrain": "stairs"}
+
+
+def _split(n: int, a: int, b: int) -> tuple[int, ...]:
+    return (a,) * (n - n // 2) + (b,) * (n // 2)
+
+
+def _loop(total: int, *, log: int, checkpoint: int) -> LoopConfig:
+    return LoopConfig(total_map_updates=total, log_every=log, checkpoint_every=checkpoint)
+
+
+PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
+    "mmprl": {
+        "walker2d": {
+            "smoke": RunConfig("walker2d", MMPRLConfig(
+                num_agents=2, i_init=(2, 3), freq=2, steps_per_iteration=100,
+                ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
+                                   buffer_size=10_000)),
+                loop=_loop(12, log=1, checkpoint=2)),
+            "demo": RunConfig("walker2d", MMPRLConfig(
+                i_init=_split(8, 60, 120), ddpg=_FAST.replace(buffer_size=300_000)),
+                loop=_loop(4_000, log=5, checkpoint=25)),
+            "paper": RunConfig("walker2d", MMPRLConfig(save_replay=False),
+                               loop=_loop(321_000, log=5, checkpoint=50)),
+        },
+        "hexapod": {
+            "smoke": RunConfig("hexapod", MMPRLConfig(
+                num_agents=2, i_init=(2, 3), freq=2, steps_per_iteration=50,
+                ddpg=_FAST.replace(updates_per_block=3, batch_size=16, warmup_steps=50,
+                                   buffer_size=10_000)),
+                loop=_loop(8, log=1, checkpoint=2), task_kwargs=_STAIRS),
+            # The hexapod's networks are 150x the Walker2D's (0.5 M parameters an agent):
+            # one update of 8 agents at batch 256 took about 0.2 s here, so the demo uses
+            # batches of 64 and 100 updates per 1000 steps (docs/map_creation.md).
+            "demo": RunConfig("hexapod", MMPRLConfig(
+                i_init=_split(8, 15, 30),
+                ddpg=_FAST.replace(buffer_size=200_000, batch_size=64, updates_per_block=100)),
+                loop=_loop(800, log=2, checkpoint=10), task_kwargs=_STAIRS),
+            "paper": RunConfig("hexapod", MMPRLConfig(save_replay=False),
+                               loop=_loop(61_000, log=5, checkpoint=50), task_kwargs=_STAIRS),
+        },
+    },
+    "map_elites": {
+        "walker2d": {
+            # Seconds: 4 policies (2 random, 2 mutated), 40 map updates, 100-step episodes.
+            "smoke": RunConfig("walker2d", GaussianConfig(
+                random_init_policies=2, policies_per_batch=2, max_steps=100),
+                loop=_loop(40, log=1, checkpoint=1)),
+            # 6,000 policies = 60,000 map updates; the random phase keeps the paper's share
+            # of the budget (4,000 of 32,100 policies = 12.5%): 750 policies.
+            "demo": RunConfig("walker2d", GaussianConfig(random_init_policies=750),
+                              loop=_loop(60_000, log=1, checkpoint=50)),
+            # The paper: 321,000 map updates (MMPRL's stopping point), 4,000 random policies.
+            "paper": RunConfig("walker2d", GaussianConfig(),
+                               loop=_loop(321_000, log=1, checkpoint=100)),
+        },
+    },
+    "ddpg": {
+        # Budgets in map updates = agents x iterations; each iteration is at least one
+        # training episode (docs/baselines.md).
+        "walker2d": {
+            "smoke": RunConfig("walker2d", StandaloneDDPGConfig(
+                num_agents=2, steps_per_iteration=100,
+                ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
+                                   buffer_size=10_000)),
+                loop=_loop(8, log=1, checkpoint=2)),
+            # 8 agents x 150 iterations of 1000 steps with the fast DDPG (MMPRL's demo agents).
+            "demo": RunConfig("walker2d", StandaloneDDPGConfig(
+                ddpg=_FAST.replace(buffer_size=300_000)),
+                loop=_loop(8 * 150, log=5, checkpoint=25)),
+            # The paper: 30,000 episodes an agent.
+            "paper": RunConfig("walker2d", StandaloneDDPGConfig(save_replay=False),
+                               loop=_loop(8 * 30_000, log=5, checkpoint=50)),
+        },
+        "hexapod": {
+            "smoke": RunConfig("hexapod", StandaloneDDPGConfig(
+                num_agents=2, steps_per_iteration=50,
+                ddpg=_FAST.replace(updates_per_block=5, batch_size=16, warmup_steps=50,
+                                   buffer_size=10_000)),
+                loop=_loop(6, log=1, checkpoint=2), task_kwargs=_STAIRS),
+            "demo": RunConfig("hexapod", StandaloneDDPGConfig(
+                ddpg=_FAST.replace(buffer_size=300_000)),
+                loop=_loop(8 * 60, log=2, checkpoint=10), task_kwargs=_STAIRS),
+            # The paper: 20,000 episodes an agent.
+            "paper": RunConfig("hexapod", StandaloneDDPGConfig(save_replay=False),
+                               loop=_loop(8 * 20_000, log=5, checkpoint=50),
+                               task_kwargs=_STAIRS),
+        },
+    },
+}
+"""Per method and domain: ``smoke``, ``demo`` (the default) and ``paper``."""
+
+
+def preset(method: str, domain: str, name: str) -> RunConfig:
+    """``PRESETS[method][domain][name]``.
+
+    Raises:
+        ConfigError: For an unknown method, domain or preset name (the message lists the
+            known ones).
+    """
+    domains = lookup(PRESETS, method, what="method")
+    if domain not in domains:
+        raise ConfigError(f"no {method} presets for domain {domain!r}; known: "
+                          f"{', '.join(sorted(domains))}")
+    return lookup(domains[domain], name, what=f"{method} preset for {domain}")

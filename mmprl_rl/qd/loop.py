@@ -1,0 +1,282 @@
+"""The quality-diversity loop: one map, one emitter, rounds until the budget is spent.
+
+Every map in the project is made by this loop (MMPRL, paper Algorithm 1; the MAP-Elites
+baseline, Sec. IV-E-1; the standalone DDPG baseline, Sec. IV-E-2): only the emitter
+differs. One round::
+
+    candidates = emitter.ask(archive)      # parents from the map, variation, evaluation
+    result = archive.add(candidates)       # the map update, in candidate order
+    emitter.tell(candidates, result)
+
+The loop owns the run directory (``config.json``, ``metrics.csv``, ``logs/`` of TorchRL's
+CSV and TensorBoard loggers, ``checkpoints/``, ``map/``), the budget, the progress bar and
+resume. A checkpoint holds the map, the loop's counters and the emitter's
+:meth:`~mmprl_rl.qd.Emitter.state_dict`; a resumed run continues bit-exactly when the
+emitter's state is complete (the DDPG emitters' replay buffers included).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from mmprl_rl.archive import AddStatus, GridArchive
+from mmprl_rl.checkpoint import (
+    append_metrics_row,
+    atomic_torch_save,
+    atomic_write_json,
+    latest_checkpoint,
+    truncate_metrics,
+    write_checkpoint_dir,
+)
+from mmprl_rl.envs import load_domain
+from mmprl_rl.qd.config import RunConfig
+from mmprl_rl.qd.emitter import Candidates, Emitter
+
+__all__ = ["METRIC_FIELDS", "QDLoop", "RoundReport"]
+
+METRIC_FIELDS = ("round", "iteration", "map_updates", "env_steps", "wall_time", "num_elites",
+                 "coverage", "qd_score", "obj_max", "obj_mean", "obj_std", "obj_p25",
+                 "obj_p50", "obj_p75", "round_best", "added", "switched")
+"""Columns of ``metrics.csv``: ``iteration`` is the emitter's (MMPRL: the agents'
+iteration; MAP-Elites: policies generated so far), ``switched`` the round's candidates
+that descend from an elite drawn from the map, ``added`` those that entered the map."""
+
+EmitterSource = Emitter | Callable[[RunConfig], Emitter] | None
+
+
+@dataclass(frozen=True)
+class RoundReport:
+    """What one round did (passed to the progress callback)."""
+
+    round: int
+    iteration: int
+    map_updates: int
+    env_steps: int
+    num_elites: int
+    added: int
+    switched: int
+    round_best: float
+
+
+class QDLoop:
+    """Runs a quality-diversity loop (module docstring) into ``out_dir``.
+
+    Args:
+        config: The run's configuration (saved as ``config.json``).
+        out_dir: The run directory.
+        emitter: The emitter, or a function building it from ``config``; default
+            ``config.emitter.build(config)``. An emitter passed in stays the caller's to
+            close; one the loop builds is closed at the end of :meth:`run`.
+        tensorboard: Whether to log to TensorBoard as well as to CSV.
+    """
+
+    def __init__(self, config: RunConfig, *, out_dir: str | Path, emitter: EmitterSource = None,
+                 tensorboard: bool = True) -> None:
+        self.config = config
+        self.out_dir = Path(out_dir)
+        self._owns_emitter = not isinstance(emitter, Emitter)
+        if emitter is None:
+            emitter = config.emitter.build(config)
+        elif not isinstance(emitter, Emitter):
+            emitter = emitter(config)
+        self.emitter: Emitter = emitter
+        domain = load_domain(config.domain)
+        self.archive = GridArchive(domain.DESCRIPTOR_SPACE,
+                                   network_config=emitter.network_config,
+                                   domain=config.domain, config=config.to_dict())
+        self.round = 0
+        self.iteration = 0
+        self.map_updates = 0
+        self.env_steps = 0
+        self.wall_time = 0.0
+        self.last_train_stats: dict[str, float] = {}
+        self._tensorboard = tensorboard
+        self._loggers: list[Any] | None = None
+
+    # -- one round --------------------------------------------------------------------
+    def step(self) -> RoundReport:
+        """One round: the emitter's candidates, offered to the map in their order."""
+        start = time.perf_counter()
+        remaining = max(1, self.config.loop.total_map_updates - self.map_updates)
+        candidates = self.emitter.ask(self.archive, max_candidates=remaining)
+        result = self._add(candidates)
+        self.emitter.tell(candidates, result)
+        n = len(candidates)
+        self.round += 1
+        self.iteration = max(self.iteration, int(np.max(candidates.iteration, initial=0)))
+        self.map_updates += n
+        self.env_steps += int(candidates.env_steps)
+        self.wall_time += time.perf_counter() - start
+        self.last_train_stats = dict(candidates.train_stats)
+        return RoundReport(round=self.round, iteration=self.iteration,
+                           map_updates=self.map_updates, env_steps=self.env_steps,
+                           num_elites=len(self.archive),
+                           added=int(np.count_nonzero(np.asarray(result.status)
+                                                      != AddStatus.NOT_ADDED)),
+                           switched=int(candidates.from_map),
+                           round_best=float(np.max(candidates.performance)))
+
+    def _add(self, candidates: Candidates) -> Any:
+        n = len(candidates)
+        return self.archive.add(candidates.snapshots, candidates.performance,
+                                candidates.raw_descriptor, agent_id=candidates.agent_id,
+                                iteration=candidates.iteration,
+                                map_update=self.map_updates + np.arange(1, n + 1))
+
+    def done(self) -> bool:
+        """Whether a budget (map updates, env steps, the emitter's own) is spent."""
+        loop = self.config.loop
+        return (self.map_updates >= loop.total_map_updates
+                or (loop.total_env_steps is not None and self.env_steps >= loop.total_env_steps)
+                or self.emitter.done())
+
+    # -- the long run -----------------------------------------------------------------
+    def run(self, *, progress: bool = True,
+            callback: Callable[[RoundReport], None] | None = None) -> GridArchive:
+        """Runs rounds until a budget is spent, logging and checkpointing.
+
+        Args:
+            progress: Show a tqdm bar over map updates.
+            callback: Called with a :class:`RoundReport` after every round.
+
+        Returns:
+            The map (also saved to ``out_dir/map``).
+        """
+        loop = self.config.loop
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(self.config.to_dict(), self.out_dir / "config.json")
+        bar = tqdm(total=loop.total_map_updates, initial=self.map_updates,
+                   disable=not progress, unit="upd",
+                   desc=f"{self.emitter.name} {self.config.domain}")
+        report = None
+        try:
+            while not self.done():
+                report = self.step()
+                bar.update(min(report.map_updates, loop.total_map_updates) - bar.n)
+                bar.set_postfix(elites=report.num_elites,
+                                best=f"{self.archive.stats.obj_max or 0.0:.2f}")
+                if loop.log_every and self.round % loop.log_every == 0:
+                    self._log(report)
+                if loop.checkpoint_every and self.round % loop.checkpoint_every == 0:
+                    self.checkpoint()
+                if callback is not None:
+                    callback(report)
+            if report is not None and (not loop.log_every or self.round % loop.log_every):
+                self._log(report)  # the last round, when it was not a logging round
+            self.checkpoint()
+            self.archive.save(self.out_dir / "map")
+            self.emitter.save_outputs(self.out_dir)
+        finally:
+            bar.close()
+            if self._owns_emitter:
+                self.emitter.close()
+        return self.archive
+
+    def summary(self) -> dict[str, Any]:
+        """The run's closing numbers (printed by the recipes)."""
+        s = self.archive.stats
+        return {"domain": self.config.domain, "emitter": type(self.config.emitter).kind,
+                "out": str(self.out_dir), "map_updates": self.map_updates,
+                "env_steps": self.env_steps, "wall_time_s": round(self.wall_time, 1),
+                "num_elites": s.num_elites, "coverage": s.coverage, "qd_score": s.qd_score,
+                "best_m": s.obj_max, "mean_m": s.obj_mean, "std_m": s.obj_std,
+                **self.emitter.summary()}
+
+    def metrics_row(self, report: RoundReport) -> dict[str, float]:
+        """The ``metrics.csv`` row after ``report``'s round (:data:`METRIC_FIELDS`)."""
+        s = self.archive.stats
+        return {"round": self.round, "iteration": report.iteration,
+                "map_updates": self.map_updates, "env_steps": self.env_steps,
+                "wall_time": round(self.wall_time, 3), "num_elites": s.num_elites,
+                "coverage": s.coverage, "qd_score": s.qd_score, "obj_max": s.obj_max,
+                "obj_mean": s.obj_mean, "obj_std": s.obj_std, "obj_p25": s.obj_p25,
+                "obj_p50": s.obj_p50, "obj_p75": s.obj_p75, "round_best": report.round_best,
+                "added": report.added, "switched": report.switched}
+
+    def _log(self, report: RoundReport) -> None:
+        row = self.metrics_row(report)
+        append_metrics_row(self.out_dir / "metrics.csv", row, METRIC_FIELDS)
+        for logger in self._get_loggers():
+            for key, value in row.items():
+                if key not in ("round", "map_updates") and value is not None:
+                    logger.log_scalar(key, float(value), step=self.map_updates)
+            for key, value in self.last_train_stats.items():
+                logger.log_scalar(f"train/{key}", float(value), step=self.map_updates)
+
+    def _get_loggers(self) -> list[Any]:
+        if self._loggers is None:
+            from torchrl.record.loggers import CSVLogger, TensorboardLogger
+
+            log_dir = str(self.out_dir / "logs")
+            self._loggers = [CSVLogger(exp_name="torchrl", log_dir=log_dir)]
+            if self._tensorboard:
+                self._loggers.append(TensorboardLogger(exp_name="tb", log_dir=log_dir))
+        return self._loggers
+
+    # -- checkpoints ------------------------------------------------------------------
+    def checkpoint(self) -> Path:
+        """Writes ``out_dir/checkpoints/round_<r>/`` (the map, ``state.pt``) atomically.
+
+        ``checkpoints/latest.json`` is replaced only after both are complete, so a crash
+        at any point leaves the previous checkpoint in force.
+        """
+        def fill(target: Path) -> None:
+            self.archive.save(target / "map")
+            state = {"round": self.round, "iteration": self.iteration,
+                     "map_updates": self.map_updates, "env_steps": self.env_steps,
+                     "wall_time": self.wall_time, "emitter": self.emitter.state_dict(),
+                     "config": self.config.to_dict()}
+            atomic_torch_save(state, target / "state.pt")
+
+        return write_checkpoint_dir(self.out_dir / "checkpoints", f"round_{self.round:08d}",
+                                    fill, {"round": self.round})
+
+    @classmethod
+    def resume(cls, out_dir: str | Path, *, emitter: EmitterSource = None,
+               total_map_updates: int | None = None, total_env_steps: int | None = None,
+               tensorboard: bool = True) -> QDLoop:
+        """Rebuilds a run from the last checkpoint in ``out_dir``.
+
+        Args:
+            out_dir: The run's directory.
+            emitter: As for the constructor, given the checkpoint's configuration
+                (default: built from it).
+            total_map_updates: A new stopping point (e.g. to extend a finished run).
+            total_env_steps: A new environment-step budget.
+            tensorboard: Whether to log to TensorBoard as well.
+
+        Raises:
+            FileNotFoundError: If ``out_dir`` holds no checkpoint.
+        """
+        out_dir = Path(out_dir)
+        latest = latest_checkpoint(out_dir / "checkpoints")
+        if latest is None or not (latest / "state.pt").exists():
+            raise FileNotFoundError(f"no checkpoint to resume in {out_dir} "
+                                    f"(expected {out_dir / 'checkpoints' / 'latest.json'})")
+        state = torch.load(latest / "state.pt", weights_only=False)
+        config = RunConfig.from_dict(state["config"])
+        budget = {k: v for k, v in (("total_map_updates", total_map_updates),
+                                    ("total_env_steps", total_env_steps)) if v is not None}
+        if budget:
+            config = replace(config, loop=replace(config.loop, **budget))
+        run = cls(config, out_dir=out_dir, emitter=emitter, tensorboard=tensorboard)
+        try:
+            run.archive = GridArchive.load(latest / "map", expected_domain=config.domain)
+            for name in ("round", "iteration", "map_updates", "env_steps", "wall_time"):
+                setattr(run, name, state[name])
+            run.emitter.load_state_dict(state["emitter"])
+        except Exception:
+            if run._owns_emitter:
+                run.emitter.close()
+            raise
+        truncate_metrics(out_dir / "metrics.csv", last_round=run.round,
+                         fieldnames=METRIC_FIELDS)
+        return run
