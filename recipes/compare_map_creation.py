@@ -23,7 +23,6 @@ import sys
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def parse_args(argv=None):
@@ -89,24 +88,28 @@ def _prefix(metrics: Path, upto: int, target: Path) -> Path:
 
 
 def run_both(args) -> tuple[Path, Path]:
-    """Runs MMPRL at --map-updates, then MAP-Elites at MMPRL's environment steps."""
-    from mmprl_rl.baselines.map_elites import MapElites, map_elites_preset
-    from mmprl_rl.map_creation import MapCreation, map_creation_preset
+    """Runs MMPRL at --map-updates, then MAP-Elites at MMPRL's environment steps.
+
+    The same loop with two emitters: only ``config.emitter`` differs between the runs.
+    """
+    from mmprl_rl.presets import preset
+    from mmprl_rl.qd import QDLoop
 
     mm_dir, me_dir = args.out / "mmprl", args.out / "map_elites"
     for d in (mm_dir, me_dir):
         if (d / "metrics.csv").exists():
             raise SystemExit(f"{d} already holds a run; choose another --out")
-    mm = MapCreation(map_creation_preset("walker2d", args.mmprl_preset, seed=args.seed,
-                                         total_map_updates=args.map_updates),
-                     out_dir=mm_dir, tensorboard=False)
+    config = preset("mmprl", "walker2d", args.mmprl_preset).replace(seed=args.seed)
+    config = config.replace(loop=config.loop.replace(total_map_updates=args.map_updates))
+    mm = QDLoop(config, out_dir=mm_dir, tensorboard=False)
     mm.run(progress=not args.no_progress)
-    overrides = {"seed": args.seed, "total_env_steps": mm.env_steps,
-                 "total_map_updates": 10**12}
+    config = preset("map_elites", "walker2d", args.map_elites_preset).replace(seed=args.seed)
+    config = config.replace(loop=config.loop.replace(total_env_steps=mm.env_steps,
+                                                     total_map_updates=10**12))
     if args.random_init is not None:
-        overrides["random_init_policies"] = args.random_init
-    me = MapElites(map_elites_preset(args.map_elites_preset, **overrides), out_dir=me_dir)
-    me.run(progress=not args.no_progress)
+        config = config.replace(emitter=config.emitter.replace(
+            random_init_policies=args.random_init))
+    QDLoop(config, out_dir=me_dir, tensorboard=False).run(progress=not args.no_progress)
     return mm_dir / "metrics.csv", me_dir / "metrics.csv"
 
 

@@ -66,11 +66,13 @@ def evaluate(args) -> int:
     extra = {}
     if args.map is not None:
         from mmprl_rl.archive import GridArchive
+        from mmprl_rl.networks import actor_from_params
 
         path = args.map / "map" if (args.map / "map").is_dir() else args.map
         archive = GridArchive.load(path, expected_domain=domain)
         best = archive.best()
-        policies = policies + [("map_best", archive.policy(best.cell))]
+        policies = policies + [("map_best", actor_from_params(archive.network_config,
+                                                              best.snapshot["actor"]))]
         extra = {"map": str(path), "map_best_cell": list(best.cell),
                  "map_best_stored": best.performance}
     results = {name: evaluate_baseline_policies(policies, domain, name,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import importlib.util
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,20 +17,16 @@ from mmprl_rl.archive import GridArchive
 from mmprl_rl.baselines.compare import compare_at_budgets, format_comparison, row_at
 from mmprl_rl.baselines.ddpg import (
     BestPolicyTracker,
-    DDPGBaselines,
-    ddpg_baseline_preset,
     evaluate_baseline_policies,
     load_baseline_policies,
     read_baseline_meta,
 )
-from mmprl_rl.baselines.map_elites import (
-    MAP_ELITES_PRESETS,
-    MapElites,
-    MapElitesConfig,
-    map_elites_preset,
-)
-from mmprl_rl.map_creation.driver import METRIC_FIELDS
+from mmprl_rl.config import ConfigError
+from mmprl_rl.emitters import GaussianConfig
 from mmprl_rl.map_plots import nested_grid, nested_position, plot_map_heatmap
+from mmprl_rl.networks import actor_from_params
+from mmprl_rl.presets import preset
+from mmprl_rl.qd import METRIC_FIELDS, LoopConfig, QDLoop, RunConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 WALKER_PARAMS = 3306  # the paper (Sec. V-A): "The policies contain 3306 parameters"
@@ -46,41 +41,51 @@ def _recipe(name: str):
     return module
 
 
-def _small(**changes) -> MapElitesConfig:
-    base = MapElitesConfig(total_map_updates=40, random_init_policies=3, policies_per_batch=2,
-                           episodes_per_policy=10, max_steps=30, checkpoint_every=0)
-    return replace(base, **changes)
+def _small(*, total_map_updates=40, total_env_steps=None, task_kwargs=None,
+           **changes) -> RunConfig:
+    emitter = GaussianConfig(random_init_policies=3, policies_per_batch=2,
+                             episodes_per_policy=10, max_steps=30)
+    return RunConfig("walker2d", emitter.replace(**changes), task_kwargs=task_kwargs or {},
+                     loop=LoopConfig(total_map_updates=total_map_updates,
+                                     total_env_steps=total_env_steps, checkpoint_every=0,
+                                     log_every=1))
+
+
+def _map_elites(out_dir=None, **changes) -> QDLoop:
+    return QDLoop(_small(**changes), out_dir=out_dir or "unused", tensorboard=False)
 
 
 def _flat_params(params: TensorDict, keys) -> torch.Tensor:
     return torch.cat([params.get(k).reshape(params.batch_size[0], -1) for k in keys], dim=1)
 
 
-def _run_batch(me: MapElites, n: int | None = None):
-    proposal = me.ask(n)
-    result = me.evaluate(proposal)
-    added = me.tell(proposal, result)
+def _run_batch(me: QDLoop, n: int | None = None):
+    """One round through the emitter's three steps, told to the loop."""
+    proposal = me.emitter.propose(me.archive, n)
+    result = me.emitter.evaluate(proposal)
+    added = me.tell(me.emitter.make_candidates(proposal, result))
     return proposal, result, added
 
 
 # -- MAP-Elites -------------------------------------------------------------------------------
 
 def test_paper_settings_of_the_presets():
-    paper = MAP_ELITES_PRESETS["paper"]
-    assert (paper.random_init_policies, paper.init_low, paper.init_high, paper.mutation_std,
-            paper.episodes_per_policy, paper.total_map_updates) == (4000, -5.0, 5.0, 0.1, 10,
-                                                                    321_000)
-    with pytest.raises(ValueError, match="unknown MAP-Elites preset 'nope'"):
-        map_elites_preset("nope")
+    paper = preset("map_elites", "walker2d", "paper")
+    em = paper.emitter
+    assert (em.random_init_policies, em.init_low, em.init_high, em.mutation_std,
+            em.episodes_per_policy, paper.loop.total_map_updates) == (4000, -5.0, 5.0, 0.1, 10,
+                                                                      321_000)
+    with pytest.raises(ConfigError, match="unknown map_elites preset for walker2d 'nope'"):
+        preset("map_elites", "walker2d", "nope")
     with pytest.raises(ValueError, match="mutation_std"):
-        MapElitesConfig(mutation_std=0.0)
+        GaussianConfig(mutation_std=0.0)
 
 
 def test_random_phase_samples_every_parameter_uniformly_in_range():
-    me = MapElites(_small(policies_per_batch=4))
-    proposal = me.ask()
+    me = _map_elites(policies_per_batch=4)
+    proposal = me.emitter.propose(me.archive)
     assert not proposal.from_map.any()
-    keys = me._keys
+    keys = me.emitter._keys
     flat = _flat_params(proposal.params, keys)
     assert flat.shape == (4, WALKER_PARAMS)
     assert flat.min() >= -5.0 and flat.max() <= 5.0
@@ -95,7 +100,7 @@ def test_random_phase_samples_every_parameter_uniformly_in_range():
 
 
 def test_switches_to_mutation_after_the_stated_number_of_policies():
-    me = MapElites(_small(random_init_policies=3))
+    me = _map_elites(random_init_policies=3)
     origins = []
     for _ in range(3):
         proposal, _, _ = _run_batch(me)
@@ -106,11 +111,11 @@ def test_switches_to_mutation_after_the_stated_number_of_policies():
 
 
 def test_mutation_perturbs_every_parameter_of_an_elite_with_std_0_1():
-    me = MapElites(_small(random_init_policies=1, policies_per_batch=4))
+    me = _map_elites(random_init_policies=1, policies_per_batch=4)
     _run_batch(me, 1)
-    proposal = me.ask()
+    proposal = me.emitter.propose(me.archive)
     assert proposal.from_map.all()
-    keys = me._keys
+    keys = me.emitter._keys
     children = _flat_params(proposal.params, keys)
     diffs = []
     for i, cell in enumerate(proposal.parent_cells):
@@ -128,7 +133,7 @@ def test_mutation_perturbs_every_parameter_of_an_elite_with_std_0_1():
 
 
 def test_each_policy_runs_ten_episodes_and_each_episode_updates_the_map():
-    me = MapElites(_small(policies_per_batch=2))
+    me = _map_elites(policies_per_batch=2)
     proposal, result, added = _run_batch(me)
     # 2 policies x 10 episodes = 20 map updates; env steps are the episodes' steps
     assert me.archive.map_updates == me.map_updates == 20
@@ -146,19 +151,19 @@ def test_each_policy_runs_ten_episodes_and_each_episode_updates_the_map():
         elite = me.archive[int(cell)]
         assert elite.performance == pytest.approx(result.performance[best])
         assert elite.iteration == proposal.index[best // 10]
-        stored = _flat_params(elite.snapshot["actor"].unsqueeze(0), me._keys)
-        policy = _flat_params(proposal.params[best // 10].unsqueeze(0), me._keys)
+        stored = _flat_params(elite.snapshot["actor"].unsqueeze(0), me.emitter._keys)
+        policy = _flat_params(proposal.params[best // 10].unsqueeze(0), me.emitter._keys)
         assert torch.equal(stored, policy)
     # every elite carries the same untrained critic (the archive's format needs one)
     critic = me.archive[int(cells[0])].snapshot["critic"]
     assert torch.equal(critic.flatten_keys(".")["module.obs_branch.weight"],
-                       me._critic_params.flatten_keys(".")["module.obs_branch.weight"])
+                       me.emitter._critic_params.flatten_keys(".")["module.obs_branch.weight"])
 
 
 def test_the_ten_episodes_of_a_policy_are_that_policy_s():
     # Without initial-state noise the ten episodes of one policy are the same episode, and
     # two policies give different ones: the rows of a policy really ran its parameters.
-    me = MapElites(_small(task_kwargs={"reset_noise_scale": 0.0}))
+    me = _map_elites(task_kwargs={"reset_noise_scale": 0.0})
     _, result, _ = _run_batch(me)
     for p in range(2):
         rows = slice(10 * p, 10 * p + 10)
@@ -168,7 +173,7 @@ def test_the_ten_episodes_of_a_policy_are_that_policy_s():
 
 
 def test_run_stops_at_the_env_step_budget_and_logs_mmprl_columns(tmp_path):
-    me = MapElites(_small(total_map_updates=10**9, total_env_steps=300), out_dir=tmp_path)
+    me = _map_elites(tmp_path, total_map_updates=10**9, total_env_steps=300)
     me.run(progress=False)
     with open(tmp_path / "metrics.csv", newline="") as handle:
         reader = csv.DictReader(handle)
@@ -182,11 +187,11 @@ def test_run_stops_at_the_env_step_budget_and_logs_mmprl_columns(tmp_path):
 
 
 def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):
-    whole = MapElites(_small(total_map_updates=60), out_dir=tmp_path / "whole")
+    whole = _map_elites(tmp_path / "whole", total_map_updates=60)
     whole.run(progress=False)
-    first = MapElites(_small(total_map_updates=20), out_dir=tmp_path / "split")
+    first = _map_elites(tmp_path / "split", total_map_updates=20)
     first.run(progress=False)
-    resumed = MapElites.resume(tmp_path / "split", total_map_updates=60)
+    resumed = QDLoop.resume(tmp_path / "split", total_map_updates=60, tensorboard=False)
     resumed.run(progress=False)
     a, b = whole.archive.as_columns(), resumed.archive.as_columns()
     for key in ("cell", "performance", "raw_descriptor", "iteration", "map_update"):
@@ -217,32 +222,45 @@ def test_tracker_keeps_the_best_policy_not_the_last():
         tracker.update([np.nan, 1.0], TensorDict({"w": torch.zeros(2, 3)}, batch_size=[2]))
 
 
+class _Recorder:
+    """Wraps an emitter's ``ask`` to keep every round's candidates."""
+
+    def __init__(self, emitter):
+        self.rounds = []
+        self._ask = emitter.ask
+        emitter.ask = self
+
+    def __call__(self, archive, **kwargs):
+        candidates = self._ask(archive, **kwargs)
+        self.rounds.append((candidates.episode_return.copy(),
+                            candidates.snapshots["actor"].clone()))
+        return candidates
+
+
 @pytest.fixture(scope="module")
 def ddpg_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("ddpg")
-    run = DDPGBaselines(ddpg_baseline_preset("walker2d", "smoke"), out_dir=out)
+    run = QDLoop(preset("ddpg", "walker2d", "smoke"), out_dir=out, tensorboard=False)
+    recorder = _Recorder(run.emitter)
     run.run(progress=False)
-    return run, out
+    return run, out, recorder.rounds
 
 
 def test_ddpg_smoke_keeps_each_seeds_highest_evaluation(ddpg_run):
-    run, out = ddpg_run
-    with open(out / "evaluations.csv", newline="") as handle:
-        rows = list(csv.DictReader(handle))
+    run, out, rounds = ddpg_run
+    assert len(rounds) == run.round == 4  # 8 map updates of 2 agents
     meta = read_baseline_meta(out)
     assert meta["domain"] == "walker2d" and len(meta["policies"]) == 2
-    assert run.frames >= run.config.frames
-    for agent, entry in enumerate(meta["policies"]):
-        mine = [r for r in rows if int(r["agent"]) == agent]
-        returns = [float(r["eval_return"]) for r in mine]
-        assert len(mine) == run.evaluations >= 2
-        best = int(np.argmax(returns))  # the first of equal maxima
-        assert entry["eval_return"] == pytest.approx(returns[best])
-        assert entry["evaluation"] == best + 1
-        assert entry["last_eval_return"] == pytest.approx(returns[-1])
     policies = load_baseline_policies(out, expected_domain="walker2d")
     assert [name for name, _ in policies] == ["ddpg_seed0", "ddpg_seed1"]
-    for (_, actor), kept in zip(policies, run.tracker.params, strict=True):
+    for agent, (entry, (_, actor)) in enumerate(zip(meta["policies"], policies, strict=True)):
+        returns = [float(r[agent]) for r, _ in rounds]
+        best = int(np.argmax(returns))  # the first of equal maxima
+        assert entry["eval_return"] == pytest.approx(returns[best])
+        assert entry["iteration"] == best + 1
+        assert entry["last_eval_return"] == pytest.approx(returns[-1])
+        # the kept actor is the one evaluated at its best iteration, not the last one
+        kept = rounds[best][1][agent]
         loaded = TensorDict.from_module(actor)
         for key in kept.keys(True, True):
             assert torch.equal(loaded[key], kept[key])
@@ -250,22 +268,28 @@ def test_ddpg_smoke_keeps_each_seeds_highest_evaluation(ddpg_run):
         assert action.shape == (6,) and bool(torch.all(action.abs() <= 1.0))
 
 
-def test_ddpg_episode_budget_stops_when_every_seed_has_its_episodes(tmp_path):
-    config = ddpg_baseline_preset("walker2d", "smoke", episodes=6, frames=None)
-    run = DDPGBaselines(config, out_dir=tmp_path)
-    run.run(progress=False)
-    assert int(run.ensemble.episodes.min()) >= 6
-    # evaluated after every block: one block earlier, some seed still had fewer than 6
-    with open(tmp_path / "evaluations.csv", newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    before = [int(r["episodes"]) for r in rows if int(r["block"]) == run.blocks - 1]
-    assert len(before) == 2 and min(before) < 6
+def test_standalone_ddpg_never_reads_the_map_and_resumes_exactly(tmp_path):
+    config = preset("ddpg", "walker2d", "smoke")
+    whole = QDLoop(config, out_dir=tmp_path / "whole", tensorboard=False)
+    whole.archive.sample = None  # any parent selection from the map would fail
+    whole.run(progress=False)
+    part = QDLoop(config.replace(loop=config.loop.replace(total_map_updates=4)),
+                  out_dir=tmp_path / "part", tensorboard=False)
+    part.run(progress=False)
+    resumed = QDLoop.resume(tmp_path / "part", total_map_updates=8, tensorboard=False)
+    resumed.run(progress=False)
+    a, b = (load_baseline_policies(p / "policies") for p in (tmp_path / "whole",
+                                                             tmp_path / "part"))
+    for (_, x), (_, y) in zip(a, b, strict=True):
+        assert (TensorDict.from_module(x) == TensorDict.from_module(y)).all()
+    assert read_baseline_meta(tmp_path / "whole")["policies"] == \
+        read_baseline_meta(tmp_path / "part")["policies"]
 
 
 def test_baseline_crosses_are_each_policys_mean_distance_in_the_scenario(ddpg_run):
     from mmprl_rl.render import record_rollout
 
-    _, out = ddpg_run
+    _, out, _ = ddpg_run
     policies = load_baseline_policies(out)
     crosses = evaluate_baseline_policies(policies, "walker2d", "L3", episodes=2, seed=5,
                                          max_steps=150)
@@ -277,7 +301,7 @@ def test_baseline_crosses_are_each_policys_mean_distance_in_the_scenario(ddpg_ru
 
 
 def test_ddpg_recipe_evaluate_writes_the_crosses(ddpg_run, capsys):
-    _, out = ddpg_run
+    _, out, _ = ddpg_run
     main = _recipe("ddpg_baselines").main
     assert main(["--evaluate", str(out), "--scenario", "N", "L3",
                  "--episodes-per-scenario", "1"]) == 0
@@ -291,7 +315,7 @@ def test_ddpg_recipe_evaluate_writes_the_crosses(ddpg_run, capsys):
 
 
 def test_load_baseline_policies_errors(ddpg_run, tmp_path):
-    _, out = ddpg_run
+    _, out, _ = ddpg_run
     with pytest.raises(FileNotFoundError, match="no baseline policies"):
         load_baseline_policies(tmp_path / "missing")
     with pytest.raises(ValueError, match="for domain 'walker2d', expected 'hexapod'"):
@@ -301,8 +325,6 @@ def test_load_baseline_policies_errors(ddpg_run, tmp_path):
     (bad / "meta.json").write_text(json.dumps({"format": "something else"}))
     with pytest.raises(ValueError, match="not a baseline-policy directory"):
         load_baseline_policies(bad)
-    with pytest.raises(ValueError, match="needs a budget"):
-        ddpg_baseline_preset("walker2d", "smoke", episodes=None, frames=None)
 
 
 def test_ddpg_recipe_smoke_hexapod(tmp_path, capsys):
@@ -347,15 +369,13 @@ def test_compare_at_budgets_reads_each_run_at_mmprls_final_budgets():
 
 @pytest.fixture(scope="module")
 def logged_runs(tmp_path_factory):
-    from mmprl_rl.map_creation import MapCreation, map_creation_preset
-
     root = tmp_path_factory.mktemp("runs")
-    mm = MapCreation(map_creation_preset("walker2d", "smoke"), out_dir=root / "mmprl",
-                     tensorboard=False)
+    mm = QDLoop(preset("mmprl", "walker2d", "smoke"), out_dir=root / "mmprl", tensorboard=False)
     mm.run(progress=False)
-    me = MapElites(map_elites_preset("smoke", total_env_steps=mm.env_steps,
-                                     total_map_updates=10**9), out_dir=root / "map_elites")
-    me.run(progress=False)
+    config = preset("map_elites", "walker2d", "smoke")
+    config = config.replace(loop=config.loop.replace(total_env_steps=mm.env_steps,
+                                                     total_map_updates=10**9))
+    QDLoop(config, out_dir=root / "map_elites", tensorboard=False).run(progress=False)
     return root
 
 
@@ -404,7 +424,7 @@ def test_heatmap_and_time_lapse_files(logged_runs, tmp_path):
 
     archive = GridArchive.load(logged_runs / "map_elites" / "map")
     assert plot_map_heatmap(archive, tmp_path / "heat.png").stat().st_size > 1000
-    actor = archive.policy(archive.best().cell)
+    actor = actor_from_params(archive.network_config, archive.best().snapshot["actor"])
     rollout = record_rollout(actor, "walker2d", seed=3, max_steps=12)
     assert rollout.states.shape[0] == rollout.steps + 1
     assert rollout.performance == pytest.approx(rollout.x_positions[-1]

@@ -1,4 +1,5 @@
-"""MMPRL map creation (Algorithm 1): switching rule, elites re-selected, determinism, resume."""
+"""MMPRL map creation (Algorithm 1) in the QD loop: switching rule, elites re-selected,
+determinism, resume, the recipe."""
 
 import json
 import subprocess
@@ -11,14 +12,10 @@ import torch
 from tensordict import TensorDict
 
 from mmprl_rl.archive import GridArchive
-from mmprl_rl.map_creation import (
-    Candidates,
-    MapCreation,
-    MapCreationConfig,
-    map_creation_preset,
-    starts_from_map,
-)
-from mmprl_rl.networks import NETWORK_PRESETS, build_actor, build_critic
+from mmprl_rl.emitters import MMPRLConfig, starts_from_map
+from mmprl_rl.networks import build_actor, build_critic, domain_network
+from mmprl_rl.presets import preset
+from mmprl_rl.qd import Candidates, LoopConfig, QDLoop, RunConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -37,7 +34,7 @@ class RecordingBackend:
 
     def __init__(self, num_agents: int) -> None:
         self.num_agents = num_agents
-        cfg = NETWORK_PRESETS["walker2d"]
+        cfg = domain_network("walker2d")
         torch.manual_seed(0)
         self.snaps = torch.stack([TensorDict({
             "actor": TensorDict.from_module(build_actor(cfg)).detach().clone(),
@@ -57,7 +54,8 @@ class RecordingBackend:
             snaps[i]["critic"]["module", "obs_branch", "weight"][0, 0] = tag
         return Candidates(snapshots=snaps, performance=self.rng.normal(size=n),
                           raw_descriptor=raw, episode_return=np.zeros(n), env_steps=10,
-                          train_stats={})
+                          agent_id=np.arange(n), iteration=np.zeros(n, dtype=np.int64),
+                          from_map=len(starts))
 
     def state_dict(self, *, include_replay=False):
         return {"rng": self.rng.bit_generator.state}
@@ -69,11 +67,12 @@ class RecordingBackend:
         pass
 
 
-def test_driver_reselects_elites_with_actor_and_critic(tmp_path):
-    config = MapCreationConfig(domain="walker2d", num_agents=2, i_init=(3, 5), freq=2,
-                               total_map_updates=20, checkpoint_every=0, log_every=1)
+def test_emitter_reselects_elites_with_actor_and_critic(tmp_path):
+    config = RunConfig("walker2d", MMPRLConfig(num_agents=2, i_init=(3, 5), freq=2),
+                       loop=LoopConfig(total_map_updates=20, checkpoint_every=0, log_every=1))
     backend = RecordingBackend(2)
-    run = MapCreation(config, out_dir=tmp_path, backend=backend, tensorboard=False)
+    run = QDLoop(config, out_dir=tmp_path, tensorboard=False,
+                 emitter=lambda cfg: cfg.emitter.build(cfg, backend=backend))
     run.run(progress=False)
     # iterations 1..10; agent 0 from the map at 4, 6, 8, 10; agent 1 at 6, 8, 10
     switched = [sorted(c) for c in backend.calls]
@@ -87,6 +86,9 @@ def test_driver_reselects_elites_with_actor_and_critic(tmp_path):
             assert actor_tag == critic_tag and actor_tag >= 1000
     rows = (tmp_path / "metrics.csv").read_text().strip().splitlines()
     assert len(rows) == 11 and rows[-1].split(",")[2] == "20"
+    # the archive records who made each elite and when (agent, iteration, map update)
+    for elite in run.archive:
+        assert elite.agent_id in (0, 1) and 1 <= elite.iteration <= 10
 
 
 def _archives_equal(a: GridArchive, b: GridArchive) -> None:
@@ -98,23 +100,31 @@ def _archives_equal(a: GridArchive, b: GridArchive) -> None:
 
 
 def test_same_seed_same_map_and_resume_equals_uninterrupted(tmp_path):
-    config = map_creation_preset("walker2d", "smoke", total_map_updates=12,
-                                 checkpoint_every=3)
-    whole = MapCreation(config, out_dir=tmp_path / "whole", tensorboard=False)
+    base = preset("mmprl", "walker2d", "smoke")
+    config = base.replace(loop=base.loop.replace(total_map_updates=12, checkpoint_every=3))
+    whole = QDLoop(config, out_dir=tmp_path / "whole", tensorboard=False)
     whole.run(progress=False)
-    # a run stopped after its round-3 checkpoint, then resumed in a new driver
-    part = MapCreation(config, out_dir=tmp_path / "part", tensorboard=False)
+    twin = QDLoop(config, out_dir=tmp_path / "twin", tensorboard=False)
+    twin.run(progress=False)
+    _archives_equal(whole.archive, twin.archive)
+    # a run stopped after its round-3 checkpoint, then resumed in a new loop
+    part = QDLoop(config, out_dir=tmp_path / "part", tensorboard=False)
     for _ in range(3):
-        part.run_round()
+        part.step()
     part.checkpoint()
     for _ in range(2):  # work after the checkpoint is lost by the "kill"
-        part.run_round()
+        part.step()
+    part.emitter.close()
     del part
-    resumed = MapCreation.resume(tmp_path / "part", tensorboard=False)
-    assert resumed.round == 3
+    resumed = QDLoop.resume(tmp_path / "part", tensorboard=False)
+    assert resumed.round == 3 and resumed.emitter.iteration == 3
     resumed.run(progress=False)
     _archives_equal(whole.archive, resumed.archive)
     assert resumed.env_steps == whole.env_steps
+    # another seed, another map
+    other = QDLoop(config.replace(seed=1), out_dir=tmp_path / "other", tensorboard=False)
+    other.run(progress=False)
+    assert [e.performance for e in other.archive] != [e.performance for e in whole.archive]
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""Map creation on Ray (issue 8): same map as the local backend, dead workers, resume.
+"""The MMPRL emitter's agents on Ray: same map as the local backend, dead workers, resume.
 
 Ray runs in-process on 2 CPUs, as on a machine with no cluster.
 """
@@ -11,23 +11,30 @@ import numpy as np
 import pytest
 import torch
 
-from mmprl_rl.map_creation import (
-    LocalBackend,
-    MapCreation,
-    RayBackend,
-    agent_groups,
-    map_creation_preset,
-)
-from mmprl_rl.map_creation.cli import main as cli_main
+from mmprl_rl.cli import main
+from mmprl_rl.emitters import LocalBackend
+from mmprl_rl.emitters.ray_agents import RayBackend, agent_groups
+from mmprl_rl.presets import preset
+from mmprl_rl.qd import QDLoop
 
 ray = pytest.importorskip("ray", reason="the Ray backend's tests need pip install .[ray]")
 
 
-def smoke(domain="walker2d", **overrides):
+def cli_main(domain, argv):
+    return main("mmprl", argv, domain=domain)
+
+
+def smoke(domain="walker2d", total_map_updates=15):
     """Three agents (so a 2-worker split has a one-agent group), elites re-selected."""
-    base = {"num_agents": 3, "i_init": (2, 2, 3), "freq": 2, "total_map_updates": 15,
-            "checkpoint_every": 2}
-    return map_creation_preset(domain, "smoke", **{**base, **overrides})
+    config = preset("mmprl", domain, "smoke")
+    return config.replace(
+        emitter=config.emitter.replace(num_agents=3, i_init=(2, 2, 3), freq=2),
+        loop=config.loop.replace(total_map_updates=total_map_updates, checkpoint_every=2))
+
+
+def on(backend):
+    """The run's MMPRL emitter with its agents on ``backend``."""
+    return lambda config: config.emitter.build(config, backend=backend)
 
 
 @pytest.fixture(scope="module")
@@ -93,13 +100,13 @@ def test_a_group_of_agents_evolves_as_in_the_whole_run():
 @pytest.mark.parametrize("domain", ["walker2d", "hexapod"])
 def test_ray_backend_gives_the_same_map_as_the_local_backend(tmp_path, local_ray, domain):
     config = smoke(domain, total_map_updates=12 if domain == "hexapod" else 15)
-    local = MapCreation(config, out_dir=tmp_path / "local", tensorboard=False)
+    local = QDLoop(config, out_dir=tmp_path / "local", tensorboard=False)
     local.run(progress=False)
     with RayBackend(config, num_workers=2) as backend:
         assert backend.groups == [[0, 1], [2]]
         assert len(set(backend.worker_pids())) == 2
-        on_ray = MapCreation(config, out_dir=tmp_path / "ray", backend=backend,
-                             tensorboard=False)
+        on_ray = QDLoop(config, out_dir=tmp_path / "ray", emitter=on(backend),
+                        tensorboard=False)
         on_ray.run(progress=False)
     assert on_ray.map_updates == local.map_updates and on_ray.env_steps == local.env_steps
     assert_same_map(local.archive, on_ray.archive)
@@ -110,8 +117,8 @@ def test_a_killed_worker_is_restarted_and_the_map_loses_nothing(tmp_path, local_
     before: dict = {}
 
     with RayBackend(config, num_workers=2) as backend:
-        run = MapCreation(config, out_dir=tmp_path / "run", backend=backend,
-                          tensorboard=False)
+        run = QDLoop(config, out_dir=tmp_path / "run", emitter=on(backend),
+                     tensorboard=False)
         victim = backend.worker_pids()[1]
 
         def kill_during_next_round(report):
@@ -123,7 +130,7 @@ def test_a_killed_worker_is_restarted_and_the_map_loses_nothing(tmp_path, local_
             run.run(progress=False, callback=kill_during_next_round)
         assert backend.restarts == 1
         assert victim not in backend.worker_pids()
-    assert run.map_updates == config.total_map_updates
+    assert run.map_updates == config.loop.total_map_updates
     after = cells(run.archive)
     assert before and set(before) <= set(after)
     assert all(after[cell] >= perf for cell, perf in before.items())
@@ -131,22 +138,22 @@ def test_a_killed_worker_is_restarted_and_the_map_loses_nothing(tmp_path, local_
 
 def test_ray_run_resumes_like_an_uninterrupted_one(tmp_path, local_ray):
     config = smoke()
-    whole = MapCreation(config, out_dir=tmp_path / "whole", tensorboard=False)
+    whole = QDLoop(config, out_dir=tmp_path / "whole", tensorboard=False)
     whole.run(progress=False)
     with RayBackend(config, num_workers=2) as backend:
-        part = MapCreation(config, out_dir=tmp_path / "part", backend=backend,
-                           tensorboard=False)
+        part = QDLoop(config, out_dir=tmp_path / "part", emitter=on(backend),
+                      tensorboard=False)
         for _ in range(3):
-            part.run_round()
+            part.step()
         part.checkpoint()
-        part.run_round()  # lost with the "crash"
+        part.step()  # lost with the "crash"
     with pytest.raises(ValueError, match="'ray' backend"):
-        MapCreation.resume(tmp_path / "part", tensorboard=False)
+        QDLoop.resume(tmp_path / "part", tensorboard=False)
     with RayBackend(config, num_workers=3) as other_split, \
             pytest.raises(ValueError, match="num_workers=2"):
-        MapCreation.resume(tmp_path / "part", backend=other_split, tensorboard=False)
+        QDLoop.resume(tmp_path / "part", emitter=on(other_split), tensorboard=False)
     with RayBackend(config, num_workers=2) as backend:
-        resumed = MapCreation.resume(tmp_path / "part", backend=backend, tensorboard=False)
+        resumed = QDLoop.resume(tmp_path / "part", emitter=on(backend), tensorboard=False)
         assert resumed.round == 3
         resumed.run(progress=False)
     assert_same_map(whole.archive, resumed.archive)

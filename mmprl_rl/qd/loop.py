@@ -2,7 +2,7 @@
 
 Every map in the project is made by this loop (MMPRL, paper Algorithm 1; the MAP-Elites
 baseline, Sec. IV-E-1; the standalone DDPG baseline, Sec. IV-E-2): only the emitter
-differs. One round::
+differs. One round (:meth:`QDLoop.step`)::
 
     candidates = emitter.ask(archive)      # parents from the map, variation, evaluation
     result = archive.add(candidates)       # the map update, in candidate order
@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from mmprl_rl.archive import AddStatus, GridArchive
+from mmprl_rl.archive import AddResult, AddStatus, GridArchive
 from mmprl_rl.checkpoint import (
     append_metrics_row,
     atomic_torch_save,
@@ -102,20 +102,32 @@ class QDLoop:
         self._loggers: list[Any] | None = None
 
     # -- one round --------------------------------------------------------------------
-    def step(self) -> RoundReport:
-        """One round: the emitter's candidates, offered to the map in their order."""
-        start = time.perf_counter()
+    def ask(self) -> Candidates:
+        """The emitter's candidates for this round (what is left of the budget given)."""
         remaining = max(1, self.config.loop.total_map_updates - self.map_updates)
-        candidates = self.emitter.ask(self.archive, max_candidates=remaining)
-        result = self._add(candidates)
-        self.emitter.tell(candidates, result)
+        return self.emitter.ask(self.archive, max_candidates=remaining)
+
+    def tell(self, candidates: Candidates) -> AddResult:
+        """Offers ``candidates`` to the map in their order and counts the round."""
         n = len(candidates)
+        result = self.archive.add(candidates.snapshots, candidates.performance,
+                                  candidates.raw_descriptor, agent_id=candidates.agent_id,
+                                  iteration=candidates.iteration,
+                                  map_update=self.map_updates + np.arange(1, n + 1))
+        self.emitter.tell(candidates, result)
         self.round += 1
         self.iteration = max(self.iteration, int(np.max(candidates.iteration, initial=0)))
         self.map_updates += n
         self.env_steps += int(candidates.env_steps)
-        self.wall_time += time.perf_counter() - start
         self.last_train_stats = dict(candidates.train_stats)
+        return result
+
+    def step(self) -> RoundReport:
+        """One round: :meth:`ask`, then :meth:`tell`."""
+        start = time.perf_counter()
+        candidates = self.ask()
+        result = self.tell(candidates)
+        self.wall_time += time.perf_counter() - start
         return RoundReport(round=self.round, iteration=self.iteration,
                            map_updates=self.map_updates, env_steps=self.env_steps,
                            num_elites=len(self.archive),
@@ -123,13 +135,6 @@ class QDLoop:
                                                       != AddStatus.NOT_ADDED)),
                            switched=int(candidates.from_map),
                            round_best=float(np.max(candidates.performance)))
-
-    def _add(self, candidates: Candidates) -> Any:
-        n = len(candidates)
-        return self.archive.add(candidates.snapshots, candidates.performance,
-                                candidates.raw_descriptor, agent_id=candidates.agent_id,
-                                iteration=candidates.iteration,
-                                map_update=self.map_updates + np.arange(1, n + 1))
 
     def done(self) -> bool:
         """Whether a budget (map updates, env steps, the emitter's own) is spent."""
