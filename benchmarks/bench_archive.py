@@ -1,25 +1,27 @@
-"""Throughput, save/load time and memory of the behaviour-performance map (issue 4).
+"""Throughput, save/load time, checksum cost and memory of the behaviour-performance map.
 
 Two maps, each measured in a fresh process (so that its memory can be read on its own):
 
-* ``walker2d``: the 15,625-cell Walker2D grid filled completely (every cell an elite of
-  the paper's Walker2D actor 40-40-20 and critic 48/16-64-32: 10,557 float32 scalars,
-  41 KiB an elite), in-memory storage.
-* ``hexapod``: 2,000 elites of the paper's hexapod networks (actor 400-400-200, critic
-  300/100-400-200: 516,319 scalars, 1.97 MiB an elite) on the 15,625-cell grid,
-  memory-mapped storage.
+* ``walker2d``: 2,500 elites (``--walker-elites``; 15,625 fills the grid) of the paper's
+  Walker2D actor 40-40-20 and critic 48/16-64-32 (10,557 float32 scalars, 41 KiB an
+  elite), in-memory storage.
+* ``hexapod``: 2,000 elites (``--hexapod-elites``) of the paper's hexapod networks (actor
+  400-400-200, critic 300/100-400-200: 516,321 scalars, 1.97 MiB an elite) on the
+  15,625-cell grid, memory-mapped storage.
 
 Measured: batched adds (new cells, then improvements), single adds, Algorithm 1-sized
-batches (8 candidates, one per agent), ``sample(8)``, a durable save, an incremental
-re-save after 8 map updates, loads (into memory, copy-on-write memmap), resident memory
-(VmRSS, split into anonymous and file-backed pages) and bytes on disk. Snapshot contents
-are random (the timings do not depend on them); a raw write+fsync of 256 MiB gives the
-disk's speed for context.
+batches (8 candidates, one per agent), ``sample(8)``, an atomic save, the CRC-32 of all
+saved files (the part of the save that the checksums cost), loads (into memory,
+copy-on-write memmap, and memmap with ``verify=True``), resident memory (VmRSS, split
+into anonymous and file-backed pages) and bytes on disk. Snapshot contents are random
+(the timings do not depend on them); a raw write+fsync of 256 MiB gives the disk's speed
+for context. The loads read files that the save has just written, i.e. from the page
+cache. docs/archive.md records the numbers.
 
 Usage::
 
-    python benchmarks/bench_archive.py            # both maps, full size
-    python benchmarks/bench_archive.py --quick    # 2,000-cell Walker fill, 200 hexapod elites
+    python benchmarks/bench_archive.py            # both maps
+    python benchmarks/bench_archive.py --quick    # 500 Walker2D, 100 hexapod elites
     python benchmarks/bench_archive.py --only hexapod --dir /path/on/fast/disk
 """
 
@@ -91,11 +93,12 @@ def run_map(name: str, *, n_elites: int, storage: str, batch: int, singles: int,
 
     torch.set_num_threads(1)
     from domains.common.descriptors import DescriptorSpace
-    from mmprl_rl.archive import GridArchive, network_template
-    from mmprl_rl.networks import NETWORK_PRESETS
+    from mmprl_rl.archive import GridArchive
+    from mmprl_rl.archive.io import file_records
+    from mmprl_rl.networks import domain_network, snapshot_template
 
     root = Path(directory)
-    config = NETWORK_PRESETS[name]
+    config = domain_network(name)
     space = DescriptorSpace.uniform(f"bench_{name}", 1, low=[0.0] * 6, high=[1.0] * 6,
                                     bins=5)
     rng = np.random.default_rng(0)
@@ -104,7 +107,7 @@ def run_map(name: str, *, n_elites: int, storage: str, batch: int, singles: int,
                           path=root / "work" if storage == "memmap" else None)
     layout = archive.layout
     pool_size = max(batch, 8)
-    pool = network_template(config).expand(pool_size).clone()
+    pool = snapshot_template(config).expand(pool_size).clone()
     for value in pool.values(True, True):
         value.normal_()
     res: dict = {"map": name, "storage": storage, "elites": n_elites,
@@ -161,15 +164,13 @@ def run_map(name: str, *, n_elites: int, storage: str, batch: int, singles: int,
     if storage == "memmap":
         res["work_dir_bytes"] = disk_bytes(root / "work")
 
-    # Saves: a first, durable one; then an incremental one after 8 map updates.
+    # An atomic save (written, checksummed, fsynced, swapped in), then over itself.
     saved = root / "saved"
     _, res["save_s"] = timed(archive.save, saved)
+    _, res["save_over_previous_s"] = timed(archive.save, saved)
     res["saved_bytes"] = disk_bytes(saved)
-    pick = rng.integers(0, n_elites, size=8)
-    archive.add(pool[:8], 1000.0 + rng.random(8), descriptors[pick])
-    _, res["resave_after_8_updates_s"] = timed(archive.save, saved)
-    _, res["save_not_durable_s"] = timed(archive.save, root / "saved_nd", durable=False)
-    shutil.rmtree(root / "saved_nd")
+    files = sorted(p for p in saved.rglob("*") if p.is_file())
+    _, res["crc_all_files_s"] = timed(file_records, saved, files)
     reference = archive.sample(4, generator=torch.Generator().manual_seed(1))
     if storage == "memmap":
         archive._storage.close()
@@ -188,8 +189,9 @@ def run_map(name: str, *, n_elites: int, storage: str, batch: int, singles: int,
         res["memory_after_memory_load_mib"] = {k: v - before[k]
                                                for k, v in memory_mib().items() if k != "peak"}
         del loaded
-    _, res["load_verify_crc_s"] = timed(GridArchive.load, saved, storage="memmap",
-                                        verify=True)
+    _, res["load_memmap_verify_s"] = timed(GridArchive.load, saved, storage="memmap",
+                                           verify=True)
+    res["verify_mib_per_s"] = res["saved_bytes"][0] / 2**20 / res["load_memmap_verify_s"]
     res["peak_rss_mib"] = memory_mib()["peak"]
     out.update(res)
 
@@ -203,14 +205,16 @@ def _child(kwargs: dict, queue) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="small maps (a smoke run)")
+    parser.add_argument("--walker-elites", type=int, default=2500)
+    parser.add_argument("--hexapod-elites", type=int, default=2000)
     parser.add_argument("--only", choices=["walker2d", "hexapod"], default=None)
     parser.add_argument("--dir", default=None, help="where to write (default: a temp dir)")
     parser.add_argument("--json", default=None, help="also write the numbers to this file")
     args = parser.parse_args()
     plans = {
-        "walker2d": dict(name="walker2d", n_elites=2000 if args.quick else 5**6,
+        "walker2d": dict(name="walker2d", n_elites=500 if args.quick else args.walker_elites,
                          storage="memory", batch=256, singles=500 if args.quick else 2000),
-        "hexapod": dict(name="hexapod", n_elites=200 if args.quick else 2000,
+        "hexapod": dict(name="hexapod", n_elites=100 if args.quick else args.hexapod_elites,
                         storage="memmap", batch=8, singles=100 if args.quick else 400),
     }
     base = Path(tempfile.mkdtemp(prefix="bench-archive-", dir=args.dir))
@@ -255,12 +259,13 @@ def report(r: dict) -> None:
           f"+{mem['file']:.0f} file-backed)")
     if "work_dir_bytes" in r:
         print(f"memmap work dir: {r['work_dir_bytes'][1] / mib:.0f} MiB on disk")
-    print(f"save (durable): {r['save_s']:.2f} s, {r['saved_bytes'][1] / mib:.0f} MiB on disk; "
-          f"not durable: {r['save_not_durable_s']:.2f} s; "
-          f"re-save after 8 updates: {r['resave_after_8_updates_s']:.2f} s")
+    print(f"save: {r['save_s']:.2f} s, {r['saved_bytes'][1] / mib:.0f} MiB on disk; over the "
+          f"previous save: {r['save_over_previous_s']:.2f} s; of which CRC-32 of all files: "
+          f"{r['crc_all_files_s']:.2f} s")
     cow = r["memory_after_cow_load_mib"]
     print(f"load, copy-on-write memmap: {r['load_cow_memmap_s']:.3f} s "
-          f"(+{cow['anon']:.0f} MiB anonymous); with CRC verify: {r['load_verify_crc_s']:.2f} s")
+          f"(+{cow['anon']:.0f} MiB anonymous); with verify=True: "
+          f"{r['load_memmap_verify_s']:.2f} s ({r['verify_mib_per_s']:.0f} MiB/s)")
     if "load_memory_s" in r:
         mm = r["memory_after_memory_load_mib"]
         print(f"load into memory: {r['load_memory_s']:.2f} s (+{mm['anon']:.0f} MiB anonymous)")

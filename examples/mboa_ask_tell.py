@@ -14,7 +14,7 @@ expects anywhere in the map, or ``max_trials``).
 Two stand-ins for the robot:
 
 - ``--robot sim`` (the default with ``--map``): the suggested elite's actor, as a ready
-  TorchRL policy from ``archive.policy(cell)``, walks one episode in a damaged simulation
+  TorchRL policy from ``actor_from_params``, walks one episode in a damaged simulation
   (``make_env("walker2d", scenario=...)``); the "measurement" is its forward distance.
 - ``--robot synthetic`` (the default without ``--map``): the script first writes a
   synthetic map to disk (every cell's performance from a smooth landscape; the elites'
@@ -44,6 +44,7 @@ from mmprl_rl import (
     load_domain,
     make_env,
 )
+from mmprl_rl.networks import actor_from_params
 
 
 def write_synthetic_map(path: Path, *, num_elites: int = 400, seed: int = 0) -> Path:
@@ -85,7 +86,7 @@ def simulated_robot(archive: GridArchive, *, scenario: str, seed: int = 0,
     env = make_env(archive.domain, scenario=scenario, seed=seed)
 
     def robot(cell: tuple) -> float:
-        policy = archive.policy(cell)  # a TorchRL TensorDictModule, eval mode
+        policy = actor_from_params(archive.network_config, archive.snapshot(cell)["actor"])
         with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
             episode = env.rollout(max_steps, policy, break_when_any_done=True)
         return float(episode["next", "x_position"][-1, 0] - episode["x_position"][0, 0])

@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import torch
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import ValueOperator
@@ -26,9 +27,12 @@ __all__ = [
     "ActorNet",
     "CriticNet",
     "NetworkConfig",
-    "NETWORK_PRESETS",
+    "actor_from_params",
     "build_actor",
     "build_critic",
+    "critic_from_params",
+    "domain_network",
+    "snapshot_template",
 ]
 
 
@@ -57,6 +61,8 @@ class NetworkConfig:
     critic_hidden: tuple[int, ...] = field(default=(64, 32))
 
     def __post_init__(self) -> None:
+        for name in ("actor_hidden", "critic_hidden"):  # lists (JSON, configs) -> tuples
+            object.__setattr__(self, name, tuple(getattr(self, name)))
         for name in ("obs_dim", "action_dim", "critic_obs_units", "critic_action_units"):
             value = getattr(self, name)
             if int(value) < 1:
@@ -79,21 +85,21 @@ class NetworkConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> NetworkConfig:
         """Inverse of :meth:`to_dict`."""
-        data = dict(data)
-        data["actor_hidden"] = tuple(data["actor_hidden"])
-        data["critic_hidden"] = tuple(data["critic_hidden"])
         return cls(**data)
 
 
-NETWORK_PRESETS: dict[str, NetworkConfig] = {
-    "walker2d": NetworkConfig(obs_dim=17, action_dim=6, action_low=-1.0, action_high=1.0,
-                              actor_hidden=(40, 40, 20), critic_obs_units=48,
-                              critic_action_units=16, critic_hidden=(64, 32)),
-    "hexapod": NetworkConfig(obs_dim=41, action_dim=18, action_low=-0.785, action_high=0.785,
-                             actor_hidden=(400, 400, 200), critic_obs_units=300,
-                             critic_action_units=100, critic_hidden=(400, 200)),
-}
-"""The paper's architectures per domain."""
+def domain_network(domain: str) -> NetworkConfig:
+    """The paper's networks for a domain (Sec. IV-D): ``NetworkConfig(**module.NETWORK)``.
+
+    Network sizes are facts about each robot, so each domain module defines its own
+    ``NETWORK`` dict with :class:`NetworkConfig`'s field names.
+
+    Raises:
+        ValueError: ``domain`` is not a registered domain.
+    """
+    from mmprl_rl.envs import load_domain  # envs imports the domains, which import torch
+
+    return NetworkConfig(**load_domain(domain).NETWORK)
 
 
 def _mlp(sizes: Sequence[int]) -> list[nn.Module]:
@@ -146,3 +152,54 @@ def build_critic(config: NetworkConfig, *, observation_key: str = "observation",
     """Returns the critic as a ValueOperator writing ``state_action_value``."""
     return ValueOperator(CriticNet(config), in_keys=[observation_key, action_key],
                          out_keys=["state_action_value"])
+
+
+def snapshot_template(config: NetworkConfig) -> TensorDict:
+    """A detached snapshot ``{"actor": ..., "critic": ...}`` of freshly built networks.
+
+    Its structure (keys, shapes, dtypes) is what a map stores per elite (paper
+    Algorithm 1 keeps the actor and the critic); the values are a fresh initialisation.
+    """
+    actor = TensorDict.from_module(build_actor(config))
+    critic = TensorDict.from_module(build_critic(config))
+    return TensorDict({"actor": actor, "critic": critic}, batch_size=[]).detach().clone()
+
+
+def _load_params(module: nn.Module, params: TensorDictBase, what: str) -> None:
+    expected = TensorDict.from_module(module)
+    want = {k: (v.shape, v.dtype) for k, v in expected.items(True, True)}
+    got = {k: (v.shape, v.dtype) for k, v in params.items(True, True)}
+    if got != want:
+        differ = [k for k in set(want) & set(got) if want[k] != got[k]]
+        raise ValueError(f"{what} parameters do not fit the networks of this NetworkConfig: "
+                         f"missing {sorted(set(want) - set(got), key=str)}, unexpected "
+                         f"{sorted(set(got) - set(want), key=str)}, other shape or dtype "
+                         f"{sorted(differ, key=str)}")
+    params.to_module(module, inplace=True)
+
+
+def actor_from_params(config: NetworkConfig, params: TensorDictBase, **kwargs: Any
+                      ) -> TensorDictModule:
+    """A ready actor (:func:`build_actor`, eval mode) holding ``params``.
+
+    Args:
+        config: The networks' sizes (e.g. ``archive.network_config``).
+        params: ``TensorDict.from_module(actor)`` of an actor of ``config``, e.g. an
+            elite's ``snapshot["actor"]``.
+        **kwargs: Passed to :func:`build_actor`.
+
+    Raises:
+        ValueError: ``params`` does not have exactly the actor's keys, shapes and dtypes.
+    """
+    actor = build_actor(config, **kwargs)
+    _load_params(actor, params, "actor")
+    return actor.eval()
+
+
+def critic_from_params(config: NetworkConfig, params: TensorDictBase, **kwargs: Any
+                       ) -> ValueOperator:
+    """A ready critic (:func:`build_critic`, eval mode) holding ``params`` (an elite's
+    ``snapshot["critic"]``); see :func:`actor_from_params`."""
+    critic = build_critic(config, **kwargs)
+    _load_params(critic, params, "critic")
+    return critic.eval()

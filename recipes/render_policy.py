@@ -74,6 +74,7 @@ def main(argv=None) -> int:
     written, label, domain, actor = [], "", None, None
     if args.map is not None:
         from mmprl_rl.archive import GridArchive
+        from mmprl_rl.networks import actor_from_params
 
         path = args.map / "map" if (args.map / "map").is_dir() else args.map
         archive = GridArchive.load(path)
@@ -91,7 +92,7 @@ def main(argv=None) -> int:
                 raise SystemExit(f"cell {cell} of {path} is empty ({len(archive)} elites; "
                                  f"use --best or a cell of archive.as_columns()['cell'])")
             elite = archive.elite(cell, with_snapshot=False)
-            actor = archive.policy(cell)
+            actor = actor_from_params(archive.network_config, archive.snapshot(cell)["actor"])
             label = f"cell {cell}, map performance {elite.performance:.2f} m"
     else:
         from mmprl_rl.baselines.ddpg import load_baseline_policies, read_baseline_meta

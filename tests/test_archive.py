@@ -1,10 +1,12 @@
-"""Tests of the behaviour-performance map (mmprl_rl.archive, issue 4, paper Algorithm 1)."""
+"""Tests of the behaviour-performance map (mmprl_rl.archive, paper Algorithm 1) and of the
+atomic writes it is saved with (mmprl_rl.checkpoint)."""
 
 from __future__ import annotations
 
 import json
 import multiprocessing
 import os
+import shutil
 import signal
 import statistics
 import sys
@@ -18,6 +20,7 @@ import torch
 from tensordict import TensorDict
 
 from domains.common.descriptors import DescriptorSpace
+from mmprl_rl import checkpoint
 from mmprl_rl.archive import (
     FORMAT_VERSION,
     AddStatus,
@@ -25,12 +28,19 @@ from mmprl_rl.archive import (
     EmptyArchiveError,
     GridArchive,
     SnapshotLayout,
-    network_template,
     qd_score_pyribs,
     qd_score_qdax,
 )
 from mmprl_rl.archive import io as archive_io
-from mmprl_rl.networks import NETWORK_PRESETS, NetworkConfig, build_actor, build_critic
+from mmprl_rl.networks import (
+    NetworkConfig,
+    actor_from_params,
+    build_actor,
+    build_critic,
+    critic_from_params,
+    domain_network,
+    snapshot_template,
+)
 
 # A small network keeps the tests fast; the format does not depend on the sizes.
 TINY = NetworkConfig(obs_dim=5, action_dim=2, actor_hidden=(8,), critic_obs_units=6,
@@ -46,7 +56,7 @@ def make_archive(space=SPACE2, net=TINY, **kwargs) -> GridArchive:
 
 def random_snapshots(n: int, seed: int, config: NetworkConfig = TINY) -> TensorDict:
     gen = torch.Generator().manual_seed(seed)
-    snaps = network_template(config).expand(n).clone()
+    snaps = snapshot_template(config).expand(n).clone()
     for value in snaps.values(include_nested=True, leaves_only=True):
         value.copy_(torch.randn(value.shape, generator=gen))
     return snaps
@@ -291,7 +301,7 @@ def test_stats_equal_a_hand_computation():
     assert json.loads(json.dumps(s.to_dict()))["best_cell"] == [2, 1]
 
 
-def test_views_iteration_contains_and_policy():
+def test_views_iteration_contains_and_networks_from_an_elite():
     archive = make_archive()
     actor, critic = build_actor(TINY), build_critic(TINY)
     snap = TensorDict({"actor": TensorDict.from_module(actor),
@@ -317,14 +327,28 @@ def test_views_iteration_contains_and_policy():
             archive.add_single(random_snapshots(1, 3)[0], 9.0, centre(SPACE2, (2, 2)))
     grid = archive.performance_grid()
     assert grid[1, 3] == 3.0 and np.isnan(grid[2, 1]) and np.sum(~np.isnan(grid)) == 4
-    policy = archive.policy((1, 3))
+    policy = actor_from_params(archive.network_config, archive.snapshot((1, 3))["actor"])
+    assert not policy.training
     obs = TensorDict({"observation": torch.randn(7, 5)}, [7])
     torch.testing.assert_close(policy(obs.clone())["action"], actor(obs.clone())["action"],
                                rtol=0, atol=0)
-    value = archive.critic(7)
+    value = critic_from_params(archive.network_config, archive[7].snapshot["critic"])
     inp = TensorDict({"observation": torch.randn(7, 5), "action": torch.rand(7, 2)}, [7])
     torch.testing.assert_close(value(inp.clone())["state_action_value"],
                                critic(inp.clone())["state_action_value"], rtol=0, atol=0)
+
+
+def test_networks_from_params_refuse_params_that_do_not_fit():
+    snap = random_snapshots(1, 0)[0]
+    bias = ("module", "body", "0", "bias")
+    broadcastable = snap["actor"].clone()
+    broadcastable[bias] = torch.zeros(1)  # to_module would broadcast it silently
+    with pytest.raises(ValueError, match="other shape or dtype"):
+        actor_from_params(TINY, broadcastable)
+    with pytest.raises(ValueError, match="missing"):
+        actor_from_params(TINY, snap["actor"].exclude(bias))
+    with pytest.raises(ValueError, match="unexpected"):
+        critic_from_params(TINY, snap["actor"])
 
 
 def test_as_dataframe_without_pandas_names_the_alternatives(monkeypatch):
@@ -336,7 +360,7 @@ def test_as_dataframe_without_pandas_names_the_alternatives(monkeypatch):
 
 
 def test_storage_grows_with_elites_not_cells(tmp_path):
-    config = NETWORK_PRESETS["walker2d"]
+    config = domain_network("walker2d")
     archive = make_archive(SPACE6, config, storage="memmap", path=tmp_path / "w",
                            chunk_size=16)
     archive.add(random_snapshots(3, 0, config), [1.0, 2.0, 3.0],
@@ -420,33 +444,39 @@ def test_empty_archive_round_trip_and_close(tmp_path):
 
 def test_copy_on_write_load_never_changes_the_saved_files(tmp_path):
     archive = filled_archive()
-    version = archive.save(tmp_path / "saved")
-    crcs = {p: zlib.crc32(p.read_bytes()) for p in version.rglob("*") if p.is_file()}
+    root = archive.save(tmp_path / "saved")
+    assert root == tmp_path / "saved"
+    crcs = {p: zlib.crc32(p.read_bytes()) for p in root.rglob("*") if p.is_file()}
     loaded = GridArchive.load(tmp_path / "saved", storage="memmap")
     best = loaded.best(with_snapshot=False)
     loaded.add_single(random_snapshots(1, 9)[0], best.performance + 1.0, best.raw_descriptor)
     assert_same_snapshots(loaded.snapshot(best.cell), random_snapshots(1, 9)[0])
     assert {p: zlib.crc32(p.read_bytes()) for p in crcs} == crcs
     assert_same_archive(archive, GridArchive.load(tmp_path / "saved"))
+    # Saving the copy-on-write archive over the files it maps replaces them whole.
+    loaded.save(tmp_path / "saved")
+    assert_same_archive(loaded, GridArchive.load(tmp_path / "saved", verify=True))
 
 
-def test_incremental_save_links_unchanged_chunks_and_rewrites_changed_ones(tmp_path):
+def test_save_replaces_an_earlier_save_whole_and_leaves_only_the_map(tmp_path):
     archive = filled_archive(chunk_size=5)
-    first = archive.save(tmp_path / "saved")
-    n_chunks = len(list((first / "snapshots").iterdir()))
-    assert n_chunks >= 3
-    inodes = {p.relative_to(first): p.stat().st_ino for p in first.rglob("*.memmap")}
-    # Improve the elite of slot 0 (chunk 0) only.
-    elite = next(iter(archive))
-    archive.add_single(random_snapshots(1, 42)[0], elite.performance + 1.0, elite.raw_descriptor)
-    second = archive.save(tmp_path / "saved")
-    assert not first.exists()
-    new = {p.relative_to(second): p.stat().st_ino for p in second.rglob("*.memmap")}
-    assert new.keys() == inodes.keys()
-    for rel, ino in new.items():
-        linked = ino == inodes[rel]
-        assert linked == (rel.parts[1] != "00000"), rel
-    assert_same_archive(archive, GridArchive.load(tmp_path / "saved", verify=True))
+    archive.save(tmp_path / "saved")
+    before = {p.name for p in (tmp_path / "saved" / "snapshots").iterdir()}
+    assert len(before) == 10
+    smaller = filled_archive(n_batches=1, chunk_size=5, seed=4)
+    smaller.save(tmp_path / "saved")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["saved"]  # no sibling left
+    assert sorted(p.name for p in (tmp_path / "saved").iterdir()) == [
+        "elites.npz", "meta.json", "snapshots"]
+    assert len(list((tmp_path / "saved" / "snapshots").iterdir())) == 3  # 12 elites
+    assert_same_archive(smaller, GridArchive.load(tmp_path / "saved", verify=True))
+    meta = json.loads((tmp_path / "saved" / "meta.json").read_text())
+    assert meta["format_version"] == FORMAT_VERSION == 2
+    files = {p.relative_to(tmp_path / "saved").as_posix()
+             for p in (tmp_path / "saved").rglob("*") if p.is_file()}
+    assert set(meta["files"]) == files - {"meta.json"}  # size and CRC of every other file
+    assert meta["files"]["elites.npz"]["crc32"] == zlib.crc32(
+        (tmp_path / "saved" / "elites.npz").read_bytes())
 
 
 def tree_state(root: Path) -> dict[str, tuple[int, int, int]]:
@@ -455,17 +485,15 @@ def tree_state(root: Path) -> dict[str, tuple[int, int, int]]:
             for p in sorted(root.rglob("*"))}
 
 
-def saved_copy(tmp_path) -> tuple[Path, Path]:
-    root = tmp_path / "saved"
-    version = filled_archive().save(root)
-    return root, version
+def saved_copy(tmp_path) -> Path:
+    return filled_archive().save(tmp_path / "saved")
 
 
 def test_load_rejects_other_format_version(tmp_path):
-    root, version = saved_copy(tmp_path)
-    meta = json.loads((version / "meta.json").read_text())
+    root = saved_copy(tmp_path)
+    meta = json.loads((root / "meta.json").read_text())
     meta["format_version"] = FORMAT_VERSION + 1
-    (version / "meta.json").write_text(json.dumps(meta))
+    (root / "meta.json").write_text(json.dumps(meta))
     before = tree_state(root)
     with pytest.raises(ArchiveFormatError, match=f"format version {FORMAT_VERSION + 1}"):
         GridArchive.load(root)
@@ -473,7 +501,7 @@ def test_load_rejects_other_format_version(tmp_path):
 
 
 def test_load_rejects_other_domain_and_descriptor_space(tmp_path):
-    root, _ = saved_copy(tmp_path)
+    root = saved_copy(tmp_path)
     before = tree_state(root)
     with pytest.raises(ArchiveFormatError, match="domain 'walker2d', expected 'hexapod'"):
         GridArchive.load(root, expected_domain="hexapod")
@@ -483,15 +511,10 @@ def test_load_rejects_other_domain_and_descriptor_space(tmp_path):
     assert tree_state(root) == before
 
 
-@pytest.mark.parametrize("victim", ["memmap", "elites.npz", "meta.json", "current.json"])
+@pytest.mark.parametrize("victim", ["memmap", "elites.npz", "meta.json"])
 def test_load_rejects_truncated_files(tmp_path, victim):
-    root, version = saved_copy(tmp_path)
-    if victim == "memmap":
-        path = next(version.rglob("*.memmap"))
-    elif victim == "current.json":
-        path = root / victim
-    else:
-        path = version / victim
+    root = saved_copy(tmp_path)
+    path = next(root.rglob("*.memmap")) if victim == "memmap" else root / victim
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
     before = tree_state(root)
@@ -501,15 +524,15 @@ def test_load_rejects_truncated_files(tmp_path, victim):
 
 
 def test_load_rejects_corruption_missing_files_and_foreign_paths(tmp_path):
-    root, version = saved_copy(tmp_path)
-    npz = version / "elites.npz"
+    root = saved_copy(tmp_path)
+    npz = root / "elites.npz"
     data = bytearray(npz.read_bytes())
     data[len(data) // 2] ^= 0xFF
     npz.write_bytes(bytes(data))
     with pytest.raises(ArchiveFormatError, match="CRC-32"):
         GridArchive.load(root)
-    root2, version2 = saved_copy(tmp_path / "b")
-    leaf = next(version2.rglob("*.memmap"))
+    root2 = saved_copy(tmp_path / "b")
+    leaf = next(root2.rglob("*.memmap"))
     data = bytearray(leaf.read_bytes())
     data[3] ^= 0x01
     leaf.write_bytes(bytes(data))
@@ -526,17 +549,79 @@ def test_load_rejects_corruption_missing_files_and_foreign_paths(tmp_path):
         GridArchive.load(foreign)
     with pytest.raises(ArchiveFormatError, match="refusing to save"):
         filled_archive().save(foreign)
-    assert sorted(p.name for p in foreign.iterdir()) == ["model.pt"]
+    (foreign / "meta.json").write_text(json.dumps({"magic": "something else"}))
+    with pytest.raises(ArchiveFormatError, match="refusing to save"):
+        filled_archive().save(foreign)
+    assert sorted(p.name for p in foreign.iterdir()) == ["meta.json", "model.pt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b", "foreign", "saved"]
+    with pytest.raises(ArchiveFormatError, match="not an mmprl_rl archive"):
+        GridArchive.load(foreign)
     with pytest.raises(ArchiveFormatError, match="is a file"):
         GridArchive.load(foreign / "model.pt")
+    with pytest.raises(ArchiveFormatError, match="is a file"):
+        filled_archive().save(foreign / "model.pt")
     with pytest.raises(FileNotFoundError):
         GridArchive.load(tmp_path / "nowhere")
+    (foreign / "meta.json").unlink()
     (foreign / "current.json").write_text(json.dumps({"magic": "something else"}))
     with pytest.raises(ArchiveFormatError, match="not an mmprl_rl archive"):
         GridArchive.load(foreign)
 
 
-@pytest.mark.parametrize("crash_at", ["write", "rename", "pointer", "cleanup"])
+# -- format version 1 ---------------------------------------------------------------------
+
+V1_MAP = Path(__file__).parent / "data" / "archive_v1"
+"""A map saved by the format-1 code (``current.json`` pointer, a version subdirectory,
+``.lock``), kept to test that old maps stay loadable; :func:`v1_reference_archive` with
+that code made it."""
+
+
+def v1_reference_archive() -> GridArchive:
+    archive = make_archive(SPACE6, chunk_size=5, config={"preset": "v1"}, qd_offset=-1.0)
+    rng = np.random.default_rng(11)
+    for k in range(2):
+        archive.add(random_snapshots(12, 500 + k), rng.normal(size=12),
+                    rng.uniform(size=(12, 6)), agent_id=k, iteration=rng.integers(0, 99, 12),
+                    wall_time=1000.0 + k)
+    return archive
+
+
+@pytest.mark.parametrize("load_as", ["memory", "memmap"])
+def test_format_1_maps_stay_loadable_and_are_replaced_by_a_new_save(tmp_path, load_as):
+    root = tmp_path / "old"
+    shutil.copytree(V1_MAP, root)
+    assert (root / "current.json").exists() and (root / ".lock").exists()
+    before = tree_state(root)
+    loaded = GridArchive.load(root, expected_domain="walker2d", storage=load_as, verify=True)
+    assert tree_state(root) == before
+    assert_same_archive(loaded, v1_reference_archive())
+    assert loaded.config == {"preset": "v1"} and loaded.qd_offset == -1.0
+    loaded.add_single(random_snapshots(1, 3)[0], 99.0, centre(SPACE6, (0,) * 6))
+    loaded.save(root)  # the format-1 directory is replaced by a format-2 map
+    assert sorted(p.name for p in root.iterdir()) == ["elites.npz", "meta.json", "snapshots"]
+    assert_same_archive(GridArchive.load(root), loaded)
+
+
+@pytest.mark.parametrize("victim", ["current.json", "meta.json", "memmap"])
+def test_format_1_truncated_or_bad_pointer_is_rejected(tmp_path, victim):
+    root = tmp_path / "old"
+    shutil.copytree(V1_MAP, root)
+    version = next(p for p in root.iterdir() if p.name.startswith("v"))
+    path = {"current.json": root / "current.json", "meta.json": version / "meta.json",
+            "memmap": next(version.rglob("*.memmap"))}[victim]
+    path.write_bytes(path.read_bytes()[:40])
+    with pytest.raises(ArchiveFormatError, match="truncated"):
+        GridArchive.load(root)
+    (root / "current.json").write_text(json.dumps(
+        {"magic": "mmprl_rl.archive", "format_version": 1, "current": "v000009-00000000"}))
+    with pytest.raises(ArchiveFormatError, match="missing"):
+        GridArchive.load(root)
+
+
+# -- atomic saves -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("crash_at", ["fill", "fsync", "move-aside", "swap", "window",
+                                      "cleanup"])
 def test_failure_at_each_save_step_keeps_a_complete_copy(tmp_path, monkeypatch, crash_at):
     root = tmp_path / "saved"
     old = filled_archive(seed=1)
@@ -549,31 +634,42 @@ def test_failure_at_each_save_step_keeps_a_complete_copy(tmp_path, monkeypatch, 
     def boom(*args, **kwargs):
         raise Crash(crash_at)
 
-    if crash_at == "write":
-        monkeypatch.setattr(archive_io, "_write_version", boom)
-    elif crash_at == "rename":
-        monkeypatch.setattr(archive_io.os, "rename", boom)
-    elif crash_at == "pointer":
-        monkeypatch.setattr(archive_io.os, "replace", boom)
-    else:
-        monkeypatch.setattr(archive_io, "_remove_leftovers",
-                            lambda root, keep: boom() if keep is not None and
-                            keep.startswith("v000002") else None)
+    renames = []
+    real_rename = os.rename
+
+    def rename(src, dst):  # fails from the n-th call on
+        renames.append((src, dst))
+        first_failing = {"move-aside": 1, "swap": 2, "window": 2}[crash_at]
+        if len(renames) >= first_failing and not (crash_at == "swap" and len(renames) > 2):
+            raise Crash(crash_at)
+        real_rename(src, dst)
+
+    if crash_at == "fill":
+        monkeypatch.setattr(archive_io, "write_map", boom)
+    elif crash_at == "fsync":
+        monkeypatch.setattr(checkpoint, "_fsync_tree", boom)
+    elif crash_at in ("move-aside", "swap", "window"):
+        monkeypatch.setattr(checkpoint.os, "rename", rename)
+    else:  # the new copy is in place; deleting the old one fails
+        monkeypatch.setattr(checkpoint.shutil, "rmtree",
+                            lambda p, **kw: boom() if ".old-" in str(p) else None)
     with pytest.raises(Crash):
         new.save(root)
     monkeypatch.undo()
-    loaded = GridArchive.load(root)
+    if crash_at == "window":  # killed between the renames: only the copy moved aside
+        assert not root.exists()
+        assert [p.name.startswith(".saved.old-") for p in tmp_path.iterdir()] == [True]
+    loaded = GridArchive.load(root, verify=True)
     assert_same_archive(loaded, new if crash_at == "cleanup" else old)
-    assert not any(p.name.startswith(".tmp-") for p in root.iterdir())
     new.save(root)  # and the next save succeeds and cleans up
     assert_same_archive(GridArchive.load(root), new)
-    assert len([p for p in root.iterdir() if p.name.startswith("v")]) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["saved"]
 
 
 def big_walker_archive(n: int) -> GridArchive:
-    config = NETWORK_PRESETS["walker2d"]
+    config = domain_network("walker2d")
     archive = make_archive(SPACE6, config)
-    snaps = network_template(config).expand(n).clone()
+    snaps = snapshot_template(config).expand(n).clone()
     for value in snaps.values(True, True):
         value.normal_()
     cells = np.stack(np.unravel_index(np.arange(n), SPACE6.grid_shape), -1)
@@ -591,7 +687,6 @@ def test_sigkill_during_save_leaves_the_previous_copy_loadable(tmp_path):
     root = tmp_path / "saved"
     old = filled_archive(seed=3)
     old.save(root)
-    pointer = (root / "current.json").read_text()
     big = big_walker_archive(4000)
     context = multiprocessing.get_context("fork")  # inherits the built archive: no imports
     interrupted = 0
@@ -600,7 +695,7 @@ def test_sigkill_during_save_leaves_the_previous_copy_loadable(tmp_path):
         child.start()
         try:
             deadline = time.monotonic() + 30
-            while not any(p.name.startswith(".tmp-") for p in root.iterdir()):
+            while not any(p.name.startswith(".saved.new-") for p in tmp_path.iterdir()):
                 assert time.monotonic() < deadline and child.exitcode is None
                 time.sleep(0.0005)
             time.sleep(delay)
@@ -610,28 +705,80 @@ def test_sigkill_during_save_leaves_the_previous_copy_loadable(tmp_path):
             if child.is_alive():
                 child.kill()
         assert child.exitcode == -signal.SIGKILL
-        if (root / "current.json").read_text() == pointer:
-            # the unfinished save left debris: its temp dir, or (killed between the
-            # rename and the pointer swap) a complete version nothing points to yet
-            assert any(p.name.startswith(".tmp-")
-                       or (p.name.startswith("v") and p.name not in pointer)
-                       for p in root.iterdir())
+        loaded = GridArchive.load(root, verify=True)
+        if len(loaded) == len(old):
+            # the unfinished save left debris: its temporary directory (or, killed between
+            # the two renames, the previous copy moved aside)
+            assert any(p.name.startswith((".saved.new-", ".saved.old-"))
+                       for p in tmp_path.iterdir())
             interrupted += 1
-            assert_same_archive(GridArchive.load(root, verify=True), old)
+            assert_same_archive(loaded, old)
         else:  # the save completed before the kill: the new copy is whole
-            loaded = GridArchive.load(root, verify=True)
             np.testing.assert_array_equal(loaded.as_columns()["cell"],
                                           big.as_columns()["cell"])
             assert_same_snapshots(loaded.snapshot(loaded.best().cell),
                                   big.snapshot(big.best().cell))
             old.save(root)
-            pointer = (root / "current.json").read_text()
     assert interrupted >= 2, "the saves were not interrupted: make the archive bigger"
     old.save(root)  # the next save removes the debris
-    names = sorted(p.name for p in root.iterdir())
-    assert len(names) == 3 and names[:2] == [".lock", "current.json"]
-    assert names[2].startswith("v")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["saved"]
     assert_same_archive(GridArchive.load(root), old)
+
+
+def test_atomic_write_dir_and_readable_dir(tmp_path):
+    target = tmp_path / "d"
+    assert checkpoint.readable_dir(target) is None
+
+    def fill(text):
+        return lambda d: (d / "f.txt").write_text(text)
+
+    assert checkpoint.atomic_write_dir(target, fill("one")) == target
+    checkpoint.atomic_write_dir(target, fill("two"))
+    assert (target / "f.txt").read_text() == "two"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
+    with pytest.raises(ZeroDivisionError):
+        checkpoint.atomic_write_dir(target, lambda d: (fill("three")(d), 1 / 0))
+    assert (target / "f.txt").read_text() == "two"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]  # temp dir removed
+    # As left by a write killed between its two renames, plus a killed write's temp dir:
+    os.rename(target, tmp_path / ".d.old-0000abcd")
+    (tmp_path / ".d.new-12345678").mkdir()
+    assert checkpoint.readable_dir(target) == tmp_path / ".d.old-0000abcd"
+    checkpoint.atomic_write_dir(target, fill("four"))
+    assert checkpoint.readable_dir(target) == target
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
+
+
+def test_checkpoint_pointer_moves_only_after_a_complete_checkpoint(tmp_path):
+    root = tmp_path / "checkpoints"
+    first = checkpoint.write_checkpoint_dir(
+        root, "round_1", lambda d: checkpoint.atomic_write_json({"r": 1}, d / "s.json"),
+        {"round": 1})
+    assert checkpoint.latest_checkpoint(root) == first == root / "round_1"
+    assert json.loads((root / "latest.json").read_text()) == {"round": 1, "dir": "round_1"}
+
+    def half(d):
+        (d / "s.json").write_text("{")
+        raise RuntimeError("killed")
+
+    with pytest.raises(RuntimeError, match="killed"):
+        checkpoint.write_checkpoint_dir(root, "round_2", half, {"round": 2})
+    assert checkpoint.latest_checkpoint(root) == first
+    assert sorted(p.name for p in root.iterdir()) == ["latest.json", "round_1"]
+    second = checkpoint.write_checkpoint_dir(
+        root, "round_2", lambda d: filled_archive().save(d / "map"), {"round": 2})
+    assert checkpoint.latest_checkpoint(root) == second and not first.exists()
+    assert sorted(p.name for p in second.iterdir()) == ["map"]
+    assert len(GridArchive.load(second / "map")) == len(filled_archive())
+
+
+def test_truncate_metrics_keeps_rows_up_to_the_checkpoint(tmp_path):
+    path = tmp_path / "metrics.csv"
+    for r in range(1, 6):
+        checkpoint.append_metrics_row(path, {"round": r, "x": r * r}, ["round", "x"])
+    checkpoint.truncate_metrics(path, last_round=3, fieldnames=["round", "x"])
+    assert path.read_text().splitlines() == ["round,x", "1,1", "2,4", "3,9"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.csv"]
 
 
 def test_layout_with_several_dtypes_round_trips_through_storage(tmp_path):

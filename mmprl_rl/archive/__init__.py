@@ -2,11 +2,13 @@
 
 :class:`GridArchive` is an N-dimensional grid of elites, each an actor AND critic
 snapshot with its performance, raw descriptor and provenance; storage grows with the
-elites (in memory or memory-mapped), saves are versioned and crash-safe. See
-docs/archive.md.
+elites (in memory or memory-mapped), and a save writes the map's files into one
+directory atomically. Building networks from an elite's snapshot is
+:func:`mmprl_rl.networks.actor_from_params`'s job. See docs/archive.md.
 """
 
 from mmprl_rl.archive.grid import (
+    PROVENANCE_FIELDS,
     AddResult,
     AddStatus,
     Elite,
@@ -17,7 +19,7 @@ from mmprl_rl.archive.grid import (
 )
 from mmprl_rl.archive.io import FORMAT_VERSION, ArchiveFormatError
 from mmprl_rl.archive.stats import ArchiveStats, qd_score_pyribs, qd_score_qdax
-from mmprl_rl.archive.storage import SnapshotLayout, network_template
+from mmprl_rl.archive.storage import SnapshotLayout
 
 __all__ = [
     "AddResult",
@@ -28,10 +30,10 @@ __all__ = [
     "EmptyArchiveError",
     "FORMAT_VERSION",
     "GridArchive",
+    "PROVENANCE_FIELDS",
     "Sample",
     "SingleAddResult",
     "SnapshotLayout",
-    "network_template",
     "qd_score_pyribs",
     "qd_score_qdax",
 ]

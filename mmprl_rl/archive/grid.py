@@ -24,18 +24,23 @@ import numpy as np
 import tensordict
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
-from torchrl.modules import ValueOperator
 
 from domains.common.descriptors import DescriptorSpace
 from mmprl_rl.archive import io as archive_io
 from mmprl_rl.archive.io import ArchiveFormatError
 from mmprl_rl.archive.stats import ArchiveStats, compute_stats
-from mmprl_rl.archive.storage import STORAGE_KINDS, SnapshotLayout, SnapshotStorage
-from mmprl_rl.networks import NetworkConfig, build_actor, build_critic
+from mmprl_rl.archive.storage import (
+    STORAGE_KINDS,
+    ArrayStore,
+    FieldDesc,
+    SnapshotLayout,
+    SnapshotStorage,
+)
+from mmprl_rl.checkpoint import atomic_write_dir, readable_dir
+from mmprl_rl.networks import NetworkConfig, snapshot_template
 
-__all__ = ["AddResult", "AddStatus", "Elite", "EmptyArchiveError", "GridArchive", "Sample",
-           "SingleAddResult"]
+__all__ = ["PROVENANCE_FIELDS", "AddResult", "AddStatus", "Elite", "EmptyArchiveError",
+           "GridArchive", "Sample", "SingleAddResult", "elite_fields"]
 
 Cell = int | Sequence[int] | np.ndarray
 
@@ -107,10 +112,8 @@ class Elite:
         performance: Its performance (the paper's p').
         raw_descriptor: Raw continuous behaviour descriptor (float64, before
             quantisation).
-        agent_id: Agent that produced it (-1: not given).
-        iteration: That agent's iteration (-1: not given).
-        map_update: Value of the archive's map-update counter when it was offered.
-        wall_time: ``time.time()`` when it was offered (or the value given).
+        agent_id, iteration, map_update, wall_time: Its provenance
+            (:data:`PROVENANCE_FIELDS`).
         snapshot: ``{"actor": ..., "critic": ...}`` (None when not requested).
     """
 
@@ -125,37 +128,22 @@ class Elite:
     snapshot: TensorDict | None = None
 
 
-class _Columns:
-    """Growable per-slot arrays (tiny next to the snapshots; grown by doubling)."""
+PROVENANCE_FIELDS: FieldDesc = {
+    "agent_id": ((), np.dtype(np.int64)),
+    "iteration": ((), np.dtype(np.int64)),
+    "map_update": ((), np.dtype(np.int64)),
+    "wall_time": ((), np.dtype(np.float64)),
+}
+"""Provenance of each elite: the agent that produced it (-1: not given), that agent's
+Algorithm 1 iteration (-1: not given), the archive's map-update count when it was
+offered (1-based) and ``time.time()`` then (or the values given to :meth:`GridArchive.add`)."""
 
-    def __init__(self, ndim: int, capacity: int = 64) -> None:
-        self.n = 0
-        self.ndim = ndim
-        self._alloc(capacity)
 
-    def _alloc(self, capacity: int) -> None:
-        self.cell = np.empty(capacity, np.int64)
-        self.performance = np.empty(capacity, np.float64)
-        self.raw_descriptor = np.empty((capacity, self.ndim), np.float64)
-        self.agent_id = np.empty(capacity, np.int64)
-        self.iteration = np.empty(capacity, np.int64)
-        self.map_update = np.empty(capacity, np.int64)
-        self.wall_time = np.empty(capacity, np.float64)
-
-    names = ("cell", "performance", "raw_descriptor", "agent_id", "iteration", "map_update",
-             "wall_time")
-
-    def reserve(self, n: int) -> None:
-        capacity = self.cell.shape[0]
-        if n <= capacity:
-            return
-        old = {name: getattr(self, name) for name in self.names}
-        self._alloc(max(n, 2 * capacity))
-        for name, array in old.items():
-            getattr(self, name)[: self.n] = array[: self.n]
-
-    def view(self) -> dict[str, np.ndarray]:
-        return {name: getattr(self, name)[: self.n] for name in self.names}
+def elite_fields(ndim: int) -> FieldDesc:
+    """The archive's field table: flat cell index, performance, raw descriptor (``ndim``
+    values, before quantisation), then :data:`PROVENANCE_FIELDS`."""
+    return {"cell": ((), np.dtype(np.int64)), "performance": ((), np.dtype(np.float64)),
+            "raw_descriptor": ((ndim,), np.dtype(np.float64)), **PROVENANCE_FIELDS}
 
 
 def _package_version(name: str) -> str:
@@ -165,16 +153,16 @@ def _package_version(name: str) -> str:
         return "unknown"
 
 
-def _as_int_array(value: Any, batch: int, name: str) -> np.ndarray:
+def _batch_field(value: Any, batch: int, name: str, dtype: np.dtype) -> np.ndarray:
     array = np.asarray(value)
     if array.ndim == 0:
         array = np.full(batch, array)
     if array.shape != (batch,):
         raise ValueError(f"{name} must be a scalar or have shape ({batch},), got shape "
                          f"{array.shape}")
-    if not np.issubdtype(array.dtype, np.integer):
+    if np.issubdtype(dtype, np.integer) and not np.issubdtype(array.dtype, np.integer):
         raise ValueError(f"{name} must hold integers, got dtype {array.dtype}")
-    return array.astype(np.int64)
+    return array.astype(dtype)
 
 
 class GridArchive:
@@ -210,15 +198,6 @@ class GridArchive:
                  domain: str, storage: str = "memory", path: str | Path | None = None,
                  config: Mapping[str, Any] | None = None, qd_offset: float = 0.0,
                  chunk_size: int | None = None) -> None:
-        self._init_common(descriptor_space, network_config=network_config, domain=domain,
-                          config=config, qd_offset=qd_offset)
-        if storage not in STORAGE_KINDS:
-            raise ValueError(f"storage must be one of {STORAGE_KINDS}, got {storage!r}")
-        self._storage = SnapshotStorage(self._layout, kind=storage, directory=path,
-                                        chunk_size=chunk_size)
-
-    def _init_common(self, descriptor_space: DescriptorSpace, *, network_config: NetworkConfig,
-                     domain: str, config: Mapping[str, Any] | None, qd_offset: float) -> None:
         if not isinstance(descriptor_space, DescriptorSpace):
             raise TypeError(f"descriptor_space must be a DescriptorSpace, got "
                             f"{type(descriptor_space).__name__}")
@@ -242,14 +221,16 @@ class GridArchive:
         self._qd_offset = float(qd_offset)
         self._grid_shape = tuple(descriptor_space.grid_shape)
         self._num_cells = int(np.prod(self._grid_shape))
-        self._layout = SnapshotLayout.from_network_config(network_config)
+        self._layout = SnapshotLayout.from_template(snapshot_template(network_config))
         self._cell_slot = np.full(self._num_cells, -1, dtype=np.int64)
-        self._cols = _Columns(descriptor_space.ndim)
+        self._fields = ArrayStore(elite_fields(descriptor_space.ndim))
         self._map_updates = 0
         self._version = 0
         self._stats: ArchiveStats | None = None
-        # (resolved save path, version name) whose chunks match the storage's clean ones.
-        self._saved_as: tuple[Path, str] | None = None
+        if storage not in STORAGE_KINDS:
+            raise ValueError(f"storage must be one of {STORAGE_KINDS}, got {storage!r}")
+        self._storage = SnapshotStorage(self._layout, kind=storage, directory=path,
+                                        chunk_size=chunk_size)
 
     # -- properties -----------------------------------------------------------------------
 
@@ -299,10 +280,10 @@ class GridArchive:
 
     @property
     def empty(self) -> bool:
-        return self._cols.n == 0
+        return self._fields.n == 0
 
     def __len__(self) -> int:
-        return self._cols.n
+        return self._fields.n
 
     def __repr__(self) -> str:
         return (f"GridArchive(domain={self._domain!r}, grid={self._grid_shape}, "
@@ -379,11 +360,9 @@ class GridArchive:
                 data are copied, detached).
             performance: ``(b,)`` finite performances.
             descriptor: ``(b, ndim)`` finite raw descriptors.
-            agent_id: Producing agent per candidate (scalar or ``(b,)``).
-            iteration: The agent's iteration per candidate.
-            map_update: Map-update count per candidate (default: this archive's counter,
-                1-based, in batch order).
-            wall_time: ``time.time()`` stamp per candidate (default: now).
+            agent_id, iteration, map_update, wall_time: Provenance per candidate
+                (:data:`PROVENANCE_FIELDS`), each a scalar or ``(b,)``. Defaults: -1,
+                -1, this archive's counter (1-based, in batch order), ``time.time()``.
 
         Returns:
             The per-candidate :class:`AddResult`.
@@ -408,23 +387,19 @@ class GridArchive:
             raise ValueError(f"descriptor must have shape ({b}, {self._space.ndim}), got "
                              f"{desc.shape}")
         leaves = self._layout.leaves_of(snapshots, batch_size=b) if leaves is None else leaves
-        agents = _as_int_array(agent_id, b, "agent_id")
-        iters = _as_int_array(iteration, b, "iteration")
-        if map_update is None:
-            updates = self._map_updates + 1 + np.arange(b, dtype=np.int64)
-        else:
-            updates = _as_int_array(map_update, b, "map_update")
-        stamps = np.asarray(time.time() if wall_time is None else wall_time, np.float64)
-        stamps = np.full(b, stamps) if stamps.ndim == 0 else stamps
-        if stamps.shape != (b,):
-            raise ValueError(f"wall_time must be a scalar or have shape ({b},), got "
-                             f"{stamps.shape}")
+        given = {"agent_id": agent_id, "iteration": iteration,
+                 "map_update": (self._map_updates + 1 + np.arange(b, dtype=np.int64)
+                                if map_update is None else map_update),
+                 "wall_time": time.time() if wall_time is None else wall_time}
+        values = {name: _batch_field(given[name], b, name, dtype)
+                  for name, (_, dtype) in PROVENANCE_FIELDS.items()}
         coords = self._space.index(desc)  # validates finiteness and shape
         if b == 0:
             empty = np.zeros(0, np.int64)
             return AddResult(status=np.zeros(0, np.int32), value=np.zeros(0), cell=empty,
                              kept=np.zeros(0, bool))
         cells = np.ravel_multi_index(tuple(coords.T), self._grid_shape).astype(np.int64)
+        values.update(cell=cells, performance=perf, raw_descriptor=desc)
 
         status, value, kept = self._sequential_outcome(cells, perf)
         winners = np.flatnonzero(kept)
@@ -436,24 +411,17 @@ class GridArchive:
             order = {int(c): k for k, c in enumerate(cells[first_new])}
             rank = np.array([order[int(c)] for c in cells[winners[is_new]]], dtype=np.int64)
             slots = slots.copy()
-            slots[is_new] = self._cols.n + rank
+            slots[is_new] = self._fields.n + rank
         n_new = int(is_new.sum())
         # Allocate first: if that fails the archive is unchanged.
-        self._storage.reserve(self._cols.n + n_new)
-        self._cols.reserve(self._cols.n + n_new)
+        self._storage.reserve(self._fields.n + n_new)
+        self._fields.reserve(self._fields.n + n_new)
         if winners.size:
             self._storage.write(slots, self._layout.flatten(leaves,
                                                             None if unbatched else winners))
-        cols = self._cols
-        cols.cell[slots] = cells[winners]
-        cols.performance[slots] = perf[winners]
-        cols.raw_descriptor[slots] = desc[winners]
-        cols.agent_id[slots] = agents[winners]
-        cols.iteration[slots] = iters[winners]
-        cols.map_update[slots] = updates[winners]
-        cols.wall_time[slots] = stamps[winners]
+        self._fields.write(slots, {name: value[winners] for name, value in values.items()})
         self._cell_slot[cells[winners]] = slots
-        cols.n += n_new
+        self._fields.n += n_new
         self._map_updates += b
         self._version += 1
         self._stats = None
@@ -466,7 +434,7 @@ class GridArchive:
         old_slot = self._cell_slot[cells]
         occupied = old_slot >= 0
         # Best performance in the cell before each candidate; -inf = cell empty then.
-        prev_best = np.where(occupied, self._cols.performance[np.maximum(old_slot, 0)],
+        prev_best = np.where(occupied, self._fields["performance"][np.maximum(old_slot, 0)],
                              -np.inf)
         order = np.lexsort((np.arange(b), cells))
         sorted_cells = cells[order]
@@ -534,17 +502,16 @@ class GridArchive:
         slots = torch.randint(0, len(self), (int(n),), generator=generator,
                               device=generator.device).cpu().numpy()
         return Sample(snapshots=self._storage.read(slots),
-                      cells=self._coords(self._cols.cell[slots]),
-                      performance=self._cols.performance[slots].copy())
+                      cells=self._coords(self._fields["cell"][slots]),
+                      performance=self._fields["performance"][slots].copy())
 
     def _elite(self, slot: int, *, with_snapshot: bool) -> Elite:
-        cols = self._cols
-        return Elite(cell=tuple(int(c) for c in self._coords(cols.cell[slot])),
-                     index=int(cols.cell[slot]), performance=float(cols.performance[slot]),
-                     raw_descriptor=cols.raw_descriptor[slot].copy(),
-                     agent_id=int(cols.agent_id[slot]), iteration=int(cols.iteration[slot]),
-                     map_update=int(cols.map_update[slot]),
-                     wall_time=float(cols.wall_time[slot]),
+        fields = self._fields
+        return Elite(cell=tuple(int(c) for c in self._coords(fields["cell"][slot])),
+                     index=int(fields["cell"][slot]),
+                     performance=float(fields["performance"][slot]),
+                     raw_descriptor=fields["raw_descriptor"][slot].copy(),
+                     **{name: fields[name][slot].item() for name in PROVENANCE_FIELDS},
                      snapshot=self._storage.read_one(slot) if with_snapshot else None)
 
     def __getitem__(self, cell: Cell) -> Elite:
@@ -567,7 +534,7 @@ class GridArchive:
         """
         if self.empty:
             raise EmptyArchiveError("an empty archive has no best elite")
-        return self._elite(int(np.argmax(self._cols.performance[: len(self)])),
+        return self._elite(int(np.argmax(self._fields["performance"][: len(self)])),
                            with_snapshot=with_snapshot)
 
     def __iter__(self) -> Iterator[Elite]:
@@ -582,19 +549,6 @@ class GridArchive:
                 raise RuntimeError("the archive was modified during iteration")
             yield self._elite(slot, with_snapshot=True)
 
-    def policy(self, cell: Cell, **kwargs: Any) -> TensorDictModule:
-        """A ready TorchRL actor (``build_actor(network_config)``) with the elite's
-        parameters, in eval mode. ``kwargs`` go to :func:`build_actor`."""
-        actor = build_actor(self._network_config, **kwargs)
-        self.snapshot(cell)["actor"].to_module(actor, inplace=True)
-        return actor.eval()
-
-    def critic(self, cell: Cell, **kwargs: Any) -> ValueOperator:
-        """The elite's critic as a ready ``ValueOperator`` (eval mode)."""
-        critic = build_critic(self._network_config, **kwargs)
-        self.snapshot(cell)["critic"].to_module(critic, inplace=True)
-        return critic.eval()
-
     # -- stats and views ------------------------------------------------------------------
 
     @property
@@ -602,8 +556,8 @@ class GridArchive:
         """:class:`ArchiveStats` of the current map (cached until the next add)."""
         if self._stats is None:
             n = len(self)
-            self._stats = compute_stats(self._cols.performance[:n],
-                                        self._coords(self._cols.cell[:n]),
+            self._stats = compute_stats(self._fields["performance"][:n],
+                                        self._coords(self._fields["cell"][:n]),
                                         num_cells=self._num_cells, qd_offset=self._qd_offset,
                                         map_updates=self._map_updates)
         return self._stats
@@ -611,58 +565,52 @@ class GridArchive:
     def as_columns(self) -> dict[str, np.ndarray]:
         """Copies of the per-elite arrays in slot order: ``cell`` (grid coordinates,
         ``(n, ndim)``), ``index`` (flat cell), ``performance``, ``raw_descriptor``
-        (``(n, ndim)``), ``agent_id``, ``iteration``, ``map_update``, ``wall_time``."""
-        view = self._cols.view()
+        (``(n, ndim)``) and the :data:`PROVENANCE_FIELDS`."""
+        view = self._fields.view()
         columns = {"cell": self._coords(view["cell"]), "index": view["cell"].copy()}
-        for name in ("performance", "raw_descriptor", "agent_id", "iteration", "map_update",
-                     "wall_time"):
-            columns[name] = view[name].copy()
+        columns.update({name: array.copy() for name, array in view.items() if name != "cell"})
         return columns
 
     def as_records(self) -> list[dict[str, Any]]:
-        """One dict of Python values per elite (no snapshots), in slot order."""
-        columns = self.as_columns()
-        return [{"cell": tuple(int(c) for c in columns["cell"][i]),
-                 "index": int(columns["index"][i]),
-                 "performance": float(columns["performance"][i]),
-                 "raw_descriptor": [float(x) for x in columns["raw_descriptor"][i]],
-                 "agent_id": int(columns["agent_id"][i]),
-                 "iteration": int(columns["iteration"][i]),
-                 "map_update": int(columns["map_update"][i]),
-                 "wall_time": float(columns["wall_time"][i])} for i in range(len(self))]
+        """One dict of Python values per elite (no snapshots), in slot order; ``cell`` is
+        a tuple, ``raw_descriptor`` a list."""
+        columns = {name: array.tolist() for name, array in self.as_columns().items()}
+        rows = zip(*columns.values(), strict=True)
+        records = [dict(zip(columns, row, strict=True)) for row in rows]
+        for record in records:
+            record["cell"] = tuple(record["cell"])
+        return records
 
     def as_dataframe(self) -> Any:
-        """A ``pandas.DataFrame`` (columns ``index``, ``cell_0..``, ``raw_descriptor_0..``,
-        ``performance``, provenance). pandas is optional: without it this raises
-        ImportError; :meth:`as_columns` and :meth:`as_records` always work."""
+        """A ``pandas.DataFrame`` of :meth:`as_columns`, a column per scalar (``cell_0``,
+        ``cell_1``, ..., ``raw_descriptor_0``, ...). pandas is optional: without it this
+        raises ImportError; :meth:`as_columns` and :meth:`as_records` always work."""
         try:
             import pandas as pd
         except ImportError as err:
             raise ImportError("as_dataframe() needs pandas, which mmprl_rl does not "
                               "depend on: pip install pandas, or use as_columns() / "
                               "as_records()") from err
-        columns = self.as_columns()
-        data: dict[str, np.ndarray] = {"index": columns["index"]}
-        for d in range(len(self._grid_shape)):
-            data[f"cell_{d}"] = columns["cell"][:, d]
-        for d in range(self._space.ndim):
-            data[f"raw_descriptor_{d}"] = columns["raw_descriptor"][:, d]
-        for name in ("performance", "agent_id", "iteration", "map_update", "wall_time"):
-            data[name] = columns[name]
+        data: dict[str, np.ndarray] = {}
+        for name, array in self.as_columns().items():
+            if array.ndim == 1:
+                data[name] = array
+            else:
+                data.update({f"{name}_{d}": array[:, d] for d in range(array.shape[1])})
         return pd.DataFrame(data)
 
     def performance_grid(self) -> np.ndarray:
         """Performance over the grid (shape ``grid_shape``), NaN in empty cells."""
         grid = np.full(self._num_cells, np.nan)
         n = len(self)
-        grid[self._cols.cell[:n]] = self._cols.performance[:n]
+        grid[self._fields["cell"][:n]] = self._fields["performance"][:n]
         return grid.reshape(self._grid_shape)
 
     def close(self) -> None:
         """Releases the snapshot storage (and removes a temporary memmap directory). The
         archive is unusable afterwards; saved copies are not touched."""
         self._storage.close()
-        self._cols = _Columns(self._space.ndim)
+        self._fields = ArrayStore(self._fields.fields)
         self._cell_slot.fill(-1)
         self._version += 1
         self._stats = None
@@ -680,44 +628,43 @@ class GridArchive:
                              "torch": torch.__version__,
                              "tensordict": tensordict.__version__}}
 
-    def save(self, path: str | Path, *, durable: bool = True) -> Path:
-        """Saves the map to the directory ``path`` (crash-safe; docs/archive.md).
 
-        A crash or kill during the save leaves the previous save at ``path`` loadable
-        and unchanged. Chunks unchanged since the last save to (or load from) ``path``
-        are hard-linked, not rewritten.
+    def save(self, path: str | Path) -> Path:
+        """Saves the map to the directory ``path``, atomically (docs/archive.md).
+
+        The files are written into a temporary sibling and swapped in
+        (:func:`mmprl_rl.checkpoint.atomic_write_dir`), so ``path`` never holds a
+        half-written map, and a save killed at any moment leaves the previous copy
+        loadable by :meth:`load`.
 
         Args:
-            path: Archive directory (new, empty, or an earlier save).
-            durable: fsync everything (survives power loss as well as crashes).
+            path: A new or empty directory, or an earlier save (which is replaced).
 
         Returns:
-            The directory of the version written.
+            ``path``.
+
+        Raises:
+            ArchiveFormatError: ``path`` is a file, or a non-empty directory that holds
+                no saved map (nothing is changed then).
         """
-        root = Path(path).resolve()
+        root = Path(path)
         storage_dir = self._storage.directory
-        if storage_dir is not None and (root == storage_dir.resolve()
-                                        or storage_dir.resolve() in root.parents):
+        if storage_dir is not None and (root.resolve() == storage_dir.resolve()
+                                        or storage_dir.resolve() in root.resolve().parents):
             raise ValueError(f"cannot save into the archive's own memmap storage directory "
                              f"{str(storage_dir)!r}: choose another path")
-        reuse = None
-        if self._saved_as is not None and self._saved_as[0] == root:
-            clean = {cid: rows for cid, _, rows in self._storage.used_chunks(len(self))
-                     if cid not in self._storage.dirty}
-            reuse = (self._saved_as[1], clean)
-        name = archive_io.write_archive(root, meta=self._meta(), arrays=self._cols.view(),
-                                        chunks=self._storage.used_chunks(len(self)),
-                                        reuse_from=reuse, durable=durable)
-        self._saved_as = (root, name)
-        self._storage.mark_clean()
-        return root / name
+        archive_io.check_replaceable(root)
+        meta, arrays = self._meta(), self._fields.view()
+        chunks = list(self._storage.used_chunks(len(self)))
+        return atomic_write_dir(root, lambda directory: archive_io.write_map(
+            directory, meta=meta, arrays=arrays, chunks=chunks))
 
     @classmethod
     def load(cls, path: str | Path, *, expected_domain: str | None = None,
              expected_descriptor_space: DescriptorSpace | None = None,
              storage: str = "memory", storage_path: str | Path | None = None,
              chunk_size: int | None = None, verify: bool = False) -> GridArchive:
-        """Loads the current version of the archive saved at ``path``.
+        """Loads the map saved at ``path`` (format version 1 or 2).
 
         Args:
             path: A directory written by :meth:`save`.
@@ -744,7 +691,10 @@ class GridArchive:
         if storage == "memory" and storage_path is not None:
             raise ValueError(f"storage_path is only used with storage='memmap', got "
                              f"storage='memory' and storage_path={str(storage_path)!r}")
-        saved = archive_io.read_archive(path, verify=verify)
+        directory = readable_dir(path)  # the previous copy, if a save was killed mid-swap
+        if directory is None:
+            raise FileNotFoundError(f"no archive at {str(path)!r}: the path does not exist")
+        saved = archive_io.read_map(directory, fields=elite_fields, verify=verify)
         meta = saved.meta
         if expected_domain is not None and meta["domain"] != expected_domain:
             raise ArchiveFormatError(f"archive {str(path)!r} is for domain "
@@ -763,43 +713,31 @@ class GridArchive:
         if list(space.grid_shape) != meta["grid_shape"]:
             raise ArchiveFormatError(f"archive {str(path)!r}: grid shape {meta['grid_shape']}"
                                      f" differs from its descriptor bins {space.grid_shape}")
-        archive = cls.__new__(cls)
-        archive._init_common(space, network_config=network_config, domain=meta["domain"],
-                             config=meta["config"], qd_offset=float(meta["qd_offset"]))
-        if archive._layout != layout:
-            raise ArchiveFormatError(
-                f"archive {str(path)!r}: its snapshot layout does not match the networks "
-                f"that NetworkConfig {network_config} builds now (the network code changed?)")
-        arrays = saved.arrays
-        n = int(meta["num_elites"])
-        cells = arrays["cell"]
-        if n and (cells.min() < 0 or cells.max() >= archive._num_cells):
-            raise ArchiveFormatError(f"archive {str(path)!r} has cell indices outside the "
-                                     f"grid")
-        if np.unique(cells).size != n:
-            raise ArchiveFormatError(f"archive {str(path)!r} has two elites in one cell")
-        if not np.all(np.isfinite(arrays["performance"])):
-            raise ArchiveFormatError(f"archive {str(path)!r} has non-finite performances")
-        archive._storage = SnapshotStorage(
-            layout, kind=storage, directory=None if storage == "memory" else storage_path,
-            chunk_size=chunk_size)
+        archive = cls(space, network_config=network_config, domain=meta["domain"],
+                      config=meta["config"], qd_offset=float(meta["qd_offset"]),
+                      storage=storage, path=storage_path, chunk_size=chunk_size)
         try:
-            archive._load_chunks(saved, storage=storage, storage_path=storage_path)
+            archive._fill_from(saved, layout, storage=storage, storage_path=storage_path,
+                               where=str(path))
         except BaseException:
-            archive._storage.close()
+            archive.close()
             raise
-        archive._cols.reserve(n)
-        for name in archive._cols.names:
-            getattr(archive._cols, name)[:n] = arrays[name]
-        archive._cols.n = n
-        archive._cell_slot[cells] = np.arange(n, dtype=np.int64)
-        archive._map_updates = int(meta["map_updates"])
-        archive._saved_as = (saved.root.resolve(), saved.version_dir.name)
-        archive._storage.mark_clean()
         return archive
 
-    def _load_chunks(self, saved: archive_io.SavedArchive, *, storage: str,
-                     storage_path: str | Path | None) -> None:
+    def _fill_from(self, saved: archive_io.SavedMap, layout: SnapshotLayout, *, storage: str,
+                   storage_path: str | Path | None, where: str) -> None:
+        if self._layout != layout:
+            raise ArchiveFormatError(
+                f"archive {where!r}: its snapshot layout does not match the networks that "
+                f"NetworkConfig {self._network_config} builds now (the network code changed?)")
+        arrays, n = saved.arrays, int(saved.meta["num_elites"])
+        cells = arrays["cell"]
+        if n and (cells.min() < 0 or cells.max() >= self._num_cells):
+            raise ArchiveFormatError(f"archive {where!r} has cell indices outside the grid")
+        if np.unique(cells).size != n:
+            raise ArchiveFormatError(f"archive {where!r} has two elites in one cell")
+        if not np.all(np.isfinite(arrays["performance"])):
+            raise ArchiveFormatError(f"archive {where!r} has non-finite performances")
         for cid, (chunk_dir, rows) in enumerate(zip(saved.chunk_dirs, saved.chunk_rows,
                                                     strict=True)):
             source = chunk_dir
@@ -819,8 +757,12 @@ class GridArchive:
                 raise ArchiveFormatError(f"snapshot chunk {str(chunk_dir)!r} does not match "
                                          f"the archive's layout: {err}") from err
             if storage == "memory":
-                data = data.clone()
-                kind = "memory"
+                data, kind = data.clone(), "memory"
             else:
                 kind = "cow" if source is chunk_dir else "memmap"
             self._storage.append_chunk(data, source=kind)
+        self._fields.reserve(n)
+        self._fields.n = n
+        self._fields.write(np.arange(n), arrays)
+        self._cell_slot[cells] = np.arange(n, dtype=np.int64)
+        self._map_updates = int(saved.meta["map_updates"])

@@ -1,18 +1,10 @@
-"""Archive statistics with the quality-diversity field's names (issue 4).
+"""Statistics of a behaviour-performance map, with the quality-diversity field's names.
 
-Conventions (docs/archive.md gives the full definitions and the libraries' sources):
-
-- ``coverage`` is a fraction of the cells in [0, 1] (pyribs' convention; QDax's
-  ``default_qd_metrics`` reports a percentage, ``100 * coverage``).
-- ``qd_score = sum over elites of (performance - qd_offset)``: pyribs' convention
-  (``ArchiveBase(qd_score_offset=...)``, the offset is *subtracted*, default 0). QDax's
-  ``default_qd_metrics(repertoire, qd_offset)`` computes ``sum(fitness) + qd_offset *
-  num_elites``: its offset is *added*, so QDax ``qd_offset = -o`` gives the same number
-  as pyribs / this archive with offset ``o``. Empty cells count 0 in all three.
-- ``norm_qd_score = qd_score / num_cells`` (pyribs).
-- ``obj_std`` is the population standard deviation (``ddof=0``); percentiles use
-  numpy's default linear interpolation.
-- On an empty archive the ``obj_*`` fields, the percentiles and the best elite are None.
+``coverage`` is a fraction in [0, 1] and ``qd_score = sum(performance - qd_offset)``
+(pyribs' conventions; QDax adds its offset and reports coverage in percent:
+:func:`qd_score_qdax`). ``obj_std`` is the population standard deviation and the
+percentiles use numpy's linear interpolation; on an empty map the ``obj_*`` fields and
+the best elite are None. docs/archive.md gives the definitions and the libraries' sources.
 """
 
 from __future__ import annotations

@@ -1,21 +1,18 @@
-"""Elite snapshot storage that grows with the number of elites (issue 4, paper Algorithm 1).
+"""Storage of a map's elites: per-elite arrays and snapshots, growing with the elites.
 
-The map of the paper has 5^6 = 15,625 cells but holds far fewer elites (9,030 for the
-hexapod), and a hexapod elite (actor and critic) is about 0.5 M float32 parameters, so
-the storage must grow with the elites, not the cells, and must be able to live on disk.
+The paper's map has 5^6 = 15,625 cells but holds far fewer elites, and a hexapod elite
+(actor and critic, Algorithm 1) is about 0.5 M float32 parameters, so the storage grows
+with the elites, not the cells, and can live on disk.
 
-Layout: elites live in *slots* 0, 1, 2, ... (the archive maps cells to slots). The slots
-are split into *chunks*; a chunk is a :class:`~tensordict.TensorDict` with batch size
-``[rows]`` holding, per dtype, one contiguous row of all the snapshot's scalars per elite
-(:class:`SnapshotLayout` flattens and unflattens), either in memory or memory-mapped
-(:class:`~tensordict.MemoryMappedTensor` files made by
-:meth:`~tensordict.TensorDictBase.memmap_like`). Growing appends a chunk, so no existing
-data is copied and at most one chunk is partly unused; replacing an elite overwrites its
-slot in place.
-
-Reads and writes use plain-tensor views of the chunk tensors (one ``index_copy_`` per
-dtype): indexing a memory-mapped TensorDict through its ``__setitem__`` cost about
-1.9 ms for 8 Walker2D elites here, the plain views about 0.1 ms (same data, same files).
+Elites live in *slots* 0, 1, 2, ... (the archive maps cells to slots). Their small
+per-elite values (performance, descriptor, provenance) are the columns of an
+:class:`ArrayStore`, one growable numpy array per field of a field table. Their
+snapshots live in a :class:`SnapshotStorage`: the slots are split into *chunks*, each a
+:class:`~tensordict.TensorDict` with batch size ``[rows]`` holding, per dtype, one
+contiguous row of all the snapshot's scalars per elite (:class:`SnapshotLayout` flattens
+and unflattens), in memory or memory-mapped. Growing appends a chunk (no data is
+copied); replacing an elite overwrites its slot in place. docs/archive.md gives the
+design and its measurements.
 """
 
 from __future__ import annotations
@@ -33,10 +30,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from mmprl_rl.networks import NetworkConfig, build_actor, build_critic
-
-__all__ = ["DEFAULT_CHUNK_BYTES", "STORAGE_KINDS", "LeafSpec", "SnapshotLayout", "SnapshotStorage",
-           "network_template"]
+__all__ = ["DEFAULT_CHUNK_BYTES", "STORAGE_KINDS", "ArrayStore", "FieldDesc", "LeafSpec",
+           "SnapshotLayout", "SnapshotStorage"]
 
 STORAGE_KINDS = ("memory", "memmap")
 """Where a :class:`SnapshotStorage` keeps its chunks."""
@@ -125,11 +120,6 @@ class SnapshotLayout:
             value = template.get(key)
             leaves.append(LeafSpec(key, tuple(value.shape), value.dtype))
         return cls(leaves)
-
-    @classmethod
-    def from_network_config(cls, config: NetworkConfig) -> SnapshotLayout:
-        """Layout of ``{"actor": ..., "critic": ...}`` for the networks of ``config``."""
-        return cls.from_template(network_template(config))
 
     @property
     def nbytes(self) -> int:
@@ -268,13 +258,6 @@ class SnapshotLayout:
         return single.expand(rows).memmap_like(prefix=str(prefix), existsok=False)
 
 
-def network_template(config: NetworkConfig) -> TensorDict:
-    """A detached snapshot ``{"actor": ..., "critic": ...}`` of freshly built networks."""
-    actor = TensorDict.from_module(build_actor(config))
-    critic = TensorDict.from_module(build_critic(config))
-    return TensorDict({"actor": actor, "critic": critic}, batch_size=[]).detach().clone()
-
-
 def _plain(tensor: torch.Tensor) -> torch.Tensor:
     """The same memory as a plain tensor (skips MemoryMappedTensor's indexing overhead)."""
     return tensor.as_subclass(torch.Tensor) if type(tensor) is not torch.Tensor else tensor
@@ -325,8 +308,6 @@ class SnapshotStorage:
         self._directory: Path | None = None
         self._owns_directory = False
         self._finalizer: weakref.finalize | None = None
-        self.dirty: set[int] = set()
-        """Chunks written since the last :meth:`mark_clean` (incremental saves)."""
         if kind == "memmap":
             self._directory = self._claim_directory(directory)
 
@@ -429,7 +410,6 @@ class SnapshotStorage:
             for group, dst in chunk.flat.items():
                 src = flat[group] if sel.size == slots.size else flat[group][src_idx]
                 dst.index_copy_(0, dst_idx, src)
-            self.dirty.add(int(cid))
 
     def read(self, slots: np.ndarray) -> TensorDict:
         """Copies of the snapshots in ``slots`` as an in-memory TensorDict ``[m]``."""
@@ -461,11 +441,55 @@ class SnapshotStorage:
                 break
             yield cid, chunk.data, rows
 
-    def mark_clean(self) -> None:
-        """Forgets which chunks were written (called after a save)."""
-        self.dirty.clear()
-
     def memory_bytes(self) -> int:
         """Bytes of snapshot data held in process memory (chunks of kind ``"memory"``)."""
         return sum(chunk.rows * self.layout.nbytes for chunk in self._chunks
                    if chunk.source == "memory")
+
+
+FieldDesc = dict[str, tuple[tuple[int, ...], np.dtype]]
+"""A field table: name -> (per-elite shape, dtype), in storage order."""
+
+
+class ArrayStore:
+    """Per-elite arrays, one per field of a field table (pyribs' ``ArrayStore`` idea).
+
+    Slot ``i`` of every field belongs to the elite in slot ``i``; :attr:`n` slots are in
+    use. The arrays grow by doubling (they are tiny next to the snapshots).
+
+    Args:
+        fields: The field table.
+        capacity: Slots allocated at first.
+    """
+
+    def __init__(self, fields: FieldDesc, capacity: int = 64) -> None:
+        self.fields: FieldDesc = {name: (tuple(shape), np.dtype(dtype))
+                                  for name, (shape, dtype) in fields.items()}
+        self.n = 0
+        self._arrays = self._alloc(capacity)
+
+    def _alloc(self, capacity: int) -> dict[str, np.ndarray]:
+        return {name: np.empty((capacity, *shape), dtype)
+                for name, (shape, dtype) in self.fields.items()}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        """The whole (allocated) array of a field; rows ``[:n]`` are in use."""
+        return self._arrays[name]
+
+    def reserve(self, n: int) -> None:
+        """Makes room for ``n`` slots; rows in use are kept."""
+        capacity = next(iter(self._arrays.values())).shape[0]
+        if n <= capacity:
+            return
+        old, self._arrays = self._arrays, self._alloc(max(n, 2 * capacity))
+        for name, array in old.items():
+            self._arrays[name][: self.n] = array[: self.n]
+
+    def write(self, slots: np.ndarray, values: dict[str, np.ndarray]) -> None:
+        """``values[name][i]`` into slot ``slots[i]`` for every field (slots reserved)."""
+        for name in self.fields:
+            self._arrays[name][slots] = values[name]
+
+    def view(self) -> dict[str, np.ndarray]:
+        """Views of the rows in use, in field-table order."""
+        return {name: array[: self.n] for name, array in self._arrays.items()}
