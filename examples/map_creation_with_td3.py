@@ -1,28 +1,31 @@
 """MMPRL map creation with TD3 instead of DDPG as the mutation operator.
 
 The paper (Sec. III-C) uses DDPG to improve the policies of the map and notes that "other
-methods can also be used". In mmprl-rl the agents are a pluggable part: the driver
-:class:`~mmprl_rl.MapCreation` owns the map, Algorithm 1's switching rule, checkpoints and
-logs, and calls an :class:`~mmprl_rl.AgentBackend` once per round. This script writes a
-small backend whose agents are TorchRL ``TD3Loss`` learners and hands it to the driver:
+methods can also be used". In mmprl-rl the agents are a pluggable part: the loop
+(:class:`~mmprl_rl.QDLoop`) owns the map, checkpoints and logs; the MMPRL emitter
+(:class:`~mmprl_rl.MMPRLEmitter`) owns Algorithm 1's switching rule and calls an
+:class:`~mmprl_rl.AgentBackend` once per round. This script writes a small backend whose
+agents are TorchRL ``TD3Loss`` learners and hands it to the MMPRL emitter:
 
     python examples/map_creation_with_td3.py                 # Walker2D, 400 map updates
     python examples/map_creation_with_td3.py --smoke         # seconds (the test suite)
 
 Each agent is one TD3 learner with its own simulation, ``Collector`` and replay buffer.
-One iteration of an agent (``run_iteration``): load the elite the driver picked, if any;
+One iteration of an agent (``run_iteration``): load the elite the emitter picked, if any;
 collect ``steps_per_iteration`` steps with Gaussian exploration; a block of TD3 updates;
 evaluate the new actor for one noise-free episode (performance, behaviour descriptor).
 
 What the map stores: the archive's elite is ``{"actor", "critic"}`` in the layout of
-``NETWORK_PRESETS[domain]`` (one critic). TD3 has two. The map keeps Q1, the critic that
+``domain_network(domain)`` (one critic). TD3 has two. The map keeps Q1, the critic that
 TD3's actor loss follows (TorchRL's ``TD3Loss.actor_loss`` uses the first Q net); an agent
 that restarts from an elite loads its actor and Q1 and keeps its own Q2, so the twins
 stay two different estimates (loading the same critic into both would make them start
 equal and move together).
 
 Writes to ``--out``: ``map/`` (load with ``GridArchive.load``), ``metrics.csv``,
-``config.json``, ``td3.json`` (this backend's settings), ``checkpoints/``, ``logs/``.
+``config.json`` (the run; its ``emitter.ddpg`` part is unused here), ``td3.json`` (this
+backend's settings), ``checkpoints/``, ``logs/``. A new emitter (not only new agents) is
+``examples/custom_emitter.py``.
 """
 
 from __future__ import annotations
@@ -44,20 +47,21 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate, TD3Loss
 
 from mmprl_rl import (
-    NETWORK_PRESETS,
     AgentBackend,
+    Candidates,
     GridArchive,
-    MapCreation,
-    MapCreationConfig,
+    MMPRLEmitter,
+    QDLoop,
+    RunConfig,
     build_actor,
     build_critic,
+    domain_network,
     evaluate_actors,
     load_domain,
     make_env,
-    map_creation_preset,
+    preset,
 )
 from mmprl_rl.envs import make_dm_env
-from mmprl_rl.map_creation import Candidates
 
 
 @dataclass(frozen=True)
@@ -78,12 +82,12 @@ class TD3Settings:
 
 
 class TD3Agent:
-    """One TD3 learner on the paper's actor and critic (``NETWORK_PRESETS[domain]``)."""
+    """One TD3 learner on the paper's actor and critic (``domain_network(domain)``)."""
 
     def __init__(self, domain: str, settings: TD3Settings, *, steps_per_iteration: int,
                  scenario: str, task_kwargs: dict[str, Any], seed: int) -> None:
         self.settings = s = settings
-        cfg = NETWORK_PRESETS[domain]
+        cfg = domain_network(domain)
         torch.manual_seed(seed)
         self.actor = build_actor(cfg)
         self.env = make_env(domain, scenario=scenario, seed=seed, **task_kwargs)
@@ -166,24 +170,23 @@ class TD3Agent:
 
 
 class TD3Backend:
-    """An :class:`~mmprl_rl.AgentBackend`: ``config.num_agents`` TD3 agents, one process."""
+    """An :class:`~mmprl_rl.AgentBackend`: ``num_agents`` TD3 agents in one process."""
 
-    def __init__(self, config: MapCreationConfig, settings: TD3Settings = TD3Settings()
-                 ) -> None:
+    def __init__(self, config: RunConfig, settings: TD3Settings = TD3Settings()) -> None:
         self.config = config
-        self.num_agents = config.num_agents
+        self.num_agents = config.emitter.num_agents
         self.domain = load_domain(config.domain)
         seeds = [int(s.generate_state(1)[0])
                  for s in np.random.SeedSequence(config.seed).spawn(2 * self.num_agents)]
         self.agents = [TD3Agent(config.domain, settings,
-                                steps_per_iteration=config.steps_per_iteration,
+                                steps_per_iteration=config.emitter.steps_per_iteration,
                                 scenario=config.scenario, task_kwargs=config.task_kwargs,
                                 seed=seeds[i]) for i in range(self.num_agents)]
         # Evaluation simulations, apart from the training ones (as the LocalBackend does).
         self.eval_envs = [make_dm_env(config.domain, scenario=config.scenario,
                                       seed=seeds[self.num_agents + i], **config.task_kwargs)
                           for i in range(self.num_agents)]
-        self._actor_template = build_actor(NETWORK_PRESETS[config.domain])
+        self._actor_template = build_actor(domain_network(config.domain))
 
     def run_iteration(self, starts: Mapping[int, TensorDictBase]) -> Candidates:
         for agent, snapshot in starts.items():
@@ -202,7 +205,9 @@ class TD3Backend:
                           raw_descriptor=result.raw_descriptor,
                           episode_return=result.episode_return,
                           env_steps=env_steps + int(result.steps.sum()),
-                          train_stats=train_stats)
+                          agent_id=np.arange(self.num_agents),
+                          iteration=np.zeros(self.num_agents, dtype=np.int64),
+                          from_map=len(starts), train_stats=train_stats)
 
     def state_dict(self, *, include_replay: bool = False) -> dict[str, Any]:
         return {"agents": [a.state_dict(include_replay=include_replay) for a in self.agents],
@@ -228,25 +233,28 @@ SMOKE_TD3 = TD3Settings(batch_size=32, buffer_size=10_000, warmup_steps=100,
 def main(*, smoke: bool = False, out: str | Path | None = None, seed: int = 0,
          map_updates: int = 400) -> dict:
     torch.set_num_threads(1)
-    if smoke:  # the driver's counters of the map-creation smoke preset: 2 agents, 6 rounds
-        config = map_creation_preset("walker2d", "smoke", seed=seed)
+    if smoke:  # the counters of the MMPRL smoke preset: 2 agents, 6 rounds
+        config = preset("mmprl", "walker2d", "smoke").replace(seed=seed)
         settings = SMOKE_TD3
     else:  # 4 agents (2 start from the map after 10 iterations, 2 after 20), 1000 steps each
-        config = map_creation_preset("walker2d", "demo", seed=seed, num_agents=4,
-                                     i_init=(10, 10, 20, 20), total_map_updates=map_updates)
+        config = preset("mmprl", "walker2d", "demo")
+        config = config.replace(
+            seed=seed, emitter=config.emitter.replace(num_agents=4, i_init=(10, 10, 20, 20)),
+            loop=config.loop.replace(total_map_updates=map_updates))
         settings = TD3Settings(updates_per_iteration=250)
     out = Path(out or f"runs/td3_map_{'smoke' if smoke else 'demo'}")
 
     backend = TD3Backend(config, settings)
     assert isinstance(backend, AgentBackend)  # the protocol is runtime-checkable
-    run = MapCreation(config, out_dir=out, backend=backend, tensorboard=False)
-    # config.json holds the driver's config; the TD3 settings are this backend's own.
+    emitter = MMPRLEmitter(config, backend=backend)  # Algorithm 1 on TD3 agents
+    run = QDLoop(config, out_dir=out, emitter=emitter, tensorboard=False)
+    # config.json holds the run's config; the TD3 settings are this backend's own.
     out.mkdir(parents=True, exist_ok=True)
     (out / "td3.json").write_text(json.dumps(asdict(settings), indent=2))
     try:
         archive = run.run(progress=not smoke)
     finally:
-        backend.close()
+        emitter.close()  # an emitter passed in is the caller's to close
 
     stats = archive.stats
     print(f"{len(archive)} elites ({100 * stats.coverage:.2f}% of the map) after "

@@ -12,10 +12,12 @@ from types import ModuleType
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 
 from domains.common import UnknownScenarioError
-from mmprl_rl import NETWORK_PRESETS
+from mmprl_rl.archive import GridArchive
 from mmprl_rl.envs import make_dm_env
+from mmprl_rl.networks import actor_from_params, critic_from_params, domain_network
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -63,20 +65,21 @@ def test_map_creation_with_a_td3_backend(tmp_path):
 
     with open(tmp_path / "metrics.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
-    assert int(rows[-1]["map_updates"]) == config.total_map_updates == result["map_updates"]
+    assert int(rows[-1]["map_updates"]) == config.loop.total_map_updates == result["map_updates"]
     assert any(int(r["switched"]) > 0 for r in rows)  # agents restarted from elites
     assert json.loads((tmp_path / "td3.json").read_text())["policy_delay"] == 2
 
     # The saved map holds elites with actor AND critic snapshots that load into the
     # paper's networks and run.
     assert len(archive) >= 1 and len(archive) == len(result["archive"])
-    obs = torch.zeros(1, NETWORK_PRESETS["walker2d"].obs_dim)
+    obs = torch.zeros(1, domain_network("walker2d").obs_dim)
     for elite in archive:
         assert set(elite.snapshot.keys()) == {"actor", "critic"}
-        cell = elite.cell
-        action = archive.policy(cell)(observation=obs)
+        action = actor_from_params(archive.network_config, elite.snapshot["actor"])(
+            observation=obs)
         assert action.abs().max() <= 1.0
-        q = archive.critic(cell)(observation=obs, action=action)
+        q = critic_from_params(archive.network_config, elite.snapshot["critic"])(
+            observation=obs, action=action)
         assert torch.isfinite(q).all()
     assert all(agent.updates > 0 for agent in backend.agents)
 
@@ -187,4 +190,50 @@ def test_custom_scenario_registered_from_outside_runs_through_adapt_eval(tmp_pat
     with open(result["recipe_out"] / "runs.csv", newline="") as handle:
         assert {row["scenario"] for row in csv.DictReader(handle)} == {"F10"}
     # The map the example built holds the paper's Walker2D networks.
-    assert archive.network_config == NETWORK_PRESETS["walker2d"]
+    assert archive.network_config == domain_network("walker2d")
+
+
+# -- 5. a new emitter in one file: Iso+LineDD ---------------------------------------------------
+def test_custom_emitter_varies_on_the_line_and_runs_through_the_recipe(tmp_path, capsys):
+    from mmprl_rl.cli import main as recipe
+    from mmprl_rl.qd import QDLoop, RunConfig
+
+    example = load_example("custom_emitter")
+    # The operator: with no isotropic step a child lies on the line through its parents.
+    torch.manual_seed(0)
+    x = torch.stack([torch.nn.Linear(3, 2).state_dict()["weight"] for _ in range(5)])
+    y = torch.stack([torch.nn.Linear(3, 2).state_dict()["weight"] for _ in range(5)])
+    parents = [TensorDict({"w": t}, batch_size=[5]) for t in (x, y)]
+    child = example.isoline_children(*parents, [("w",)], sigma_iso=0.0, sigma_line=0.2,
+                                     generator=torch.Generator().manual_seed(1))["w"]
+    ratio = (child - x) / (y - x)  # the same coefficient for every parameter of a child
+    assert torch.allclose(ratio, ratio[:, :1, :1].expand_as(ratio), atol=1e-5)
+    assert ratio[:, 0, 0].std() > 0.01  # one coefficient per child
+    assert not torch.equal(example.isoline_children(
+        *parents, [("w",)], sigma_iso=0.1, sigma_line=0.0,
+        generator=torch.Generator().manual_seed(1))["w"], x)
+
+    # The loop runs it: random policies first, then children of the map's elites.
+    loop = example.main(smoke=True, out=tmp_path / "alone")
+    assert loop.map_updates == 24 and len(loop.archive) >= 1
+    rows = list(csv.DictReader(open(tmp_path / "alone" / "metrics.csv", newline="")))
+    assert int(rows[0]["switched"]) == 0 and int(rows[-1]["switched"]) == 4
+
+    # Any recipe takes it with --plugin; the run resumes exactly from its checkpoint.
+    plugin = str(EXAMPLES / "custom_emitter.py")
+    args = ["--plugin", plugin, "--preset", "smoke", "--no-progress",
+            "--set", "emitter.kind=isoline", "--set", "emitter.batch_size=4",
+            "--set", "loop.checkpoint_every=2"]
+    assert recipe("map_elites", [*args, "--out", str(tmp_path / "whole")],
+                  domain="walker2d") == 0
+    saved = json.loads((tmp_path / "whole" / "config.json").read_text())
+    assert saved["emitter"]["kind"] == "isoline"
+    part = QDLoop(RunConfig.from_dict(saved), out_dir=tmp_path / "part", tensorboard=False)
+    for _ in range(4):
+        part.step()
+    part.checkpoint()
+    assert recipe("map_elites", ["--plugin", plugin, "--out", str(tmp_path / "part"),
+                                 "--resume", "--no-progress"], domain="walker2d") == 0
+    whole, resumed = (GridArchive.load(tmp_path / d / "map") for d in ("whole", "part"))
+    assert [e.performance for e in whole] == [e.performance for e in resumed]
+    capsys.readouterr()

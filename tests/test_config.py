@@ -1,0 +1,129 @@
+"""Typed nested configuration: round trips, overrides from files and --set, clear errors."""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import pytest
+
+from mmprl_rl.agents import DDPG_PRESETS, DDPGConfig
+from mmprl_rl.cli import main
+from mmprl_rl.config import ConfigError, apply_overrides, load_file, merge
+from mmprl_rl.emitters import GaussianConfig, MMPRLConfig, StandaloneDDPGConfig
+from mmprl_rl.presets import PRESETS, preset
+from mmprl_rl.qd import EmitterConfig, RunConfig
+
+
+def test_every_preset_survives_json_and_back():
+    for method, domains in PRESETS.items():
+        for domain, names in domains.items():
+            for name, config in names.items():
+                data = json.loads(json.dumps(config.to_dict()))
+                assert RunConfig.from_dict(data) == config, (method, domain, name)
+                assert data["emitter"]["kind"] == type(config.emitter).kind
+
+
+def test_the_paper_preset_is_the_papers_algorithm_1():
+    paper = preset("mmprl", "walker2d", "paper")
+    em = paper.emitter
+    assert isinstance(em, MMPRLConfig)
+    assert (em.num_agents, em.i_init, em.steps_per_iteration) == (
+        8, (10_000,) * 4 + (20_000,) * 4, 1000)
+    assert em.ddpg == DDPGConfig() == DDPG_PRESETS["paper"]
+    assert (em.ddpg.lr_actor, em.ddpg.lr_critic, em.ddpg.gamma, em.ddpg.tau,
+            em.ddpg.buffer_size, em.ddpg.updates_per_block, em.ddpg.batch_size) == (
+        1e-4, 1e-4, 0.99, 0.01, 2_000_000, 1000, 1)
+    assert paper.loop.total_map_updates == 321_000
+    assert preset("mmprl", "hexapod", "paper").loop.total_map_updates == 61_000
+
+
+def test_dotted_overrides_reach_nested_fields_and_keep_the_rest():
+    config = preset("mmprl", "walker2d", "demo")
+    changed = apply_overrides(config, ["emitter.ddpg.batch_size=128", "seed=3",
+                                       "loop.total_env_steps=null", "emitter.freq=7",
+                                       "emitter.ddpg.noise.stages=[[10, 0.2], [null, 0.05]]",
+                                       "task_kwargs.reset_noise_scale=0.01"])
+    assert changed.emitter.ddpg.batch_size == 128 and changed.seed == 3
+    assert changed.emitter.freq == 7
+    assert changed.emitter.ddpg.noise.stages == ((10, 0.2), (None, 0.05))
+    assert changed.task_kwargs == {"reset_noise_scale": 0.01}
+    assert changed.emitter.ddpg.lr_actor == config.emitter.ddpg.lr_actor
+    assert changed.emitter.i_init == config.emitter.i_init
+
+
+@pytest.mark.parametrize("assignment, message", [
+    ("emitter.ddpg.batch_siz=1", "has no field 'batch_siz'; fields: lr_actor"),
+    ("emitter.ddpg.batch_size=many", "emitter.ddpg.batch_size: expected an integer, got 'many'"),
+    ("emitter.ddpg.newest=latest", "'latest' is not allowed; allowed: 'completed', 'current'"),
+    ("emitter.ddpg.lr_actor=-1", "lr_actor must be > 0, got -1"),
+    ("emitter.i_init=[1, 2]", "i_init needs one value per agent (8)"),
+    ("seed", "expected KEY=VALUE"),
+    ("seed.x=1", "seed is a value, not a group of fields"),
+    ("emitter.kind=nope", "unknown kind 'nope'; known: ['ddpg', 'gaussian', 'mmprl'"),
+])
+def test_bad_overrides_are_refused_by_name(assignment, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        apply_overrides(preset("mmprl", "walker2d", "demo"), [assignment])
+
+
+def test_a_config_file_changes_any_part_and_can_switch_the_emitter(tmp_path):
+    config = preset("mmprl", "walker2d", "demo")
+    yaml_file = tmp_path / "change.yaml"
+    yaml_file.write_text("emitter:\n  ddpg:\n    batch_size: 64\nloop:\n  log_every: 1\n")
+    changed = merge(config, load_file(yaml_file))
+    assert changed.emitter.ddpg.batch_size == 64 and changed.loop.log_every == 1
+    assert changed.emitter.ddpg.tau == config.emitter.ddpg.tau
+    # another kind starts from that kind's defaults
+    switched = merge(config, {"emitter": {"kind": "gaussian", "mutation_std": 0.2}})
+    assert switched.emitter == GaussianConfig(mutation_std=0.2)
+    json_file = tmp_path / "bad.json"
+    json_file.write_text("[1, 2]")
+    with pytest.raises(ConfigError, match="must hold a mapping"):
+        load_file(json_file)
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_file(tmp_path / "missing.yaml")
+    (tmp_path / "c.toml").write_text("")
+    with pytest.raises(ConfigError, match="expected .json, .yaml or .yml"):
+        load_file(tmp_path / "c.toml")
+    with pytest.raises(ConfigError, match="RunConfig: unknown key emiter"):
+        merge(config, {"emiter": {}})
+
+
+@dataclass(frozen=True)
+class _UserConfig(EmitterConfig):
+    kind: ClassVar[str] = "user_test_kind"
+    strength: float = 1.0
+
+    def build(self, run: RunConfig, **options: Any):
+        raise NotImplementedError
+
+
+def test_a_users_emitter_config_is_registered_and_round_trips():
+    config = RunConfig("walker2d", _UserConfig(strength=2.5))
+    data = config.to_dict()
+    assert data["emitter"] == {"kind": "user_test_kind", "strength": 2.5}
+    assert RunConfig.from_dict(data) == config
+    assert "user_test_kind" in EmitterConfig.registered()
+    assert StandaloneDDPGConfig.kind in EmitterConfig.registered()
+
+
+def test_the_recipe_saves_the_resolved_config_and_refuses_bad_input(tmp_path, capsys):
+    out = tmp_path / "run"
+    settings = tmp_path / "settings.json"
+    settings.write_text(json.dumps({"emitter": {"ddpg": {"batch_size": 16}}}))
+    assert main("mmprl", ["--preset", "smoke", "--out", str(out), "--no-progress",
+                          "--config", str(settings), "--set", "emitter.ddpg.tau=0.5",
+                          "--set", "loop.total_map_updates=4"], domain="walker2d") == 0
+    saved = RunConfig.from_dict(json.loads((out / "config.json").read_text()))
+    assert saved.emitter.ddpg.batch_size == 16 and saved.emitter.ddpg.tau == 0.5
+    assert saved.loop.total_map_updates == 4
+    assert json.loads(capsys.readouterr().out)["map_updates"] == 4
+    with pytest.raises(SystemExit, match="error: --set 'emitter.ddpg.tua=1'"):
+        main("mmprl", ["--preset", "smoke", "--out", str(tmp_path / "x"),
+                       "--set", "emitter.ddpg.tua=1"], domain="walker2d")
+    with pytest.raises(SystemExit, match="--resume continues the run with its saved"):
+        main("mmprl", ["--out", str(out), "--resume", "--set", "seed=2"], domain="walker2d")
+    assert not (tmp_path / "x").exists()  # nothing was written for a refused run
