@@ -5,14 +5,14 @@
 
 Both run the same rounds of the ``demo`` preset (or ``--preset paper``: 8 agents, 1000
 steps per iteration, a block of DDPG updates, an evaluation episode) through the same
-driver, which inserts the candidates into the map; the first round of each is a warm-up
-and not timed. The
+QD loop and MMPRL emitter, which insert the candidates into the map; the first round of
+each is a warm-up and not timed. The
 local backend runs all agents in this process with one torch thread; the Ray backend
 starts Ray on this machine and runs each of ``--workers`` (default: 1 and one per CPU)
 groups of agents, one torch thread each. With one worker, Ray does the local backend's
 work on the same one core plus the transfers: the ratio is Ray's overhead. With one
 worker per CPU it is what Ray buys on this machine. Also printed: the bytes a round
-sends between driver and workers (what limits the scaling to N machines,
+sends between the emitter and its workers (what limits the scaling to N machines,
 docs/map_creation.md).
 """
 
@@ -28,11 +28,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def timed_rounds(run, rounds: int) -> float:
-    run.run_round()  # warm-up: worker start, buffers, allocation
+    run.step()  # warm-up: worker start, buffers, allocation
     start = time.perf_counter()
     for _ in range(rounds):
-        run.run_round()
-    return rounds * run.config.num_agents / (time.perf_counter() - start)
+        run.step()
+    return rounds * run.config.emitter.num_agents / (time.perf_counter() - start)
 
 
 def main() -> None:
@@ -49,30 +49,32 @@ def main() -> None:
     import ray
     import torch
 
-    from mmprl_rl.map_creation import LocalBackend, MapCreation, RayBackend
-    from mmprl_rl.map_creation.config import map_creation_preset
+    from mmprl_rl.emitters.ray_agents import RayBackend
+    from mmprl_rl.presets import preset
+    from mmprl_rl.qd import QDLoop
 
     torch.set_num_threads(1)
-    base = map_creation_preset(args.domain, args.preset)
-    config = map_creation_preset(
-        args.domain, args.preset, ddpg_overrides={**base.ddpg_overrides,
-                                                  "warmup_steps": args.warmup_steps})
-    print(f"{args.domain} {args.preset} preset: {config.num_agents} agents, "
-          f"{config.steps_per_iteration} steps/iteration, {os.cpu_count()} CPUs")
+    config = preset("mmprl", args.domain, args.preset)
+    agents = config.emitter
+    ddpg = agents.ddpg.replace(warmup_steps=args.warmup_steps)
+    if args.preset == "paper":
+        ddpg = ddpg.replace(buffer_size=100_000)  # the paper's DDPG, a laptop's buffer
+    config = config.replace(emitter=agents.replace(ddpg=ddpg))
+    print(f"{args.domain} {args.preset} preset: {agents.num_agents} agents, "
+          f"{agents.steps_per_iteration} steps/iteration, {os.cpu_count()} CPUs")
     with tempfile.TemporaryDirectory() as tmp:
-        local_backend = LocalBackend(config)
-        local = MapCreation(config, out_dir=Path(tmp) / "local", backend=local_backend,
-                            tensorboard=False)
+        local = QDLoop(config, out_dir=Path(tmp) / "local", tensorboard=False)
         local_rate = timed_rounds(local, args.rounds)
-        local_backend.close()
+        local.emitter.close()
         print(f"  local backend (1 process)          {local_rate:6.3f} map updates/s")
 
         ray.init(include_dashboard=False, log_to_driver=False)
         cpus = int(ray.cluster_resources().get("CPU", 1))
-        for workers in args.workers or sorted({1, min(cpus, config.num_agents)}):
+        for workers in args.workers or sorted({1, min(cpus, agents.num_agents)}):
             with RayBackend(config, num_workers=workers) as backend:
-                on_ray = MapCreation(config, out_dir=Path(tmp) / f"ray{workers}",
-                                     backend=backend, tensorboard=False)
+                on_ray = QDLoop(config, out_dir=Path(tmp) / f"ray{workers}",
+                                emitter=config.emitter.build(config, backend=backend),
+                                tensorboard=False)
                 ray_rate = timed_rounds(on_ray, args.rounds)
                 candidates = backend.run_iteration({})
             print(f"  Ray backend, {workers} worker(s)      {ray_rate:6.3f} map updates/s"
@@ -83,7 +85,7 @@ def main() -> None:
     reply = len(pickle.dumps(candidates))
     print(f"  per round: each start sent = one snapshot = {snapshot_bytes / 1e6:.3f} MB "
           f"(actor+critic float32); all candidates back = {reply / 1e6:.3f} MB "
-          f"({config.num_agents} snapshots + evaluations, pickled)")
+          f"({agents.num_agents} snapshots + evaluations, pickled)")
 
 
 if __name__ == "__main__":

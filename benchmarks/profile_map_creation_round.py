@@ -4,7 +4,7 @@
     python benchmarks/profile_map_creation_round.py hexapod
     python benchmarks/profile_map_creation_round.py walker2d --cprofile
 
-Runs three rounds of the local backend on the domain's ``demo`` preset and prints the
+Runs three rounds of the MMPRL emitter's local backend on the domain's ``demo`` preset and prints the
 seconds each part of one round took (8 agents: 8 map updates a round). With
 ``--cprofile`` it then profiles one collection batch and prints the top functions.
 """
@@ -22,10 +22,11 @@ def main(domain: str, cprofile: bool = False) -> None:
     import torch
 
     from mmprl_rl.evaluation import evaluate_actors
-    from mmprl_rl.map_creation import LocalBackend, map_creation_preset
+    from mmprl_rl.emitters import LocalBackend
+    from mmprl_rl.presets import preset
 
     torch.set_num_threads(1)
-    backend = LocalBackend(map_creation_preset(domain, "demo"))
+    backend = LocalBackend(preset("mmprl", domain, "demo"))
     for _ in range(3):
         t0 = time.perf_counter()
         batch = next(backend._batches)
