@@ -4,8 +4,8 @@
     python benchmarks/profile_map_creation_round.py hexapod
     python benchmarks/profile_map_creation_round.py walker2d --cprofile
 
-Runs three rounds of the MMPRL emitter's local backend on the domain's ``demo`` preset and prints the
-seconds each part of one round took (8 agents: 8 map updates a round). With
+Runs three rounds of the MMPRL emitter's local backend on the domain's ``demo`` preset and
+prints the seconds each part of one round took (8 agents: 8 map updates a round). With
 ``--cprofile`` it then profiles one collection batch and prints the top functions.
 """
 
@@ -21,8 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def main(domain: str, cprofile: bool = False) -> None:
     import torch
 
-    from mmprl_rl.evaluation import evaluate_actors
     from mmprl_rl.emitters import LocalBackend
+    from mmprl_rl.evaluation import evaluate_actors
     from mmprl_rl.presets import preset
 
     torch.set_num_threads(1)
