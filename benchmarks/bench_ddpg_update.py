@@ -1,13 +1,14 @@
-"""DDPG update throughput for n agents: separate TorchRL agents vs one batched ensemble.
+"""DDPG update throughput for n agents: separate TorchRL agents vs the batched learner.
 
 Map creation (paper Sec. III-C) runs 8 DDPG agents side by side. This measures agent-updates
 per second (one agent's one gradient update = 1) for:
 
-* ``lone``: ONE :class:`~mmprl_rl.agents.DDPGAgent` block (TorchRL DDPGLoss + fused Adam +
-  SoftUpdate): the straightforward one-agent-at-a-time loop, the baseline of the ratios;
-* ``(a) 8 x DDPGAgent``: ``train_block`` of n separate agents, one after the other;
+* ``lone``: ONE ``DDPGAgent`` block (``tests/reference_ddpg.py``: TorchRL DDPGLoss + fused
+  Adam + SoftUpdate), the straightforward one-agent-at-a-time loop, the baseline of the
+  ratios;
+* ``(a) 8 x DDPGAgent``: ``train_block`` of n separate reference agents, one after the other;
 * ``(b) ensemble bmm``: :class:`~mmprl_rl.agents.DDPGEnsemble` (stacked parameters, one
-  ``baddbmm`` per layer, one fused Adam) - what map creation uses;
+  ``baddbmm`` per layer, per-agent fused Adam), the project's learner;
 * ``(b') ensemble vmap``: the same ensemble with ``torch.vmap(functional_call)`` over the
   real modules instead of ``baddbmm``;
 * ``(c) ensemble bmm compiled``: the ensemble with ``torch.compile`` of its per-update loss
@@ -15,22 +16,31 @@ per second (one agent's one gradient update = 1) for:
 
 It also reports whether TorchRL's DDPGLoss runs over ``tensordict.nn.EnsembleModule``.
 
-``--learning SECONDS`` instead compares DDPG settings by learning speed: one
-:class:`~mmprl_rl.agents.DDPGAgent` per setting trains on the Walker2D domain through
-:func:`~mmprl_rl.agents.train_ddpg` for SECONDS of this process's CPU time, and the table
-gives, at each minute, the env steps reached and the mean return of the last 10 training
-episodes (how the ``fast`` preset was chosen, docs/agents.md).
+``--adam`` instead compares the ensemble's Adam steps on the same work (agent-updates/s,
+best of ``--repeats`` alternating runs): the per-agent step through the private fused
+kernel (the default where available), the same per-agent Adam through the public
+``optimizer.step()``, and, for scale, one public Adam over the stacked tensors
+(``fused=True`` and ``foreach=True``), which is not size-independent (see
+:mod:`mmprl_rl.agents.per_agent_adam`).
+
+``--learning SECONDS`` instead compares DDPG settings by learning speed: one reference
+``DDPGAgent`` per setting trains on the Walker2D domain through ``train_ddpg`` for SECONDS
+of this process's CPU time, and the table gives, at each minute, the env steps reached and
+the mean return of the last 10 training episodes (how the ``fast`` preset was chosen,
+docs/agents.md).
 
 Usage::
 
     .venv/bin/python benchmarks/bench_ddpg_update.py [--agents 8] [--nets walker2d hexapod]
         [--batch 1 256] [--seconds 2] [--compile] [--clock cpu|wall]
+    .venv/bin/python benchmarks/bench_ddpg_update.py --adam [--repeats 3] [--nets ...]
     .venv/bin/python benchmarks/bench_ddpg_update.py --learning 360 [--settings paper fast]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -41,9 +51,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tensordict import TensorDict  # noqa: E402
 from torch.func import functional_call, vmap  # noqa: E402
 
-from mmprl_rl.agents import DDPGAgent, DDPGConfig, DDPGEnsemble  # noqa: E402
+from mmprl_rl.agents import DDPGConfig, DDPGEnsemble  # noqa: E402
 from mmprl_rl.agents.batched import ddpg_losses, to_module_layout  # noqa: E402
-from mmprl_rl.networks import NETWORK_PRESETS, ActorNet, CriticNet, NetworkConfig  # noqa: E402
+from mmprl_rl.networks import ActorNet, CriticNet, NetworkConfig, domain_network  # noqa: E402
+from tests.reference_ddpg import DDPGAgent, train_ddpg  # noqa: E402
 
 
 def fake_stream(nc: NetworkConfig, steps: int, seed: int) -> TensorDict:
@@ -88,6 +99,56 @@ def use_vmap(ens: DDPGEnsemble, nc: NetworkConfig) -> DDPGEnsemble:
     ens.batched_actor = lambda p, x: actor_v(to_module_layout(p), x)
     ens.batched_critic = lambda p, x, a: critic_v(to_module_layout(p), x, a)
     return ens
+
+
+def use_stacked_adam(ens: DDPGEnsemble, **adam_options) -> DDPGEnsemble:
+    """Swaps the per-agent Adam for one public Adam over the stacked tensors."""
+    optimizer = torch.optim.Adam([
+        {"params": ens._actor_trainable, "lr": ens.config.lr_actor},
+        {"params": ens._critic_trainable, "lr": ens.config.lr_critic}], **adam_options)
+
+    def step(loss: torch.Tensor) -> None:
+        loss.backward()
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+
+    ens._adam_step = step
+    return ens
+
+
+ADAM_VARIANTS = {
+    "per-agent, private fused kernel (default)": lambda ens: ens,
+    "per-agent, public Adam.step()": lambda ens: setattr(ens.adam, "use_kernel", False) or ens,
+    "stacked, public Adam(fused=True)": lambda ens: use_stacked_adam(ens, fused=True),
+    "stacked, public Adam(foreach=True)": lambda ens: use_stacked_adam(ens, foreach=True),
+}
+"""The Adam steps ``--adam`` compares (each maps a fresh ensemble to the variant)."""
+
+
+def compare_adam(args: argparse.Namespace) -> None:
+    n = args.agents
+    print(f"torch {torch.__version__}, {args.threads} thread(s), {args.clock} clock, n = {n} "
+          f"agents; ensemble agent-updates/s, best of {args.repeats} alternating runs of "
+          f"{args.seconds:g} s")
+    for net in args.nets:
+        nc = domain_network(net)
+        for batch in args.batch:
+            guess = 5000 if batch == 1 else 500
+            cfg = DDPGConfig(batch_size=batch, buffer_size=4000,
+                             updates_per_block=updates_for(args.seconds, guess))
+            best = dict.fromkeys(ADAM_VARIANTS, 0.0)
+            for _ in range(args.repeats):
+                for name, variant in ADAM_VARIANTS.items():
+                    ens = variant(DDPGEnsemble(cfg, nc, n, seed=0))
+                    ens.observe(torch.stack([fake_stream(nc, 2000, i) for i in range(n)]))
+                    rate = timed(ens.train_block, n * cfg.updates_per_block, args.seconds)
+                    best[name] = max(best[name], rate)
+            print(f"\n{net} nets, batch {batch}:")
+            base = best[next(iter(ADAM_VARIANTS))]
+            for name, rate in best.items():
+                print(f"  {name:42s} {rate:9.0f} /s   x{rate / base:5.2f}")
+    print(f"\nload average (1 min) at the end: {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} CPUs")
 
 
 def compiled_losses():
@@ -142,10 +203,9 @@ buffer, which a run of this length never fills)."""
 
 
 def learning_curve(name: str, budget: float, seed: int) -> str:
-    from mmprl_rl.agents import train_ddpg
     from mmprl_rl.envs import make_env
 
-    agent = DDPGAgent(LEARNING_SETTINGS[name], NETWORK_PRESETS["walker2d"], seed=seed)
+    agent = DDPGAgent(LEARNING_SETTINGS[name], domain_network("walker2d"), seed=seed)
     start = time.process_time()
     marks: list[tuple[float, int]] = []
 
@@ -154,7 +214,7 @@ def learning_curve(name: str, budget: float, seed: int) -> str:
         return marks[-1][0] > budget
 
     result = train_ddpg(lambda: make_env("walker2d", seed=seed), agent,
-                        total_frames=10**9, callback=callback)
+                        total_frames=10**9, frames_per_batch=1000, callback=callback)
     cells = []
     for minute in range(60, int(budget) + 1, 60):
         frames = max([f for t, f in marks if t <= minute] or [0])
@@ -169,10 +229,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--agents", type=int, default=8)
     parser.add_argument("--nets", nargs="+", default=["walker2d", "hexapod"],
-                        choices=sorted(NETWORK_PRESETS))
+                        choices=["walker2d", "hexapod"])
     parser.add_argument("--batch", nargs="+", type=int, default=[1, 256])
     parser.add_argument("--seconds", type=float, default=2.0, help="time per measurement")
     parser.add_argument("--compile", action="store_true", help="also measure (c)")
+    parser.add_argument("--adam", action="store_true",
+                        help="compare the ensemble's Adam steps instead")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per --adam variant")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--learning", type=float, default=None, metavar="SECONDS",
                         help="compare settings by Walker2D learning for SECONDS CPU each")
@@ -194,13 +257,16 @@ def main() -> None:
             print(learning_curve(name, args.learning, args.seed), flush=True)
         return
     torch.set_num_threads(args.threads)
+    if args.adam:
+        compare_adam(args)
+        return
     n = args.agents
     print(f"torch {torch.__version__}, {args.threads} thread(s), {args.clock} clock, n = {n} "
           "agents; agent-updates/s (ratio vs the lone TorchRL agent)")
     print("TorchRL DDPGLoss over EnsembleModule:",
-          torchrl_ensemble_check(NETWORK_PRESETS["walker2d"], n))
+          torchrl_ensemble_check(domain_network("walker2d"), n))
     for net in args.nets:
-        nc = NETWORK_PRESETS[net]
+        nc = domain_network(net)
         for batch in args.batch:
             guess = {(1, "walker2d"): 300, (256, "walker2d"): 200, (1, "hexapod"): 150,
                      (256, "hexapod"): 20}.get((batch, net), 100)
@@ -239,6 +305,8 @@ def main() -> None:
             print(f"\n{net} nets, batch {batch}:")
             for name, rate in rows:
                 print(f"  {name:32s} {rate:9.0f} /s   x{rate / lone:5.1f}")
+    print(f"\nload average (1 min) at the end: {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} CPUs")
 
 
 if __name__ == "__main__":

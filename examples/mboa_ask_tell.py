@@ -37,10 +37,10 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from mmprl_rl import (
     MBOA,
-    NETWORK_PRESETS,
     GridArchive,
     build_actor,
     build_critic,
+    domain_network,
     load_domain,
     make_env,
 )
@@ -51,14 +51,14 @@ def write_synthetic_map(path: Path, *, num_elites: int = 400, seed: int = 0) -> 
     """A Walker2D-shaped map whose performance is a smooth bump of about 20 m."""
     rng = np.random.default_rng(seed)
     space = load_domain("walker2d").DESCRIPTOR_SPACE
-    archive = GridArchive(space, network_config=NETWORK_PRESETS["walker2d"], domain="walker2d",
+    archive = GridArchive(space, network_config=domain_network("walker2d"), domain="walker2d",
                           config={"synthetic": True, "seed": seed})
     flat = rng.choice(int(np.prod(space.grid_shape)), size=num_elites, replace=False)
     cells = np.stack(np.unravel_index(flat, space.grid_shape), axis=-1)
     x = space.normalise_index(cells)
     performance = 20.0 * np.exp(-np.sum((x - 0.7) ** 2, axis=-1) / 0.5) + rng.normal(0, 0.3,
                                                                                       num_elites)
-    cfg = NETWORK_PRESETS["walker2d"]
+    cfg = domain_network("walker2d")
     snapshot = TensorDict({"actor": TensorDict.from_module(build_actor(cfg)),
                            "critic": TensorDict.from_module(build_critic(cfg))}).detach()
     archive.add(snapshot.expand(num_elites).clone(), performance, space.value(cells))

@@ -13,7 +13,7 @@ from tensordict import TensorDict
 from mmprl_rl.adapt_eval import adapt_in_scenario, mboa_for_archive
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.envs import load_domain
-from mmprl_rl.networks import NETWORK_PRESETS, build_actor, build_critic
+from mmprl_rl.networks import build_actor, build_critic, domain_network
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def small_map(domain_name: str, n: int = 12, seed: int = 0) -> GridArchive:
     """A map of n random actor-critic pairs in distinct cells (performances made up)."""
     domain = load_domain(domain_name)
-    cfg = NETWORK_PRESETS[domain_name]
+    cfg = domain_network(domain_name)
     archive = GridArchive(domain.DESCRIPTOR_SPACE, network_config=cfg, domain=domain_name)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -56,7 +56,7 @@ def test_bad_runs_and_empty_map_are_rejected():
     with pytest.raises(ValueError, match="runs must be >= 1, got 0"):
         adapt_in_scenario(archive, "N", runs=0)
     empty = GridArchive(load_domain("walker2d").DESCRIPTOR_SPACE,
-                        network_config=NETWORK_PRESETS["walker2d"], domain="walker2d")
+                        network_config=domain_network("walker2d"), domain="walker2d")
     with pytest.raises(ValueError, match="map is empty"):
         adapt_in_scenario(empty, "N", runs=1)
 
@@ -92,7 +92,7 @@ def test_recipe_rejects_a_bad_scenario_before_any_work(tmp_path):
 def test_recipe_draws_ddpg_baseline_crosses(tmp_path):
     from mmprl_rl.baselines.ddpg import BestPolicyTracker, save_baseline_policies
 
-    cfg = NETWORK_PRESETS["walker2d"]
+    cfg = domain_network("walker2d")
     small_map("walker2d", n=3).save(tmp_path / "map")
     torch.manual_seed(1)
     params = torch.stack([TensorDict.from_module(build_actor(cfg)).detach().clone()

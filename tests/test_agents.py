@@ -1,14 +1,17 @@
-"""Tests of mmprl_rl.agents: the sampler guarantee, the noise schedule, DDPG learning,
-elite switches, bit-exact checkpoints and the batched ensemble (paper Sec. III-C, IV-D)."""
+"""Tests of mmprl_rl.agents: the sampler guarantee, the noise schedule, the batched DDPG
+learner against TorchRL's DDPGLoss, elite switches and bit-exact checkpoints (paper
+Sec. III-C, IV-D)."""
 
 from __future__ import annotations
 
 import io
+import logging
 import math
 
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.collectors import Collector
 from torchrl.data import Bounded, Composite, LazyTensorStorage, ReplayBuffer, Unbounded
 from torchrl.envs import EnvBase, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -16,7 +19,6 @@ from torchrl.objectives import DDPGLoss, ValueEstimators
 
 from mmprl_rl.agents import (
     DDPG_PRESETS,
-    DDPGAgent,
     DDPGConfig,
     DDPGEnsemble,
     NewestEpisodeSampler,
@@ -24,18 +26,20 @@ from mmprl_rl.agents import (
     ScheduledGaussianNoise,
     ddpg_preset,
     forced_counts,
-    train_ddpg,
+    per_agent_adam,
 )
 from mmprl_rl.agents.batched import ddpg_losses, td0_target
 from mmprl_rl.agents.numerics import flush_denormal, flush_denormal_is_on
-from mmprl_rl.networks import NETWORK_PRESETS, NetworkConfig, build_actor, build_critic
+from mmprl_rl.agents.per_agent_adam import PerAgentAdam, fused_kernel_available
+from mmprl_rl.agents.replay import extend_quietly
+from mmprl_rl.networks import NetworkConfig, build_actor, build_critic, domain_network
+from tests.reference_ddpg import DDPGAgent, train_ddpg
 
 torch.set_num_threads(1)
 
-WALKER = NETWORK_PRESETS["walker2d"]
+WALKER = domain_network("walker2d")
 SMALL = NetworkConfig(obs_dim=3, action_dim=2, actor_hidden=(8, 8), critic_obs_units=8,
                       critic_action_units=4, critic_hidden=(8,))
-
 
 # -- helpers ---------------------------------------------------------------------------
 def transitions(lengths: list[int], *, obs_dim: int = 1, action_dim: int = 1, start: int = 0,
@@ -68,32 +72,41 @@ def buffer(capacity: int, fraction: float = 0.05, batch_size: int | None = None,
 
 
 class PointMass1D(EnvBase):
-    """x' = clip(x + 0.2 a, -2, 2), reward -x'^2, x0 ~ U(-1, 1); the optimum drives x to 0."""
+    """x' = clip(x + 0.2 a, -2, 2), reward -x'^2, x0 ~ U(-1, 1); the optimum drives x to 0.
 
-    def __init__(self) -> None:
-        super().__init__(batch_size=[])
-        self.observation_spec = Composite(observation=Unbounded(shape=(1,)))
-        self.action_spec = Bounded(-1.0, 1.0, shape=(1,))
-        self.reward_spec = Unbounded(shape=(1,))
+    ``num_envs=None``: one env (batch size ``[]``); ``n``: n of them (batch size ``[n]``,
+    one per agent of an ensemble).
+    """
+
+    def __init__(self, num_envs: int | None = None) -> None:
+        batch = [] if num_envs is None else [num_envs]
+        super().__init__(batch_size=batch)
+        self.observation_spec = Composite(observation=Unbounded(shape=(*batch, 1)),
+                                          shape=batch)
+        self.action_spec = Bounded(-1.0, 1.0, shape=(*batch, 1))
+        self.reward_spec = Unbounded(shape=(*batch, 1))
         self.rng = torch.Generator().manual_seed(0)
-        self.x = torch.zeros(1)
+        self.x = torch.zeros(*batch, 1)
 
     def _reset(self, tensordict: TensorDict | None = None) -> TensorDict:
-        self.x = torch.rand(1, generator=self.rng) * 2 - 1
-        return TensorDict({"observation": self.x.clone()}, [])
+        x0 = torch.rand(self.x.shape, generator=self.rng) * 2 - 1
+        if tensordict is not None and "_reset" in tensordict.keys():
+            x0 = torch.where(tensordict["_reset"].reshape(self.x.shape), x0, self.x)
+        self.x = x0
+        return TensorDict({"observation": self.x.clone()}, self.batch_size)
 
     def _step(self, tensordict: TensorDict) -> TensorDict:
         self.x = (self.x + 0.2 * tensordict["action"].clamp(-1, 1)).clamp(-2, 2)
-        false = torch.zeros(1, dtype=torch.bool)
+        false = torch.zeros(self.x.shape, dtype=torch.bool)
         return TensorDict({"observation": self.x.clone(), "reward": -(self.x ** 2),
-                           "done": false, "terminated": false.clone()}, [])
+                           "done": false, "terminated": false.clone()}, self.batch_size)
 
     def _set_seed(self, seed: int | None) -> None:
         self.rng.manual_seed(0 if seed is None else int(seed))
 
 
-def make_point_mass() -> TransformedEnv:
-    return TransformedEnv(PointMass1D(), StepCounter(max_steps=25))
+def make_point_mass(num_envs: int | None = None) -> TransformedEnv:
+    return TransformedEnv(PointMass1D(num_envs), StepCounter(max_steps=25))
 
 
 POINT_NETS = NetworkConfig(obs_dim=1, action_dim=1, actor_hidden=(32, 32),
@@ -117,6 +130,11 @@ def assert_td_equal(a: TensorDict, b: TensorDict) -> None:
         assert torch.equal(a[key], b[key]), key
 
 
+
+def agent_adam_states(ens: DDPGEnsemble, i: int) -> list[dict[str, torch.Tensor]]:
+    """Agent ``i``'s Adam state, one dict per parameter (views are parameter-major)."""
+    n, opt = ens.num_agents, ens.adam.optimizer
+    return [opt.state[v] for group in opt.param_groups for v in group["params"][i::n]]
 # -- the newest-episode sampler ----------------------------------------------------------
 def test_forced_schedule_batch_one_every_window_and_prefix() -> None:
     counts = forced_counts(0.05, 1, 3000)
@@ -246,7 +264,6 @@ def test_sampler_state_round_trip_continues_identically() -> None:
     a, b = rb.sample(40), rb2.sample(40)
     assert torch.equal(a["w"], b["w"])
 
-
 # -- the noise schedule ------------------------------------------------------------------
 def test_noise_schedule_paper_values() -> None:
     schedule = NoiseSchedule()
@@ -296,10 +313,50 @@ def test_noise_module_per_agent_counters() -> None:
     assert torch.allclose(noise.fraction, torch.tensor([0.15, 0.10, 0.05]))
     noise.end_episode(60, agent=0)
     assert torch.allclose(noise.fraction, torch.tensor([0.10, 0.10, 0.05]))
-    out = noise._add_noise(torch.zeros(3, 5000, 6))
+    out = noise.perturb(torch.zeros(3, 5000, 6))
     assert torch.allclose(out.std(dim=(1, 2)), torch.tensor([0.2, 0.2, 0.1]), rtol=0.03)
     with pytest.raises(ValueError, match="num_agents"):
-        noise._add_noise(torch.zeros(2, 6))
+        noise.perturb(torch.zeros(2, 6))
+
+
+@pytest.mark.parametrize("num_agents", [None, 3])
+def test_noise_draws_are_the_seeded_gaussians_scaled_by_the_schedule(num_agents) -> None:
+    """Each draw is ``randn`` of the agent's own generator (seeded with its seed) times
+    ``fraction(episode) * (high - low)``, clamped; the TensorDict face and ``perturb``
+    consume the same stream, and a checkpoint continues it."""
+    low = torch.tensor([-1.0, -0.5, -2.0])
+    high = torch.tensor([1.0, 0.5, 0.0])
+    seeds = [11, 12, 13]
+    count = 1 if num_agents is None else num_agents
+    noise = ScheduledGaussianNoise(low, high, 3, num_agents=num_agents,
+                                   seed=seeds if num_agents else seeds[0])
+    gens = [torch.Generator().manual_seed(s) for s in seeds[:count]]
+    episodes = torch.zeros(count, dtype=torch.long)
+    action = torch.rand(count, 4, 3) * (high - low) + low
+
+    def expected() -> torch.Tensor:
+        frac = torch.tensor([NoiseSchedule().fraction(int(e)) for e in episodes],
+                            dtype=torch.float32)
+        draws = torch.stack([torch.randn(4, 3, generator=g) for g in gens])
+        sigma = frac.reshape(count, 1, 1) * (high - low)
+        return torch.clamp(action + draws * sigma, low, high)
+
+    def shaped(x: torch.Tensor) -> torch.Tensor:
+        return x[0] if num_agents is None else x
+
+    for ended in (0, 49, 1, 30, 20):  # crosses the 15% -> 10% -> 5% stages
+        noise.end_episode(ended if num_agents is None else torch.full((count,), ended))
+        episodes += ended
+        assert torch.equal(noise.perturb(shaped(action)), shaped(expected()))
+        with set_exploration_type(ExplorationType.RANDOM):
+            out = noise(TensorDict({"action": shaped(action)}, []))["action"]
+        assert torch.equal(out, shaped(expected()))
+    saved = noise.state_dict()
+    other = ScheduledGaussianNoise(low, high, 3, num_agents=num_agents,
+                                   seed=[0, 0, 0] if num_agents else 0)
+    other.load_state_dict(saved)
+    assert torch.equal(other.sigma, noise.sigma)
+    assert torch.equal(other.perturb(shaped(action)), shaped(expected()))
 
 
 def test_flush_denormal_context_sets_and_restores() -> None:
@@ -311,59 +368,91 @@ def test_flush_denormal_context_sets_and_restores() -> None:
     with flush_denormal(enabled=False):
         assert not flush_denormal_is_on()
 
-
 # -- configs -----------------------------------------------------------------------------
 def test_config_presets_and_validation() -> None:
     paper = DDPG_PRESETS["paper"]
     assert (paper.lr_actor, paper.lr_critic, paper.gamma, paper.tau) == (1e-4, 1e-4, 0.99,
                                                                          0.01)
-    assert (paper.buffer_size, paper.steps_per_update_block, paper.updates_per_block,
-            paper.batch_size, paper.newest_fraction) == (2_000_000, 1000, 1000, 1, 0.05)
+    assert (paper.buffer_size, paper.updates_per_block, paper.batch_size,
+            paper.newest_fraction) == (2_000_000, 1000, 1, 0.05)
     assert paper.noise == NoiseSchedule() and paper.target_update == "block"
     assert DDPGConfig.from_dict(DDPG_PRESETS["fast"].to_dict()) == DDPG_PRESETS["fast"]
-    assert ddpg_preset("fast", seed=3).seed == 3
-    with pytest.raises(KeyError, match="available"):
+    assert ddpg_preset("fast", tau=0.02).tau == 0.02
+    with pytest.raises(ValueError, match="slow"):
         ddpg_preset("slow")
     with pytest.raises(ValueError, match="tau"):
         DDPGConfig(tau=0.0)
     with pytest.raises(ValueError, match="target_update"):
         DDPGConfig(target_update="sometimes")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(ValueError, match="lr"):
         DDPGConfig.from_dict({"lr": 1e-3})
 
 
-# -- the lone agent ----------------------------------------------------------------------
-def test_ddpg_learns_point_mass_through_a_collector() -> None:
+# -- learning ----------------------------------------------------------------------------
+def collect_and_train(ens: DDPGEnsemble, *, frames_per_agent: int, frames_per_batch: int,
+                      seed: int = 0) -> list[list[float]]:
+    """Trains ``ens`` through a TorchRL Collector over ``num_agents`` point masses.
+
+    Returns every finished episode's return, per agent.
+    """
+    n = ens.num_agents
+    collector = Collector(make_point_mass(n), ens.exploration_policy,
+                          frames_per_batch=n * frames_per_batch,
+                          total_frames=n * frames_per_agent,
+                          exploration_type=ExplorationType.RANDOM,
+                          auto_register_policy_transforms=False)
+    collector.set_seed(seed)
+    returns: list[list[float]] = [[] for _ in range(n)]
+    running = [0.0] * n
+    try:
+        for batch in collector:
+            for i in range(n):
+                rewards = batch[i].get(("next", "reward")).reshape(-1).tolist()
+                dones = batch[i].get(("next", "done")).reshape(-1).tolist()
+                for r, d in zip(rewards, dones, strict=True):
+                    running[i] += r
+                    if d:
+                        returns[i].append(running[i])
+                        running[i] = 0.0
+            ens.observe(batch)
+            if ens.ready():
+                ens.train_block()
+    finally:
+        collector.shutdown()
+    return returns
+
+
+def test_ensemble_learns_point_mass_through_a_collector() -> None:
     """Return of a 25-step point-mass task rises from -13..-50 (random init) to near 0.
 
-    Seeds 0-4 all ended between -0.3 and -0.7 with this budget (the optimum is about -0.6
-    for x0 ~ U(-1, 1)); the test uses seed 0.
+    With this budget, the 8 agents of ensemble seeds 0, 2, 4, 6 (collector seeds 0-3)
+    ended between -0.4 and -1.15 (the optimum is about -0.6 for x0 ~ U(-1, 1), and the
+    last episodes still explore); the test uses ensemble seed 0.
     """
     cfg = DDPGConfig(lr_actor=3e-3, lr_critic=3e-3, tau=0.02, batch_size=32,
-                     steps_per_update_block=100, updates_per_block=50, buffer_size=10_000,
-                     target_update="update", noise=NoiseSchedule(((None, 0.1),)))
-    agent = DDPGAgent(cfg, POINT_NETS, seed=0)
-    result = train_ddpg(make_point_mass, agent, total_frames=1200)
-    returns = result.episode_returns
-    assert len(returns) == 48 and result.frames == 1200
-    first, last = sum(returns[:8]) / 8, sum(returns[-8:]) / 8
-    # stated margin: at least 6 return units better, and within 1.5 of the optimum
-    assert last > first + 6.0, (first, last)
-    assert last > -2.0, (first, last)
-    assert agent.episodes == 48 and agent.env_steps == 1200
-    assert agent.updates == 12 * 50
+                     updates_per_block=50, buffer_size=10_000, target_update="update",
+                     noise=NoiseSchedule(((None, 0.1),)))
+    ens = DDPGEnsemble(cfg, POINT_NETS, 2, seed=0)
+    returns = collect_and_train(ens, frames_per_agent=1500, frames_per_batch=100)
+    for agent_returns in returns:
+        assert len(agent_returns) == 60
+        first, last = sum(agent_returns[:8]) / 8, sum(agent_returns[-8:]) / 8
+        # stated margin: at least 6 return units better, and within 1.5 of the optimum
+        assert last > first + 6.0, (first, last)
+        assert last > -2.0, (first, last)
+    assert ens.episodes.tolist() == [60, 60] and ens.env_steps.tolist() == [1500, 1500]
+    assert ens.updates == 15 * 50
 
 
-def test_train_ddpg_callback_can_stop_and_sees_each_block() -> None:
-    cfg = small_config(steps_per_update_block=50, updates_per_block=2)
-    agent = DDPGAgent(cfg, POINT_NETS, seed=0)
+def test_reference_train_ddpg_callback_can_stop_and_sees_each_block() -> None:
+    agent = DDPGAgent(small_config(updates_per_block=2), POINT_NETS, seed=0)
     seen: list[int] = []
 
     def stop_after_three(agent: DDPGAgent, result: object) -> bool:
         seen.append(agent.env_steps)
         return len(seen) == 3
 
-    result = train_ddpg(make_point_mass, agent, total_frames=10_000,
+    result = train_ddpg(make_point_mass, agent, total_frames=10_000, frames_per_batch=50,
                         callback=stop_after_three)
     assert seen == [50, 100, 150] and result.frames == 150 and agent.blocks == 3
     with pytest.raises(ValueError, match="total_frames"):
@@ -372,88 +461,107 @@ def test_train_ddpg_callback_can_stop_and_sees_each_block() -> None:
 
 def test_train_block_updates_and_targets_follow_the_mode() -> None:
     data = transitions([50, 50], obs_dim=WALKER.obs_dim, action_dim=WALKER.action_dim)
-    block = DDPGAgent(small_config(target_update="block"), WALKER, seed=1)
-    block.observe(data)
-    before = block.snapshot()
-    targets_before = block.loss.target_actor_network_params.clone()
-    block.train_block()
-    after = block.snapshot()
-    targets_after = block.loss.target_actor_network_params
+    ens = DDPGEnsemble(small_config(target_update="block"), WALKER, 1, seed=1)
+    ens.observe(data, agent=0)
+    before = ens.snapshot(0)
+    targets_before = ens.target_actor_params[0].clone()
+    ens.train_block()
+    after = ens.snapshot(0)
     assert max_abs_diff(before["actor"], after["actor"]) > 0
     # one soft update per block: target = (1 - tau) * old target + tau * new params
     expected = targets_before.apply(lambda t, p: t.lerp(p, 0.01), after["actor"])
-    assert max_abs_diff(expected, targets_after) < 1e-7
+    assert max_abs_diff(expected, ens.target_actor_params[0]) < 1e-7
     with pytest.raises(RuntimeError, match="empty"):
-        DDPGAgent(small_config(), WALKER).train_block()
+        DDPGEnsemble(small_config(), WALKER, 1).train_block()
 
 
 def test_observe_rejects_batched_streams_and_missing_keys() -> None:
-    agent = DDPGAgent(small_config(), SMALL)
+    ens = DDPGEnsemble(small_config(), SMALL, 2)
     data = transitions([5], obs_dim=3, action_dim=2)
     with pytest.raises(ValueError, match="time-ordered"):
-        agent.observe(torch.stack([data, data]))
+        ens.observe(torch.stack([data, data]), agent=0)
+    with pytest.raises(ValueError, match="num_agents=2"):
+        ens.observe(torch.stack([data, data, data]))
     with pytest.raises(KeyError, match="lack"):
-        agent.observe(data.exclude(("next", "terminated")))
+        ens.observe(data.exclude(("next", "terminated")), agent=1)
+    with pytest.raises(IndexError):
+        ens.observe(data, agent=2)
+
+
+def test_replay_buffers_allocate_without_torchrl_info_lines() -> None:
+    """The first write to each agent's lazy storage logs nothing at INFO; other TorchRL
+    logging (its level, warnings) is left as it was."""
+    records: list[logging.LogRecord] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            records.append(record)
+
+    logger = logging.getLogger("torchrl")
+    handler = Keep(level=logging.DEBUG)
+    logger.addHandler(handler)
+    level = logger.level
+    try:
+        logger.setLevel(logging.INFO)
+        ens = DDPGEnsemble(small_config(), SMALL, 3)
+        ens.observe(torch.stack([transitions([5], obs_dim=3, action_dim=2)] * 3))
+        assert [len(rb) for rb in ens.replays] == [5, 5, 5]
+        assert not [r for r in records if "LazyTensorStorage" in r.getMessage()]
+        assert logger.level == logging.INFO
+        # the same write through a plain TorchRL buffer does log it: the check is sharp
+        plain = ReplayBuffer(storage=LazyTensorStorage(10))
+        plain.extend(transitions([5]))
+        assert [r for r in records if "Initialized LazyTensorStorage" in r.getMessage()]
+        # a logger set to DEBUG by the user keeps everything
+        records.clear()
+        logger.setLevel(logging.DEBUG)
+        rb = ReplayBuffer(storage=LazyTensorStorage(10))
+        extend_quietly(rb, transitions([5]))
+        assert [r for r in records if "LazyTensorStorage" in r.getMessage()]
+    finally:
+        logger.setLevel(level)
+        logger.removeHandler(handler)
 
 
 def test_snapshot_and_load_snapshot_carry_actor_and_critic() -> None:
-    cfg = small_config()
-    a, b = DDPGAgent(cfg, WALKER, seed=1), DDPGAgent(cfg, WALKER, seed=2)
-    a.observe(transitions([40, 30], obs_dim=17, action_dim=6, seed=1))
-    b.observe(transitions([25, 25], obs_dim=17, action_dim=6, seed=2))
-    a.train_block()
-    b.train_block()
-    elite = a.snapshot()
-    adam_before = [s["exp_avg"].clone() for s in b.optimizer.state.values()]
-    buffer_before, episodes_before = len(b.replay), int(b.noise.episode)
-    b.load_snapshot(elite)
-    obs = TensorDict({"observation": torch.randn(16, 17), "action": torch.rand(16, 6)}, [16])
-    assert torch.equal(a.actor(obs.clone())["action"], b.actor(obs.clone())["action"])
-    assert torch.equal(a.critic(obs.clone())["state_action_value"],
-                       b.critic(obs.clone())["state_action_value"])
+    ens = DDPGEnsemble(small_config(), WALKER, 2, seed=1)
+    ens.observe(transitions([40, 30], obs_dim=17, action_dim=6, seed=1), agent=0)
+    ens.observe(transitions([25, 25], obs_dim=17, action_dim=6, seed=2), agent=1)
+    ens.train_block()
+    elite = ens.snapshot(0)
+    adam_before = [s["exp_avg"].clone() for s in agent_adam_states(ens, 1)]
+    buffer_before, episodes_before = len(ens.replays[1]), int(ens.noise.episode[1])
+    ens.load_snapshot(1, elite)
+    obs = torch.randn(16, 17)
+    actions = ens.actor_forward(torch.stack([obs, obs]))
+    assert torch.equal(actions[0], actions[1])
+    actor, critic = build_actor(WALKER), build_critic(WALKER)
+    td = TensorDict({"observation": obs, "action": torch.rand(16, 6)}, [16])
+    with torch.no_grad():
+        TensorDict.from_module(actor).update_(ens.snapshot(1)["actor"])
+        TensorDict.from_module(critic).update_(ens.snapshot(1)["critic"])
+        torch.testing.assert_close(actor(td.clone())["action"], actions[1])
+        q = ens.batched_critic(ens._critic_compute, torch.stack([obs, obs]),
+                               torch.stack([td["action"], td["action"]]))
+        torch.testing.assert_close(critic(td.clone())["state_action_value"], q[1])
+    assert_td_equal(ens.snapshot(1), elite)
     # targets reset to the elite; Adam moments, replay buffer, noise position kept
-    assert_td_equal(b.loss.target_actor_network_params.data, elite["actor"])
-    assert_td_equal(b.loss.target_value_network_params.data, elite["critic"])
-    for old, state in zip(adam_before, b.optimizer.state.values(), strict=True):
+    assert_td_equal(ens.target_actor_params[1], elite["actor"])
+    assert_td_equal(ens.target_critic_params[1], elite["critic"])
+    for old, state in zip(adam_before, agent_adam_states(ens, 1), strict=True):
         assert torch.equal(old, state["exp_avg"])
-    assert len(b.replay) == buffer_before and int(b.noise.episode) == episodes_before
+    assert len(ens.replays[1]) == buffer_before
+    assert int(ens.noise.episode[1]) == episodes_before
     # the snapshot is a copy: training on does not change it
     saved = elite.clone()
-    a.train_block()
+    ens.train_block()
     assert_td_equal(elite, saved)
     # an elite of the other robot is refused, naming the entry
-    hexapod = DDPGAgent(cfg, NETWORK_PRESETS["hexapod"]).snapshot()
+    hexapod = DDPGEnsemble(small_config(), domain_network("hexapod"), 1).snapshot(0)
     with pytest.raises(ValueError, match="shape"):
-        b.load_snapshot(hexapod)
+        ens.load_snapshot(1, hexapod)
     with pytest.raises(KeyError, match="critic"):
-        b.load_snapshot(TensorDict({"actor": elite["actor"]}, []))
-
-
-@pytest.mark.parametrize("include_replay", [True, False])
-def test_state_dict_round_trip_is_bit_exact(include_replay: bool) -> None:
-    cfg = small_config(target_update="update")
-    agent = DDPGAgent(cfg, WALKER, seed=4)
-    agent.observe(transitions([30, 30], obs_dim=17, action_dim=6, seed=4))
-    agent.train_block()
-    buf = io.BytesIO()
-    torch.save(agent.state_dict(include_replay=include_replay), buf)
-    buf.seek(0)
-    clone = DDPGAgent(cfg, WALKER, seed=123)
-    clone.load_state_dict(torch.load(buf, weights_only=False))
-    assert_td_equal(agent.snapshot(), clone.snapshot())
-    assert_td_equal(agent.loss.target_value_network_params.data,
-                    clone.loss.target_value_network_params.data)
-    if not include_replay:
-        assert len(clone.replay) == 0
-        agent.replay.empty()
-    more = transitions([20, 20], obs_dim=17, action_dim=6, seed=5)
-    for ag in (agent, clone):
-        ag.observe(more)
-        ag.train_block()
-    assert_td_equal(agent.snapshot(), clone.snapshot())
-    obs = TensorDict({"observation": torch.randn(5, 17)}, [5])
-    assert torch.equal(agent.act(obs.clone(), explore=True)["action"],
-                       clone.act(obs.clone(), explore=True)["action"])
+        ens.load_snapshot(1, TensorDict({"actor": elite["actor"]}, []))
 
 
 # -- the batched ensemble ----------------------------------------------------------------
@@ -532,7 +640,7 @@ def test_ensemble_agents_do_not_depend_on_the_ensemble_size(nets: str) -> None:
     give the same map. The hexapod's tensors (e.g. 300-element biases) are where fused
     Adam over stacked tensors broke it: its scalar tail rounds differently.
     """
-    net = WALKER if nets == "walker2d" else NETWORK_PRESETS["hexapod"]
+    net = WALKER if nets == "walker2d" else domain_network("hexapod")
     cfg = small_config(updates_per_block=4, lr_critic=3e-4, batch_size=8)
     data = [transitions([30, 30], obs_dim=net.obs_dim, action_dim=net.action_dim, seed=i)
             for i in range(3)]
@@ -547,34 +655,63 @@ def test_ensemble_agents_do_not_depend_on_the_ensemble_size(nets: str) -> None:
             single.train_block()
     for i, single in enumerate(singles):
         assert_td_equal(whole.snapshot(i), single.snapshot(0))
-    for p, q in zip(whole.optimizer.state.values(), singles[2].optimizer.state.values(),
+    for p, q in zip(agent_adam_states(whole, 2), agent_adam_states(singles[2], 0),
                     strict=True):
-        assert torch.equal(p["exp_avg_sq"][2], q["exp_avg_sq"][0])
+        assert torch.equal(p["exp_avg_sq"], q["exp_avg_sq"])
         assert torch.equal(p["step"], q["step"])
 
 
-def test_ensemble_fast_adam_step_matches_optimizer_step() -> None:
+@pytest.mark.skipif(not fused_kernel_available(), reason="kernel step not used here")
+def test_per_agent_adam_kernel_step_equals_the_public_step() -> None:
+    """The fused-kernel step and the public ``optimizer.step()`` give the same update (bit
+    for bit) and the same optimizer state, from a fresh start and across a reload."""
     cfg = small_config(updates_per_block=6, lr_critic=3e-4)
     runs = []
-    for fast in (True, False):
+    for kernel in (True, False):
         ens = DDPGEnsemble(cfg, WALKER, 2, seed=5)
-        ens.fast_adam = fast
+        ens.adam.use_kernel = kernel
         ens.observe(torch.stack([transitions([30, 30], obs_dim=17, action_dim=6, seed=i)
                                  for i in range(2)]))
         ens.train_block()
         ens.train_block()
         runs.append(ens)
     for i in range(2):
-        a, b = runs[0].snapshot(i), runs[1].snapshot(i)
-        for key in a.keys(True, True):
-            torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
-    for p, q in zip(runs[0].optimizer.state.values(), runs[1].optimizer.state.values(),
-                    strict=True):
-        assert p.keys() == q.keys() and p["step"].dtype == q["step"].dtype
-        torch.testing.assert_close(p["exp_avg_sq"], q["exp_avg_sq"], rtol=1e-4, atol=1e-9)
-        assert torch.equal(p["step"], q["step"])
-    # the state written by the fast path loads into a plain fused Adam
-    runs[1].optimizer.load_state_dict(runs[0].optimizer.state_dict())
+        assert_td_equal(runs[0].snapshot(i), runs[1].snapshot(i))
+    states = [r.adam.state_dict()["state"] for r in runs]
+    assert states[0].keys() == states[1].keys()
+    for key in states[0]:
+        for name, value in states[0][key].items():
+            assert torch.equal(value, states[1][key][name]), (key, name)
+    # state written by one path loads into the other and both continue identically
+    buf = io.BytesIO()
+    torch.save(runs[0].adam.state_dict(), buf)
+    buf.seek(0)
+    runs[1].adam.load_state_dict(torch.load(buf))
+    runs[0].train_block()
+    runs[1].train_block()
+    for i in range(2):
+        assert_td_equal(runs[0].snapshot(i), runs[1].snapshot(i))
+
+
+def test_per_agent_adam_falls_back_to_the_public_step(monkeypatch) -> None:
+    stacked = torch.randn(3, 4, 5).requires_grad_(True)
+    assert fused_kernel_available() == hasattr(torch, "_fused_adam_")
+    monkeypatch.setattr(per_agent_adam.torch, "__version__", "9.1.0")
+    assert not fused_kernel_available()
+    adam = PerAgentAdam([([stacked], 1e-2)])
+    assert not adam.use_kernel
+    with pytest.raises(RuntimeError, match="not checked"):
+        PerAgentAdam([([stacked], 1e-2)], use_kernel=True)
+    grad = torch.randn(3, 4, 5)
+    before = stacked.detach().clone()
+    adam.step([grad])
+    lone = [before[i].clone().requires_grad_(True) for i in range(3)]
+    for i, p in enumerate(lone):
+        p.grad = grad[i].clone()
+        torch.optim.Adam([p], lr=1e-2, fused=True).step()
+        assert torch.equal(stacked.detach()[i], p.detach())
+    with pytest.raises(ValueError, match="1 gradients"):
+        adam.step([grad, grad])
 
 
 @pytest.mark.parametrize("target_update", ["block", "update"])
@@ -626,7 +763,7 @@ def test_ensemble_act_observe_snapshot_and_errors() -> None:
     with pytest.raises(RuntimeError, match="empty"):
         ens.train_block()
     # load_snapshot changes agent i only, actor and critic and targets
-    other = DDPGAgent(small_config(), SMALL, seed=99).snapshot()
+    other = DDPGEnsemble(small_config(), SMALL, 1, seed=99).snapshot(0)
     before = [ens.snapshot(i) for i in range(n)]
     ens.load_snapshot(1, other)
     assert_td_equal(ens.snapshot(1), other)
@@ -637,8 +774,9 @@ def test_ensemble_act_observe_snapshot_and_errors() -> None:
         ens.snapshot(n)
 
 
-def test_ensemble_state_dict_round_trip_is_bit_exact() -> None:
-    cfg = small_config(updates_per_block=8)
+@pytest.mark.parametrize("include_replay", [True, False])
+def test_ensemble_state_dict_round_trip_is_bit_exact(include_replay: bool) -> None:
+    cfg = small_config(updates_per_block=8, target_update="update")
     n = 2
     ens = DDPGEnsemble(cfg, SMALL, n, seed=3)
     data = torch.stack([transitions([20, 20], obs_dim=3, action_dim=2, seed=i)
@@ -646,10 +784,17 @@ def test_ensemble_state_dict_round_trip_is_bit_exact() -> None:
     ens.observe(data)
     ens.train_block()
     buf = io.BytesIO()
-    torch.save(ens.state_dict(include_replay=True), buf)
+    torch.save(ens.state_dict(include_replay=include_replay), buf)
     buf.seek(0)
     clone = DDPGEnsemble(cfg, SMALL, n, seed=50)
     clone.load_state_dict(torch.load(buf, weights_only=False))
+    for i in range(n):
+        assert_td_equal(ens.snapshot(i), clone.snapshot(i))
+    assert_td_equal(ens.target_critic_params, clone.target_critic_params)
+    if not include_replay:
+        assert [len(rb) for rb in clone.replays] == [0] * n
+        for rb in ens.replays:
+            rb.empty()
     more = torch.stack([transitions([10, 15], obs_dim=3, action_dim=2, seed=10 + i)
                         for i in range(n)])
     for e in (ens, clone):
