@@ -1,9 +1,11 @@
-"""The paper's baselines (Sec. IV-E): MAP-Elites map creation and standalone DDPG policies.
+"""The paper's baselines (Sec. IV-E): what is not an emitter of the QD loop.
 
-- :mod:`mmprl_rl.baselines.map_elites`: MAP-Elites on the same archive, descriptor and
-  evaluation code as MMPRL (paper III-D-1);
-- :mod:`mmprl_rl.baselines.ddpg`: eight standalone DDPG agents, each keeping its best
-  policy rather than its last (paper IV-E-2);
+The baselines' training runs are emitters of :class:`~mmprl_rl.qd.QDLoop`: MAP-Elites is
+:class:`~mmprl_rl.emitters.GaussianEmitter` (paper III-D-1) and the standalone DDPG
+policies are :class:`~mmprl_rl.emitters.StandaloneDDPGEmitter` (IV-E-2). Here:
+
+- :mod:`mmprl_rl.baselines.ddpg`: the standalone DDPG policies kept (best, not last), their
+  files, and their distances in the damage scenarios (the crosses of Figs. 5 and 8);
 - :mod:`mmprl_rl.baselines.compare`: MMPRL vs MAP-Elites at equal budgets (Fig. 3).
 
 See docs/baselines.md.
