@@ -7,6 +7,7 @@ nav:
   - Home: index.md
   - Quickstart: quickstart.md
   - Domains:
+      - The domain contract: domains.md
       - Walker2D: walker2d.md
       - Hexapod: hexapod.md
   - The map (archive): archive.md

@@ -3,6 +3,7 @@
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py               # domain vs mj_step
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --integrators # docs table
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --terrain     # boxes vs hfield
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --accessors   # cached structs
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --facts       # docs numbers
 
 The domain's rate is full ``control.Environment.step`` calls (5 physics steps, 13 rays,
@@ -19,7 +20,7 @@ import time
 
 import mujoco
 import numpy as np
-from lxml import etree
+from dm_control.rl import control
 
 from domains import hexapod
 from domains.hexapod import model as hexapod_model
@@ -46,9 +47,9 @@ def _best_pair(fn_a, fn_b, repeats: int) -> tuple[float, float]:
     return best_a, best_b
 
 
-def domain_vs_raw(task: str, scenario: str, steps: int, repeats: int) -> None:
+def domain_vs_raw(scenario: str, terrain: str | None, steps: int, repeats: int) -> None:
     """Prints control steps/s of the domain and of raw mj_step on the same model."""
-    env = hexapod.load(task, scenario=scenario, random=0)
+    env = hexapod.load("walk", scenario=scenario, terrain=terrain, random=0)
     actions = [tripod_gait(k * hexapod.CONTROL_TIMESTEP, frequency=1.0) for k in range(steps)]
 
     def run_env() -> None:
@@ -72,7 +73,7 @@ def domain_vs_raw(task: str, scenario: str, steps: int, repeats: int) -> None:
     env_rate = steps / t_env
     raw_rate = steps * hexapod.N_SUB_STEPS / t_raw
     raw_ctrl = raw_rate / hexapod.N_SUB_STEPS
-    name = f"{task} {scenario}"
+    name = f"{scenario} {terrain or ''}"
     print(f"{name:15s} domain {env_rate:6.0f} control steps/s | raw mj_step {raw_rate:6.0f} "
           f"steps/s = {raw_ctrl:7.0f} control steps/s | ratio domain/raw {env_rate / raw_ctrl:.2f}")
 
@@ -103,11 +104,10 @@ def integrators(repeats: int) -> None:
     reference: dict[float, np.ndarray] = {}
     for integrator in ("implicitfast", "implicit", "Euler", "RK4"):
         for armature in (hexapod_model.JOINT_ARMATURE, 0.0):
-            xml, _ = hexapod.get_model_and_assets("N")
-            xml = xml.replace('integrator="implicitfast"', f'integrator="{integrator}"')
-            xml = xml.replace(f'armature="{hexapod_model.JOINT_ARMATURE:g}"',
-                              f'armature="{armature:g}"')
-            m = mujoco.MjModel.from_xml_string(xml)
+            root = hexapod_model.build_model()
+            root.option.integrator = integrator
+            root.default.joint.armature = armature
+            m = mujoco.MjModel.from_xml_string(root.to_xml_string())
             d = mujoco.MjData(m)
             rng = np.random.default_rng(0)
             stats = {"warnings": 0, "qdot": 0.0}
@@ -140,21 +140,18 @@ def integrators(repeats: int) -> None:
 def terrain(repeats: int) -> None:
     """Physics steps/s on the floor plane, plane + the training's boxes, and a 2 cm hfield."""
     variants = {}
-    root = hexapod_model.build_xml()
-    variants["plane"] = etree.tostring(root).decode()
+    variants["plane"] = hexapod_model.model_xml()
     variants["plane + 22 boxes"] = hexapod.get_model_and_assets("N", "stairs")[0]
     for name, (ncol, nrow) in {"hfield 2 cm x 5 cm": (2501, 321),
                                "hfield 1 cm x 5 cm": (5001, 321)}.items():
-        root = hexapod_model.build_xml()
-        floor = root.find(".//geom[@name='floor']")
-        for key in ("size",):
-            floor.attrib.pop(key)
-        floor.set("type", "hfield")
-        floor.set("hfield", "ground")
-        floor.set("pos", "20 0 -2")
-        etree.SubElement(root.find("asset"), "hfield", name="ground", nrow=str(nrow),
-                         ncol=str(ncol), size="25 8 4 0.1")
-        variants[name] = etree.tostring(root).decode()
+        root = hexapod_model.build_model()
+        root.asset.add("hfield", name="ground", nrow=nrow, ncol=ncol, size=(25, 8, 4, 0.1))
+        floor = root.find("geom", "floor")
+        floor.size = None
+        floor.type = "hfield"
+        floor.hfield = "ground"
+        floor.pos = (20, 0, -2)
+        variants[name] = root.to_xml_string()
     for name, xml in variants.items():
         m = mujoco.MjModel.from_xml_string(xml)
         if m.nhfield:
@@ -179,6 +176,74 @@ def terrain(repeats: int) -> None:
 
         rate = 4000 / _best(run, repeats)
         print(f"{name:20s} {rate:8.0f} physics steps/s, mean contacts {np.mean(ncon):.1f}")
+
+
+class _UncachedPhysics(hexapod.Physics):
+    """The domain's Physics, but its measurements fetch dm_control's ``physics.model.ptr``
+    and ``physics.data.ptr`` on every access instead of once per compiled model."""
+
+    @property
+    def _m(self) -> mujoco.MjModel:
+        return self.model.ptr
+
+    @_m.setter
+    def _m(self, _: mujoco.MjModel) -> None:
+        pass
+
+    @property
+    def _d(self) -> mujoco.MjData:
+        return self.data.ptr
+
+    @_d.setter
+    def _d(self, _: mujoco.MjData) -> None:
+        pass
+
+
+def accessors(steps: int, repeats: int) -> None:
+    """Cost of a control step with the raw structs cached in Physics against fetched from
+    dm_control on every access: the full ``Environment.step`` and the task's part of it
+    (everything but ``physics.step``). Each of ``repeats`` rounds times both variants on
+    ``steps`` control steps, one after the other; the per-round differences are paired, so
+    their median is robust to the load of a shared machine."""
+    xml, _ = hexapod.get_model_and_assets("N")
+    actions = [tripod_gait(k * hexapod.CONTROL_TIMESTEP, frequency=1.0) for k in range(steps)]
+    envs = []
+    for physics_class in (hexapod.Physics, _UncachedPhysics):
+        task = hexapod.Walk(scenario="N", random=0)
+        envs.append(control.Environment(
+            physics_class.from_xml_string(xml), task, n_sub_steps=hexapod.N_SUB_STEPS,
+            time_limit=hexapod.EPISODE_STEPS * hexapod.CONTROL_TIMESTEP))
+    rewards = []
+    for env in envs:  # both give the same episode
+        env.reset()
+        rewards.append([env.step(a).reward for a in actions[:200]])
+    assert rewards[0] == rewards[1]
+
+    def full(env) -> None:
+        env.reset()
+        for a in actions:
+            if env.step(a).last():
+                env.reset()
+
+    def task_part(env) -> None:
+        physics, task = env.physics, env.task
+        env.reset()
+        for a in actions:
+            task.before_step(a, physics)
+            task.after_step(physics)
+            task.get_reward(physics)
+            task.get_observation(physics)
+            task.get_termination(physics)
+
+    for label, run in (("Environment.step", full), ("task methods", task_part)):
+        cached, fetched = [], []
+        for _ in range(repeats):
+            cached.append(_best(lambda run=run: run(envs[0]), 1) / steps * 1e6)
+            fetched.append(_best(lambda run=run: run(envs[1]), 1) / steps * 1e6)
+        diff = float(np.median(np.subtract(fetched, cached)))
+        print(f"walk N, {label:16s}: best {min(cached):6.1f} us a control step with the "
+              f"structs cached, {min(fetched):6.1f} us fetched per access; median paired "
+              f"difference {diff:+.2f} us ({diff / float(np.median(cached)):+.1%})")
 
 
 def facts() -> None:
@@ -270,6 +335,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--integrators", action="store_true")
     parser.add_argument("--terrain", action="store_true")
+    parser.add_argument("--accessors", action="store_true")
     parser.add_argument("--facts", action="store_true")
     args = parser.parse_args()
     if args.facts:
@@ -278,9 +344,11 @@ def main() -> None:
         integrators(args.repeats)
     elif args.terrain:
         terrain(args.repeats)
+    elif args.accessors:
+        accessors(args.steps, args.repeats)
     else:
-        for task, scenario in (("walk", "N"), ("walk_stairs", "N"), ("walk", "S10")):
-            domain_vs_raw(task, scenario, args.steps, args.repeats)
+        for scenario, terrain_kind in (("N", None), ("N", "stairs"), ("S10", None)):
+            domain_vs_raw(scenario, terrain_kind, args.steps, args.repeats)
 
 
 if __name__ == "__main__":

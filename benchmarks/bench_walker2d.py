@@ -4,8 +4,8 @@ Three ways to advance one control step (4 physics steps of 0.002 s) of the same 
 model, random actions, reset on a fall:
 
 * ``raw``: ``data.ctrl[:] = a; mujoco.mj_step(model, data, nstep=4)`` (the floor);
-* ``task``: the domain contract's sequence ``before_step / physics.step / after_step /
-  get_reward / get_termination / get_observation`` (what a batched evaluator calls);
+* ``task``: the task's methods alone, ``before_step / physics.step / after_step /
+  get_reward / get_termination / get_observation``;
 * ``env``: ``dm_control.rl.control.Environment.step`` (what TorchRL's wrapper calls).
 
 Usage::

@@ -99,7 +99,7 @@ class Runner:
         self.env = load("walk", scenario="N", random=0)
 
     def __call__(self, controller: Controller, seed: int) -> tuple[int, float, np.ndarray]:
-        self.env.task._random = np.random.RandomState(seed)  # the reset noise of episode
+        self.env.task.random.seed(seed)  # the reset noise of episode
         ts = self.env.reset()
         x0 = float(ts.observation["x_position"][0])
         behavior, n = [], 0

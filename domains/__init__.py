@@ -1,13 +1,15 @@
 """dm_control suite-style MuJoCo domains of MMPRL (paper Sec. IV-A, IV-B).
 
-Each domain is a package with its MJCF (or MJCF builder) and one module with ``Physics``,
-``Task``, task constructors registered in ``SUITE``, a ``SCENARIOS`` registry of the
-paper's damage and world-change scenarios, ``DESCRIPTOR_SPACE`` and ``raw_descriptor``:
+Each domain is a package whose module follows the domain contract of
+:mod:`domains.common.contract` (``docs/domains.md``): ``load``, ``SUITE``, ``SCENARIOS``,
+``DESCRIPTOR_SPACE``, ``raw_descriptor``, ``EPISODE_STEPS`` and ``NETWORK``.
 
 - :mod:`domains.walker2d`: the Gymnasium ``Walker2d-v5`` walker;
 - :mod:`domains.hexapod`: an 18-DoF PhantomX-like hexapod.
+
+:mod:`domains.common` holds what they share (the contract, the scenario registry, model
+edits and descriptor spaces); this package re-exports it.
 """
 
-from domains.common import DescriptorSpace, Scenario, ScenarioRegistry, UnknownScenarioError
-
-__all__ = ["DescriptorSpace", "Scenario", "ScenarioRegistry", "UnknownScenarioError"]
+from domains.common import *  # noqa: F403
+from domains.common import __all__  # noqa: F401

@@ -3,9 +3,12 @@
 Every domain parses scenario names with its ``SCENARIOS`` registry
 (``domains/common/scenarios.py``): a name form is a regular expression and a builder that
 returns a :class:`~domains.common.Scenario`, whose ``mjcf_edit`` hook edits the robot's
-MJCF tree before it is compiled. Registering a form makes the new names work everywhere a
-scenario name is taken: ``make_env``, ``BatchedDomainEnv``, ``adapt_in_scenario`` and the
-recipes. This script adds ``F<p>``: both feet with ``p`` percent of their friction (1.9).
+model tree, a ``dm_control.mjcf.RootElement`` in every domain (the hexapod's too), before
+it is compiled. Registering a form makes the new names work everywhere a scenario name is
+taken: ``make_env``, ``BatchedDomainEnv``, ``adapt_in_scenario`` and the recipes. This
+script adds ``F<p>``: both feet with ``p`` percent of their friction (1.9). The hook is an
+:class:`~domains.common.MjcfEdit` (a function and its arguments, equal by value), so the
+domain builds the model text of each ``F<p>`` once and reuses it for every environment.
 
     python examples/custom_scenario.py --map runs/mmprl_walker2d_demo/map --scenario F10
     python examples/custom_scenario.py               # builds a small map first
@@ -17,7 +20,7 @@ floor has 0.7, so feet at 10% of 1.9 = 0.19 would still grip with 0.7; the edit 
 also raises the feet's ``priority`` so that their own friction is the contact's.
 
 How the adaptation runs in the new scenario: through the library,
-``mmprl_rl.adapt_eval.adapt_in_scenario(archive, "F10", ...)``, and through the recipe
+``mmprl_rl.adaptation.experiments.adapt_in_scenario(archive, "F10", ...)``, and through the recipe
 ``recipes/adapt_eval.py``, whose ``main(argv)`` is called in this process after the
 registration (a shell command ``python recipes/adapt_eval.py --scenario F10`` runs in a
 fresh interpreter that has never imported this file, so it does not know ``F10``).
@@ -26,7 +29,6 @@ fresh interpreter that has never imported this file, so it does not know ``F10``
 from __future__ import annotations
 
 import argparse
-import functools
 import importlib.util
 import json
 import re
@@ -38,17 +40,17 @@ import torch
 from dm_control import mjcf
 from tensordict import TensorDict
 
-from domains.common import Scenario
+from domains.common import MjcfEdit, Scenario
 from domains.walker2d import SCENARIOS
 from mmprl_rl import (
-    NETWORK_PRESETS,
     GridArchive,
     build_actor,
     build_critic,
+    domain_network,
     evaluate_actors,
     load_domain,
 )
-from mmprl_rl.adapt_eval import adapt_in_scenario
+from mmprl_rl.adaptation.experiments import adapt_in_scenario
 from mmprl_rl.envs import make_dm_env
 
 FEET = ("foot_geom", "foot_left_geom")
@@ -73,7 +75,7 @@ def foot_friction(match: re.Match[str]) -> Scenario:
     return Scenario(name=f"F{percent}", kind="foot_friction",
                     params={"percent": percent, "factor": percent / 100},
                     description=f"both feet at {percent}% of their friction",
-                    mjcf_edit=functools.partial(scale_feet_friction, factor=percent / 100))
+                    mjcf_edit=MjcfEdit.of(scale_feet_friction, factor=percent / 100))
 
 
 def register() -> None:
@@ -89,7 +91,7 @@ register()  # at import, so that importing this file is enough to know F<p>
 def build_small_map(path: Path, *, num_actors: int = 48, seed: int = 0) -> Path:
     """Random actors (weights scaled for variety) in the intact walker; the cells' winners."""
     domain = load_domain("walker2d")
-    cfg = NETWORK_PRESETS["walker2d"]
+    cfg = domain_network("walker2d")
     torch.manual_seed(seed)
     snapshots = []
     for _ in range(num_actors):

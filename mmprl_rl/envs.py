@@ -29,7 +29,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import DMControlWrapper, DoubleToFloat, EnvBase, TransformedEnv
 
-from domains.common import Scenario
+from domains.common import Scenario, check_domain
 
 __all__ = [
     "DOMAINS",
@@ -41,7 +41,8 @@ __all__ = [
 ]
 
 DOMAINS: dict[str, str] = {"walker2d": "domains.walker2d", "hexapod": "domains.hexapod"}
-"""Domain name -> importable module following the domain contract (docs/domains.md)."""
+"""Domain name -> import path of a module that follows the domain contract
+(:class:`domains.common.contract.Domain`, docs/domains.md)."""
 
 
 def register_domain(name: str, module: str | ModuleType) -> None:
@@ -49,28 +50,46 @@ def register_domain(name: str, module: str | ModuleType) -> None:
 
     Args:
         name: The domain's name (``--domain`` value).
-        module: The module or its import path; it must provide ``load``, ``SCENARIOS``,
-            ``DESCRIPTOR_SPACE``, ``raw_descriptor`` and ``EPISODE_STEPS``.
+        module: The module or its import path; it is imported now and must follow the
+            domain contract (:class:`domains.common.contract.Domain`: ``load``, ``SUITE``,
+            ``SCENARIOS``, ``DESCRIPTOR_SPACE``, ``raw_descriptor``, ``EPISODE_STEPS``,
+            ``NETWORK``).
+
+    Raises:
+        domains.common.DomainContractError: If the module lacks a member or has one of the
+            wrong kind; the one-line message names them.
     """
-    if isinstance(module, ModuleType):
-        module = module.__name__
-    DOMAINS[name] = module
+    if not isinstance(module, ModuleType):
+        module = importlib.import_module(module)
+    check_domain(module, name=name)
+    DOMAINS[name] = module.__name__
 
 
 def load_domain(name: str) -> ModuleType:
-    """Imports a domain module by name.
+    """Imports a domain module by name and checks it against the domain contract.
 
     Raises:
         ValueError: If the name is not a registered domain.
+        domains.common.DomainContractError: If the module breaks the contract.
     """
     if name not in DOMAINS:
         raise ValueError(f"unknown domain {name!r}; known domains: {sorted(DOMAINS)}")
-    return importlib.import_module(DOMAINS[name])
+    module = importlib.import_module(DOMAINS[name])
+    check_domain(module, name=name)
+    return module
 
 
 def make_dm_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = None,
                 task: str = "walk", **task_kwargs: Any) -> control.Environment:
-    """Returns the plain dm_control environment of a domain and scenario."""
+    """Returns the plain dm_control environment of a domain and scenario.
+
+    Args:
+        domain: Domain name.
+        scenario: Scenario name or an already parsed ``Scenario`` (used as given).
+        seed: Seed of the task's ``RandomState``.
+        task: Task name of the domain's ``SUITE``.
+        **task_kwargs: Passed on to the domain's ``load``.
+    """
     module = load_domain(domain)
     return module.load(task, scenario=scenario, random=seed, **task_kwargs)
 
@@ -121,12 +140,13 @@ class BatchedDomainEnv(EnvBase):
     Args:
         domain: Domain name.
         num_envs: Number of simulations.
-        scenario: Scenario of every simulation.
+        scenario: Scenario name or object of every simulation (parsed once, here).
         seed: Base seed.
         seed_index: Index of this batch's first simulation among all the run's (default 0).
         task: Task name of the domain's ``SUITE``.
         env_factory: Optional ``f(i) -> control.Environment`` replacing the domain's
-            ``load`` (for users' own variants).
+            ``load`` (for users' own variants); each task needs its own ``RandomState``,
+            reseeded in place.
         **task_kwargs: Passed on to the domain's ``load``.
     """
 
@@ -141,11 +161,17 @@ class BatchedDomainEnv(EnvBase):
         super().__init__(batch_size=torch.Size([int(num_envs)]), device="cpu")
         self.seed_index = int(seed_index)
         self.domain = domain
-        self.scenario = scenario
         if env_factory is None:
+            # Parsed once for the whole batch; every simulation gets the same object.
+            scenario = load_domain(domain).SCENARIOS.parse(scenario)
+
             def env_factory(i: int) -> control.Environment:
                 return make_dm_env(domain, scenario=scenario, task=task, **task_kwargs)
+        self.scenario = scenario
         self.envs = [env_factory(i) for i in range(int(num_envs))]
+        if len({id(env.task.random) for env in self.envs}) < len(self.envs):
+            raise ValueError("BatchedDomainEnv: the simulations' tasks share a RandomState; "
+                             "give each task its own (env_factory)")
         self._make_specs()
         self._set_seed(seed)
 
@@ -172,10 +198,12 @@ class BatchedDomainEnv(EnvBase):
                                    shape=n)
 
     def _set_seed(self, seed: int | None) -> None:
+        # Reseeds each task's own RandomState in place (dm_control's public task.random):
+        # RandomState(s) and rs.seed(s) give the same stream.
         seeds = _spawn_seeds(seed, len(self.envs), self.seed_index)
         for env, s in zip(self.envs, seeds, strict=True):
             if s is not None:
-                env.task._random = np.random.RandomState(s)
+                env.task.random.seed(s)
 
     # -- stepping ---------------------------------------------------------------------
     @staticmethod

@@ -1,12 +1,30 @@
-"""Scenario registry, descriptor spaces and the paper's networks."""
+"""Scenario registry, model edits, descriptor spaces, the domain contract and the paper's
+networks."""
+
+import dataclasses
+import functools
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
 
-from domains.common import DescriptorSpace, Scenario, ScenarioRegistry, UnknownScenarioError
-from mmprl_rl.networks import NETWORK_PRESETS, NetworkConfig, build_actor, build_critic
+from domains import hexapod, walker2d
+from domains.common import (
+    MEMBERS,
+    NETWORK_FIELDS,
+    DescriptorSpace,
+    Domain,
+    MjcfEdit,
+    Scenario,
+    ScenarioRegistry,
+    UnknownScenarioError,
+    cacheable_edit,
+    contract_problems,
+)
+from mmprl_rl.networks import NetworkConfig, build_actor, build_critic, domain_network
 
 
 def _registry() -> ScenarioRegistry:
@@ -54,10 +72,10 @@ def test_descriptor_space_nearest_value_quantisation():
 
 
 def test_paper_network_sizes():
-    walker = NETWORK_PRESETS["walker2d"]
+    walker = domain_network("walker2d")
     n_actor = sum(p.numel() for p in build_actor(walker).parameters())
     assert n_actor == 3306  # the paper: "The policies contain 3306 parameters"
-    hexa = NETWORK_PRESETS["hexapod"]
+    hexa = domain_network("hexapod")
     total = sum(p.numel() for m in (build_actor(hexa), build_critic(hexa))
                 for p in m.parameters())
     assert 0.45e6 < total < 0.55e6
@@ -65,7 +83,7 @@ def test_paper_network_sizes():
 
 
 def test_actor_respects_action_bounds_and_critic_is_unbounded():
-    cfg = NETWORK_PRESETS["hexapod"]
+    cfg = domain_network("hexapod")
     torch.manual_seed(0)
     actor, critic = build_actor(cfg), build_critic(cfg)
     td = TensorDict({"observation": 100 * torch.randn(64, cfg.obs_dim)}, [64])
@@ -102,3 +120,54 @@ def test_import_plugin_by_path_and_bad_values(tmp_path):
         import_plugin("missing.py")
     with pytest.raises(ValueError, match="cannot import plugin module 'no_such_mod_xyz'"):
         import_plugin("no_such_mod_xyz")
+
+
+# --- the domain contract -----------------------------------------------------------------
+def test_contract_members_and_network_fields_match_the_library():
+    assert MEMBERS == ("SUITE", "SCENARIOS", "DESCRIPTOR_SPACE", "EPISODE_STEPS", "NETWORK",
+                       "load", "raw_descriptor")
+    assert NETWORK_FIELDS == tuple(f.name for f in dataclasses.fields(NetworkConfig))
+    for module in (walker2d, hexapod):
+        assert isinstance(module, Domain) and contract_problems(module) == []
+        assert dataclasses.asdict(NetworkConfig(**module.NETWORK)) == module.NETWORK
+        assert type(module.NETWORK) is dict
+    assert not isinstance(object(), Domain)
+    assert contract_problems(object()) == ["missing " + ", ".join(MEMBERS)]
+
+
+def test_network_sizes_are_the_papers():
+    assert walker2d.NETWORK == {"obs_dim": 17, "action_dim": 6, "action_low": -1.0,
+                                "action_high": 1.0, "actor_hidden": (40, 40, 20),
+                                "critic_obs_units": 48, "critic_action_units": 16,
+                                "critic_hidden": (64, 32)}
+    assert hexapod.NETWORK == {"obs_dim": 41, "action_dim": 18, "action_low": -0.785,
+                               "action_high": 0.785, "actor_hidden": (400, 400, 200),
+                               "critic_obs_units": 300, "critic_action_units": 100,
+                               "critic_hidden": (400, 200)}
+
+
+def test_domains_do_not_import_the_library():
+    code = ("import sys, domains.walker2d, domains.hexapod, domains.common; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'mmprl_rl'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]"
+
+
+# --- model edits -------------------------------------------------------------------------
+def _edit(root, *, size, names=()):
+    root.append((size, names))
+
+
+def test_mjcf_edit_calls_its_function_and_is_equal_by_value():
+    edit = MjcfEdit.of(_edit, size=0.1, names=("a",))
+    tree = []
+    edit(tree)
+    assert tree == [(0.1, ("a",))]
+    assert edit == MjcfEdit.of(_edit, names=("a",), size=0.1)  # keyword order is irrelevant
+    assert hash(edit) == hash(MjcfEdit.of(_edit, names=("a",), size=0.1))
+    assert edit != MjcfEdit.of(_edit, size=0.2, names=("a",))
+    assert cacheable_edit(None) and cacheable_edit(edit)
+    assert not cacheable_edit(MjcfEdit.of(_edit, size=0.1, names=["a"]))  # a list: no hash
+    assert not cacheable_edit(functools.partial(_edit, size=0.1))
+    assert not cacheable_edit(lambda root: None)

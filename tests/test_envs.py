@@ -1,4 +1,7 @@
-"""TorchRL entry points and lockstep evaluation agree with the plain dm_control domain."""
+"""TorchRL entry points, the domain contract, and lockstep evaluation against the plain
+dm_control domain."""
+
+import types
 
 import numpy as np
 import pytest
@@ -7,9 +10,17 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 import domains.walker2d as walker2d
-from mmprl_rl.envs import BatchedDomainEnv, load_domain, make_dm_env, make_env
+from domains.common import MEMBERS, Domain, DomainContractError
+from mmprl_rl import envs
+from mmprl_rl.envs import (
+    BatchedDomainEnv,
+    load_domain,
+    make_dm_env,
+    make_env,
+    register_domain,
+)
 from mmprl_rl.evaluation import evaluate_actors
-from mmprl_rl.networks import NETWORK_PRESETS, build_actor
+from mmprl_rl.networks import build_actor, domain_network
 
 
 def test_make_env_passes_check_env_specs_and_is_float32():
@@ -61,7 +72,7 @@ def test_unknown_domain_is_rejected():
 
 
 def test_lockstep_evaluation_equals_one_actor_at_a_time():
-    cfg = NETWORK_PRESETS["walker2d"]
+    cfg = domain_network("walker2d")
     torch.manual_seed(0)
     actors = [build_actor(cfg) for _ in range(3)]
     params = TensorDict.stack([TensorDict.from_module(a) for a in actors])
@@ -88,3 +99,104 @@ def test_lockstep_evaluation_equals_one_actor_at_a_time():
         assert result.episode_return[i] == pytest.approx(total, rel=1e-5)
         np.testing.assert_allclose(result.raw_descriptor[i],
                                    walker2d.raw_descriptor(np.stack(behavior)), rtol=1e-5)
+
+
+# --- the domain contract -----------------------------------------------------------------
+@pytest.mark.parametrize("name", ["walker2d", "hexapod"])
+def test_built_in_domains_follow_the_contract_and_network_fits_their_specs(name):
+    module = load_domain(name)
+    assert isinstance(module, Domain)
+    env = make_dm_env(name, seed=0)
+    net = module.NETWORK
+    assert env.observation_spec()["observation"].shape == (net["obs_dim"],)
+    action = env.action_spec()
+    assert action.shape == (net["action_dim"],)
+    np.testing.assert_array_equal(action.minimum, net["action_low"])
+    np.testing.assert_array_equal(action.maximum, net["action_high"])
+    ts = env.reset()
+    assert list(ts.observation) == ["observation", "behavior", "x_position"]
+    assert ts.observation["x_position"].shape == (1,)
+    ts = env.step(np.zeros(action.shape))
+    raw = module.raw_descriptor(ts.observation["behavior"][None])
+    assert raw.shape == (module.DESCRIPTOR_SPACE.ndim,)
+
+
+def _fake_domain(without=(), **replace):
+    module = types.ModuleType("fake_domain")
+    for member in MEMBERS:
+        if member not in without:
+            setattr(module, member, getattr(walker2d, member))
+    for member, value in replace.items():
+        setattr(module, member, value)
+    return module
+
+
+def test_register_domain_refuses_a_module_missing_members_naming_them(monkeypatch):
+    monkeypatch.setattr(envs, "DOMAINS", dict(envs.DOMAINS))
+    with pytest.raises(DomainContractError) as info:
+        register_domain("fake", _fake_domain(without=("NETWORK", "raw_descriptor")))
+    message = str(info.value)
+    assert "\n" not in message
+    assert "domain 'fake' (module fake_domain)" in message
+    assert message.endswith("breaks the domain contract (docs/domains.md): missing NETWORK, "
+                            "raw_descriptor")
+    assert "fake" not in envs.DOMAINS
+    with pytest.raises(DomainContractError, match="SCENARIOS is dict, not a ScenarioRegistry"):
+        register_domain("fake", _fake_domain(SCENARIOS={}))
+    network = dict(walker2d.NETWORK, units=3)
+    del network["obs_dim"]
+    with pytest.raises(DomainContractError,
+                       match="NETWORK lacks obs_dim; NETWORK has unknown keys units"):
+        register_domain("fake", _fake_domain(NETWORK=network))
+    with pytest.raises(DomainContractError, match="EPISODE_STEPS is 0"):
+        register_domain("fake", _fake_domain(EPISODE_STEPS=0))
+
+
+def test_register_domain_accepts_a_module_or_its_path(monkeypatch, tmp_path):
+    monkeypatch.setattr(envs, "DOMAINS", dict(envs.DOMAINS))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (tmp_path / "my_walker.py").write_text("from domains.walker2d import *  # noqa\n"
+                                           "from domains.walker2d import NETWORK\n")
+    register_domain("my_walker", "my_walker")
+    assert envs.DOMAINS["my_walker"] == "my_walker"
+    env = make_dm_env("my_walker", scenario="L3", seed=0)
+    assert env.physics.model.actuator_ctrlrange[3].tolist() == [-0.01, 0.01]
+    (tmp_path / "broken_walker.py").write_text("from domains.walker2d import load, SUITE\n")
+    with pytest.raises(DomainContractError, match="missing SCENARIOS, DESCRIPTOR_SPACE"):
+        register_domain("broken", "broken_walker")
+
+
+@pytest.mark.parametrize(("domain", "scenario"), [("walker2d", "L3"), ("hexapod", "T25")])
+def test_each_entry_point_parses_a_scenario_name_once(domain, scenario, monkeypatch):
+    registry = load_domain(domain).SCENARIOS
+    names = []
+    parse = registry.parse
+
+    def spy(name):
+        if isinstance(name, str):
+            names.append(name)
+        return parse(name)
+
+    monkeypatch.setattr(registry, "parse", spy)
+    make_dm_env(domain, scenario=scenario, seed=0)
+    assert names == [scenario]
+    names.clear()
+    make_env(domain, scenario=scenario, seed=0)
+    assert names == [scenario]
+    names.clear()
+    env = BatchedDomainEnv(domain, 3, scenario=scenario, seed=0)
+    assert names == [scenario]  # once for the whole batch
+    assert env.scenario.name == scenario
+
+
+def test_batched_env_reseeds_each_task_in_place_and_refuses_shared_random_states():
+    env = BatchedDomainEnv("walker2d", 2, seed=3)
+    states = [e.task.random for e in env.envs]
+    first = env.reset()["observation"].clone()
+    env.set_seed(3)
+    assert [e.task.random for e in env.envs] == states  # same objects, reseeded
+    torch.testing.assert_close(env.reset()["observation"], first, rtol=0, atol=0)
+    shared = np.random.RandomState(0)
+    with pytest.raises(ValueError, match="share a RandomState"):
+        BatchedDomainEnv("walker2d", 2, seed=3,
+                         env_factory=lambda i: walker2d.load(random=shared))

@@ -166,10 +166,13 @@ def test_D2_returns_at_step_t_the_observation_of_step_t_minus_2():
 
 
 def test_a_users_own_scenario_object_edits_the_model_before_compiling():
+    from dm_control import mjcf
+
     from domains.common.scenarios import Scenario
 
     def heavy(root):
-        root.find(".//geom[@name='torso']").set("mass", "1.96")
+        assert isinstance(root, mjcf.RootElement)  # the same tree type as the walker's
+        root.find("geom", "torso").mass = 1.96
 
     env = load("walk", scenario=Scenario("H2", "heavy_body", {"terrain": "flat"},
                                          mjcf_edit=heavy), random=0)
@@ -177,6 +180,18 @@ def test_a_users_own_scenario_object_edits_the_model_before_compiling():
     heights = [ts.observation["observation"][0] for ts in _rollout(env, [ZERO] * 40)[1:]]
     assert heights[-1] < 0.197  # the servos sag more under twice the weight
     assert not env.task.terminated(env.physics)
+
+
+def test_built_in_toe_models_are_cached_by_edit_value():
+    from domains.common.scenarios import MjcfEdit
+    from domains.hexapod import get_model_and_assets
+
+    t25 = SCENARIOS.parse("T25")
+    assert isinstance(t25.mjcf_edit, MjcfEdit)
+    assert t25.mjcf_edit == SCENARIOS.parse("T52").mjcf_edit
+    xml, assets = get_model_and_assets(t25, "stairs")
+    assert xml is get_model_and_assets("T52", "stairs")[0] and assets == {}
+    assert xml != get_model_and_assets("T25")[0]  # another terrain, another model
 
 
 def test_bad_names_raise_clear_errors():
@@ -208,7 +223,7 @@ def test_default_scenario_set_is_the_papers():
 # --- terrain ----------------------------------------------------------------------------------
 
 def test_training_stairs_lie_in_their_ranges_and_are_seeded_per_episode():
-    env = load("walk_stairs", random=7)
+    env = load("walk", terrain="stairs", random=7)
     env.reset()
     first = list(env.task.terrain_steps)
     assert len(first) == terrain_lib.DEFAULT_STAIRS.n_steps
@@ -227,10 +242,10 @@ def test_training_stairs_lie_in_their_ranges_and_are_seeded_per_episode():
     assert rays.max() > 0.02
     env.reset()
     assert env.task.terrain_steps != first  # new each episode
-    again = load("walk_stairs", random=7)
+    again = load("walk", terrain="stairs", random=7)
     again.reset()
     assert again.task.terrain_steps == first  # same seed, same stairs
-    other = load("walk_stairs", random=8)
+    other = load("walk", terrain="stairs", random=8)
     other.reset()
     assert other.task.terrain_steps != first
 
@@ -252,7 +267,7 @@ def test_staircase_steps_rise_by_at_most_a_and_go_up_and_down():
 
 
 def test_grid_heights_see_a_step_in_front_and_the_robot_stands_on_a_moved_box():
-    env = load("walk_stairs", random=0)
+    env = load("walk", terrain="stairs", random=0)
     env.reset()
     p = env.physics
     with p.reset_context():
@@ -285,7 +300,7 @@ def test_grid_heights_see_a_step_in_front_and_the_robot_stands_on_a_moved_box():
 
 def test_same_seed_same_rollout_different_seed_different_start():
     def run(seed):
-        env = load("walk_stairs", random=seed)
+        env = load("walk", terrain="stairs", random=seed)
         rng = np.random.default_rng(0)
         steps = _rollout(env, [rng.uniform(-0.785, 0.785, 18) for _ in range(100)])
         return (np.stack([ts.observation["observation"] for ts in steps]),
@@ -298,7 +313,7 @@ def test_same_seed_same_rollout_different_seed_different_start():
 
 
 def test_random_actions_raise_no_mujoco_warnings():
-    env = load("walk_stairs", random=11)
+    env = load("walk", terrain="stairs", random=11)
     rng = np.random.default_rng(1)
     env.reset()
     for k in range(600):
@@ -322,6 +337,14 @@ def test_observation_layout_is_the_papers_41_entries():
     np.testing.assert_array_equal(obs[23:29], ts.observation["behavior"])
     np.testing.assert_allclose(obs[29:41], obs[0], atol=1e-9)  # flat ground under the grid
     assert list(ts.observation) == ["observation", "behavior", "x_position"]
+    assert ts.observation["x_position"][0] == p.body_x() == p.body_position()[0]
+    legs, body = p.terrain_contacts()
+    np.testing.assert_array_equal(legs, ts.observation["behavior"])
+    assert body is p.body_touches_terrain() is False
+    angles = np.linspace(-0.5, 0.5, 18)
+    p.set_joint_angles(angles)
+    np.testing.assert_array_equal(p.joint_angles(), angles)
+    np.testing.assert_array_equal(p.named.data.qpos[list(hexapod_model.joint_names())], angles)
 
 
 def test_reward_terms_and_weights():

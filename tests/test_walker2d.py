@@ -11,7 +11,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from domains.common.scenarios import Scenario  # noqa: E402
+from domains.common.scenarios import MjcfEdit, Scenario  # noqa: E402
 from domains.walker2d import (  # noqa: E402
     ACTUATORS,
     DESCRIPTOR_SPACE,
@@ -19,7 +19,7 @@ from domains.walker2d import (  # noqa: E402
     N_SUB_STEPS,
     SCENARIOS,
     UnknownScenarioError,
-    get_model_xml,
+    get_model_and_assets,
     load,
     raw_descriptor,
 )
@@ -36,7 +36,7 @@ def _set_state(env, qpos, qvel):
 
 
 def _task_step(env, action):
-    """One control step through the task methods only (the batched evaluator's path)."""
+    """One control step through the task methods, in ``control.Environment``'s order."""
     task, physics = env.task, env.physics
     task.before_step(action, physics)
     physics.step(N_SUB_STEPS)
@@ -223,31 +223,6 @@ def test_termination_discounts():
     assert task.get_termination(physics) == 0.0
 
 
-def test_one_task_serves_many_physics():
-    """The task keeps no per-episode state: interleaving two simulations through one task
-    gives the same as running each alone (what a batched evaluator relies on)."""
-    rng = np.random.default_rng(3)
-    actions = rng.uniform(-1, 1, (2, 30, 6))
-    alone = []
-    for i in range(2):
-        env = load(random=10 + i)
-        env.reset()
-        alone.append([_task_step(env, a)[0] for a in actions[i]])
-    envs = [load(random=10 + i) for i in range(2)]
-    for env in envs:
-        env.reset()
-    shared = envs[0].task
-    together = [[], []]
-    for t in range(30):
-        for i in range(2):
-            shared.before_step(actions[i, t], envs[i].physics)
-        for i in range(2):
-            envs[i].physics.step(N_SUB_STEPS)
-        for i in range(2):
-            together[i].append(shared.get_reward(envs[i].physics))
-    np.testing.assert_array_equal(np.array(alone), np.array(together))
-
-
 def test_bad_task_and_fixed_env_kwargs_raise():
     with pytest.raises(ValueError, match="unknown task 'run'"):
         load("run")
@@ -359,9 +334,46 @@ def test_user_scenario_object_edits_the_mjcf():
 
     scenario = Scenario(name="ICE", kind="ice", mjcf_edit=functools.partial(slippery,
                                                                             friction=0.05))
-    assert "0.05" in get_model_xml(scenario)
+    xml, assets = get_model_and_assets(scenario)
+    assert "0.05" in xml and assets == {}
     model = load(scenario=scenario, random=0).physics.model
     assert model.geom_friction[model.name2id("foot_geom", "geom"), 0] == 0.05
+
+
+def _set_foot_friction(root, *, friction):
+    root.find("geom", "foot_geom").friction = (friction, 0.1, 0.1)
+
+
+def test_a_scenario_name_is_parsed_once_per_environment():
+    calls = []
+
+    def counted(match):
+        calls.append(match.group(0))
+        k = int(match.group(1))
+        return Scenario(name=match.group(0), kind="counted",
+                        mjcf_edit=MjcfEdit.of(_set_foot_friction, friction=k / 10))
+
+    SCENARIOS.register("counted", r"C(\d)", counted, usage="C<k> (test form)")
+    try:
+        model = load(scenario="C2", random=0).physics.model
+        assert calls == ["C2"]
+        assert model.geom_friction[model.name2id("foot_geom", "geom"), 0] == 0.2
+        load(scenario=SCENARIOS.parse("C3"), random=0)  # an object is used as given
+        assert calls == ["C2", "C3"]
+    finally:
+        SCENARIOS.unregister("counted")
+
+
+def test_built_in_models_are_cached_by_edit_value_and_other_edits_are_not():
+    l3 = SCENARIOS.parse("L3")
+    assert l3 == SCENARIOS.parse("L3") and l3.mjcf_edit == SCENARIOS.parse("L3").mjcf_edit
+    assert get_model_and_assets(l3)[0] is get_model_and_assets("L3")[0]  # cached text
+    assert SCENARIOS.parse("L2").mjcf_edit != l3.mjcf_edit
+    edits = []
+    plain = Scenario(name="P", kind="plain", mjcf_edit=lambda root: edits.append(root))
+    get_model_and_assets(plain)
+    get_model_and_assets(plain)
+    assert len(edits) == 2  # a plain function is applied anew each time
 
 
 # --- descriptor -------------------------------------------------------------------------

@@ -1,6 +1,8 @@
-"""Pieces shared by the domains: the scenario registry and descriptor spaces."""
+"""Pieces shared by the domains: the domain contract, scenario registry, descriptor spaces."""
 
-from domains.common.descriptors import DescriptorSpace
-from domains.common.scenarios import Scenario, ScenarioRegistry, UnknownScenarioError
+from domains.common import contract, descriptors, scenarios
+from domains.common.contract import *  # noqa: F403
+from domains.common.descriptors import *  # noqa: F403
+from domains.common.scenarios import *  # noqa: F403
 
-__all__ = ["DescriptorSpace", "Scenario", "ScenarioRegistry", "UnknownScenarioError"]
+__all__ = [*contract.__all__, *descriptors.__all__, *scenarios.__all__]

@@ -4,6 +4,11 @@ The paper (Sec. IV-B) tests each robot in named situations: damage, a changed bo
 changed world. Every domain keeps one :class:`ScenarioRegistry`; a form is a regular
 expression plus a builder, so users can register forms of their own from outside the
 package (``registry.register(...)``) and every recipe that takes ``--scenario`` sees them.
+
+A scenario that changes the robot carries an ``mjcf_edit`` hook. In every domain the hook
+receives the model as a ``dm_control.mjcf.RootElement`` (dm_control's documented MJCF
+object model) before it is compiled; :class:`MjcfEdit` makes a hook that is compared by
+value, so that a domain can cache the model text it makes.
 """
 
 from __future__ import annotations
@@ -11,9 +16,12 @@ from __future__ import annotations
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["Scenario", "ScenarioRegistry", "UnknownScenarioError"]
+if TYPE_CHECKING:
+    from dm_control import mjcf
+
+__all__ = ["MjcfEdit", "Scenario", "ScenarioRegistry", "UnknownScenarioError", "cacheable_edit"]
 
 
 class UnknownScenarioError(ValueError):
@@ -29,15 +37,58 @@ class Scenario:
         kind: The form it was parsed by, e.g. ``"limited_joint"``.
         params: What the domain needs to build it (joint index, radius, angle, ...).
         description: One human-readable line.
-        mjcf_edit: Optional hook ``f(root_element) -> None`` applied to the parsed MJCF
-            tree before compiling; lets a user-registered scenario change the model.
+        mjcf_edit: Optional hook ``f(root: mjcf.RootElement) -> None`` that edits the
+            domain's model tree in place before it is compiled; lets a user-registered
+            scenario change the robot or the world.
     """
 
     name: str
     kind: str
     params: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
-    mjcf_edit: Callable[[Any], None] | None = field(default=None, compare=False)
+    mjcf_edit: Callable[[mjcf.RootElement], None] | None = field(default=None, compare=False)
+
+
+@dataclass(frozen=True)
+class MjcfEdit:
+    """An ``mjcf_edit`` hook made of a function and its keyword arguments, equal by value.
+
+    ``MjcfEdit.of(f, x=1)(root)`` calls ``f(root, x=1)``. Two edits with the same function
+    and equal arguments are equal and hash alike, so a domain caches the MJCF text of each
+    such edit instead of rebuilding the tree for every environment (the built-in scenarios
+    use it). The function must depend on nothing but the tree and its arguments; a plain
+    function or ``functools.partial`` works as a hook too, but is applied anew each time.
+
+    Attributes:
+        function: ``f(root, **kwargs) -> None``, editing ``root`` in place.
+        kwargs: The keyword arguments as sorted ``(name, value)`` pairs.
+    """
+
+    function: Callable[..., None]
+    kwargs: tuple[tuple[str, Any], ...] = ()
+
+    @classmethod
+    def of(cls, function: Callable[..., None], /, **kwargs: Any) -> MjcfEdit:
+        """The edit ``function(root, **kwargs)``."""
+        return cls(function, tuple(sorted(kwargs.items())))
+
+    def __call__(self, root: mjcf.RootElement) -> None:
+        """Applies the edit to ``root``."""
+        self.function(root, **dict(self.kwargs))
+
+
+def cacheable_edit(edit: Callable[[mjcf.RootElement], None] | None) -> bool:
+    """Whether the model an edit makes may be cached by the edit: None or a hashable
+    :class:`MjcfEdit` (arguments that are lists or dicts are not hashable)."""
+    if edit is None:
+        return True
+    if not isinstance(edit, MjcfEdit):
+        return False
+    try:
+        hash(edit)
+    except TypeError:
+        return False
+    return True
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,10 @@
 """Hexapod domain: an 18-DoF PhantomX-like robot walking forward (paper Sec. IV-A-1).
 
-dm_control suite style: :mod:`domains.hexapod.model` writes the MJCF, this module holds the
+dm_control suite style, following the domain contract (:mod:`domains.common.contract`):
+:mod:`domains.hexapod.model` builds the model tree, :mod:`domains.hexapod.scenarios` holds
+the scenarios, :mod:`domains.hexapod.terrain` the stairs; this module holds the
 :class:`Physics` (measurements), the :class:`Walk` task (observation, reward, termination,
-terrain and scenario per episode) and :func:`load`.
+terrain and scenario per episode), :data:`SUITE` and :func:`load`.
 
 Paper facts implemented here: action = 18 target joint angles in [-0.785, 0.785] rad for
 position servos; timestep 0.01 s, one action every 5 timesteps, 1000 actions an episode;
@@ -27,22 +29,23 @@ from dm_control import mujoco
 from dm_control.rl import control
 from dm_control.suite import base
 from dm_control.utils import containers
-from lxml import etree
 
 from domains.common.descriptors import DescriptorSpace
 from domains.common.scenarios import Scenario
 from domains.hexapod import model as hexapod_model
 from domains.hexapod import terrain as terrain_lib
-from domains.hexapod.scenarios import SCENARIOS
+from domains.hexapod.scenarios import DEFAULT_SET, SCENARIOS
 
 __all__ = [
     "CONTROL_TIMESTEP",
+    "DEFAULT_SET",
     "DESCRIPTOR_SPACE",
     "EPISODE_STEPS",
     "FALL_HEIGHT",
     "GRID_X",
     "GRID_Y",
     "JUMP_HEIGHT",
+    "NETWORK",
     "N_SUB_STEPS",
     "OBSERVATION_SIZE",
     "RESET_NOISE",
@@ -65,6 +68,20 @@ EPISODE_STEPS = 1000
 N_SUB_STEPS = 5
 CONTROL_TIMESTEP = N_SUB_STEPS * hexapod_model.TIMESTEP  # 0.05 s
 OBSERVATION_SIZE = 41
+_N_JOINTS = 3 * hexapod_model.NUM_LEGS
+
+NETWORK: dict[str, Any] = {
+    "obs_dim": OBSERVATION_SIZE,
+    "action_dim": _N_JOINTS,
+    "action_low": -hexapod_model.CTRL_LIMIT,
+    "action_high": hexapod_model.CTRL_LIMIT,
+    "actor_hidden": (400, 400, 200),
+    "critic_obs_units": 300,
+    "critic_action_units": 100,
+    "critic_hidden": (400, 200),
+}
+"""The paper's networks for the hexapod (Sec. IV-D): actor 400-400-200; the critic's
+observation and action branches have 300 and 100 units, then 400-200."""
 
 # Reward (paper Sec. IV-A-1): w0 on the contact count, w1 on ||tau||^2, w2 on ||phi||^2.
 REWARD_WEIGHTS = (0.03, 0.0005, 0.05)
@@ -130,9 +147,17 @@ def raw_descriptor(behavior: np.ndarray) -> np.ndarray:
 
 
 class Physics(mujoco.Physics):
-    """Hexapod physics with the measurements the task needs."""
+    """Hexapod physics with the measurements the task needs.
+
+    The measurements read MuJoCo's raw ``MjModel``/``MjData`` structs, fetched once per
+    compiled model rather than through dm_control's ``physics.model`` / ``physics.data``
+    on every access (measured in docs/hexapod.md, "Speed"). Code outside this class uses
+    the public methods below, ``physics.data`` and ``physics.named``.
+    """
 
     def _reload_from_data(self, data: Any) -> None:
+        # dm_control's hook, run whenever this physics gets new structs (construction,
+        # copy, reload): fetch the structs and indices again.
         super()._reload_from_data(data)
         self._index()
 
@@ -152,7 +177,7 @@ class Physics(mujoco.Physics):
 
     def _index(self) -> None:
         m = self.model.ptr
-        # Raw MuJoCo structs: dm_control's .model/.data properties cost ~1 us per access.
+        # The raw MuJoCo structs, read by the measurements below (see the class docstring).
         self._m, self._d = m, self.data.ptr
         name = lambda kind, i: mj.mj_id2name(m, kind, i) or ""  # noqa: E731
         self._torso_body = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "torso")
@@ -189,7 +214,7 @@ class Physics(mujoco.Physics):
     def set_terrain(self, steps: list[terrain_lib.Step]) -> None:
         """Places ``steps`` (boxes) on the floor; unused boxes are parked out of the way.
 
-        Edits the model, so every data sharing it (e.g. a ``mujoco.batch``) sees the change.
+        Edits the model, so every ``MjData`` of this model sees the change.
         """
         self._boxes.write(steps)
         self.stamp += 1
@@ -214,6 +239,10 @@ class Physics(mujoco.Physics):
         """Body centre in the world (m)."""
         return self._d.xpos[self._torso_body].copy()
 
+    def body_x(self) -> float:
+        """x of the body centre (m): the forward position."""
+        return float(self._d.xpos[self._torso_body, 0])
+
     def body_quaternion(self) -> np.ndarray:
         """Body orientation (w, x, y, z) in the world."""
         return self._d.xquat[self._torso_body].copy()
@@ -230,6 +259,10 @@ class Physics(mujoco.Physics):
     def joint_angles(self) -> np.ndarray:
         """The 18 joint angles (rad), leg 0 coxa, femur, tibia, then leg 1, ..."""
         return self._d.qpos[self._qpos_adr].copy()
+
+    def set_joint_angles(self, angles: np.ndarray) -> None:
+        """Sets the 18 joint angles (rad), in the order of :meth:`joint_angles`."""
+        self._d.qpos[self._qpos_adr] = angles
 
     def grid_points(self) -> np.ndarray:
         """World xy (12, 2) of the observation grid (body yaw frame, see ``GRID_X``)."""
@@ -263,7 +296,9 @@ class Physics(mujoco.Physics):
         """Height of the body centre above the terrain at each of the 12 grid points (m)."""
         return self._d.xpos[self._torso_body, 2] - self.terrain_heights(self.grid_points())
 
-    def _terrain_contacts(self) -> tuple[np.ndarray, bool]:
+    def terrain_contacts(self) -> tuple[np.ndarray, bool]:
+        """:meth:`leg_contacts` and :meth:`body_touches_terrain` from one pass over the
+        contacts."""
         d = self._d
         legs = np.zeros(hexapod_model.NUM_LEGS)
         body = False
@@ -283,11 +318,11 @@ class Physics(mujoco.Physics):
 
     def leg_contacts(self) -> np.ndarray:
         """1.0 for each leg any of whose links touches the terrain, else 0.0 (6,)."""
-        return self._terrain_contacts()[0]
+        return self.terrain_contacts()[0]
 
     def body_touches_terrain(self) -> bool:
         """Whether the body plate touches the terrain."""
-        return self._terrain_contacts()[1]
+        return self.terrain_contacts()[1]
 
     def joint_wrenches(self) -> np.ndarray:
         """Force (3) and torque (3) each joint transmits to its child link, (18, 6).
@@ -325,18 +360,18 @@ def resolve_terrain(scenario: Scenario, terrain: str | None) -> str:
     return terrain
 
 
-def _model_xml(scenario: Scenario, kind: str) -> str:
-    root = hexapod_model.build_xml(terrain=terrain_lib.layout(kind))
-    if scenario.mjcf_edit is not None:
-        scenario.mjcf_edit(root)
-    return etree.tostring(root, pretty_print=True).decode()
-
-
 def get_model_and_assets(scenario: str | Scenario = "N", terrain: str | None = None
                          ) -> tuple[str, dict[str, bytes]]:
-    """The MJCF string (and no assets) of a scenario and terrain (dm_control convention)."""
+    """MJCF text (and no assets) of a scenario on a terrain (dm_control convention).
+
+    Args:
+        scenario: Scenario name or object; its ``mjcf_edit`` gets the ``dm_control.mjcf``
+            tree of :func:`domains.hexapod.model.build_model`.
+        terrain: As in :class:`Walk`.
+    """
     scenario = SCENARIOS.parse(scenario)
-    return _model_xml(scenario, resolve_terrain(scenario, terrain)), {}
+    return hexapod_model.model_xml(scenario.mjcf_edit,
+                                   terrain=resolve_terrain(scenario, terrain)), {}
 
 
 def make_physics(scenario: str | Scenario = "N", terrain: str | None = None) -> Physics:
@@ -407,14 +442,14 @@ class Walk(base.Task):
         elif self.terrain_steps:
             raise ValueError(f"terrain {self.terrain!r} needs step boxes; build the physics "
                              f"with make_physics(..., terrain={self.terrain!r})")
-        d = physics._d
-        d.qpos[:] = 0.0
-        d.qpos[2] = hexapod_model.neutral_body_height() + _START_CLEARANCE
-        d.qpos[3] = 1.0
-        d.qpos[physics._qpos_adr] = self.random.uniform(-self.reset_noise, self.reset_noise,
-                                                        size=18)
-        d.qvel[:] = 0.0
-        d.ctrl[:] = 0.0
+        data = physics.data
+        data.qpos[:] = 0.0
+        data.qpos[2] = hexapod_model.neutral_body_height() + _START_CLEARANCE
+        data.qpos[3] = 1.0
+        physics.set_joint_angles(self.random.uniform(-self.reset_noise, self.reset_noise,
+                                                     size=_N_JOINTS))
+        data.qvel[:] = 0.0
+        data.ctrl[:] = 0.0
         self._history.clear()
         self._step = 0
         self._action = np.zeros(18)
@@ -429,7 +464,7 @@ class Walk(base.Task):
             raise ValueError(f"action must have shape (18,), got {action.shape}")
         self._action = np.clip(action, -hexapod_model.CTRL_LIMIT, hexapod_model.CTRL_LIMIT)
         physics.set_control(self._action)
-        self._x_before = float(physics._d.xpos[physics._torso_body, 0])
+        self._x_before = physics.body_x()
         self._measured = {}
 
     def after_step(self, physics: Physics) -> None:
@@ -443,7 +478,7 @@ class Walk(base.Task):
     def _measure(self, physics: Physics) -> dict[str, Any]:
         key = (id(physics), physics.stamp)
         if self._measured.get("key") != key:
-            legs, body_contact = physics._terrain_contacts()
+            legs, body_contact = physics.terrain_contacts()
             height, grid = physics.body_and_grid_heights()
             fell = (body_contact or height < FALL_HEIGHT or physics.upright() < UPRIGHT_MIN)
             self._measured = {"key": key, "legs": legs, "height": height, "grid": grid,
@@ -471,7 +506,7 @@ class Walk(base.Task):
         return collections.OrderedDict(
             observation=observation.copy(),
             behavior=self._measure(physics)["legs"].copy(),
-            x_position=np.array([physics._d.xpos[physics._torso_body, 0]]),
+            x_position=np.array([physics.body_x()]),
         )
 
     def terminated(self, physics: Physics) -> bool:
@@ -483,7 +518,7 @@ class Walk(base.Task):
         """The reward's terms of this step, unweighted: dx, s, C, ||tau||^2, ||phi||^2."""
         m = self._measure(physics)
         return {
-            "dx": float(physics._d.xpos[physics._torso_body, 0]) - self._x_before,
+            "dx": physics.body_x() - self._x_before,
             "survival": 0.0 if self.terminated(physics) else SURVIVAL_REWARD,
             "contacts": float(m["legs"].sum()),
             "tau_sq": float(np.sum(physics.joint_wrenches() ** 2)),
@@ -502,47 +537,44 @@ class Walk(base.Task):
         return 0.0 if self.terminated(physics) else None
 
 
-def _environment(task: Walk, environment_kwargs: Mapping[str, Any] | None
-                 ) -> control.Environment:
-    physics = Physics.from_xml_string(_model_xml(task.scenario, task.terrain))
+@SUITE.add("benchmarking")
+def walk(*, scenario: str | Scenario = "N", random: int | np.random.RandomState | None = None,
+         environment_kwargs: Mapping[str, Any] | None = None, **task_kwargs: Any
+         ) -> control.Environment:
+    """Walk forward; flat ground unless the scenario or ``terrain=`` says otherwise.
+
+    ``terrain="stairs"`` is the paper's training (random stairs, new each episode).
+
+    Args:
+        scenario: Scenario name or object (see :data:`SCENARIOS`), parsed once here.
+        random: Seed or ``numpy.random.RandomState`` of the task (terrain, initial state).
+        environment_kwargs: Extra ``control.Environment`` arguments (default time limit:
+            ``EPISODE_STEPS`` control steps).
+        **task_kwargs: :class:`Walk` options (``terrain``, ``reset_noise``, ``stairs``).
+    """
+    scenario = SCENARIOS.parse(scenario)
+    task = Walk(scenario=scenario, random=random, **task_kwargs)  # resolves the terrain
+    physics = Physics.from_xml_string(hexapod_model.model_xml(scenario.mjcf_edit,
+                                                              terrain=task.terrain))
     kwargs = {"time_limit": EPISODE_STEPS * CONTROL_TIMESTEP, "n_sub_steps": N_SUB_STEPS}
     kwargs.update(environment_kwargs or {})
     return control.Environment(physics, task, **kwargs)
 
 
-@SUITE.add("benchmarking")
-def walk(*, scenario: str | Scenario = "N", random: Any = None,
-         environment_kwargs: Mapping[str, Any] | None = None, **task_kwargs: Any
-         ) -> control.Environment:
-    """Walk forward; flat ground unless the scenario or ``terrain=`` says otherwise."""
-    return _environment(Walk(scenario=scenario, random=random, **task_kwargs),
-                        environment_kwargs)
-
-
-@SUITE.add("training")
-def walk_stairs(*, scenario: str | Scenario = "N", random: Any = None,
-                environment_kwargs: Mapping[str, Any] | None = None, **task_kwargs: Any
-                ) -> control.Environment:
-    """The paper's training task: walk on random stairs (``walk`` with terrain="stairs")."""
-    if task_kwargs.setdefault("terrain", TRAINING_TERRAIN) != TRAINING_TERRAIN:
-        raise ValueError(f"walk_stairs always uses terrain={TRAINING_TERRAIN!r}, got "
-                         f"{task_kwargs['terrain']!r}; use task 'walk' for other terrains")
-    return walk(scenario=scenario, random=random, environment_kwargs=environment_kwargs,
-                **task_kwargs)
-
-
-def load(task_name: str = "walk", *, scenario: str | Scenario = "N", random: Any = None,
-         environment_kwargs: dict | None = None, **task_kwargs: Any) -> control.Environment:
-    """Builds a hexapod environment (paper Sec. IV).
+def load(task_name: str = "walk", *, scenario: str | Scenario = "N",
+         random: int | np.random.RandomState | None = None,
+         environment_kwargs: Mapping[str, Any] | None = None,
+         **task_kwargs: Any) -> control.Environment:
+    """Builds a hexapod environment by task name (domain contract; paper Sec. IV).
 
     Args:
-        task_name: ``"walk"`` (terrain from the scenario, or ``terrain=``) or
-            ``"walk_stairs"`` (the paper's training: random stairs).
+        task_name: A task of :data:`SUITE` (``"walk"``).
         scenario: Scenario name (``"N"``, ``"T3"``, ``"T25"``, ``"D2"``, ``"S10"``, ...) or
             object; see :data:`SCENARIOS`.
         random: Seed or ``numpy.random.RandomState`` of the task (terrain, initial state).
         environment_kwargs: Extra ``control.Environment`` arguments.
-        **task_kwargs: :class:`Walk` options (``terrain``, ``reset_noise``, ``stairs``).
+        **task_kwargs: :class:`Walk` options (``terrain``, ``reset_noise``, ``stairs``);
+            ``terrain="stairs"`` is the paper's training terrain.
 
     Returns:
         A ``dm_control.rl.control.Environment``.

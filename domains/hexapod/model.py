@@ -1,9 +1,11 @@
 """MJCF builder of the 18-DoF PhantomX-like hexapod (paper Sec. IV-A-1, Fig. 2).
 
-The paper's robot is the HumaRobotics ``phantomx_description`` model. This module writes an
-MJCF of the same layout from its published numbers, instead of converting the URDF, because
+The paper's robot is the HumaRobotics ``phantomx_description`` model. This module builds a
+model of the same layout from its published numbers, instead of converting the URDF, because
 the URDF's inertia values are not physical (e.g. 5e-3 kg m^2 for a 24 g link) and its
-meshes are not needed for contact: here MuJoCo computes every inertia from the geoms.
+meshes are not needed for contact: here MuJoCo computes every inertia from the geoms. The
+model is a ``dm_control.mjcf`` tree (:func:`build_model`), the type every scenario's
+``mjcf_edit`` gets in every domain; :func:`model_xml` writes it as text to compile.
 
 Frames and conventions (the docs page ``docs/hexapod.md`` has a figure):
 
@@ -23,11 +25,14 @@ Frames and conventions (the docs page ``docs/hexapod.md`` has a figure):
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
-from lxml import etree
+from dm_control import mjcf
 
+from domains.common.scenarios import cacheable_edit
 from domains.hexapod import terrain as terrain_lib
 
 __all__ = [
@@ -48,8 +53,9 @@ __all__ = [
     "TIMESTEP",
     "TERRAIN_GROUP",
     "LegMount",
-    "build_xml",
+    "build_model",
     "joint_names",
+    "model_xml",
     "neutral_body_height",
     "shorten_toes",
 ]
@@ -156,8 +162,10 @@ def neutral_body_height() -> float:
     return FEMUR_DROP + TIBIA_LENGTH + TIBIA_RADIUS - MOUNT_Z
 
 
-def _f(*values: float) -> str:
-    return " ".join(f"{v:.10g}" for v in values)
+def _r(*values: float) -> tuple[float, ...]:
+    # Every number of the model is rounded to 10 significant digits, so that the compiled
+    # model does not depend on the last bits of the arithmetic that made it.
+    return tuple(float(f"{v:.10g}") for v in values)
 
 
 def _capsule_volume(length: float, radius: float) -> float:
@@ -167,7 +175,7 @@ def _capsule_volume(length: float, radius: float) -> float:
 _TIBIA_DENSITY = LINK_MASS / _capsule_volume(TIBIA_LENGTH, TIBIA_RADIUS)
 
 
-def _camera_xyaxes(pos: tuple[float, float, float]) -> str:
+def _camera_xyaxes(pos: tuple[float, float, float]) -> tuple[float, ...]:
     """xyaxes of a camera at ``pos`` (body frame) looking at the body origin."""
     d = [-p for p in pos]
     n = math.sqrt(sum(v * v for v in d))
@@ -176,51 +184,48 @@ def _camera_xyaxes(pos: tuple[float, float, float]) -> str:
     nx = math.hypot(x[0], x[1])
     x = [v / nx for v in x]
     y = [z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]]
-    return _f(*x, *y)
+    return _r(*x, *y)
 
 
-def _leg_xml(parent: etree._Element, leg: int) -> None:
+def _add_leg(parent: mjcf.Element, leg: int) -> None:
     mount = LEG_MOUNTS[leg]
     bit = _BIT_LEG[_LEG_CYCLE.index(leg) % 2]
     other = _BIT_LEG[1 - _LEG_CYCLE.index(leg) % 2]
-    collide = {"contype": str(bit), "conaffinity": str(_BIT_TERRAIN | other)}
+    collide = {"contype": bit, "conaffinity": _BIT_TERRAIN | other}
 
-    coxa = etree.SubElement(parent, "body", name=f"coxa_{leg}",
-                            pos=_f(mount.x, mount.y, MOUNT_Z), euler=_f(0, 0, mount.yaw))
-    etree.SubElement(coxa, "joint", name=f"coxa_{leg}", axis=_f(0, 0, mount.side),
-                     range=_f(*JOINT_RANGES["coxa"]))
-    etree.SubElement(coxa, "site", name=f"coxa_{leg}", size="0.005")
-    etree.SubElement(coxa, "geom", name=f"coxa_{leg}", type="capsule",
-                     fromto=_f(0, 0, 0, COXA_LENGTH, 0, 0), size=_f(COXA_RADIUS),
-                     mass=_f(_COXA_MASS), material="servo", **collide)
+    coxa = parent.add("body", name=f"coxa_{leg}", pos=_r(mount.x, mount.y, MOUNT_Z),
+                      euler=_r(0, 0, mount.yaw))
+    coxa.add("joint", name=f"coxa_{leg}", axis=_r(0, 0, mount.side),
+             range=_r(*JOINT_RANGES["coxa"]))
+    coxa.add("site", name=f"coxa_{leg}", size=_r(0.005))
+    coxa.add("geom", name=f"coxa_{leg}", type="capsule",
+             fromto=_r(0, 0, 0, COXA_LENGTH, 0, 0), size=_r(COXA_RADIUS),
+             mass=_r(_COXA_MASS)[0], material="servo", **collide)
 
-    femur = etree.SubElement(coxa, "body", name=f"femur_{leg}", pos=_f(COXA_LENGTH, 0, 0))
-    etree.SubElement(femur, "joint", name=f"femur_{leg}", axis="0 -1 0",
-                     range=_f(*JOINT_RANGES["femur"]))
-    etree.SubElement(femur, "site", name=f"femur_{leg}", size="0.005")
-    etree.SubElement(femur, "geom", name=f"femur_{leg}", type="capsule",
-                     fromto=_f(0, 0, 0, FEMUR_LENGTH, 0, -FEMUR_DROP), size=_f(FEMUR_RADIUS),
-                     mass=_f(LINK_MASS), material="limb", **collide)
+    femur = coxa.add("body", name=f"femur_{leg}", pos=_r(COXA_LENGTH, 0, 0))
+    femur.add("joint", name=f"femur_{leg}", axis=(0, -1, 0), range=_r(*JOINT_RANGES["femur"]))
+    femur.add("site", name=f"femur_{leg}", size=_r(0.005))
+    femur.add("geom", name=f"femur_{leg}", type="capsule",
+              fromto=_r(0, 0, 0, FEMUR_LENGTH, 0, -FEMUR_DROP), size=_r(FEMUR_RADIUS),
+              mass=_r(LINK_MASS)[0], material="limb", **collide)
 
-    tibia = etree.SubElement(femur, "body", name=f"tibia_{leg}",
-                             pos=_f(FEMUR_LENGTH, 0, -FEMUR_DROP))
-    etree.SubElement(tibia, "joint", name=f"tibia_{leg}", axis="0 -1 0",
-                     range=_f(*JOINT_RANGES["tibia"]))
-    etree.SubElement(tibia, "site", name=f"tibia_{leg}", size="0.005")
-    etree.SubElement(tibia, "geom", name=f"tibia_{leg}", type="capsule",
-                     fromto=_f(0, 0, 0, 0, 0, -TIBIA_LENGTH), size=_f(TIBIA_RADIUS),
-                     mass=_f(LINK_MASS), material="toe", **collide)
-    etree.SubElement(tibia, "site", name=f"foot_{leg}", pos=_f(0, 0, -TIBIA_LENGTH),
-                     size="0.012", rgba="1 0.3 0.2 0.0")
+    tibia = femur.add("body", name=f"tibia_{leg}", pos=_r(FEMUR_LENGTH, 0, -FEMUR_DROP))
+    tibia.add("joint", name=f"tibia_{leg}", axis=(0, -1, 0), range=_r(*JOINT_RANGES["tibia"]))
+    tibia.add("site", name=f"tibia_{leg}", size=_r(0.005))
+    tibia.add("geom", name=f"tibia_{leg}", type="capsule",
+              fromto=_r(0, 0, 0, 0, 0, -TIBIA_LENGTH), size=_r(TIBIA_RADIUS),
+              mass=_r(LINK_MASS)[0], material="toe", **collide)
+    tibia.add("site", name=f"foot_{leg}", pos=_r(0, 0, -TIBIA_LENGTH), size=_r(0.012),
+              rgba=(1, 0.3, 0.2, 0.0))
 
 
-def shorten_toes(root: etree._Element, legs: tuple[int, ...]) -> None:
+def shorten_toes(root: mjcf.RootElement, *, legs: tuple[int, ...]) -> None:
     """Replaces the toe (tibia geom) of each leg in ``legs`` by a 1 mm link (scenario T).
 
     The stump keeps the tibia's radius and density, so its mass follows from its volume.
 
     Args:
-        root: The parsed ``<mujoco>`` element, edited in place.
+        root: The model tree, edited in place.
         legs: Leg indices in 0..5.
 
     Raises:
@@ -229,107 +234,134 @@ def shorten_toes(root: etree._Element, legs: tuple[int, ...]) -> None:
     for leg in legs:
         if not 0 <= int(leg) < NUM_LEGS:
             raise ValueError(f"leg index must be in 0..{NUM_LEGS - 1}, got {leg}")
-        geom = root.find(f".//geom[@name='tibia_{leg}']")
+        geom = root.find("geom", f"tibia_{leg}")
         if geom is None:
             raise ValueError(f"the MJCF has no toe geom 'tibia_{leg}'")
-        geom.set("fromto", _f(0, 0, 0, 0, 0, -STUB_LENGTH))
-        geom.set("mass", _f(_TIBIA_DENSITY * _capsule_volume(STUB_LENGTH, TIBIA_RADIUS)))
-        site = root.find(f".//site[@name='foot_{leg}']")
+        geom.fromto = _r(0, 0, 0, 0, 0, -STUB_LENGTH)
+        geom.mass = _r(_TIBIA_DENSITY * _capsule_volume(STUB_LENGTH, TIBIA_RADIUS))[0]
+        site = root.find("site", f"foot_{leg}")
         if site is not None:
-            site.set("pos", _f(0, 0, -STUB_LENGTH))
+            site.pos = _r(0, 0, -STUB_LENGTH)
 
 
 _FLAT = terrain_lib.layout("flat")
 
 
-def build_xml(*, terrain: terrain_lib.TerrainLayout = _FLAT) -> etree._Element:
-    """Builds the hexapod MJCF tree (not yet compiled).
+def build_model(*, terrain: terrain_lib.TerrainLayout = _FLAT) -> mjcf.RootElement:
+    """Builds the hexapod's model tree (not yet compiled).
 
     Args:
         terrain: Floor height and number of step boxes (named ``step_<k>``, parked until
             the task places them, see :mod:`domains.hexapod.terrain`).
 
     Returns:
-        The ``<mujoco>`` root element; edit it (e.g. :func:`shorten_toes`) and serialise it
-        with ``etree.tostring`` before compiling.
+        The ``dm_control.mjcf`` root; edit it (e.g. :func:`shorten_toes`) and write it with
+        ``to_xml_string()`` before compiling.
     """
-    root = etree.Element("mujoco", model="hexapod")
-    etree.SubElement(root, "compiler", angle="radian", autolimits="true")
+    root = mjcf.RootElement(model="hexapod")
+    root.compiler.angle = "radian"
+    root.compiler.autolimits = True
     # implicitfast: joint damping (and any actuator kv) is integrated implicitly, stable at
     # the paper's 0.01 s step; at kv = 0 it matches Euler bit for bit over a 1000-step gait
     # and runs 3x faster than RK4 (docs/hexapod.md has the measurements).
-    etree.SubElement(root, "option", timestep=_f(TIMESTEP), integrator="implicitfast")
-    etree.SubElement(root, "size", memory="4M")
+    root.option.timestep = _r(TIMESTEP)[0]
+    root.option.integrator = "implicitfast"
+    root.size.memory = "4M"
     # Fixed scene statistics: the parked and "unbounded" terrain boxes would otherwise
     # inflate the model's extent, and with it the renderer's near clipping plane.
-    etree.SubElement(root, "statistic", extent="2", center="0 0 0.2")
+    root.statistic.extent = 2
+    root.statistic.center = (0, 0, 0.2)
 
-    visual = etree.SubElement(root, "visual")
-    etree.SubElement(visual, "global", offwidth="1280", offheight="960")
-    etree.SubElement(visual, "quality", shadowsize="4096")
-    etree.SubElement(visual, "headlight", ambient="0.35 0.35 0.35", diffuse="0.5 0.5 0.5")
+    visual = getattr(root.visual, "global")
+    visual.offwidth, visual.offheight = 1280, 960
+    root.visual.quality.shadowsize = 4096
+    root.visual.headlight.ambient = (0.35, 0.35, 0.35)
+    root.visual.headlight.diffuse = (0.5, 0.5, 0.5)
 
-    default = etree.SubElement(root, "default")
-    etree.SubElement(default, "joint", armature=_f(JOINT_ARMATURE),
-                     damping=_f(JOINT_DAMPING))
-    etree.SubElement(default, "geom", condim="3", friction="1 0.005 0.0001")
-    etree.SubElement(default, "site", group="4")
-    etree.SubElement(default, "position", kp=_f(ACTUATOR_KP),
-                     ctrlrange=_f(-CTRL_LIMIT, CTRL_LIMIT),
-                     forcerange=_f(-ACTUATOR_FORCE_LIMIT, ACTUATOR_FORCE_LIMIT))
+    default = root.default
+    default.joint.armature = _r(JOINT_ARMATURE)[0]
+    default.joint.damping = _r(JOINT_DAMPING)[0]
+    default.geom.condim = 3
+    default.geom.friction = (1, 0.005, 0.0001)
+    default.site.group = 4
+    default.position.kp = _r(ACTUATOR_KP)[0]
+    default.position.ctrlrange = _r(-CTRL_LIMIT, CTRL_LIMIT)
+    default.position.forcerange = _r(-ACTUATOR_FORCE_LIMIT, ACTUATOR_FORCE_LIMIT)
 
-    asset = etree.SubElement(root, "asset")
-    etree.SubElement(asset, "texture", name="sky", type="skybox", builtin="gradient",
-                     rgb1="0.4 0.6 0.8", rgb2="0 0 0", width="512", height="512")
-    etree.SubElement(asset, "texture", name="grid", type="2d", builtin="checker",
-                     rgb1="0.55 0.57 0.6", rgb2="0.42 0.44 0.47", width="512", height="512",
-                     mark="edge", markrgb="0.3 0.3 0.32")
-    etree.SubElement(asset, "material", name="terrain", texture="grid", texrepeat="4 4",
-                     texuniform="true", reflectance="0")
-    etree.SubElement(asset, "material", name="step0", rgba="0.62 0.55 0.45 1")
-    etree.SubElement(asset, "material", name="step1", rgba="0.45 0.52 0.62 1")
-    etree.SubElement(asset, "material", name="body", rgba="0.15 0.15 0.17 1")
-    etree.SubElement(asset, "material", name="servo", rgba="0.1 0.1 0.1 1")
-    etree.SubElement(asset, "material", name="limb", rgba="0.75 0.75 0.78 1")
-    etree.SubElement(asset, "material", name="toe", rgba="0.85 0.3 0.2 1")
-    hx, hy, hz = (s / 2 for s in BODY_SIZE)
+    asset = root.asset
+    asset.add("texture", name="sky", type="skybox", builtin="gradient", rgb1=(0.4, 0.6, 0.8),
+              rgb2=(0, 0, 0), width=512, height=512)
+    asset.add("texture", name="grid", type="2d", builtin="checker", rgb1=(0.55, 0.57, 0.6),
+              rgb2=(0.42, 0.44, 0.47), width=512, height=512, mark="edge",
+              markrgb=(0.3, 0.3, 0.32))
+    asset.add("material", name="terrain", texture="grid", texrepeat=(4, 4), texuniform=True,
+              reflectance=0)
+    asset.add("material", name="step0", rgba=(0.62, 0.55, 0.45, 1))
+    asset.add("material", name="step1", rgba=(0.45, 0.52, 0.62, 1))
+    asset.add("material", name="body", rgba=(0.15, 0.15, 0.17, 1))
+    asset.add("material", name="servo", rgba=(0.1, 0.1, 0.1, 1))
+    asset.add("material", name="limb", rgba=(0.75, 0.75, 0.78, 1))
+    asset.add("material", name="toe", rgba=(0.85, 0.3, 0.2, 1))
+    hz = BODY_SIZE[2] / 2
     vertices = [v for x, y in _BODY_OUTLINE for z in (-hz, hz) for v in (x, y, z)]
-    etree.SubElement(asset, "mesh", name="body", vertex=_f(*vertices))
+    asset.add("mesh", name="body", vertex=_r(*vertices))
 
-    world = etree.SubElement(root, "worldbody")
-    etree.SubElement(world, "light", name="sun", pos="0 0 4", dir="0 0.3 -1",
-                     directional="true", castshadow="true", diffuse="0.6 0.6 0.6")
-    ground = {"group": str(TERRAIN_GROUP), "contype": str(_BIT_TERRAIN), "conaffinity": "0"}
-    etree.SubElement(world, "geom", name="floor", type="plane", size="0 0 0.05",
-                     pos=_f(0, 0, terrain.floor_z), material="terrain", **ground)
+    world = root.worldbody
+    world.add("light", name="sun", pos=(0, 0, 4), dir=(0, 0.3, -1), directional=True,
+              castshadow=True, diffuse=(0.6, 0.6, 0.6))
+    ground = {"group": TERRAIN_GROUP, "contype": _BIT_TERRAIN, "conaffinity": 0}
+    world.add("geom", name="floor", type="plane", size=(0, 0, 0.05),
+              pos=_r(0, 0, terrain.floor_z), material="terrain", **ground)
     for k in range(terrain.n_boxes):
         # Parked far away (and not at the origin, which would make MuJoCo ignore geom_pos).
-        etree.SubElement(world, "geom", name=f"step_{k}", type="box",
-                         pos=_f(-5000 - k, 0, -10), size="0.01 0.01 0.01", material=f"step{k % 2}",
-                         **ground)
+        world.add("geom", name=f"step_{k}", type="box", pos=_r(-5000 - k, 0, -10),
+                  size=(0.01, 0.01, 0.01), material=f"step{k % 2}", **ground)
 
-    torso = etree.SubElement(world, "body", name="torso",
-                             pos=_f(0, 0, neutral_body_height()))
-    etree.SubElement(torso, "freejoint", name="root")
-    etree.SubElement(torso, "camera", name="track", mode="track", pos="0.55 -0.75 0.35",
-                     xyaxes=_camera_xyaxes((0.55, -0.75, 0.35)))
-    etree.SubElement(torso, "camera", name="top", mode="track", pos="0 0 1.0",
-                     xyaxes="0 -1 0 1 0 0")
-    etree.SubElement(torso, "geom", name="torso", type="mesh", mesh="body",
-                     mass=_f(BODY_MASS), material="body", contype=str(_BIT_BODY),
-                     conaffinity=str(_BIT_TERRAIN))
-    etree.SubElement(torso, "site", name="torso", size="0.01")
+    torso = world.add("body", name="torso", pos=_r(0, 0, neutral_body_height()))
+    torso.add("freejoint", name="root")
+    torso.add("camera", name="track", mode="track", pos=(0.55, -0.75, 0.35),
+              xyaxes=_camera_xyaxes((0.55, -0.75, 0.35)))
+    torso.add("camera", name="top", mode="track", pos=(0, 0, 1.0), xyaxes=(0, -1, 0, 1, 0, 0))
+    torso.add("geom", name="torso", type="mesh", mesh="body", mass=_r(BODY_MASS)[0],
+              material="body", contype=_BIT_BODY, conaffinity=_BIT_TERRAIN)
+    torso.add("site", name="torso", size=(0.01,))
     for leg in range(NUM_LEGS):
-        _leg_xml(torso, leg)
+        _add_leg(torso, leg)
 
-    actuator = etree.SubElement(root, "actuator")
     for name in joint_names():
-        etree.SubElement(actuator, "position", name=name, joint=name)
+        root.actuator.add("position", name=name, joint=name)
 
     # Force/torque through each joint (the wrench the parent link exerts on the child),
     # for the reward's tau term: MuJoCo computes it inside mj_step (mj_rnePostConstraint).
-    sensor = etree.SubElement(root, "sensor")
     for name in joint_names():
-        etree.SubElement(sensor, "force", name=f"{name}_force", site=name)
-        etree.SubElement(sensor, "torque", name=f"{name}_torque", site=name)
+        root.sensor.add("force", name=f"{name}_force", site=name)
+        root.sensor.add("torque", name=f"{name}_torque", site=name)
     return root
+
+
+def model_xml(edit: Callable[[mjcf.RootElement], None] | None = None, *,
+              terrain: str = "flat") -> str:
+    """MJCF text of the hexapod on a terrain kind, after an optional edit of its tree.
+
+    The text of each value-typed edit (:class:`~domains.common.scenarios.MjcfEdit`, e.g.
+    every built-in scenario's) and terrain kind is cached; other edits are applied anew.
+
+    Args:
+        edit: A scenario's ``mjcf_edit`` hook, or None.
+        terrain: A kind of :data:`~domains.hexapod.terrain.TERRAIN_KINDS`.
+    """
+    if cacheable_edit(edit):
+        return _cached_xml(edit, terrain)
+    return _edited_xml(edit, terrain)
+
+
+def _edited_xml(edit: Callable[[mjcf.RootElement], None] | None, terrain: str) -> str:
+    root = build_model(terrain=terrain_lib.layout(terrain))
+    if edit is not None:
+        edit(root)
+    return root.to_xml_string()
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_xml(edit: Callable[[mjcf.RootElement], None] | None, terrain: str) -> str:
+    return _edited_xml(edit, terrain)

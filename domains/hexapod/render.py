@@ -119,7 +119,7 @@ def render_all(out: Path, *, width: int = 960, height: int = 720) -> list[Path]:
     save(fig, "hexapod_gait.png")
 
     # Terrains, from above and behind.
-    for name, kwargs in {"hexapod_stairs.png": {"task_name": "walk_stairs"},
+    for name, kwargs in {"hexapod_stairs.png": {"terrain": "stairs"},
                          "hexapod_staircase_S10.png": {"scenario": "S10"}}.items():
         env = hexapod.load(random=1, **kwargs)
         _settle(env, 5)

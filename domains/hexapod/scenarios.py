@@ -11,15 +11,15 @@ Forms:
 A scenario's ``params`` carry what the task needs: ``toes`` (legs whose toe is
 shortened), ``delay`` (steps), ``terrain`` (``"flat"`` or ``"staircase"``) and
 ``stair_amplitude`` (metres). User-registered scenarios may set the same keys and an
-``mjcf_edit`` hook of their own.
+``mjcf_edit`` hook of their own, which gets the ``dm_control.mjcf`` tree of
+:func:`domains.hexapod.model.build_model`, as every domain's hook does.
 """
 
 from __future__ import annotations
 
 import re
-from functools import partial
 
-from domains.common.scenarios import Scenario, ScenarioRegistry
+from domains.common.scenarios import MjcfEdit, Scenario, ScenarioRegistry
 from domains.hexapod import model
 
 __all__ = ["DEFAULT_SET", "MAX_STAIR_AMPLITUDE_CM", "SCENARIOS", "toe_scenario_name"]
@@ -56,7 +56,7 @@ def _toes(match: re.Match[str]) -> Scenario:
     return Scenario(
         toe_scenario_name(legs), "toe", {"toes": legs, "terrain": "flat"},
         f"toe of {which} replaced by a 1 mm link, flat ground",
-        mjcf_edit=partial(model.shorten_toes, legs=legs),
+        mjcf_edit=MjcfEdit.of(model.shorten_toes, legs=legs),
     )
 
 

@@ -2,54 +2,54 @@
 
 The MMPRL paper (Kume et al., Sec. III-A-2 and IV-B-2) trains the OpenAI Gym Walker2D and
 tests adaptation in changed situations. This module gives that robot in dm_control suite
-form (one XML, a :class:`Physics`, a :class:`Walk` task, constructors in :data:`SUITE`):
+form and follows the domain contract (:mod:`domains.common.contract`): a
+:class:`Physics`, a :class:`Walk` task, constructors in :data:`SUITE` and :func:`load`; the
+model and its edits are in :mod:`domains.walker2d.model`, the scenarios in
+:mod:`domains.walker2d.scenarios`.
 
 * physics identical to Gymnasium's ``Walker2d-v5`` (timestep 0.002 s, RK4, frame skip 4,
   so 0.008 s a control step; 1000 control steps an episode; gear 100; control range
   [-1, 1]; both feet friction 1.9; reset noise U(-0.005, 0.005) on qpos and qvel);
-* the paper's scenarios, parsed by :data:`SCENARIOS` and applied to the MJCF tree before it
-  is compiled: ``N``, ``L<j>`` (j in 0..5), ``H<l>`` (l > 0), ``S<d>`` (-90 < d < 90);
+* the paper's scenarios ``N``, ``L<j>``, ``H<l>``, ``S<d>`` (:data:`SCENARIOS`);
 * the paper's behaviour descriptor (:func:`raw_descriptor`, :data:`DESCRIPTOR_SPACE`).
-
-The task holds no per-episode state: the step counter is ``data.time`` and the torso x
-before a control step is ``data.userdata[0]``. So one :class:`Walk` can serve many physics
-copies (a batched evaluator steps them with ``mujoco.batch`` and calls ``before_step``,
-``after_step``, ``get_reward``, ``get_termination`` and ``get_observation`` on each).
 """
 
 from __future__ import annotations
 
 import collections
-import functools
-import importlib.resources
 import math
-import re
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from dm_control import mjcf, mujoco
+from dm_control import mujoco
 from dm_control.rl import control
 from dm_control.suite import base
 from dm_control.utils import containers
 from dm_env import specs
 
 from domains.common.descriptors import DescriptorSpace
-from domains.common.scenarios import Scenario, ScenarioRegistry, UnknownScenarioError
+from domains.common.scenarios import Scenario, UnknownScenarioError
+from domains.walker2d import model
+from domains.walker2d.model import ACTUATORS, TIMESTEP
+from domains.walker2d.scenarios import DEFAULT_SET, SCENARIOS
 
 __all__ = [
     "ACTUATORS",
     "CONTROL_TIMESTEP",
+    "DEFAULT_SET",
     "DESCRIPTOR_LABELS",
     "DESCRIPTOR_SPACE",
     "EPISODE_STEPS",
+    "NETWORK",
     "N_SUB_STEPS",
+    "OBSERVATION_SIZE",
     "SCENARIOS",
     "SUITE",
     "Physics",
     "UnknownScenarioError",
     "Walk",
-    "get_model_xml",
+    "get_model_and_assets",
     "load",
     "raw_descriptor",
     "walk",
@@ -60,8 +60,6 @@ EPISODE_STEPS = 1000
 """Control steps of one episode (Gymnasium's TimeLimit; paper: 1000 time steps)."""
 N_SUB_STEPS = 4
 """Physics steps per control step (Gymnasium's ``frame_skip``)."""
-TIMESTEP = 0.002
-"""Physics timestep in seconds (``<option timestep>`` of walker2d.xml)."""
 CONTROL_TIMESTEP = TIMESTEP * N_SUB_STEPS
 """Seconds per control step, computed as Gymnasium's ``dt``."""
 RESET_NOISE_SCALE = 5e-3
@@ -71,171 +69,39 @@ CTRL_COST_WEIGHT = 1e-3
 HEALTHY_Z_RANGE = (0.8, 2.0)
 HEALTHY_ANGLE_RANGE = (-1.0, 1.0)
 VELOCITY_CLIP = 10.0
+OBSERVATION_SIZE = 17
+"""Size of the policy's observation: ``qpos[1:]`` (8) and ``qvel`` (9)."""
 
-ACTUATORS = (
-    "thigh_joint",
-    "leg_joint",
-    "foot_joint",
-    "thigh_left_joint",
-    "leg_left_joint",
-    "foot_left_joint",
-)
-"""Actuated joints j0..j5 of the paper's Fig. 2 (j0-j2 right leg, j3-j5 left leg), which is
-also the order of Gymnasium's action vector and of ``qpos[3:9]``."""
-
-LIMITED_CTRLRANGE = (-0.01, 0.01)
-"""Control range of the limited joint in scenario ``L<j>`` (paper IV-B-2)."""
-TORSO_RADIUS = 0.05
-"""Radius of the torso capsule (the paper's "head") in scenario ``N``."""
-GRAVITY = 9.81
-"""Magnitude of gravity (MuJoCo's default), kept by the slope scenarios."""
+NETWORK: dict[str, Any] = {
+    "obs_dim": OBSERVATION_SIZE,
+    "action_dim": len(ACTUATORS),
+    "action_low": -1.0,
+    "action_high": 1.0,
+    "actor_hidden": (40, 40, 20),
+    "critic_obs_units": 48,
+    "critic_action_units": 16,
+    "critic_hidden": (64, 32),
+}
+"""The paper's networks for the Walker2D (Sec. IV-D): the actor has 3306 parameters; the
+critic's observation and action branches have 48 and 16 units, then 64-32."""
 
 # qpos layout: rootx, rootz, rooty, then the six actuated joints.
 _X, _Z, _ANGLE = 0, 1, 2
 _JOINTS = slice(3, 9)
-# data.userdata slot that holds the torso x before the current control step.
-_X_BEFORE = 0
 
 
-# --- model ------------------------------------------------------------------------------
-def _base_xml() -> str:
-    return importlib.resources.files(__package__).joinpath("walker2d.xml").read_text()
-
-
-def _limit_actuator(root: mjcf.RootElement, *, actuator: str,
-                    ctrlrange: tuple[float, float]) -> None:
-    root.find("actuator", actuator).ctrlrange = ctrlrange
-
-
-def _set_torso_radius(root: mjcf.RootElement, *, radius: float) -> None:
-    geom = root.find("geom", "torso_geom")
-    # size = (radius, half-length); mass and inertia follow from density at compile time.
-    geom.size = (radius, geom.size[1])
-
-
-def _set_gravity(root: mjcf.RootElement, *, gravity: tuple[float, float, float]) -> None:
-    root.option.gravity = gravity
-
-
-def get_model_xml(scenario: str | Scenario = "N") -> str:
-    """MJCF text of the walker in a scenario (paper IV-B-2), ready to compile.
-
-    The base model is parsed with ``dm_control.mjcf``, the scenario's ``mjcf_edit`` is
-    applied to the tree, and the tree is written back; the texts of the built-in scenarios
-    are cached by name.
+def get_model_and_assets(scenario: str | Scenario = "N") -> tuple[str, dict[str, bytes]]:
+    """MJCF text (and no assets) of the walker in a scenario (dm_control convention).
 
     Args:
         scenario: A scenario name (``"N"``, ``"L3"``, ``"H20"``, ``"S-5"``, ...) or a
-            :class:`~domains.common.scenarios.Scenario`, e.g. one of a user-registered form.
+            :class:`~domains.common.scenarios.Scenario`, e.g. one of a user-registered form,
+            whose ``mjcf_edit`` gets the ``dm_control.mjcf`` tree.
 
     Raises:
         UnknownScenarioError: If the name matches no registered form.
     """
-    scenario = SCENARIOS.parse(scenario)
-    if scenario.kind in _BUILT_IN_KINDS and SCENARIOS.parse(scenario.name) == scenario:
-        return _built_in_xml(scenario.name)
-    return _edited_xml(scenario)
-
-
-def _edited_xml(scenario: Scenario) -> str:
-    root = mjcf.from_xml_string(_base_xml())
-    if scenario.mjcf_edit is not None:
-        scenario.mjcf_edit(root)
-    return root.to_xml_string()
-
-
-@functools.lru_cache(maxsize=64)
-def _built_in_xml(name: str) -> str:
-    return _edited_xml(SCENARIOS.parse(name))
-
-
-# --- scenarios --------------------------------------------------------------------------
-_NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
-
-
-def _canonical(x: float) -> str:
-    """Shortest text of a float that round-trips, without a trailing ``.0``."""
-    text = repr(float(x) + 0.0)  # + 0.0 turns -0.0 into 0.0
-    return text[:-2] if text.endswith(".0") else text
-
-
-def _finite(text: str, what: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):
-        raise ValueError(f"{what} must be finite, got {text!r}")
-    return value
-
-
-def _normal(_: re.Match[str]) -> Scenario:
-    return Scenario(name="N", kind="normal", params={},
-                    description="intact walker on flat ground (the training situation)")
-
-
-def _limited_joint(match: re.Match[str]) -> Scenario:
-    joint = int(match.group(1))
-    if not 0 <= joint < len(ACTUATORS):
-        raise ValueError(f"joint index must be in 0..{len(ACTUATORS) - 1}, got {joint}")
-    actuator = ACTUATORS[joint]
-    return Scenario(
-        name=f"L{joint}", kind="limited_joint",
-        params={"joint": joint, "actuator": actuator, "ctrlrange": LIMITED_CTRLRANGE},
-        description=f"control range of joint {joint} ({actuator}) limited to "
-                    f"[{LIMITED_CTRLRANGE[0]}, {LIMITED_CTRLRANGE[1]}]",
-        mjcf_edit=functools.partial(_limit_actuator, actuator=actuator,
-                                    ctrlrange=LIMITED_CTRLRANGE),
-    )
-
-
-def _head_size(match: re.Match[str]) -> Scenario:
-    size = _finite(match.group(1), "head size l")
-    if not size > 0:
-        raise ValueError(f"head size l must be > 0, got {match.group(1)}")
-    radius = size / 10 * TORSO_RADIUS
-    return Scenario(
-        name=f"H{_canonical(size)}", kind="head_size",
-        params={"l": size, "radius": radius},
-        description=f"torso (head) capsule radius {radius:.6g} m = {size:g}/10 * "
-                    f"{TORSO_RADIUS}; its mass follows from density",
-        mjcf_edit=functools.partial(_set_torso_radius, radius=radius),
-    )
-
-
-def _slope_word(degrees: float) -> str:
-    return "uphill" if degrees > 0 else "downhill" if degrees < 0 else "flat"
-
-
-def _slope(match: re.Match[str]) -> Scenario:
-    degrees = _finite(match.group(1), "slope d") + 0.0  # + 0.0: no -0.0
-    if not -90.0 < degrees < 90.0:
-        raise ValueError(f"slope d must be in (-90, 90) degrees, got {match.group(1)}")
-    rad = math.radians(degrees)
-    # Walking up a slope of d degrees, seen in the slope's frame: gravity keeps its
-    # magnitude and gains a backward (-x) component for d > 0 (uphill).
-    gravity = (-GRAVITY * math.sin(rad) + 0.0, 0.0, -GRAVITY * math.cos(rad))
-    return Scenario(
-        name=f"S{_canonical(degrees)}", kind="slope",
-        params={"degrees": degrees, "gravity": gravity},
-        description=f"{_slope_word(degrees)} slope of {abs(degrees):g} degrees, simulated by "
-                    f"tilting gravity {degrees:g} degrees in the x-z plane",
-        mjcf_edit=functools.partial(_set_gravity, gravity=gravity),
-    )
-
-
-_BUILT_IN_KINDS = frozenset({"normal", "limited_joint", "head_size", "slope"})
-
-SCENARIOS = ScenarioRegistry(
-    "walker2d",
-    default_set=("N", "L0", "L1", "L2", "L3", "L4", "L5", "H5", "H8", "H15", "H20",
-                 "S-10", "S-5", "S5", "S10"),
-)
-"""Walker2D scenarios of the paper (IV-B-2); ``default_set`` is the list of its Fig. 8."""
-SCENARIOS.register("normal", r"N", _normal, usage="N (intact)")
-SCENARIOS.register("limited_joint", r"L(\d+)", _limited_joint,
-                   usage="L<j>, j in 0..5 (joint j's control range limited to [-0.01, 0.01])")
-SCENARIOS.register("head_size", rf"H({_NUMBER})", _head_size,
-                   usage="H<l>, real l > 0 (torso capsule radius l/10 * 0.05 m)")
-SCENARIOS.register("slope", rf"S({_NUMBER})", _slope,
-                   usage="S<d>, real d in (-90, 90) (slope of d degrees, d > 0 uphill)")
+    return model.model_xml(SCENARIOS.parse(scenario).mjcf_edit), {}
 
 
 # --- physics and task -------------------------------------------------------------------
@@ -272,6 +138,9 @@ class Physics(mujoco.Physics):
 class Walk(base.Task):
     """Walk forward: Walker2d-v5's reward, observation, reset and termination.
 
+    The task keeps the torso x before each control step (for the reward), so use one
+    instance per physics; the step count comes from ``data.time``.
+
     Reward each control step (Gymnasium's ``_get_rew``)::
 
         (x_after - x_before) / 0.008 + 1 * healthy - 1e-3 * ||a||^2
@@ -301,6 +170,7 @@ class Walk(base.Task):
         super().__init__(random=random)
         self.episode_steps = int(episode_steps)
         self.reset_noise_scale = float(reset_noise_scale)
+        self._x_before = 0.0
 
     def initialize_episode(self, physics: Physics) -> None:
         """Walker2d-v5's reset: ``qpos0 + U(-c, c)``, ``U(-c, c)`` with ``c = 0.005``."""
@@ -311,7 +181,7 @@ class Walk(base.Task):
         qvel = self.random.uniform(low=-c, high=c, size=model.nv)
         physics.data.qpos[:] = qpos
         physics.data.qvel[:] = qvel
-        physics.data.userdata[_X_BEFORE] = qpos[_X]
+        self._x_before = qpos[_X]
         super().initialize_episode(physics)
 
     def action_spec(self, physics: Physics) -> specs.BoundedArray:
@@ -325,12 +195,12 @@ class Walk(base.Task):
                                   minimum=-1.0, maximum=1.0, name="\t".join(ACTUATORS))
 
     def before_step(self, action: Any, physics: Physics) -> None:
-        """Remembers the torso x (in ``data.userdata``) and sets the control."""
-        physics.data.userdata[_X_BEFORE] = physics.data.qpos[_X]
+        """Remembers the torso x and sets the control."""
+        self._x_before = physics.data.qpos[_X]
         super().before_step(action, physics)
 
     def get_observation(self, physics: Physics) -> collections.OrderedDict[str, np.ndarray]:
-        """The domain contract's observation dict.
+        """The observation dict of the domain contract.
 
         * ``observation`` (17,): ``qpos[1:]`` then ``clip(qvel, -10, 10)`` (Walker2d-v5);
         * ``behavior`` (6,): the true angles of joints j0..j5 (descriptor input);
@@ -348,7 +218,7 @@ class Walk(base.Task):
         """Forward velocity + healthy bonus - control cost (Walker2d-v5's reward)."""
         data = physics.data
         dt = physics.timestep() * N_SUB_STEPS
-        x_velocity = (data.qpos[_X] - data.userdata[_X_BEFORE]) / dt
+        x_velocity = (data.qpos[_X] - self._x_before) / dt
         ctrl_cost = CTRL_COST_WEIGHT * np.sum(np.square(data.ctrl))
         healthy = HEALTHY_REWARD * float(physics.is_healthy())
         return float(FORWARD_REWARD_WEIGHT * x_velocity + healthy - ctrl_cost)
@@ -420,7 +290,7 @@ def walk(*, scenario: str | Scenario = "N", random: int | np.random.RandomState 
     """The Walker2d-v5 walking task in a scenario (paper IV-B-2).
 
     Args:
-        scenario: Scenario name or object (see :data:`SCENARIOS`).
+        scenario: Scenario name or object (see :data:`SCENARIOS`), parsed once here.
         random: Seed or ``RandomState`` of the task (reset noise).
         environment_kwargs: Extra keyword arguments of ``control.Environment`` (e.g.
             ``flat_observation``); ``n_sub_steps`` / ``control_timestep`` are fixed at 4 /
@@ -432,7 +302,8 @@ def walk(*, scenario: str | Scenario = "N", random: int | np.random.RandomState 
     if fixed:
         raise ValueError(f"walker2d: environment_kwargs may not set {fixed}: the domain "
                          f"fixes n_sub_steps={N_SUB_STEPS} (Walker2d-v5's frame skip)")
-    physics = Physics.from_xml_string(get_model_xml(scenario))
+    scenario = SCENARIOS.parse(scenario)
+    physics = Physics.from_xml_string(*get_model_and_assets(scenario))
     task = Walk(random=random, **task_kwargs)
     return control.Environment(physics, task, n_sub_steps=N_SUB_STEPS, **environment_kwargs)
 
@@ -458,4 +329,3 @@ def load(task_name: str = "walk", *, scenario: str | Scenario = "N",
         raise ValueError(f"walker2d: unknown task {task_name!r}; tasks: {sorted(SUITE)}")
     return SUITE[task_name](scenario=scenario, random=random,
                             environment_kwargs=environment_kwargs, **task_kwargs)
-

@@ -10,15 +10,13 @@
 
   Differences from walker2d_v5.xml, none of them physical:
     - actuators are named after their joints (j0..j5 of the paper's figure, in this order);
-    - <size nuserdata="1"/>: userdata[0] holds the torso x before a control step, so the
-      task keeps no per-episode state of its own (see walker2d.py);
     - a few visual-only names (materials, camera).
-  Scenarios (L<j>, H<l>, S<d>) edit this tree with dm_control.mjcf before compiling.
+  Scenarios (L<j>, H<l>, S<d>) edit this tree with dm_control.mjcf before compiling
+  (domains/walker2d/model.py).
 -->
 <mujoco model="walker2d">
   <compiler angle="degree" inertiafromgeom="true"/>
   <option integrator="RK4" timestep="0.002" gravity="0 0 -9.81"/>
-  <size nuserdata="1"/>
   <default>
     <joint armature="0.01" damping=".1" limited="true"/>
     <geom conaffinity="0" condim="3" contype="1" density="1000" friction=".7 .1 .1"
