@@ -1,5 +1,8 @@
 """MMPRL map creation for the hexapod (paper Algorithm 1, Sec. IV).
 
+The 18-DoF hexapod on random stairs (paper Sec. IV-B); the paper's map took 61,000 map
+updates (2 weeks), the demo preset 800.
+
     python recipes/mmprl_hexapod.py                    # demo preset (default)
     python recipes/mmprl_hexapod.py --preset smoke     # seconds
     python recipes/mmprl_hexapod.py --preset paper --out runs/paper_hexapod
