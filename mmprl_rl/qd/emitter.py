@@ -117,10 +117,6 @@ class Emitter(abc.ABC):
         """Hears what the map did with the candidates (default: nothing)."""
         return None
 
-    def done(self) -> bool:
-        """Whether the emitter has a budget of its own and spent it (default: never)."""
-        return False
-
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue bit-exactly (networks, optimisers, RNGs)."""
         return {}

@@ -137,11 +137,10 @@ class QDLoop:
                            round_best=float(np.max(candidates.performance)))
 
     def done(self) -> bool:
-        """Whether a budget (map updates, env steps, the emitter's own) is spent."""
+        """Whether a budget (map updates or environment steps) is spent."""
         loop = self.config.loop
         return (self.map_updates >= loop.total_map_updates
-                or (loop.total_env_steps is not None and self.env_steps >= loop.total_env_steps)
-                or self.emitter.done())
+                or (loop.total_env_steps is not None and self.env_steps >= loop.total_env_steps))
 
     # -- the long run -----------------------------------------------------------------
     def run(self, *, progress: bool = True,
