@@ -16,7 +16,7 @@ nav:
   - M-BOA adaptation: adaptation.md
   - Baselines: baselines.md
   - Examples: examples.md
-  - Design decisions: design.md
+  - "Design: architecture and decisions": design.md
   - Results: results.md
   - API reference: api.md
 plugins:

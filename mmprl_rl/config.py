@@ -248,26 +248,32 @@ def _parse_value(text: str) -> Any:
 
 
 def apply_overrides(config: T, assignments: Iterable[str]) -> T:
-    """``config`` with dotted ``key=value`` assignments applied, in order.
+    """``config`` with dotted ``key=value`` assignments applied together.
 
     Values are read as YAML (``128``, ``1e-3``, ``true``, ``[64, 64]``, ``null``, text).
+    The assignments are merged first (a later one wins for the same key) and the result
+    is checked once, so fields that must agree can be changed together (e.g.
+    ``emitter.num_agents=4`` and ``emitter.i_init=[1, 1, 2, 2]``).
 
     Raises:
         ConfigError: For an assignment without ``=``, or a key or value the config does
             not take (the message names it and what is allowed).
     """
+    changes: dict[str, Any] = {}
     for item in assignments:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. "
                               f"emitter.ddpg.batch_size=128")
         parts = key.strip().split(".")
-        change: Any = _parse_value(text)
-        for part in reversed(parts):
-            change = {part: change}
         _check_path(config, parts, item)
-        config = merge(config, change)
-    return config
+        node = changes
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                node[part] = {}
+            node = node[part]
+        node[parts[-1]] = _parse_value(text)
+    return merge(config, changes) if changes else config
 
 
 def _check_path(config: Any, parts: list[str], item: str) -> None:

@@ -79,9 +79,11 @@ def plot_map_heatmap(source: object, path: str | Path, *, labels: Sequence[str] 
         path: Output image.
         labels: Name of each descriptor entry (default: the archive's descriptor labels,
             else ``b0, b1, ...``).
-        x_dims, y_dims: See :func:`nested_grid`.
+        x_dims: See :func:`nested_grid`.
+        y_dims: See :func:`nested_grid`.
         title: Figure title (default for an archive: elites and coverage).
-        vmin, vmax: Colour range (default: the map's range).
+        vmin: Lower end of the colour range (default: the map's minimum).
+        vmax: Upper end of the colour range (default: the map's maximum).
         cmap: Matplotlib colour map.
     """
     if hasattr(source, "performance_grid"):

@@ -143,7 +143,8 @@ def render_frames(rollout: Rollout, steps: Sequence[int], *, width: int = 320,
     Args:
         rollout: A recorded episode.
         steps: Control steps (0 = the reset state) to render.
-        width, height: Image size in pixels.
+        width: Image width in pixels.
+        height: Image height in pixels.
         camera: A camera of the domain's model (name or id); both domains define a
             tracking camera ``"track"``.
     """
@@ -287,7 +288,8 @@ def save_gif(rollout: Rollout, path: str | Path, *, every: int = 4, width: int =
         rollout: A recorded episode.
         path: Output ``.gif``.
         every: Control steps between frames.
-        width, height: Frame size.
+        width: Frame width in pixels.
+        height: Frame height in pixels.
         camera: Camera name or id.
         speed: Playback speed relative to real time (GIF frame durations are whole
             milliseconds, at least 20 ms in most viewers).

@@ -127,3 +127,13 @@ def test_the_recipe_saves_the_resolved_config_and_refuses_bad_input(tmp_path, ca
     with pytest.raises(SystemExit, match="--resume continues the run with its saved"):
         main("mmprl", ["--out", str(out), "--resume", "--set", "seed=2"], domain="walker2d")
     assert not (tmp_path / "x").exists()  # nothing was written for a refused run
+
+
+def test_fields_that_must_agree_are_set_together():
+    config = preset("mmprl", "walker2d", "demo")
+    with pytest.raises(ConfigError, match=re.escape("i_init needs one value per agent (4)")):
+        apply_overrides(config, ["emitter.num_agents=4"])
+    changed = apply_overrides(config, ["emitter.num_agents=4", "emitter.i_init=[1, 1, 2, 2]",
+                                       "emitter.ddpg.tau=0.1", "emitter.ddpg.tau=0.2"])
+    assert (changed.emitter.num_agents, changed.emitter.i_init) == (4, (1, 1, 2, 2))
+    assert changed.emitter.ddpg.tau == 0.2  # the later assignment wins

@@ -360,9 +360,12 @@ class GridArchive:
                 data are copied, detached).
             performance: ``(b,)`` finite performances.
             descriptor: ``(b, ndim)`` finite raw descriptors.
-            agent_id, iteration, map_update, wall_time: Provenance per candidate
-                (:data:`PROVENANCE_FIELDS`), each a scalar or ``(b,)``. Defaults: -1,
-                -1, this archive's counter (1-based, in batch order), ``time.time()``.
+            agent_id: Producing agent per candidate, a scalar or ``(b,)`` (default -1);
+                the provenance fields are :data:`PROVENANCE_FIELDS`.
+            iteration: The producer's iteration per candidate (default -1).
+            map_update: Map-update count per candidate (default: this archive's
+                counter, 1-based, in batch order).
+            wall_time: ``time.time()`` stamp per candidate (default: now).
 
         Returns:
             The per-candidate :class:`AddResult`.

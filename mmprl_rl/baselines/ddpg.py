@@ -159,8 +159,8 @@ def save_baseline_policies(path: str | Path, tracker: BestPolicyTracker, *, doma
                         **tracker.info[i]})
     meta = {"format": BASELINE_FORMAT, "version": _FORMAT_VERSION, "domain": domain,
             "network_config": network_config.to_dict(),
-            "selection": "max over periodic noise-free evaluations of the mean episode "
-                         "return (sum of rewards); strictly higher replaces",
+            "selection": "max of the return (sum of rewards) of the noise-free evaluation "
+                         "episode after every iteration; strictly higher replaces",
             "config": dict(config or {}), "policies": entries}
     atomic_write_json(meta, path / "meta.json")
     return path

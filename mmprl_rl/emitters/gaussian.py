@@ -135,7 +135,8 @@ def random_parameters(template: TensorDictBase, keys: list[tuple[str, ...]], n: 
             non-parameter entries (buffers) are copied into every policy.
         keys: The parameter entries to sample (:func:`parameter_keys`).
         n: Number of policies.
-        low, high: Bounds of the uniform distribution.
+        low: Lower bound of the uniform distribution.
+        high: Upper bound of the uniform distribution.
         generator: Source of randomness.
 
     Returns:
