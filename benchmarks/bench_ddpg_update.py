@@ -17,11 +17,11 @@ per second (one agent's one gradient update = 1) for:
 It also reports whether TorchRL's DDPGLoss runs over ``tensordict.nn.EnsembleModule``.
 
 ``--adam`` instead compares the ensemble's Adam steps on the same work (agent-updates/s,
-best of ``--repeats`` alternating runs): the per-agent step through the private fused
-kernel (the default where available), the same per-agent Adam through the public
-``optimizer.step()``, and, for scale, one public Adam over the stacked tensors
-(``fused=True`` and ``foreach=True``), which is not size-independent (see
-:mod:`mmprl_rl.agents.per_agent_adam`).
+best of ``--repeats`` alternating runs): the library's per-agent step (the private
+``torch._fused_adam_`` kernel on per-agent views), the same per-agent arithmetic through
+the public ``Adam.step()`` over per-agent views, and the public ``Adam.step()`` over the
+stacked tensors (``fused=True``, the library's fallback, and ``foreach=True``), which is not
+size-independent (see :mod:`mmprl_rl.agents.per_agent_adam`).
 
 ``--learning SECONDS`` instead compares DDPG settings by learning speed: one reference
 ``DDPGAgent`` per setting trains on the Walker2D domain through ``train_ddpg`` for SECONDS
@@ -116,10 +116,33 @@ def use_stacked_adam(ens: DDPGEnsemble, **adam_options) -> DDPGEnsemble:
     return ens
 
 
+def use_public_per_agent_adam(ens: DDPGEnsemble) -> DDPGEnsemble:
+    """Swaps the kernel step for a public ``Adam(fused=True)`` over per-agent views.
+
+    The same per-agent arithmetic (so the same size-independence) through public API:
+    every agent's view of every tensor is a parameter of its own, with its own state.
+    """
+    optimizer = torch.optim.Adam([
+        {"params": [v for p in params for v in p.detach().unbind(0)], "lr": lr}
+        for params, lr in ((ens._actor_trainable, ens.config.lr_actor),
+                           (ens._critic_trainable, ens.config.lr_critic))], fused=True)
+    views = [v for group in optimizer.param_groups for v in group["params"]]
+
+    def step(grads) -> None:
+        for view, grad in zip(views, (v for g in grads for v in g.unbind(0)), strict=True):
+            view.grad = grad
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+
+    ens.adam.step = step
+    return ens
+
+
 ADAM_VARIANTS = {
-    "per-agent, private fused kernel (default)": lambda ens: ens,
-    "per-agent, public Adam.step()": lambda ens: setattr(ens.adam, "use_kernel", False) or ens,
-    "stacked, public Adam(fused=True)": lambda ens: use_stacked_adam(ens, fused=True),
+    "per-agent views, private kernel (the library)": lambda ens: ens,
+    "per-agent views, public Adam.step()": use_public_per_agent_adam,
+    "stacked, public Adam(fused=True) (fallback)":
+        lambda ens: setattr(ens.adam, "use_kernel", False) or ens,
     "stacked, public Adam(foreach=True)": lambda ens: use_stacked_adam(ens, foreach=True),
 }
 """The Adam steps ``--adam`` compares (each maps a fresh ensemble to the variant)."""
@@ -133,7 +156,9 @@ def compare_adam(args: argparse.Namespace) -> None:
     for net in args.nets:
         nc = domain_network(net)
         for batch in args.batch:
-            guess = 5000 if batch == 1 else 500
+            # ensemble updates/s (of all n agents together), roughly, to size the blocks
+            guess = {(1, "walker2d"): 700, (256, "walker2d"): 100, (1, "hexapod"): 100,
+                     (256, "hexapod"): 6}.get((batch, net), 50) * 8 / n
             cfg = DDPGConfig(batch_size=batch, buffer_size=4000,
                              updates_per_block=updates_for(args.seconds, guess))
             best = dict.fromkeys(ADAM_VARIANTS, 0.0)
@@ -146,7 +171,7 @@ def compare_adam(args: argparse.Namespace) -> None:
             print(f"\n{net} nets, batch {batch}:")
             base = best[next(iter(ADAM_VARIANTS))]
             for name, rate in best.items():
-                print(f"  {name:42s} {rate:9.0f} /s   x{rate / base:5.2f}")
+                print(f"  {name:46s} {rate:9.0f} /s   x{rate / base:5.2f}")
     print(f"\nload average (1 min) at the end: {os.getloadavg()[0]:.1f} on "
           f"{os.cpu_count()} CPUs")
 

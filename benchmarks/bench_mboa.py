@@ -6,8 +6,9 @@ of computing the posterior over all N elites are compared:
 
 * ``incremental``: what :class:`mmprl_rl.adaptation.MBOA` uses, an exact rank-one update of
   the posterior marginals, O(N t) per trial.
-* ``gpytorch-diag``: GPyTorch's exact prediction via :meth:`MapGP.predict_marginals`, which
-  builds only the diagonal of the test covariance, O(N t^2) per trial.
+* ``gpytorch-diag``: GPyTorch's exact prediction of the same model with only the diagonal
+  of the test covariance built (``ExactMapGP.predict_marginals``, the test oracle in
+  ``tests/mboa_oracle.py``), O(N t^2) per trial.
 * ``gpytorch-full``: GPyTorch's default ``model(x).variance``, which evaluates the full
   N x N test covariance; run at N = 1,000 and 2,000 and extrapolated by (15,625 / N)^2.
 
@@ -33,9 +34,13 @@ import multiprocessing as mp
 import os
 import resource
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.mboa_oracle
 
 HEXAPOD_CELLS = 5**6  # 15,625
 
@@ -62,6 +67,7 @@ def _worker(kind: str, n: int, checkpoints: tuple[int, ...], repeats: int, queue
 
     torch.set_num_threads(1)
     from mmprl_rl.adaptation import MBOA
+    from tests.mboa_oracle import exact_gp_of
 
     x, prior = _map(n)
     damaged = prior * np.random.default_rng(1).uniform(0.1, 1.0, size=len(prior))
@@ -71,7 +77,7 @@ def _worker(kind: str, n: int, checkpoints: tuple[int, ...], repeats: int, queue
     cpu: dict[int, list[float]] = {t: [] for t in checkpoints}
     for _ in range(repeats):
         mboa = MBOA(x, prior, alpha=None, max_trials=t_max + 1)
-        gp = mboa.gp
+        gp = exact_gp_of(mboa) if kind != "incremental" else None
         for t in range(1, t_max + 1):
             s = mboa.suggest()
             if kind == "incremental":
@@ -80,8 +86,11 @@ def _worker(kind: str, n: int, checkpoints: tuple[int, ...], repeats: int, queue
                 mboa.suggest()
                 elapsed = time.perf_counter() - start
             else:
-                mboa.observe(float(damaged[s.index]))  # keeps gp's training data in sync
-                gp.prediction_strategy = None  # a new observation invalidates GPyTorch's caches
+                mboa.observe(float(damaged[s.index]))
+                # the exact GP's training data = M-BOA's trials (GPyTorch's caches reset)
+                gp.set_observations([o.index for o in mboa.history],
+                                    [o.performance / mboa.performance_scale
+                                     for o in mboa.history])
                 start, start_cpu = time.perf_counter(), time.process_time()
                 if kind == "gpytorch-diag":
                     mean, var = gp.predict_marginals()
@@ -143,20 +152,19 @@ def scaling_study(seeds: int = 100, eval_noise: float = 0.25) -> None:
     presets = {"paper": {}, "ite": {}, "paper, no alpha stop, 20 trials":
                {"alpha": None, "max_trials": 20}}
     for penalty, preset, scale in itertools.product((0.15, 0.6), presets, (None, 1.0)):
-        if True:
-            trials, quality, distinct = [], [], []
-            for seed in range(seeds):
-                x, prior, truth, rng = _damaged_world(seed, penalty=penalty)
-                result = run_adaptation(
-                    MBOA(x, prior, config=preset.split(",")[0], performance_scale=scale,
-                         **presets[preset]),
-                    lambda i, t=truth, r=rng: float(t[i] + r.normal(0.0, eval_noise)))
-                trials.append(result.num_trials)
-                quality.append(truth[result.best.index] / truth.max())
-                distinct.append(len({o.index for o in result.history}))
-            label = "max|P| (default)" if scale is None else "1.0 (raw metres)"
-            print(f"{penalty:<7} {preset:<32} {label:<18} {np.mean(trials):>7.1f} "
-                  f"{np.mean(quality):>28.3f} {np.mean(distinct):>22.1f}")
+        trials, quality, distinct = [], [], []
+        for seed in range(seeds):
+            x, prior, truth, rng = _damaged_world(seed, penalty=penalty)
+            result = run_adaptation(
+                MBOA(x, prior, config=preset.split(",")[0], performance_scale=scale,
+                     **presets[preset]),
+                lambda i, t=truth, r=rng: float(t[i] + r.normal(0.0, eval_noise)))
+            trials.append(result.num_trials)
+            quality.append(truth[result.best.index] / truth.max())
+            distinct.append(len({o.index for o in result.history}))
+        label = "max|P| (default)" if scale is None else "1.0 (raw metres)"
+        print(f"{penalty:<7} {preset:<32} {label:<18} {np.mean(trials):>7.1f} "
+              f"{np.mean(quality):>28.3f} {np.mean(distinct):>22.1f}")
 
 
 def main() -> None:
@@ -208,6 +216,7 @@ def main() -> None:
           f"full/incremental: ~{full_ms / inc['ms'][10]:.0f}x; "
           f"diag/incremental at t=50: {diag['ms'][50] / inc['ms'][50]:.1f}x")
     print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+
 
 if __name__ == "__main__":
     main()

@@ -111,7 +111,7 @@ def main(*, map_path: str | Path | None = None, robot: str | None = None,
     print(f"map {map_path}: {len(archive)} elites, best {archive.stats.obj_max:.2f} m")
 
     # 2. M-BOA over every elite: descriptors = grid cells scaled to [0, 1]^6, prior mean =
-    #    the map's performance (mmprl_rl.adapt_eval.mboa_for_archive does the same).
+    #    the map's performance (mmprl_rl.adaptation.experiments.mboa_for_archive does the same).
     mboa = MBOA(archive.descriptor_space.normalise_index(columns["cell"]),
                 columns["performance"], ids=cells, config="paper", max_trials=max_trials)
 

@@ -66,7 +66,7 @@ def main(argv=None):
     import torch
     from tqdm.auto import tqdm
 
-    from mmprl_rl.adapt_eval import adapt_in_scenario, summarise
+    from mmprl_rl.adaptation.experiments import adapt_in_scenario, summarise
     from mmprl_rl.archive import GridArchive
     from mmprl_rl.envs import load_domain
     from mmprl_rl.plotting import plot_adaptation, plot_trial_curves

@@ -1,4 +1,5 @@
-"""adapt_eval: M-BOA over a saved map in damaged scenarios, end to end (paper Sec. V-B)."""
+"""Adaptation experiments: M-BOA over a saved map in damaged scenarios, end to end (paper
+Sec. V-B): mmprl_rl.adaptation.experiments and recipes/adapt_eval.py."""
 
 import json
 import subprocess
@@ -10,7 +11,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from mmprl_rl.adapt_eval import adapt_in_scenario, mboa_for_archive
+from mmprl_rl.adaptation.experiments import adapt_in_scenario, mboa_for_archive
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.envs import load_domain
 from mmprl_rl.networks import build_actor, build_critic, domain_network
@@ -40,8 +41,7 @@ def test_first_trial_is_the_maps_best_and_records_are_consistent():
     records = adapt_in_scenario(archive, "L3", runs=2, seed=3,
                                 mboa_options={"max_trials": 4}, max_steps=40)
     best_cell = archive.stats.best_cell
-    mboa, cells = mboa_for_archive(archive)
-    assert tuple(cells[mboa.suggest().index]) == best_cell
+    assert mboa_for_archive(archive).suggest().id == best_cell
     for rec in records:
         assert 1 <= rec.trials <= 4
         assert rec.post_adaptation == max(rec.best_so_far) >= rec.initial

@@ -1,4 +1,8 @@
-"""Tests of M-BOA (paper Sec. II-B-2): GP posterior, acquisition, stopping rule, ask/tell."""
+"""Tests of M-BOA (paper Sec. II-B-2): GP posterior, acquisition, stopping rule, ask/tell.
+
+The posterior M-BOA computes incrementally is checked against the paper's closed form in
+numpy and against GPyTorch's exact prediction of the same model (tests/mboa_oracle.py).
+"""
 
 from __future__ import annotations
 
@@ -16,8 +20,10 @@ from mmprl_rl.adaptation import (
     MapGP,
     MBOAConfig,
     MBOAStateError,
+    Trial,
     run_adaptation,
 )
+from tests.mboa_oracle import ExactMapGP, exact_gp_of
 
 torch.set_num_threads(1)
 
@@ -48,6 +54,23 @@ def random_map(seed: int, n: int, d: int = 6, bins: int = 5):
 
 
 # --------------------------------------------------------------------------- the GP
+def test_mboa_keeps_each_observation_once_and_its_gp_holds_no_data():
+    x, p, rng = random_map(13, 40)
+    mboa = MBOA(x, p, alpha=None, max_trials=5)
+    first = mboa.suggest()
+    assert isinstance(first, Trial) and first.performance is None and mboa.pending is first
+    for _ in range(5):
+        mboa.observe(float(p[mboa.suggest().index] * rng.uniform(0.2, 1.2)))
+    assert mboa.gp.train_inputs is None and mboa.gp.train_targets is None
+    assert all(isinstance(t, Trial) and t.performance is not None for t in mboa.history)
+    assert mboa.best in mboa.history  # the record itself, not a copy
+    assert mboa.best.performance == max(t.performance for t in mboa.history)
+    assert [t.trial for t in mboa.history] == [1, 2, 3, 4, 5]
+    with pytest.raises(ValueError, match="shape"):
+        ExactMapGP(torch.as_tensor(x), torch.as_tensor(p), lengthscale=0.3,
+                   noise_std=1e-3).set_observations([0, 1], [1.0])
+
+
 def test_gp_is_float64_with_noise_1e_minus_6():
     x, p, _ = random_map(0, 20)
     gp = MapGP(torch.as_tensor(x), torch.as_tensor(p), lengthscale=0.3, noise_std=1e-3)
@@ -82,12 +105,13 @@ def test_posterior_equals_paper_closed_form(scale):
     np.testing.assert_allclose(mu, mu_ref, rtol=0, atol=1e-9 * c)
     np.testing.assert_allclose(sd**2, sd_ref**2, rtol=0, atol=1e-9 * c**2)
 
-    gp_mu, gp_var = mboa.gp.predict_marginals()  # GPyTorch, diagonal-only test covariance
+    exact = exact_gp_of(mboa)
+    gp_mu, gp_var = exact.predict_marginals()  # GPyTorch, diagonal-only test covariance
     np.testing.assert_allclose(gp_mu.numpy() * c, mu_ref, rtol=0, atol=1e-9 * c)
     np.testing.assert_allclose(gp_var.numpy() * c**2, sd_ref**2, rtol=0, atol=1e-9 * c**2)
 
     with torch.no_grad():  # GPyTorch's default path (full N x N test covariance)
-        full = mboa.gp(mboa.gp.inputs)
+        full = exact(exact.inputs)
         np.testing.assert_allclose(full.mean.numpy() * c, mu_ref, rtol=0, atol=1e-9 * c)
         np.testing.assert_allclose(full.variance.numpy() * c**2, sd_ref**2, rtol=0,
                                    atol=1e-9 * c**2)
@@ -126,11 +150,14 @@ def test_posterior_never_builds_the_candidate_by_candidate_kernel(monkeypatch):
     mboa = MBOA(x, p, alpha=None)
     for _ in range(5):
         mboa.observe(float(p[mboa.suggest().index]) * 0.5)
-    mboa.gp.predict_marginals()
+    assert calls and all(diag or min(n1, n2) <= 1 for n1, n2, diag in calls)  # M-BOA's own
+    calls.clear()
+    exact = exact_gp_of(mboa)
+    exact.predict_marginals()  # the oracle's diagonal-only prediction
     assert calls and all(diag or min(n1, n2) <= 5 for n1, n2, diag in calls)
     calls.clear()
     with torch.no_grad():  # the spy does see GPyTorch's default full covariance
-        _ = mboa.gp(mboa.gp.inputs).variance
+        _ = exact(exact.inputs).variance
     assert any(not diag and min(n1, n2) >= 300 for n1, n2, diag in calls)
 
 

@@ -132,9 +132,9 @@ def assert_td_equal(a: TensorDict, b: TensorDict) -> None:
 
 
 def agent_adam_states(ens: DDPGEnsemble, i: int) -> list[dict[str, torch.Tensor]]:
-    """Agent ``i``'s Adam state, one dict per parameter (views are parameter-major)."""
-    n, opt = ens.num_agents, ens.adam.optimizer
-    return [opt.state[v] for group in opt.param_groups for v in group["params"][i::n]]
+    """Agent ``i``'s Adam state, one dict per stacked parameter."""
+    return [{k: (v[i] if v.ndim else v) for k, v in state.items()}
+            for state in ens.adam.optimizer.state.values()]
 # -- the newest-episode sampler ----------------------------------------------------------
 def test_forced_schedule_batch_one_every_window_and_prefix() -> None:
     counts = forced_counts(0.05, 1, 3000)
@@ -661,10 +661,38 @@ def test_ensemble_agents_do_not_depend_on_the_ensemble_size(nets: str) -> None:
         assert torch.equal(p["step"], q["step"])
 
 
-@pytest.mark.skipif(not fused_kernel_available(), reason="kernel step not used here")
-def test_per_agent_adam_kernel_step_equals_the_public_step() -> None:
-    """The fused-kernel step and the public ``optimizer.step()`` give the same update (bit
-    for bit) and the same optimizer state, from a fresh start and across a reload."""
+@pytest.mark.skipif(not fused_kernel_available(), reason="kernel step not checked here")
+def test_per_agent_adam_steps_each_agent_like_a_lone_fused_adam() -> None:
+    g = torch.Generator().manual_seed(0)
+    # 300 elements: the fused kernel's scalar tail differs for the stacked tensor
+    stacked = [torch.randn(3, 4, 75, generator=g).requires_grad_(True),
+               torch.randn(3, 7, generator=g).requires_grad_(True)]
+    lone = [[p[i].detach().clone().requires_grad_(True) for p in stacked] for i in range(3)]
+    adam = PerAgentAdam([([stacked[0]], 1e-2), ([stacked[1]], 3e-3)], 3)
+    assert adam.use_kernel
+    lone_adams = [torch.optim.Adam([{"params": [a], "lr": 1e-2}, {"params": [b], "lr": 3e-3}],
+                                   fused=True) for a, b in lone]
+    for _ in range(4):
+        grads = [torch.randn(p.shape, generator=g) for p in stacked]
+        adam.step(grads)
+        for i, (params, opt) in enumerate(zip(lone, lone_adams, strict=True)):
+            for p, grad in zip(params, grads, strict=True):
+                p.grad = grad[i].clone()
+            opt.step()
+    for i, params in enumerate(lone):
+        for p, q in zip(stacked, params, strict=True):
+            assert torch.equal(p.detach()[i], q.detach())
+        state = adam.optimizer.state[stacked[1]]
+        assert torch.equal(state["exp_avg_sq"][i], lone_adams[i].state[params[1]]["exp_avg_sq"])
+        assert torch.equal(state["step"], lone_adams[i].state[params[1]]["step"])
+    with pytest.raises(ValueError, match="2 gradients"):
+        adam.step(grads[:1])
+
+
+@pytest.mark.skipif(not fused_kernel_available(), reason="kernel step not checked here")
+def test_per_agent_adam_public_fallback_gives_the_same_update() -> None:
+    """The public ``optimizer.step()`` on the stacked tensors (the fallback) gives the kernel
+    step's update within float rounding, and either loads the other's state."""
     cfg = small_config(updates_per_block=6, lr_critic=3e-4)
     runs = []
     for kernel in (True, False):
@@ -676,42 +704,40 @@ def test_per_agent_adam_kernel_step_equals_the_public_step() -> None:
         ens.train_block()
         runs.append(ens)
     for i in range(2):
-        assert_td_equal(runs[0].snapshot(i), runs[1].snapshot(i))
-    states = [r.adam.state_dict()["state"] for r in runs]
-    assert states[0].keys() == states[1].keys()
-    for key in states[0]:
-        for name, value in states[0][key].items():
-            assert torch.equal(value, states[1][key][name]), (key, name)
-    # state written by one path loads into the other and both continue identically
-    buf = io.BytesIO()
-    torch.save(runs[0].adam.state_dict(), buf)
-    buf.seek(0)
-    runs[1].adam.load_state_dict(torch.load(buf))
-    runs[0].train_block()
-    runs[1].train_block()
-    for i in range(2):
-        assert_td_equal(runs[0].snapshot(i), runs[1].snapshot(i))
+        a, b = runs[0].snapshot(i), runs[1].snapshot(i)
+        for key in a.keys(True, True):
+            torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
+    for p, q in zip(runs[0].adam.optimizer.state.values(),
+                    runs[1].adam.optimizer.state.values(), strict=True):
+        assert p.keys() == q.keys() and p["step"].dtype == q["step"].dtype
+        torch.testing.assert_close(p["exp_avg_sq"], q["exp_avg_sq"], rtol=1e-4, atol=1e-9)
+        assert torch.equal(p["step"], q["step"])
+    # the state written by either step loads into the other, which continues from it
+    for src, dst in ((0, 1), (1, 0)):
+        buf = io.BytesIO()
+        torch.save(runs[src].adam.state_dict(), buf)
+        buf.seek(0)
+        runs[dst].adam.load_state_dict(torch.load(buf))
+        runs[dst].train_block()
+    assert all(float(s["step"]) == 24 for s in runs[0].adam.optimizer.state.values())
 
 
-def test_per_agent_adam_falls_back_to_the_public_step(monkeypatch) -> None:
+def test_per_agent_adam_falls_back_to_the_public_step_on_unchecked_torch(monkeypatch) -> None:
     stacked = torch.randn(3, 4, 5).requires_grad_(True)
-    assert fused_kernel_available() == hasattr(torch, "_fused_adam_")
     monkeypatch.setattr(per_agent_adam.torch, "__version__", "9.1.0")
     assert not fused_kernel_available()
-    adam = PerAgentAdam([([stacked], 1e-2)])
+    with pytest.warns(RuntimeWarning, match="not checked for torch 9.1.0"):
+        adam = PerAgentAdam([([stacked], 1e-2)], 3)
     assert not adam.use_kernel
     with pytest.raises(RuntimeError, match="not checked"):
-        PerAgentAdam([([stacked], 1e-2)], use_kernel=True)
+        PerAgentAdam([([stacked], 1e-2)], 3, use_kernel=True)
     grad = torch.randn(3, 4, 5)
     before = stacked.detach().clone()
     adam.step([grad])
-    lone = [before[i].clone().requires_grad_(True) for i in range(3)]
-    for i, p in enumerate(lone):
-        p.grad = grad[i].clone()
-        torch.optim.Adam([p], lr=1e-2, fused=True).step()
-        assert torch.equal(stacked.detach()[i], p.detach())
-    with pytest.raises(ValueError, match="1 gradients"):
-        adam.step([grad, grad])
+    reference = before.clone().requires_grad_(True)
+    reference.grad = grad.clone()
+    torch.optim.Adam([reference], lr=1e-2, fused=True).step()
+    assert torch.equal(stacked.detach(), reference.detach())
 
 
 @pytest.mark.parametrize("target_update", ["block", "update"])

@@ -11,15 +11,15 @@ Model: ``mu_0(x) = P(x)``, ``k(x, y) = s2 * Matern_5/2(||x - y|| / rho)``, obser
 Gaussian noise of variance ``sigma_noise**2``. Nothing is fitted: the paper fixes rho,
 sigma_noise and the signal variance ``s2``.
 
-GPyTorch pitfalls handled here (see ``docs/adaptation.md``):
+GPyTorch pitfalls handled here (see ``docs/adaptation.md``): float64 throughout (in
+float32, 1 + 1e-6 is 8 units in the last place) and a noise constraint of
+``GreaterThan(1e-12)`` (the default ``GreaterThan(1e-4)`` refuses 1e-6); hyper-parameters
+are set from float64 tensors (GPyTorch converts a Python float to float32 first).
 
-* float64 throughout (in float32, 1 + 1e-6 is 8 units in the last place) and a noise
-  constraint of ``GreaterThan(1e-12)`` (the default ``GreaterThan(1e-4)`` refuses 1e-6);
-  hyper-parameters are set from float64 tensors (GPyTorch converts a Python float to
-  float32 first).
-* GPyTorch's exact prediction evaluates the full test x test covariance (15,625^2 floats,
-  about 2 GB a copy) even if only its diagonal is read. :meth:`MapGP.predict_marginals`
-  overrides the test-prior hook so that only the diagonal is ever computed.
+M-BOA conditions on its observations with
+:class:`~mmprl_rl.adaptation.posterior.IncrementalPosterior`, which reads this model's
+kernel, prior mean and noise; the model itself holds no training data. The tests give it
+data and compare GPyTorch's exact prediction with the incremental posterior.
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ from gpytorch.distributions import MultivariateNormal
 from gpytorch.kernels import MaternKernel, ScaleKernel
 from gpytorch.likelihoods import GaussianLikelihood
 from gpytorch.means import Mean
-from linear_operator.operators import DiagLinearOperator
 from torch import Tensor
 
 __all__ = ["MapPriorMean", "MapGP", "gp_inputs", "DTYPE"]
@@ -127,7 +126,6 @@ class MapGP(gpytorch.models.ExactGP):
         self.likelihood.noise = torch.tensor(float(noise_std) ** 2, dtype=DTYPE)
         self.requires_grad_(False)
         self.eval()
-        self._marginals_only = False
 
     @property
     def num_elites(self) -> int:
@@ -153,64 +151,3 @@ class MapGP(gpytorch.models.ExactGP):
         with torch.no_grad():
             k = self.covar_module.base_kernel.forward(x, x[index:index + 1]).squeeze(-1)
             return self.covar_module.outputscale * k
-
-    def set_observations(self, indices: Tensor | list[int], values: Tensor | list[float]) -> None:
-        """Sets the tested elites and their observed performances (GP units).
-
-        Args:
-            indices: ``(t,)`` elite indices (repeats allowed); empty clears the data.
-            values: ``(t,)`` observed performances.
-        """
-        indices = torch.as_tensor(indices, dtype=torch.long)
-        values = torch.as_tensor(values, dtype=DTYPE)
-        if indices.shape != values.shape or indices.ndim != 1:
-            raise ValueError(f"indices and values must both have shape (t,), got "
-                             f"{tuple(indices.shape)} and {tuple(values.shape)}")
-        if indices.numel() == 0:
-            self.train_inputs, self.train_targets, self.prediction_strategy = None, None, None
-            return
-        self.set_train_data(self.inputs[indices], values, strict=False)
-
-    def predict_marginals(self, indices: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """Posterior mean and variance ``mu_t``, ``sigma_t**2`` of the latent performance.
-
-        Uses GPyTorch's exact prediction (Cholesky of K + sigma_noise**2 I) but builds only
-        the diagonal of the test covariance: O(N t) memory instead of O(N**2).
-
-        Args:
-            indices: Elites to predict (default: all N).
-
-        Returns:
-            ``(mean, variance)``, each ``(n,)`` float64.
-        """
-        x = self.inputs if indices is None else self.inputs[torch.as_tensor(indices)]
-        if self.train_inputs is None:  # no data: the prior
-            with torch.no_grad():
-                return self.mean_module(x), self.covar_module(x, diag=True)
-        if not hasattr(gpytorch.models.ExactGP, "_get_test_prior_mean_and_covariances"):
-            raise RuntimeError(f"gpytorch {gpytorch.__version__} lacks ExactGP."
-                               f"_get_test_prior_mean_and_covariances; need gpytorch >= 1.15")
-        self._marginals_only = True
-        try:
-            with (torch.no_grad(), gpytorch.settings.max_eager_kernel_size(0),
-                  gpytorch.settings.max_cholesky_size(10**6), gpytorch.settings.debug(False)):
-                posterior = self(x)
-                return posterior.mean, posterior.variance
-        finally:
-            self._marginals_only = False
-
-    def _get_test_prior_mean_and_covariances(self, train_inputs, test_inputs, **kwargs):
-        # GPyTorch's hook for "customizing test-set covariance computations". Its default
-        # slices the lazy joint covariance and evaluates K(test, test) densely (N x N). For
-        # predict_marginals we return only its diagonal: the predictive covariance becomes
-        # Diag(k(x, x)) - K_*t K^-1 K_t*, whose diagonal (all we read) is exact.
-        if not self._marginals_only:
-            return super()._get_test_prior_mean_and_covariances(train_inputs, test_inputs,
-                                                                **kwargs)
-        (x,) = test_inputs
-        (x_train,) = train_inputs
-        test_mean = self.mean_module(x)
-        test_test = DiagLinearOperator(self.covar_module(x, diag=True))
-        test_train = self.covar_module(x, x_train).to_dense()
-        return (test_mean, test_test, test_train, x.shape[:-2], torch.Size([x.shape[-2]]),
-                MultivariateNormal)

@@ -5,9 +5,9 @@ a simulator) can drive::
 
     mboa = MBOA(descriptors, performance, ids=cells)     # the paper preset
     while not mboa.done:
-        s = mboa.suggest()                                # s.index, s.id: the elite to try
-        mboa.observe(run_on_robot(s.index))               # measured performance
-    mboa.best                                             # best tested elite
+        trial = mboa.suggest()                            # trial.index, trial.id: the elite
+        mboa.observe(run_on_robot(trial.index))           # measured performance
+    mboa.best                                             # best tested elite (a Trial)
 
 The core works on plain tensors (descriptors normalised to [0, 1]^d, one row per elite, and
 the map's performance of each elite), so it does not depend on any archive class: an
@@ -16,6 +16,7 @@ archive adapter only has to pass those two arrays and, optionally, ids.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -26,19 +27,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from mmprl_rl.adaptation.config import MBOAConfig
 from mmprl_rl.adaptation.gp import DTYPE, MapGP
 from mmprl_rl.adaptation.posterior import IncrementalPosterior
-from mmprl_rl.adaptation.presets import MBOAConfig
 
-__all__ = [
-    "MBOA",
-    "MBOAStateError",
-    "Suggestion",
-    "Observation",
-    "BestObservation",
-    "AdaptationResult",
-    "run_adaptation",
-]
+__all__ = ["MBOA", "AdaptationResult", "MBOAStateError", "Trial", "run_adaptation"]
 
 #: Descriptors may exceed [0, 1] by this much (rounding of index / (bins - 1)).
 _DESCRIPTOR_TOLERANCE = 1e-9
@@ -49,16 +42,22 @@ class MBOAStateError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class Suggestion:
-    """The next elite to try.
+class Trial:
+    """One trial: the elite M-BOA suggested and, once observed, what it measured.
+
+    :meth:`MBOA.suggest` returns it pending (``performance`` is ``None``);
+    :meth:`MBOA.observe` returns the completed one, which the history keeps.
 
     Attributes:
-        trial: 1-based number of the trial this suggestion is for.
+        trial: 1-based trial number.
         index: Row of the elite in the arrays M-BOA was built from.
         id: The caller's id of that elite (``ids[index]``, or ``index`` when no ids).
-        mean: Posterior mean ``mu_t`` there, in performance units.
-        std: Posterior standard deviation ``sigma_t`` there, in performance units.
-        acquisition: ``mu_t + kappa * sigma_t`` there (the maximum over the map).
+        mean: Posterior mean ``mu_{t-1}`` there when it was suggested, in performance units.
+        std: Posterior standard deviation ``sigma_{t-1}`` there, in performance units.
+        acquisition: ``mu_{t-1} + kappa * sigma_{t-1}`` there (the maximum over the map).
+        performance: Observed performance (``None`` while pending).
+        best_performance: Best observed performance after this trial.
+        max_mean: ``max_x mu_t(x)`` after conditioning on this trial.
     """
 
     trial: int
@@ -67,48 +66,9 @@ class Suggestion:
     mean: float
     std: float
     acquisition: float
-
-
-@dataclass(frozen=True)
-class Observation:
-    """One completed trial.
-
-    Attributes:
-        trial: 1-based trial number.
-        index: Row of the tested elite.
-        id: The caller's id of that elite.
-        performance: Observed performance.
-        predicted_mean: ``mu_{t-1}`` at the elite when it was suggested.
-        predicted_std: ``sigma_{t-1}`` at the elite when it was suggested.
-        best_performance: Best observed performance after this trial.
-        max_mean: ``max_x mu_t(x)`` after conditioning on this trial.
-    """
-
-    trial: int
-    index: int
-    id: Any
-    performance: float
-    predicted_mean: float
-    predicted_std: float
-    best_performance: float
-    max_mean: float
-
-
-@dataclass(frozen=True)
-class BestObservation:
-    """The best tested elite so far (the first one on ties).
-
-    Attributes:
-        trial: Trial in which it was observed.
-        index: Row of the elite.
-        id: The caller's id of that elite.
-        performance: Its observed performance.
-    """
-
-    trial: int
-    index: int
-    id: Any
-    performance: float
+    performance: float | None = None
+    best_performance: float | None = None
+    max_mean: float | None = None
 
 
 @dataclass(frozen=True)
@@ -116,7 +76,7 @@ class AdaptationResult:
     """Outcome of :func:`run_adaptation`.
 
     Attributes:
-        best: Best tested elite.
+        best: Best tested elite (its trial).
         history: Every trial in order.
         num_trials: Number of trials run.
         stop_reason: ``"alpha"``, ``"max_trials"`` or ``"exhausted"`` (see
@@ -125,8 +85,8 @@ class AdaptationResult:
         mboa_time_s: Part of it spent inside M-BOA (GP updates and acquisition).
     """
 
-    best: BestObservation
-    history: tuple[Observation, ...]
+    best: Trial
+    history: tuple[Trial, ...]
     num_trials: int
     stop_reason: str
     wall_time_s: float
@@ -224,10 +184,9 @@ class MBOA:
         self._gp = MapGP(x, p / self._scale, lengthscale=config.rho,
                          noise_std=config.sigma_noise, signal_variance=1.0)
         self._posterior = IncrementalPosterior(self._gp, capacity=config.max_trials)
-        self._tested = torch.zeros(n, dtype=torch.bool)
-        self._pending: Suggestion | None = None
-        self._history: list[Observation] = []
-        self._best: BestObservation | None = None
+        self._pending: Trial | None = None
+        self._history: list[Trial] = []  # the one record of the observations
+        self._best: Trial | None = None   # the entry of _history with the best performance
         self._stop_reason: str | None = None
         self._time_s = 0.0
 
@@ -253,17 +212,17 @@ class MBOA:
         return len(self._history)
 
     @property
-    def history(self) -> tuple[Observation, ...]:
+    def history(self) -> tuple[Trial, ...]:
         """All observed trials, in order."""
         return tuple(self._history)
 
     @property
-    def best(self) -> BestObservation | None:
+    def best(self) -> Trial | None:
         """Best observed elite so far (``None`` before the first observation)."""
         return self._best
 
     @property
-    def pending(self) -> Suggestion | None:
+    def pending(self) -> Trial | None:
         """The suggestion awaiting :meth:`observe`, if any."""
         return self._pending
 
@@ -291,7 +250,8 @@ class MBOA:
 
     @property
     def gp(self) -> MapGP:
-        """The GPyTorch model, holding the observations so far (in normalised units)."""
+        """The GPyTorch model (kernel, prior mean, noise; normalised units). It holds no
+        observations: the posterior is :meth:`posterior`."""
         return self._gp
 
     def id_of(self, index: int) -> Any:
@@ -309,7 +269,7 @@ class MBOA:
         return mean + self._config.kappa * std
 
     # ----------------------------------------------------------------- ask / tell
-    def suggest(self) -> Suggestion:
+    def suggest(self) -> Trial:
         """The elite to try next: argmax of ``mu_t + kappa * sigma_t`` over the map.
 
         Calling it again before :meth:`observe` returns the same pending suggestion.
@@ -326,18 +286,17 @@ class MBOA:
         start = time.perf_counter()
         mean, var = self._posterior.mean, self._posterior.variance
         ucb = mean + self._config.kappa * var.sqrt()
-        if not self._config.allow_repeats:
-            ucb = ucb.masked_fill(self._tested, -math.inf)
+        if not self._config.allow_repeats and self._history:
+            ucb = ucb.index_fill(0, self._tested_indices(), -math.inf)
         index = int(torch.argmax(ucb))  # first maximum: ties go to the lowest row
         s = self._scale
-        self._pending = Suggestion(trial=self.num_trials + 1, index=index, id=self.id_of(index),
-                                   mean=float(mean[index]) * s,
-                                   std=math.sqrt(float(var[index])) * s,
-                                   acquisition=float(ucb[index]) * s)
+        self._pending = Trial(trial=self.num_trials + 1, index=index, id=self.id_of(index),
+                              mean=float(mean[index]) * s, std=math.sqrt(float(var[index])) * s,
+                              acquisition=float(ucb[index]) * s)
         self._time_s += time.perf_counter() - start
         return self._pending
 
-    def observe(self, performance: float) -> Observation:
+    def observe(self, performance: float) -> Trial:
         """Records the performance measured for the pending suggestion and updates the GP.
 
         Args:
@@ -363,24 +322,23 @@ class MBOA:
         if not math.isfinite(value):
             raise ValueError(f"performance must be a finite real number, got {value!r}")
         start = time.perf_counter()
-        s = self._pending
-        self._posterior.add(s.index, value / self._scale)
-        self._tested[s.index] = True
-        trial = self.num_trials + 1
-        if self._best is None or value > self._best.performance:
-            self._best = BestObservation(trial=trial, index=s.index, id=s.id, performance=value)
+        pending = self._pending
+        self._posterior.add(pending.index, value / self._scale)
+        improved = self._best is None or value > self._best.performance
+        best = value if improved else self._best.performance
         max_mean = self.max_mean
-        obs = Observation(trial=trial, index=s.index, id=s.id, performance=value,
-                          predicted_mean=s.mean, predicted_std=s.std,
-                          best_performance=self._best.performance, max_mean=max_mean)
-        self._history.append(obs)
+        trial = dataclasses.replace(pending, performance=value, best_performance=best,
+                                    max_mean=max_mean)
+        self._history.append(trial)
+        if improved:
+            self._best = trial
         self._pending = None
-        observed = self._posterior.observed_indices
-        self._gp.set_observations(list(observed),
-                                  [o.performance / self._scale for o in self._history])
         self._stop_reason = self._check_stop(max_mean)
         self._time_s += time.perf_counter() - start
-        return obs
+        return trial
+
+    def _tested_indices(self) -> Tensor:
+        return torch.tensor([t.index for t in self._history], dtype=torch.long)
 
     def _check_stop(self, max_mean: float) -> str | None:
         cfg = self._config
@@ -390,7 +348,9 @@ class MBOA:
             return "alpha"
         if self.num_trials >= cfg.max_trials:
             return "max_trials"
-        if not cfg.allow_repeats and bool(self._tested.all()):
+        if not cfg.allow_repeats and (
+            len({t.index for t in self._history}) == self.num_elites
+        ):
             return "exhausted"
         return None
 

@@ -2,10 +2,9 @@
 
 M-BOA evaluates ``mu_t`` and ``sigma_t`` on every elite of the map after every trial
 (paper Sec. II-B-2). Recomputing the exact posterior costs O(N t**2) per trial (the solve
-``K^-1 K_t*`` with N right-hand sides) plus the N x t kernel block; GPyTorch's prediction
-(even with the diagonal-only test covariance of :class:`~mmprl_rl.adaptation.gp.MapGP`)
-does exactly that; ``docs/adaptation.md`` has the measured costs
-(``python benchmarks/bench_mboa.py``).
+``K^-1 K_t*`` with N right-hand sides) plus the N x t kernel block, which is what
+GPyTorch's exact prediction does (even restricted to the diagonal of the test
+covariance); ``docs/adaptation.md`` has the measured costs.
 
 Because the candidate set (the map) and the kernel are fixed, and each trial adds one
 observation at a candidate, the posterior can be extended exactly in O(N t): with the
@@ -22,8 +21,8 @@ A new observation at candidate j appends one row to L, V and w::
 GPyTorch has no incremental exact posterior for a fixed test set (its fantasy updates
 serve new test points, not repeated ones), hence this small hand-written update. All
 kernel and prior-mean values still come from the GPyTorch modules of the
-:class:`~mmprl_rl.adaptation.gp.MapGP`, so both paths share one model definition, and the
-tests check that both equal the paper's closed form.
+:class:`~mmprl_rl.adaptation.gp.MapGP`, and the tests check the result against the paper's
+closed form and against GPyTorch's exact prediction of the same model.
 """
 
 from __future__ import annotations
@@ -57,7 +56,6 @@ class IncrementalPosterior:
         self._v = torch.empty(max(int(capacity), 1), n, dtype=DTYPE)
         self._w = torch.empty(max(int(capacity), 1), dtype=DTYPE)
         self._t = 0
-        self._indices: list[int] = []
         self.mean: Tensor = self.prior_mean.clone()
         self.variance: Tensor = self.prior_variance.clone()
 
@@ -65,11 +63,6 @@ class IncrementalPosterior:
     def num_observations(self) -> int:
         """Number of observations t."""
         return self._t
-
-    @property
-    def observed_indices(self) -> tuple[int, ...]:
-        """Candidate indices of the observations, in order."""
-        return tuple(self._indices)
 
     def _grow(self) -> None:
         cap = self._v.shape[0]
@@ -103,6 +96,5 @@ class IncrementalPosterior:
         self._v[t] = v_new
         self._w[t] = w_new
         self._t = t + 1
-        self._indices.append(int(index))
         self.mean.add_(v_new, alpha=w_new)
         self.variance.sub_(v_new * v_new).clamp_(min=0.0)

@@ -4,12 +4,12 @@ Why by hand: TorchRL's :class:`~torchrl.objectives.DDPGLoss` does not run over a
 :class:`~tensordict.nn.EnsembleModule` (tried with torchrl 0.15: ``loss_value`` reads the
 critic's output from its input copy, which ``EnsembleModule`` does not write, and fails
 with ``AttributeError: 'NoneType' object has no attribute 'squeeze'``), and
-``torch.vmap(functional_call)`` over the modules was 2-3x slower here than batched
-matrix products (docs/agents.md, "Speed"). So this module evaluates
-:class:`~mmprl_rl.networks.ActorNet` / :class:`~mmprl_rl.networks.CriticNet` with one
-``baddbmm`` per layer on weights stacked along a leading agent dimension, and computes the
-same losses as ``DDPGLoss(actor, critic, delay_actor=True, delay_value=True)`` with a TD(0)
-estimator:
+``torch.vmap(functional_call)`` over the modules was slower than batched matrix
+products, as were n separate TorchRL ``DDPGLoss`` agents (docs/agents.md, "Speed"). So
+this module evaluates :class:`~mmprl_rl.networks.ActorNet` /
+:class:`~mmprl_rl.networks.CriticNet` with one ``baddbmm`` per layer on weights stacked
+along a leading agent dimension, and computes the same losses as ``DDPGLoss(actor, critic,
+delay_actor=True, delay_value=True)`` with a TD(0) estimator:
 
 * ``y = r + gamma * (1 - terminated) * Q_target(s', mu_target(s'))`` (no gradient),
 * ``loss_value = mean_batch (Q(s, a) - y)^2``,

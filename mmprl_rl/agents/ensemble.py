@@ -1,28 +1,32 @@
-"""n DDPG agents trained at once on stacked parameters (map creation, paper Sec. III-C).
+"""The DDPG learner of MMPRL: n agents trained at once on stacked parameters (Sec. III-C).
 
-MMPRL runs several DDPG agents side by side (the paper: 8). Eight separate
-:class:`~mmprl_rl.agents.ddpg.DDPGAgent` s pay Python and dispatch overhead eight times per
-update; :class:`DDPGEnsemble` keeps every network's parameters stacked along a leading
-agent dimension and does one batched forward/backward and one fused Adam step for all
-agents (measured speed-ups in docs/agents.md, "Speed"). Agents stay independent:
+MMPRL runs several DDPG agents side by side (the paper: 8); one agent is ``num_agents=1``.
+:class:`DDPGEnsemble` keeps every network's parameters stacked along a leading agent
+dimension and does one batched forward/backward and one fused Adam step for all agents
+(the losses are written out in :mod:`mmprl_rl.agents.batched`). Agents stay independent:
 
 * each has its own replay buffer (paper: "each agent uses its own replay buffer at all
-  times"), with the same :class:`~mmprl_rl.agents.replay.NewestEpisodeSampler` and the
-  same seeded generator as a lone agent;
-* the summed loss has per-agent gradients (no term mixes agents) and Adam is elementwise,
-  so one Adam over the stacked parameters is n independent Adams;
+  times"), a TorchRL buffer with the :class:`~mmprl_rl.agents.replay.NewestEpisodeSampler`
+  and its own seeded generator;
+* the summed loss has per-agent gradients (no term mixes agents), and Adam is elementwise
+  and runs on per-agent views (:mod:`mmprl_rl.agents.per_agent_adam`), so agent ``i``
+  does the arithmetic of a lone agent whatever the ensemble's size;
 * noise schedules and generators are per agent.
 
-Agent ``i`` built with ``seeds[i]`` evolves like ``DDPGAgent(config, network_config,
-seed=seeds[i])`` fed the same transitions (same initial parameters, same replay draws,
-same noise draws, same maths), up to float rounding of batched vs. single matrix
-products (tested in tests/test_agents.py). One difference on purpose: with
-``target_update="block"`` (the paper's) the target networks are fixed during a block, so
-the TD targets of the whole block are computed in one batched pass before the updates;
-the lone agent's DDPGLoss recomputes the same values per update.
+Agent ``i`` built with ``seeds[i]`` evolves like a one-agent learner built from TorchRL's
+``DDPGLoss`` and ``SoftUpdate`` with the same seed and fed the same transitions (same
+initial parameters, same replay draws, same noise draws, same maths), up to float rounding
+of batched vs. single matrix products (``tests/reference_ddpg.py`` is that learner; tested
+in tests/test_agents.py). With ``target_update="block"`` (the paper's) the target networks
+are fixed during a block, so the TD targets of the whole block are computed in one batched
+pass before the updates.
 
-On :meth:`DDPGEnsemble.load_snapshot` the same switch semantics as the lone agent apply
-(targets reset to the elite, Adam moments, buffer and noise position kept).
+Switching to an elite (MMPRL, paper Alg. 1, :meth:`DDPGEnsemble.load_snapshot`): the
+agent's actor and critic take the elite's parameters; its target networks are reset to
+those same parameters (the elite's targets are not stored, and lagging targets of the
+agent's old networks would pull the new critic's bootstrap towards a different policy's
+values); its Adam moments, its replay buffer (paper: "each agent uses its own replay buffer
+at all times") and its noise schedule position are kept (docs/agents.md says why).
 """
 
 from __future__ import annotations
@@ -34,7 +38,6 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from mmprl_rl.agents.batched import (
     BatchedActor,
@@ -44,18 +47,19 @@ from mmprl_rl.agents.batched import (
     to_compute_layout,
     to_module_layout,
 )
-from mmprl_rl.agents.config import DDPGConfig
-from mmprl_rl.agents.ddpg import (
+from mmprl_rl.agents.common import (
     TRANSITION_KEYS,
-    _check_same_structure,
     agent_seeds,
+    check_same_structure,
     check_transitions,
     init_networks,
     sample_chunk_updates,
 )
+from mmprl_rl.agents.config import DDPGConfig
 from mmprl_rl.agents.noise import ScheduledGaussianNoise
 from mmprl_rl.agents.numerics import flush_denormal
-from mmprl_rl.agents.replay import NewestEpisodeSampler
+from mmprl_rl.agents.per_agent_adam import PerAgentAdam
+from mmprl_rl.agents.replay import agent_replay_buffer, extend_quietly
 from mmprl_rl.networks import NetworkConfig
 
 __all__ = ["DDPGEnsemble"]
@@ -102,7 +106,9 @@ class DDPGEnsemble:
             trained tensors, which hold Linear weights transposed, see
             :mod:`mmprl_rl.agents.batched`).
         target_actor_params, target_critic_params: Stacked target parameters (views too).
-        optimizer: One fused Adam over the stacked parameters (actor and critic groups).
+        adam: The :class:`~mmprl_rl.agents.per_agent_adam.PerAgentAdam` (actor and
+            critic groups; its ``optimizer``, one fused Adam over the stacked parameters,
+            holds the state).
         noise: Per-agent scheduled exploration (``num_agents=n``).
         exploration_policy: TensorDict module ``"observation" [n, ..., o] -> "action"``
             with noise, for a collector over an env of batch size ``[n]``.
@@ -145,12 +151,8 @@ class DDPGEnsemble:
             self._critic_compute.values())
         self._targets = (list(self._target_actor_compute.values())
                          + list(self._target_critic_compute.values()))
-        self.optimizer = torch.optim.Adam([
-            {"params": self._actor_trainable, "lr": config.lr_actor},
-            {"params": self._critic_trainable, "lr": config.lr_critic},
-        ], fused=True)
-        self.fast_adam = True  # see _adam_step
-        self._adam_cache: list[dict[str, list[torch.Tensor]]] | None = None
+        self.adam = PerAgentAdam([(self._actor_trainable, config.lr_actor),
+                                  (self._critic_trainable, config.lr_critic)], n)
         # the same weight SoftUpdate(tau=...) uses: lerp by 1 - (1 - tau)
         self._lerp_weight = 1 - (1 - config.tau)
         self.batched_actor = BatchedActor(network_config)
@@ -163,11 +165,9 @@ class DDPGEnsemble:
         self.exploration_policy = TensorDictSequential(actor_module, self.noise)
         self.replay_generators = [torch.Generator().manual_seed(d["replay"]) for d in derived]
         self.replays = [
-            ReplayBuffer(storage=LazyTensorStorage(config.buffer_size),
-                         sampler=NewestEpisodeSampler(config.newest_fraction,
-                                                      batch_size=config.batch_size,
-                                                      newest=config.newest),
-                         generator=g)
+            agent_replay_buffer(config.buffer_size, fraction=config.newest_fraction,
+                                batch_size=config.batch_size, newest=config.newest,
+                                generator=g)
             for g in self.replay_generators]
         self.env_steps = torch.zeros(n, dtype=torch.long)
         self.episodes = torch.zeros(n, dtype=torch.long)
@@ -192,7 +192,7 @@ class DDPGEnsemble:
         With ``explore`` each agent adds its own scheduled Gaussian noise.
         """
         action = self.actor_forward(observation)
-        return self.noise._add_noise(action) if explore else action
+        return self.noise.perturb(action) if explore else action
 
     # -- data ---------------------------------------------------------------------------
     def observe(self, transitions: TensorDictBase, *, agent: int | None = None
@@ -221,7 +221,7 @@ class DDPGEnsemble:
             streams = {i: transitions[i] for i in range(n)}
         for i, stream in streams.items():
             data = check_transitions(stream, what=f"transitions of agent {i}")
-            self.replays[i].extend(data)
+            extend_quietly(self.replays[i], data)
             ended[i] = int(data.get(("next", "done")).sum())
             self.env_steps[i] += data.numel()
         if bool(ended.any()):
@@ -264,73 +264,10 @@ class DDPGEnsemble:
                           terminated=batch["next_terminated"][sl], gamma=self.config.gamma)
 
     def _adam_step(self, loss: torch.Tensor) -> None:
-        """Gradient of ``loss`` and one Adam step, agent by agent.
-
-        ``loss.backward(); optimizer.step()`` of fused Adam on the stacked tensors would
-        give agent ``i`` a result that depends on how many agents share the tensors: the
-        fused kernel treats the last ``len % vector_width`` elements of each tensor in a
-        scalar loop whose rounding differs from its vector loop (1 ulp, measured), and
-        which elements those are moves with ``n``. So the fast path hands
-        ``torch._fused_adam_`` (the kernel ``Adam(fused=True).step`` calls per parameter
-        group) one view per agent of every tensor: each agent's arithmetic is then that
-        of a lone fused Adam on its own parameters, whatever the ensemble's size (what
-        makes a run split over processes give the same map; tested). It also skips
-        about half a millisecond of Python per update: gradients come from
-        ``torch.autograd.grad`` (no ``.grad`` accumulation, no ``zero_grad``). The
-        optimizer object keeps the state in its usual layout (``state_dict`` /
-        ``load_state_dict`` work as usual); missing state is created as
-        ``Adam._init_group`` creates it. ``fast_adam = False`` falls back to
-        ``optimizer.step()`` on the stacked tensors.
-        """
-        params = self._actor_trainable + self._critic_trainable
-        grads = torch.autograd.grad(loss, params)
-        if not self.fast_adam:
-            for p, g in zip(params, grads, strict=True):
-                p.grad = g
-            self.optimizer.step()
-            self.optimizer.zero_grad(set_to_none=True)
-            return
-        start = 0
-        for group, views in zip(self.optimizer.param_groups, self._adam_views(),
-                                strict=True):
-            stop = start + len(group["params"])
-            beta1, beta2 = group["betas"]
-            torch._foreach_add_(views["steps"], 1)
-            grad_views = [v for g in grads[start:stop] for v in g.unbind(0)]
-            torch._fused_adam_(
-                views["params"], grad_views, views["exp_avg"], views["exp_avg_sq"], [],
-                views["agent_steps"], amsgrad=group["amsgrad"], lr=group["lr"], beta1=beta1,
-                beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
-                maximize=group["maximize"], grad_scale=None, found_inf=None)
-            start = stop
-
-    def _adam_views(self) -> list[dict[str, list[torch.Tensor]]]:
-        """Per parameter group: per-agent views of parameters and Adam moments (cached)."""
-        if self._adam_cache is not None:
-            return self._adam_cache
-        state = self.optimizer.state
-        cache = []
-        for group in self.optimizer.param_groups:
-            if group["amsgrad"] or group["capturable"] or group["differentiable"]:
-                raise ValueError("DDPGEnsemble's fast Adam supports plain fused Adam only")
-            for p in group["params"]:
-                if len(state[p]) == 0:  # as Adam._init_group does for fused=True
-                    state[p]["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
-                    state[p]["exp_avg"] = torch.zeros_like(p,
-                                                           memory_format=torch.preserve_format)
-                    state[p]["exp_avg_sq"] = torch.zeros_like(
-                        p, memory_format=torch.preserve_format)
-            ps = group["params"]
-            cache.append({
-                "params": [v for p in ps for v in p.detach().unbind(0)],
-                "exp_avg": [v for p in ps for v in state[p]["exp_avg"].unbind(0)],
-                "exp_avg_sq": [v for p in ps for v in state[p]["exp_avg_sq"].unbind(0)],
-                "steps": [state[p]["step"] for p in ps],
-                # the kernel only reads the step; every agent's view shares its tensor's
-                "agent_steps": [state[p]["step"] for p in ps for _ in range(self.num_agents)],
-            })
-        self._adam_cache = cache
-        return cache
+        """Gradients of ``loss`` (``torch.autograd.grad``: no ``.grad`` to accumulate and
+        zero) and one per-agent Adam step."""
+        self.adam.step(torch.autograd.grad(loss, self._actor_trainable
+                                           + self._critic_trainable))
 
     def _soft_update(self) -> None:
         with torch.no_grad():
@@ -403,7 +340,12 @@ class DDPGEnsemble:
             raise IndexError(f"DDPGEnsemble: agent {i} out of range [0, {self.num_agents})")
 
     def snapshot(self, i: int) -> TensorDict:
-        """Agent ``i``'s actor and critic, cloned (same layout as ``DDPGAgent.snapshot``)."""
+        """Agent ``i``'s actor and critic, cloned, as ``{"actor", "critic"}``.
+
+        Each entry has the layout of ``TensorDict.from_module`` of the agent's module
+        (:func:`~mmprl_rl.networks.build_actor` / ``build_critic``); it does not change
+        when the agent trains on.
+        """
         self._check_agent(i)
         return TensorDict({"actor": self.actor_params[i].detach().clone(),
                            "critic": self.critic_params[i].detach().clone()}, batch_size=[])
@@ -422,7 +364,7 @@ class DDPGEnsemble:
             if name not in snapshot.keys():
                 raise KeyError(f"snapshot lacks {name!r}; it has {sorted(snapshot.keys())}")
             source = snapshot[name]
-            _check_same_structure(live[i], source, name)
+            check_same_structure(live[i], source, name)
             live[i].update_(source)
             target[i].update_(source)
 
@@ -437,7 +379,7 @@ class DDPGEnsemble:
             "critic": self.critic_params.detach().clone(),
             "target_actor": self.target_actor_params.clone(),
             "target_critic": self.target_critic_params.clone(),
-            "optimizer": self.optimizer.state_dict(),
+            "optimizer": self.adam.state_dict(),
             "noise": self.noise.state_dict(),
             "replay_rng": [g.get_state() for g in self.replay_generators],
             "replays": [rb.state_dict() for rb in self.replays] if include_replay else None,
@@ -457,10 +399,9 @@ class DDPGEnsemble:
         for name, td in (("actor", self.actor_params), ("critic", self.critic_params),
                          ("target_actor", self.target_actor_params),
                          ("target_critic", self.target_critic_params)):
-            _check_same_structure(td, state[name], name)
+            check_same_structure(td, state[name], name)
             td.update_(state[name])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self._adam_cache = None  # the optimizer now holds new state tensors
+        self.adam.load_state_dict(state["optimizer"])
         self.noise.load_state_dict(state["noise"])
         for i, rb in enumerate(self.replays):
             if state["replays"] is not None:

@@ -6,13 +6,12 @@ the standard deviation to 10% of the control range. Finally, we further reduce t
 standard deviation to 5% of the control range for the remaining episodes."
 
 :class:`NoiseSchedule` is that rule as data (a list of ``(episodes, fraction)`` stages);
-:class:`ScheduledGaussianNoise` applies it as a TorchRL exploration module (a subclass of
-:class:`~torchrl.modules.AdditiveGaussianModule`, so it only perturbs actions under
-``ExplorationType.RANDOM``, e.g. inside a collector, and leaves them alone under
-``DETERMINISTIC``). Its sigma follows an episode counter instead of TorchRL's per-frame
-linear annealing, and it draws from its own ``torch.Generator`` so that its draws, like its
-episode counter, are part of its ``state_dict`` (bit-exact checkpoints). For an ensemble of
-agents it keeps one counter and one generator per agent.
+:class:`ScheduledGaussianNoise` applies it as a TensorDict module that perturbs actions
+only under TorchRL's ``ExplorationType.RANDOM`` (e.g. inside a collector) and leaves them
+alone under ``DETERMINISTIC``. Its std follows an episode counter, and it draws from its
+own ``torch.Generator`` so that its draws, like its episode counter, are part of its
+``state_dict`` (bit-exact checkpoints). For an ensemble of agents it keeps one counter and
+one generator per agent.
 """
 
 from __future__ import annotations
@@ -22,9 +21,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torchrl.data import Bounded
-from torchrl.modules import AdditiveGaussianModule
+from torch import nn
+from torchrl.envs.utils import ExplorationType, exploration_type
 
 __all__ = ["PAPER_NOISE_STAGES", "NoiseSchedule", "ScheduledGaussianNoise"]
 
@@ -89,12 +90,15 @@ class NoiseSchedule:
         return values[torch.bucketize(episodes.long(), bounds, right=True)]
 
 
-class ScheduledGaussianNoise(AdditiveGaussianModule):
+class ScheduledGaussianNoise(TensorDictModuleBase):
     """Additive Gaussian exploration whose std follows a :class:`NoiseSchedule`.
 
     ``action + N(0, 1) * fraction(episode) * (high - low)``, clamped to ``[low, high]``.
-    Call :meth:`end_episode` when an episode of the acting agent ends (the agents do this
-    from the ``done`` flags they observe).
+    As a TensorDict module it reads and writes ``action_key``, adding noise only when
+    :func:`torchrl.envs.utils.exploration_type` is ``RANDOM`` or unset (as TorchRL's own
+    exploration modules do); :meth:`perturb` adds it to a plain tensor. Call
+    :meth:`end_episode` when an episode of the acting agent ends (the agents do this from
+    the ``done`` flags they observe).
 
     Args:
         action_low: Lower action bound (scalar or ``[action_dim]``).
@@ -109,13 +113,17 @@ class ScheduledGaussianNoise(AdditiveGaussianModule):
         seed: Seed of the generator(s); agent ``i`` of an ensemble uses ``seed[i]`` when a
             sequence is given, else ``seed + i``.
         action_key: The action entry to perturb.
+
+    Attributes:
+        sigma: The current std per action dimension (``[action_dim]``, or
+            ``[num_agents, action_dim]``).
     """
 
     def __init__(self, action_low: float | torch.Tensor, action_high: float | torch.Tensor,
                  action_dim: int, *, schedule: NoiseSchedule | None = None,
                  num_agents: int | None = None, seed: int | Sequence[int] = 0,
                  action_key: NestedKey = "action") -> None:
-        schedule = schedule if schedule is not None else NoiseSchedule()
+        super().__init__()
         low = torch.as_tensor(action_low, dtype=torch.float32).expand(action_dim).clone()
         high = torch.as_tensor(action_high, dtype=torch.float32).expand(action_dim).clone()
         if not bool((high > low).all()):
@@ -124,10 +132,10 @@ class ScheduledGaussianNoise(AdditiveGaussianModule):
         if num_agents is not None and int(num_agents) < 1:
             raise ValueError(f"ScheduledGaussianNoise num_agents must be >= 1 or None, "
                              f"got {num_agents}")
-        f0 = float(schedule.fraction(0))
-        super().__init__(Bounded(low, high, shape=(action_dim,)), sigma_init=f0, sigma_end=f0,
-                         annealing_num_steps=1, action_key=action_key)
-        self.schedule = schedule
+        self.in_keys = [action_key]
+        self.out_keys = [action_key]
+        self.action_key = action_key
+        self.schedule = schedule if schedule is not None else NoiseSchedule()
         self.num_agents = None if num_agents is None else int(num_agents)
         shape = () if num_agents is None else (int(num_agents),)
         self.register_buffer("low", low)
@@ -142,6 +150,7 @@ class ScheduledGaussianNoise(AdditiveGaussianModule):
                 raise ValueError(f"ScheduledGaussianNoise: {count} agents need {count} seeds,"
                                  f" got {len(seeds)}")
         self.generators = [torch.Generator().manual_seed(s) for s in seeds]
+        self.register_load_state_dict_post_hook(_after_load)
         self._update_sigma()
 
     # -- schedule -----------------------------------------------------------------------
@@ -180,14 +189,6 @@ class ScheduledGaussianNoise(AdditiveGaussianModule):
             self.episode[agent] = int(episode)
         self._update_sigma()
 
-    def step(self, frames: int = 1) -> None:
-        """No-op: sigma follows the episode counter (:meth:`end_episode`), not frames.
-
-        Kept so that TorchRL trainers and hooks that call ``step(frames)`` on exploration
-        modules still work; TorchRL's own loop here would be one Python iteration a frame.
-        """
-        return
-
     def _check_agent(self, agent: int) -> None:
         if self.num_agents is None:
             raise ValueError("ScheduledGaussianNoise: agent= is only valid with num_agents")
@@ -196,7 +197,13 @@ class ScheduledGaussianNoise(AdditiveGaussianModule):
                              f"[0, {self.num_agents})")
 
     # -- noise --------------------------------------------------------------------------
-    def _add_noise(self, action: torch.Tensor) -> torch.Tensor:
+    def perturb(self, action: torch.Tensor) -> torch.Tensor:
+        """``action`` plus this step's noise, clamped to the bounds (whatever the mode).
+
+        Args:
+            action: ``[..., action_dim]``, or ``[num_agents, ..., action_dim]`` for an
+                ensemble (agent ``i`` draws from its own generator).
+        """
         if self.num_agents is None:
             noise = torch.randn(action.shape, generator=self.generators[0])
             sigma = self.sigma
@@ -211,11 +218,19 @@ class ScheduledGaussianNoise(AdditiveGaussianModule):
         noisy = action + noise.to(action.dtype) * sigma.to(action.dtype)
         return torch.clamp(noisy, self.low.to(action.dtype), self.high.to(action.dtype))
 
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Perturbs ``tensordict[action_key]`` in place under ``RANDOM`` (or no) mode."""
+        if exploration_type() in (ExplorationType.RANDOM, None):
+            tensordict.set(self.action_key, self.perturb(tensordict.get(self.action_key)))
+        return tensordict
+
     # -- checkpoint ---------------------------------------------------------------------
     def get_extra_state(self) -> dict[str, Any]:
+        """The generator states (saved in ``state_dict`` beside the episode counters)."""
         return {"rng": [g.get_state() for g in self.generators]}
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
+        """Restores :meth:`get_extra_state`."""
         states = state["rng"]
         if len(states) != len(self.generators):
             raise ValueError(f"ScheduledGaussianNoise state has {len(states)} generators, "
@@ -223,6 +238,7 @@ class ScheduledGaussianNoise(AdditiveGaussianModule):
         for g, s in zip(self.generators, states, strict=True):
             g.set_state(s)
 
-    def _load_from_state_dict(self, *args: Any, **kwargs: Any) -> None:
-        super()._load_from_state_dict(*args, **kwargs)
-        self._update_sigma()
+
+def _after_load(module: nn.Module, incompatible_keys: Any) -> None:
+    """``load_state_dict`` post-hook: the std follows the loaded episode counters."""
+    module._update_sigma()

@@ -1,11 +1,9 @@
 """Flushing subnormal floats to zero during DDPG updates.
 
-Measured here (benchmarks/bench_ddpg_update.py, hexapod nets, 8 agents, batch 1): after
-about 800 updates, the Adam moments of units whose gradient is zero (dead ReLUs) decay
-into the subnormal range (``exp_avg`` shrinks by beta1 = 0.9 a step), and x86 arithmetic
-on subnormals is many times slower: blocks of 2250 updates ran at 354 agent-updates/s
-against 887/s with flush-to-zero. ``torch.set_flush_denormal(True)`` sets the CPU's
-FTZ/DAZ flags; only values below about 1.2e-38 change (to 0).
+The Adam moments of units whose gradient is zero (dead ReLUs) decay into the subnormal
+range (``exp_avg`` shrinks by beta1 = 0.9 a step), and x86 arithmetic on subnormals is many
+times slower (measured in docs/agents.md, "Speed"). ``torch.set_flush_denormal(True)`` sets
+the CPU's FTZ/DAZ flags; only values below about 1.2e-38 change (to 0).
 """
 
 from __future__ import annotations

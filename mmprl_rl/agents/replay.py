@@ -38,20 +38,30 @@ or one agent of a batched environment), written by a round-robin writer (TorchRL
 :class:`~torchrl.data.replay_buffers.RoundRobinWriter`) into a 1-D storage. Episode ends are
 read from the stored ``done_key`` (TorchRL's ``("next", "done")``, terminated or
 truncated). The sampler checks the writer's indices and raises if they are not round-robin.
+
+Each agent's buffer (:func:`agent_replay_buffer`) is a TorchRL
+:class:`~torchrl.data.ReplayBuffer` over a :class:`~torchrl.data.LazyTensorStorage` with
+this sampler and the agent's own generator; :func:`extend_quietly` writes to it without
+the INFO line TorchRL logs when a lazy storage allocates (one per agent at every start).
 """
 
 from __future__ import annotations
 
+import contextlib
+import logging
+from collections.abc import Iterator
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Literal
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
+from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import Sampler
 from torchrl.data.replay_buffers.storages import Storage
 
-__all__ = ["NewestEpisodeSampler", "forced_counts"]
+__all__ = ["NewestEpisodeSampler", "agent_replay_buffer", "extend_quietly", "forced_counts"]
 
 _NEWEST_MODES = ("completed", "current")
 
@@ -278,3 +288,49 @@ class NewestEpisodeSampler(Sampler):
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(fraction={self.fraction}, batch_size={self.batch_size},"
                 f" newest={self.newest!r})")
+
+
+def agent_replay_buffer(capacity: int, *, fraction: float, batch_size: int,
+                        newest: Literal["completed", "current"], generator: torch.Generator
+                        ) -> ReplayBuffer:
+    """One agent's replay buffer: ``capacity`` transitions, the newest-episode sampler.
+
+    Args:
+        capacity: Transitions kept (``DDPGConfig.buffer_size``); the storage allocates
+            them at the first write.
+
+    Keyword Args:
+        fraction, batch_size, newest: The :class:`NewestEpisodeSampler` options.
+        generator: The agent's replay generator (all sampling draws from it).
+    """
+    return ReplayBuffer(storage=LazyTensorStorage(capacity),
+                        sampler=NewestEpisodeSampler(fraction, batch_size=batch_size,
+                                                     newest=newest),
+                        generator=generator)
+
+
+def extend_quietly(buffer: ReplayBuffer, data: TensorDictBase) -> None:
+    """``buffer.extend(data)``, without TorchRL's INFO line when the storage allocates.
+
+    A :class:`~torchrl.data.LazyTensorStorage` logs ``Initialized LazyTensorStorage with
+    ... shape`` at INFO level on its first write; with one buffer per agent, a run would
+    open with a screen of them. Only that first write runs with the ``torchrl`` logger at
+    WARNING (if it was at INFO); warnings and every other write are left alone.
+    """
+    if len(buffer):
+        buffer.extend(data)
+        return
+    with _torchrl_info_muted():
+        buffer.extend(data)
+
+
+@contextlib.contextmanager
+def _torchrl_info_muted() -> Iterator[None]:
+    logger = logging.getLogger("torchrl")
+    level = logger.level
+    if logger.getEffectiveLevel() == logging.INFO:
+        logger.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)

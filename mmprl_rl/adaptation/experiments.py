@@ -2,8 +2,9 @@
 
 For each scenario and each run, the damaged robot is simulated with its own initial-state
 noise (the run's seed); M-BOA suggests an elite of the map, the elite's actor runs one
-episode (at most ``EPISODE_STEPS`` control steps), the measured distance is told back, until
-M-BOA's stopping rule fires. What each run reports (docs/recipes.md):
+episode (at most ``max_steps`` control steps, by default the domain's episode length),
+the measured distance is told back, until M-BOA's stopping rule fires. What each run
+reports:
 
 - ``trials``: trials until M-BOA stopped;
 - ``post_adaptation``: the distance of the best elite found (the best observed trial);
@@ -23,7 +24,7 @@ from typing import Any
 import numpy as np
 from tensordict import TensorDict
 
-from mmprl_rl.adaptation import MBOA, run_adaptation
+from mmprl_rl.adaptation.mboa import MBOA, run_adaptation
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.envs import load_domain, make_dm_env
 from mmprl_rl.evaluation import evaluate_actors
@@ -32,7 +33,7 @@ from mmprl_rl.networks import build_actor
 __all__ = ["RunRecord", "adapt_in_scenario", "mboa_for_archive", "summarise"]
 
 
-def mboa_for_archive(archive: GridArchive, **options: Any) -> tuple[MBOA, np.ndarray]:
+def mboa_for_archive(archive: GridArchive, **options: Any) -> MBOA:
     """M-BOA over every elite of ``archive`` (descriptors = cells scaled to [0, 1]^d).
 
     Args:
@@ -41,14 +42,13 @@ def mboa_for_archive(archive: GridArchive, **options: Any) -> tuple[MBOA, np.nda
             ``rho=``, ``kappa=``, ``alpha=``, ``max_trials=``, ...).
 
     Returns:
-        The optimiser and the ``(N, d)`` grid cells of its rows.
+        The optimiser; the id of each of its elites is the elite's grid cell (a tuple).
     """
     columns = archive.as_columns()
     cells = columns["cell"]
     descriptors = archive.descriptor_space.normalise_index(cells)
-    mboa = MBOA(descriptors, columns["performance"], ids=[tuple(map(int, c)) for c in cells],
+    return MBOA(descriptors, columns["performance"], ids=[tuple(map(int, c)) for c in cells],
                 **options)
-    return mboa, cells
 
 
 @dataclass
@@ -124,7 +124,7 @@ def adapt_in_scenario(archive: GridArchive, scenario: str, *, runs: int, seed: i
         env = make_dm_env(archive.domain, scenario=scenario, seed=seed + r,
                           **(task_kwargs or {}))
         runner = _EliteRunner(archive, domain, env, max_steps=max_steps)
-        mboa, _ = mboa_for_archive(archive, **(mboa_options or {}))
+        mboa = mboa_for_archive(archive, **(mboa_options or {}))
         result = run_adaptation(mboa, lambda index, m=mboa, run=runner: run(m.id_of(index)))
         records.append(RunRecord(
             scenario=scenario, run=r, seed=seed + r, trials=result.num_trials,
