@@ -19,7 +19,7 @@ emitter calls :meth:`RayBackend.run_iteration` once a round, as with the local b
   local backend's. The state of every group at the last checkpoint is also kept in Ray's
   object store: when a worker process dies, its group is restarted from that state (or
   from its initial state before the first checkpoint), re-runs the round and the run
-  goes on. The map, held by the driver, loses nothing; the restarted agents lose what
+  goes on. The map, held by the loop, loses nothing; the restarted agents lose what
   they learnt since the checkpoint, so such a run is no longer bit-identical to an
   uninterrupted one.
 
