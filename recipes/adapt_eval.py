@@ -23,12 +23,6 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; set before MuJoCo loads
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-PRESETS = {
-    # runs per scenario, M-BOA trial cap, episode cap (control steps), Fig. 7 trials
-    "smoke": {"runs": 1, "max_trials": 3, "max_steps": 60, "fig7_trials": 3},
-    "default": {"runs": 5, "max_trials": 20, "max_steps": None, "fig7_trials": 20},
-    "paper": {"runs": 100, "max_trials": 50, "max_steps": None, "fig7_trials": 50},
-}
 FIG7_SCENARIOS = {"hexapod": ["T25", "T3"], "walker2d": ["L3", "H20"]}
 
 
@@ -41,7 +35,8 @@ def parse_args(argv=None):
     group.add_argument("--scenario", nargs="+", default=None, help="scenario names")
     group.add_argument("--all-scenarios", action="store_true",
                        help="the domain's default list (the paper's figure)")
-    parser.add_argument("--preset", default="default", choices=sorted(PRESETS))
+    parser.add_argument("--preset", default="default", choices=["smoke", "default", "paper"],
+                        help="runs per scenario and trial caps (AdaptEvalConfig)")
     parser.add_argument("--runs", type=int, default=None, help="runs per scenario")
     parser.add_argument("--rho", type=float, default=None)
     parser.add_argument("--kappa", type=float, default=None)
@@ -66,7 +61,11 @@ def main(argv=None):
     import torch
     from tqdm.auto import tqdm
 
-    from mmprl_rl.adaptation.experiments import adapt_in_scenario, summarise
+    from mmprl_rl.adaptation.experiments import (
+        ADAPT_EVAL_PRESETS,
+        adapt_in_scenario,
+        summarise,
+    )
     from mmprl_rl.archive import GridArchive
     from mmprl_rl.envs import load_domain
     from mmprl_rl.plotting import plot_adaptation, plot_trial_curves
@@ -76,7 +75,7 @@ def main(argv=None):
     for plugin in args.plugin:
         import_plugin(plugin)
     torch.set_num_threads(1)
-    preset = PRESETS[args.preset]
+    preset = ADAPT_EVAL_PRESETS[args.preset]
     domain = load_domain(args.domain)
     map_path = args.map or Path("runs") / f"mmprl_{args.domain}_demo" / "map"
     if not map_path.exists():
@@ -87,9 +86,9 @@ def main(argv=None):
                  else args.scenario or ["N"])
     for name in scenarios:  # fail on a bad name before any work
         domain.SCENARIOS.parse(name)
-    runs = args.runs or preset["runs"]
+    runs = args.runs or preset.runs
     options = {"config": args.mboa_preset,
-               "max_trials": args.max_trials or preset["max_trials"]}
+               "max_trials": args.max_trials or preset.max_trials}
     for key in ("rho", "kappa", "alpha"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
@@ -97,7 +96,7 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     config = {"domain": args.domain, "map": str(map_path), "scenarios": scenarios,
               "runs": runs, "preset": args.preset, "mboa": options,
-              "max_steps": preset["max_steps"], "seed": args.seed, "plugins": args.plugin,
+              "max_steps": preset.max_steps, "seed": args.seed, "plugins": args.plugin,
               "map_elites": len(archive),
               "map_best": archive.stats.obj_max}
     (out / "config.json").write_text(json.dumps(config, indent=2))
@@ -108,7 +107,7 @@ def main(argv=None):
         bar.set_postfix(scenario=name)
         records[name] = adapt_in_scenario(archive, name, runs=runs, seed=args.seed,
                                           mboa_options=options,
-                                          max_steps=preset["max_steps"], progress=bar)
+                                          max_steps=preset.max_steps, progress=bar)
     bar.close()
 
     rows = [r.to_dict() for recs in records.values() for r in recs]
@@ -128,7 +127,7 @@ def main(argv=None):
         for name in scenarios:
             per_policy = evaluate_baseline_policies(policies, args.domain, name, episodes=runs,
                                                     seed=args.seed,
-                                                    max_steps=preset["max_steps"])
+                                                    max_steps=preset.max_steps)
             crosses[name] = list(per_policy.values())
             summary[name]["ddpg_baselines"] = per_policy
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -145,9 +144,9 @@ def main(argv=None):
             curves[name] = {}
             for rho in (0.2, 0.3, 0.4):
                 fixed = {**options, "rho": rho, "alpha": None,
-                         "max_trials": preset["fig7_trials"]}
+                         "max_trials": preset.fig7_trials}
                 recs = adapt_in_scenario(archive, name, runs=runs, seed=args.seed,
-                                         mboa_options=fixed, max_steps=preset["max_steps"])
+                                         mboa_options=fixed, max_steps=preset.max_steps)
                 curves[name][rho] = [r.best_so_far for r in recs]
         plot_trial_curves(curves, out / "trial_curves.png")
         (out / "trial_curves.json").write_text(json.dumps(

@@ -26,11 +26,45 @@ from tensordict import TensorDict
 
 from mmprl_rl.adaptation.mboa import MBOA, run_adaptation
 from mmprl_rl.archive import GridArchive
+from mmprl_rl.config import Config
 from mmprl_rl.envs import load_domain, make_dm_env
 from mmprl_rl.evaluation import evaluate_actors
 from mmprl_rl.networks import build_actor
 
-__all__ = ["RunRecord", "adapt_in_scenario", "mboa_for_archive", "summarise"]
+__all__ = ["ADAPT_EVAL_PRESETS", "AdaptEvalConfig", "RunRecord", "adapt_in_scenario",
+           "mboa_for_archive", "summarise"]
+
+
+@dataclass(frozen=True)
+class AdaptEvalConfig(Config):
+    """How many adaptation runs ``recipes/adapt_eval.py`` makes, and how long.
+
+    Attributes:
+        runs: Runs per scenario (the paper: 100), each with its own initial-state noise.
+        max_trials: M-BOA's trial cap (the paper's preset: 50).
+        max_steps: Episode cap in control steps (None: the domain's episode length).
+        fig7_trials: Trials of each run of the Fig. 7 curves (fixed rho, no stopping).
+    """
+
+    runs: int = 5
+    max_trials: int = 20
+    max_steps: int | None = None
+    fig7_trials: int = 20
+
+    def __post_init__(self) -> None:
+        for name in ("runs", "max_trials", "fig7_trials"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1 or null, got {self.max_steps}")
+
+
+ADAPT_EVAL_PRESETS: dict[str, AdaptEvalConfig] = {
+    "smoke": AdaptEvalConfig(runs=1, max_trials=3, max_steps=60, fig7_trials=3),
+    "default": AdaptEvalConfig(),
+    "paper": AdaptEvalConfig(runs=100, max_trials=50, fig7_trials=50),
+}
+"""``smoke`` (seconds), ``default`` (5 runs per scenario) and ``paper`` (100 runs)."""
 
 
 def mboa_for_archive(archive: GridArchive, **options: Any) -> MBOA:
