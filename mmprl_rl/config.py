@@ -259,21 +259,34 @@ def apply_overrides(config: T, assignments: Iterable[str]) -> T:
         ConfigError: For an assignment without ``=``, or a key or value the config does
             not take (the message names it and what is allowed).
     """
-    changes: dict[str, Any] = {}
+    parsed = []
     for item in assignments:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. "
                               f"emitter.ddpg.batch_size=128")
-        parts = key.strip().split(".")
+        parsed.append((item, key.strip().split("."), _parse_value(text)))
+    # a change of kind comes first: the other keys are checked against the new kind
+    kinds = [p for p in parsed if p[1][-1] == "kind"]
+    if kinds:
+        config = merge(config, _nest([(parts, value) for _, parts, value in kinds]))
+    for item, parts, _ in parsed:
         _check_path(config, parts, item)
+    return merge(config, _nest([(parts, value) for _, parts, value in parsed])) \
+        if parsed else config
+
+
+def _nest(assignments: Iterable[tuple[list[str], Any]]) -> dict[str, Any]:
+    """``[(["a", "b"], 1), (["a", "c"], 2)]`` as ``{"a": {"b": 1, "c": 2}}`` (later wins)."""
+    changes: dict[str, Any] = {}
+    for parts, value in assignments:
         node = changes
         for part in parts[:-1]:
             if not isinstance(node.get(part), dict):
                 node[part] = {}
             node = node[part]
-        node[parts[-1]] = _parse_value(text)
-    return merge(config, changes) if changes else config
+        node[parts[-1]] = value
+    return changes
 
 
 def _check_path(config: Any, parts: list[str], item: str) -> None:

@@ -137,3 +137,11 @@ def test_fields_that_must_agree_are_set_together():
                                        "emitter.ddpg.tau=0.1", "emitter.ddpg.tau=0.2"])
     assert (changed.emitter.num_agents, changed.emitter.i_init) == (4, (1, 1, 2, 2))
     assert changed.emitter.ddpg.tau == 0.2  # the later assignment wins
+
+
+def test_a_kind_change_takes_the_new_kinds_fields_in_the_same_set():
+    config = preset("mmprl", "walker2d", "demo")
+    changed = apply_overrides(config, ["emitter.mutation_std=0.3", "emitter.kind=gaussian"])
+    assert changed.emitter == GaussianConfig(mutation_std=0.3)
+    with pytest.raises(ConfigError, match="emitter has no field 'freq'"):
+        apply_overrides(config, ["emitter.kind=gaussian", "emitter.freq=2"])

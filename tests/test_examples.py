@@ -142,7 +142,7 @@ def test_mboa_ask_tell_with_the_simulated_damaged_robot(tmp_path):
     # The measurements come from the simulation (untrained actors: well under a metre),
     # not from the map's synthetic performances (around 20 m at the best).
     assert all(abs(o.performance) < 2.0 for o in mboa.history)
-    assert mboa.history[0].predicted_mean > 5.0
+    assert mboa.history[0].mean > 5.0
 
 
 # -- 4. a user-registered scenario used by adapt_eval ------------------------------------------
