@@ -18,6 +18,7 @@ nav:
   - Examples: examples.md
   - "Design: architecture and decisions": design.md
   - Results: results.md
+  - Failure behaviour: failures.md
   - API reference: api.md
 plugins:
   - search

@@ -177,7 +177,8 @@ def run_map(name: str, *, n_elites: int, storage: str, batch: int, singles: int,
     del archive
 
     before = memory_mib()
-    loaded, res["load_cow_memmap_s"] = timed(GridArchive.load, saved, storage="memmap")
+    loaded, res["load_cow_memmap_s"] = timed(GridArchive.load, saved, storage="memmap",
+                                             verify=False)
     again = loaded.sample(4, generator=torch.Generator().manual_seed(1))
     assert (again.snapshots == reference.snapshots).all()
     res["memory_after_cow_load_mib"] = {k: v - before[k] for k, v in memory_mib().items()
@@ -185,7 +186,8 @@ def run_map(name: str, *, n_elites: int, storage: str, batch: int, singles: int,
     del loaded, again
     if res["saved_bytes"][0] < 2**30 or os.environ.get("BENCH_LOAD_MEMORY"):
         before = memory_mib()
-        loaded, res["load_memory_s"] = timed(GridArchive.load, saved, storage="memory")
+        loaded, res["load_memory_s"] = timed(GridArchive.load, saved, storage="memory",
+                                             verify=False)
         res["memory_after_memory_load_mib"] = {k: v - before[k]
                                                for k, v in memory_mib().items() if k != "peak"}
         del loaded

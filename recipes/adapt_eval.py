@@ -26,7 +26,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 FIG7_SCENARIOS = {"hexapod": ["T25", "T3"], "walker2d": ["L3", "H20"]}
 
 
-def parse_args(argv=None):
+SEED_LIMIT = 2**32  # run r's simulation seed, seed + r, seeds numpy's RandomState
+
+
+def build_parser():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--domain", default="hexapod", help="hexapod (default) or walker2d")
     parser.add_argument("--map", type=Path, default=None,
@@ -37,12 +40,13 @@ def parse_args(argv=None):
                        help="the domain's default list (the paper's figure)")
     parser.add_argument("--preset", default="default", choices=["smoke", "default", "paper"],
                         help="runs per scenario and trial caps (AdaptEvalConfig)")
-    parser.add_argument("--runs", type=int, default=None, help="runs per scenario")
+    parser.add_argument("--runs", type=int, default=None, help="runs per scenario (>= 1)")
     parser.add_argument("--rho", type=float, default=None)
     parser.add_argument("--kappa", type=float, default=None)
     parser.add_argument("--alpha", type=float, default=None)
-    parser.add_argument("--max-trials", type=int, default=None)
-    parser.add_argument("--mboa-preset", default="paper", help="paper (default) or ite")
+    parser.add_argument("--max-trials", type=int, default=None, help="M-BOA's trial cap")
+    parser.add_argument("--mboa-preset", default="paper", choices=["paper", "ite"],
+                        help="M-BOA's options (default: paper)")
     parser.add_argument("--baselines", type=Path, default=None,
                         help="standalone DDPG policies (recipes/ddpg_baselines.py output): "
                              "their distances per scenario are drawn as crosses")
@@ -54,10 +58,90 @@ def parse_args(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--no-progress", action="store_true")
-    return parser.parse_args(argv)
+    return parser
+
+
+def parse_args(argv=None):
+    """Parses and checks the arguments; a bad one ends the recipe with one line naming the
+    flag, the value and what is allowed (exit status 2), before anything is built."""
+    from mmprl_rl.adaptation import MBOAConfig
+    from mmprl_rl.adaptation.experiments import ADAPT_EVAL_PRESETS
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    preset = ADAPT_EVAL_PRESETS[args.preset]
+    for flag, value in (("--runs", args.runs), ("--max-trials", args.max_trials)):
+        if value is not None and value < 1:
+            parser.error(f"{flag} {value}: must be an integer >= 1")
+    runs = preset.runs if args.runs is None else args.runs
+    if not 0 <= args.seed <= SEED_LIMIT - runs:
+        parser.error(f"--seed {args.seed}: must be in [0, {SEED_LIMIT - runs}] (run r "
+                     f"seeds its simulation with seed + r, below 2**32)")
+    for key in ("rho", "kappa", "alpha", "max_trials"):
+        value = getattr(args, key)
+        if value is not None:
+            try:
+                MBOAConfig.from_preset(args.mboa_preset, **{key: value})
+            except (TypeError, ValueError) as err:
+                parser.error(f"--{key.replace('_', '-')} {value}: {err}")
+    if args.map is not None and not args.map.exists():
+        parser.error(f"--map {str(args.map)!r}: no such file or directory")
+    if args.baselines is not None and not args.baselines.exists():
+        parser.error(f"--baselines {str(args.baselines)!r}: no such file or directory")
+    args.parser = parser
+    return args
+
+
+def check_names(args):
+    """Checks what plugins may add to: the domain, the scenario names (after --plugin)."""
+    from mmprl_rl.envs import DOMAINS, load_domain
+    from mmprl_rl.plugins import import_plugin
+
+    parser = args.parser
+    for plugin in args.plugin:
+        try:
+            import_plugin(plugin)
+        except ValueError as err:
+            parser.error(f"--plugin {plugin!r}: {err}")
+    if args.domain not in DOMAINS:
+        parser.error(f"--domain {args.domain!r}: unknown; allowed: {sorted(DOMAINS)} (or a "
+                     f"domain a --plugin registers)")
+    if args.fig7 and args.domain not in FIG7_SCENARIOS:
+        parser.error(f"--fig7: drawn for the domains {sorted(FIG7_SCENARIOS)}, not "
+                     f"{args.domain!r}")
+    domain = load_domain(args.domain)
+    scenarios = (list(domain.SCENARIOS.default_set) if args.all_scenarios
+                 else args.scenario or ["N"])
+    for name in scenarios:  # a bad name fails before any work
+        try:
+            domain.SCENARIOS.parse(name)
+        except ValueError as err:  # UnknownScenarioError and range checks of the domain
+            parser.error(f"--scenario {name!r}: {err}")
+    return scenarios
 
 
 def main(argv=None):
+    """Runs the recipe; an expected library error (a damaged or foreign map or baseline
+    directory, a bad name) ends it with one line and exit status 2, anything else keeps
+    its traceback."""
+    from domains.common import UnknownScenarioError
+    from mmprl_rl.archive import ArchiveFormatError
+    from mmprl_rl.baselines.ddpg import BaselineFormatError
+    from mmprl_rl.config import ConfigError
+
+    args = parse_args(argv)
+    try:
+        return run(args, check_names(args))
+    except (ArchiveFormatError, BaselineFormatError, UnknownScenarioError, ConfigError,
+            FileNotFoundError) as err:
+        # the library's FileNotFoundError (no map, a policy file missing) carries no
+        # filename; one from the OS does, and keeps its traceback
+        if not isinstance(err, FileNotFoundError) or err.filename is None:
+            args.parser.exit(2, f"{args.parser.prog}: error: {err}\n")
+        raise
+
+
+def run(args, scenarios):
     import torch
     from tqdm.auto import tqdm
 
@@ -67,28 +151,28 @@ def main(argv=None):
         summarise,
     )
     from mmprl_rl.archive import GridArchive
-    from mmprl_rl.envs import load_domain
     from mmprl_rl.plotting import plot_adaptation, plot_trial_curves
-    from mmprl_rl.plugins import import_plugin
 
-    args = parse_args(argv)
-    for plugin in args.plugin:
-        import_plugin(plugin)
     torch.set_num_threads(1)
     preset = ADAPT_EVAL_PRESETS[args.preset]
-    domain = load_domain(args.domain)
     map_path = args.map or Path("runs") / f"mmprl_{args.domain}_demo" / "map"
     if not map_path.exists():
-        raise SystemExit(f"no map at {map_path}: build one first with "
-                         f"`python recipes/mmprl_{args.domain}.py` or pass --map PATH")
+        args.parser.exit(2, f"{args.parser.prog}: error: no map at {map_path}: build one "
+                            f"first with `python recipes/mmprl_{args.domain}.py` or pass "
+                            f"--map PATH\n")
     archive = GridArchive.load(map_path, expected_domain=args.domain)
-    scenarios = (list(domain.SCENARIOS.default_set) if args.all_scenarios
-                 else args.scenario or ["N"])
-    for name in scenarios:  # fail on a bad name before any work
-        domain.SCENARIOS.parse(name)
-    runs = args.runs or preset.runs
+    if len(archive) == 0:
+        args.parser.exit(2, f"{args.parser.prog}: error: the map at {map_path} is empty: "
+                            f"nothing to adapt with\n")
+    policies = None
+    if args.baselines is not None:
+        from mmprl_rl.baselines.ddpg import load_baseline_policies
+
+        policies = load_baseline_policies(args.baselines, expected_domain=args.domain)
+    runs = preset.runs if args.runs is None else args.runs
     options = {"config": args.mboa_preset,
-               "max_trials": args.max_trials or preset.max_trials}
+               "max_trials": preset.max_trials if args.max_trials is None
+               else args.max_trials}
     for key in ("rho", "kappa", "alpha"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
@@ -119,10 +203,9 @@ def main(argv=None):
         writer.writerows(rows)
     summary = {name: summarise(recs) for name, recs in records.items()}
     crosses = None
-    if args.baselines is not None:
-        from mmprl_rl.baselines.ddpg import evaluate_baseline_policies, load_baseline_policies
+    if policies is not None:
+        from mmprl_rl.baselines.ddpg import evaluate_baseline_policies
 
-        policies = load_baseline_policies(args.baselines, expected_domain=args.domain)
         crosses = {}
         for name in scenarios:
             per_policy = evaluate_baseline_policies(policies, args.domain, name, episodes=runs,

@@ -57,7 +57,59 @@ def parse_args(argv=None):
     args = parser.parse_args(argv)
     if not args.run and (args.mmprl is None or args.map_elites is None):
         parser.error("give --mmprl and --map-elites, or --run")
+    for flag, value, low in (("--mmprl-upto", args.mmprl_upto, 1),
+                             ("--reevaluate", args.reevaluate, 0),
+                             ("--map-updates", args.map_updates, 1),
+                             ("--random-init", args.random_init, 1)):
+        if value is not None and value < low:
+            parser.error(f"{flag} {value}: must be an integer >= {low}")
+    if not 0 <= args.seed < 2**32:
+        parser.error(f"--seed {args.seed}: must be in [0, 2**32 - 1]")
+    for flag, path in (("--mmprl", args.mmprl), ("--map-elites", args.map_elites),
+                       ("--mmprl-map", args.mmprl_map),
+                       ("--map-elites-map", args.map_elites_map)):
+        if path is not None and not path.exists():
+            parser.error(f"{flag} {str(path)!r}: no such file or directory")
+        if flag in ("--mmprl", "--map-elites") and path is not None and not args.run \
+                and not _metrics(path).is_file():
+            parser.error(f"{flag} {str(path)!r}: holds no metrics.csv (give a run directory "
+                         f"or its metrics.csv)")
+    if args.run:
+        for d in (args.out / "mmprl", args.out / "map_elites"):
+            if (d / "metrics.csv").exists():
+                parser.error(f"--out {str(args.out)!r}: {d} already holds a run; choose "
+                             f"another --out")
+        args.configs = _run_configs(parser, args)
+    args.parser = parser
     return args
+
+
+def _run_configs(parser, args):
+    """The two runs' configs of ``--run`` (MAP-Elites' env-step budget is set later)."""
+    from mmprl_rl.config import ConfigError
+    from mmprl_rl.presets import preset
+
+    configs = {}
+    for method, flag, name in (("mmprl", "--mmprl-preset", args.mmprl_preset),
+                               ("map_elites", "--map-elites-preset", args.map_elites_preset)):
+        try:
+            config = preset(method, "walker2d", name)
+        except ConfigError as err:
+            parser.error(f"{flag} {name!r}: {err}")
+        try:
+            configs[method] = config.replace(seed=args.seed)
+        except (ConfigError, TypeError, ValueError) as err:
+            parser.error(f"--seed {args.seed}: {err}")
+    mm = configs["mmprl"]
+    configs["mmprl"] = mm.replace(loop=mm.loop.replace(total_map_updates=args.map_updates))
+    if args.random_init is not None:
+        me = configs["map_elites"]
+        try:
+            configs["map_elites"] = me.replace(emitter=me.emitter.replace(
+                random_init_policies=args.random_init))
+        except (ConfigError, TypeError, ValueError) as err:
+            parser.error(f"--random-init {args.random_init}: {err}")
+    return configs
 
 
 def _metrics(path: Path) -> Path:
@@ -79,7 +131,8 @@ def _prefix(metrics: Path, upto: int, target: Path) -> Path:
         rows = [r for r in reader if int(float(r["map_updates"])) <= upto]
         fields = reader.fieldnames
     if not rows:
-        raise SystemExit(f"{metrics} has no row with map_updates <= {upto}")
+        raise ValueError(f"--mmprl-upto {upto}: {metrics} has no row with map_updates <= "
+                         f"{upto}")
     with open(target, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=fields)
         writer.writeheader()
@@ -92,28 +145,33 @@ def run_both(args) -> tuple[Path, Path]:
 
     The same loop with two emitters: only ``config.emitter`` differs between the runs.
     """
-    from mmprl_rl.presets import preset
     from mmprl_rl.qd import QDLoop
 
     mm_dir, me_dir = args.out / "mmprl", args.out / "map_elites"
-    for d in (mm_dir, me_dir):
-        if (d / "metrics.csv").exists():
-            raise SystemExit(f"{d} already holds a run; choose another --out")
-    config = preset("mmprl", "walker2d", args.mmprl_preset).replace(seed=args.seed)
-    config = config.replace(loop=config.loop.replace(total_map_updates=args.map_updates))
-    mm = QDLoop(config, out_dir=mm_dir, tensorboard=False)
+    mm = QDLoop(args.configs["mmprl"], out_dir=mm_dir, tensorboard=False)
     mm.run(progress=not args.no_progress)
-    config = preset("map_elites", "walker2d", args.map_elites_preset).replace(seed=args.seed)
+    config = args.configs["map_elites"]
     config = config.replace(loop=config.loop.replace(total_env_steps=mm.env_steps,
                                                      total_map_updates=10**12))
-    if args.random_init is not None:
-        config = config.replace(emitter=config.emitter.replace(
-            random_init_policies=args.random_init))
     QDLoop(config, out_dir=me_dir, tensorboard=False).run(progress=not args.no_progress)
     return mm_dir / "metrics.csv", me_dir / "metrics.csv"
 
 
 def main(argv=None) -> int:
+    """Runs the recipe; an expected library error (a damaged or foreign map, a bad config
+    value, no metrics row within --mmprl-upto) ends it with one line and exit status 2,
+    anything else keeps its traceback."""
+    from mmprl_rl.archive import ArchiveFormatError
+    from mmprl_rl.config import ConfigError
+
+    args = parse_args(argv)
+    try:
+        return _compare(args)
+    except (ArchiveFormatError, ConfigError) as err:
+        args.parser.exit(2, f"{args.parser.prog}: error: {err}\n")
+
+
+def _compare(args) -> int:
     import torch
 
     from mmprl_rl.archive import GridArchive
@@ -126,7 +184,6 @@ def main(argv=None) -> int:
     from mmprl_rl.map_plots import plot_map_heatmap
     from mmprl_rl.plotting import plot_map_creation
 
-    args = parse_args(argv)
     torch.set_num_threads(1)
     if args.run:
         mm_csv, me_csv = run_both(args)
@@ -135,7 +192,10 @@ def main(argv=None) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     if args.mmprl_upto is not None:
-        mm_csv = _prefix(mm_csv, args.mmprl_upto, out / "mmprl_metrics_prefix.csv")
+        try:
+            mm_csv = _prefix(mm_csv, args.mmprl_upto, out / "mmprl_metrics_prefix.csv")
+        except ValueError as err:
+            args.parser.error(str(err))
     runs = {"MMPRL": mm_csv, "MAP-Elites": me_csv}
     written = [plot_map_creation(runs, out / "fig3_map_updates.png"),
                plot_map_creation_by(runs, out / "fig3_env_steps.png", x="env_steps")]

@@ -28,7 +28,12 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+SEED_LIMIT = 2**32  # episode j's simulation seed, seed + j, seeds numpy's RandomState
+
+
 def parse_evaluate_args(argv):
+    """Parses and checks the ``--evaluate`` arguments; a bad one ends the recipe with one
+    line naming the flag, the value and what is allowed (exit status 2)."""
     parser = argparse.ArgumentParser(description="Evaluate saved baseline policies in "
                                                  "scenarios (the paper's crosses).")
     parser.add_argument("--evaluate", type=Path, required=True, metavar="DIR",
@@ -38,16 +43,49 @@ def parse_evaluate_args(argv):
     group.add_argument("--all-scenarios", action="store_true",
                        help="the domain's default scenario list")
     parser.add_argument("--episodes-per-scenario", type=int, default=5,
-                        help="episodes per policy and scenario")
+                        help="episodes per policy and scenario (>= 1)")
     parser.add_argument("--seed", type=int, default=0, help="task seed of the first episode")
     parser.add_argument("--map", type=Path, default=None,
                         help="also run this map's best elite (the paper's initial policy, "
                              "the stars) on the same initial states")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.episodes_per_scenario < 1:
+        parser.error(f"--episodes-per-scenario {args.episodes_per_scenario}: must be an "
+                     f"integer >= 1")
+    top = SEED_LIMIT - args.episodes_per_scenario
+    if not 0 <= args.seed <= top:
+        parser.error(f"--seed {args.seed}: must be in [0, {top}] (episode j seeds its "
+                     f"simulation with seed + j, below 2**32)")
+    for flag, path in (("--evaluate", args.evaluate), ("--map", args.map)):
+        if path is not None and not path.exists():
+            parser.error(f"{flag} {str(path)!r}: no such file or directory")
+    args.parser = parser
+    return args
 
 
 def evaluate(args) -> int:
-    """The saved policies' mean distance in each scenario (the paper's crosses)."""
+    """The saved policies' mean distance in each scenario (the paper's crosses).
+
+    An expected library error (a damaged or foreign policy directory or map, a bad
+    scenario name) ends it with one line and exit status 2; anything else keeps its
+    traceback.
+    """
+    from domains.common import UnknownScenarioError
+    from mmprl_rl.archive import ArchiveFormatError
+    from mmprl_rl.baselines.ddpg import BaselineFormatError
+
+    try:
+        return _evaluate(args)
+    except (ArchiveFormatError, BaselineFormatError, UnknownScenarioError,
+            FileNotFoundError) as err:
+        # the library's FileNotFoundError (no policy directory, a policy file missing)
+        # carries no filename; one from the OS does, and keeps its traceback
+        if not isinstance(err, FileNotFoundError) or err.filename is None:
+            args.parser.exit(2, f"{args.parser.prog}: error: {err}\n")
+        raise
+
+
+def _evaluate(args) -> int:
     from mmprl_rl.baselines.ddpg import (
         evaluate_baseline_policies,
         load_baseline_policies,
@@ -60,8 +98,11 @@ def evaluate(args) -> int:
     module = load_domain(domain)
     scenarios = (list(module.SCENARIOS.default_set) if args.all_scenarios
                  else args.scenario or ["N"])
-    for name in scenarios:  # fail on a bad name before any work
-        module.SCENARIOS.parse(name)
+    for name in scenarios:  # a bad name fails before any work
+        try:
+            module.SCENARIOS.parse(name)
+        except ValueError as err:  # UnknownScenarioError and range checks of the domain
+            args.parser.error(f"--scenario {name!r}: {err}")
     policies = load_baseline_policies(args.evaluate)
     extra = {}
     if args.map is not None:
@@ -70,6 +111,8 @@ def evaluate(args) -> int:
 
         path = args.map / "map" if (args.map / "map").is_dir() else args.map
         archive = GridArchive.load(path, expected_domain=domain)
+        if len(archive) == 0:
+            args.parser.error(f"--map {str(path)!r}: the map is empty")
         best = archive.best()
         policies = policies + [("map_best", actor_from_params(archive.network_config,
                                                               best.snapshot["actor"]))]
@@ -94,7 +137,7 @@ def evaluate(args) -> int:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if "--evaluate" in argv:
+    if any(a == "--evaluate" or a.startswith("--evaluate=") for a in argv):
         import torch
 
         torch.set_num_threads(1)

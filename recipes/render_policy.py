@@ -54,22 +54,63 @@ def parse_args(argv=None):
         parser.error("--heatmap needs --map")
     if not wants_policy and args.heatmap is None:
         args.out = Path("render.png")
+    if not 0 <= args.seed < 2**32:
+        parser.error(f"--seed {args.seed}: must be in [0, 2**32 - 1]")
+    for flag, value in (("--steps", args.steps), ("--frames", args.frames),
+                        ("--gif-every", args.gif_every), ("--width", args.width),
+                        ("--height", args.height)):
+        if value is not None and value < 1:
+            parser.error(f"{flag} {value}: must be an integer >= 1")
+    if not 0 <= args.first < args.last:
+        parser.error(f"--first {args.first} --last {args.last}: need 0 <= first < last")
+    if args.cell is not None:
+        try:
+            args.cell = tuple(int(v) for v in args.cell.replace(" ", "").split(","))
+        except ValueError:
+            parser.error(f"--cell {args.cell!r}: must be comma-separated integers, e.g. "
+                         f"2,1,0,3,2,1")
+    for flag, path in (("--map", args.map), ("--baselines", args.baselines)):
+        if path is not None and not path.exists():
+            parser.error(f"{flag} {str(path)!r}: no such file or directory")
+    args.parser = parser
     return args
 
 
-def _parse_cell(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(v) for v in text.replace(" ", "").split(","))
-    except ValueError:
-        raise SystemExit(f"--cell must be comma-separated integers, got {text!r}") from None
-
-
 def main(argv=None) -> int:
+    """Renders; an expected library error (a damaged or foreign map or policy directory, a
+    bad scenario name) ends it with one line and exit status 2, anything else keeps its
+    traceback."""
+    from domains.common import UnknownScenarioError
+    from mmprl_rl.archive import ArchiveFormatError
+    from mmprl_rl.baselines.ddpg import BaselineFormatError
+
+    args = parse_args(argv)
+    try:
+        return _render(args)
+    except (ArchiveFormatError, BaselineFormatError, UnknownScenarioError,
+            FileNotFoundError) as err:
+        # the library's FileNotFoundError (no policy directory, a policy file missing)
+        # carries no filename; one from the OS does, and keeps its traceback
+        if not isinstance(err, FileNotFoundError) or err.filename is None:
+            args.parser.exit(2, f"{args.parser.prog}: error: {err}\n")
+        raise
+
+
+def _check_scenario(parser, domain: str, scenario: str) -> None:
+    from mmprl_rl.envs import load_domain
+
+    try:
+        load_domain(domain).SCENARIOS.parse(scenario)
+    except ValueError as err:  # UnknownScenarioError and range checks of the domain
+        parser.error(f"--scenario {scenario!r}: {err}")
+
+
+def _render(args) -> int:
     import torch
 
     from mmprl_rl.render import record_rollout, save_gif, save_overlay, save_strip
 
-    args = parse_args(argv)
+    parser = args.parser
     torch.set_num_threads(1)
     written, label, domain, actor = [], "", None, None
     if args.map is not None:
@@ -79,30 +120,37 @@ def main(argv=None) -> int:
         path = args.map / "map" if (args.map / "map").is_dir() else args.map
         archive = GridArchive.load(path)
         domain = archive.domain
+        _check_scenario(parser, domain, args.scenario)
+        if args.best and len(archive) == 0:
+            parser.error(f"--best: the map at {str(path)!r} is empty")
+        if args.cell is not None or args.best:
+            cell = archive.best().cell if args.best else args.cell
+            if len(cell) != len(archive.grid_shape) or any(
+                    not 0 <= c < n for c, n in zip(cell, archive.grid_shape, strict=True)):
+                parser.error(f"--cell {','.join(map(str, cell))}: needs "
+                             f"{len(archive.grid_shape)} coordinates within grid "
+                             f"{archive.grid_shape}")
+            if cell not in archive:
+                parser.error(f"--cell {','.join(map(str, cell))}: that cell of {path} is "
+                             f"empty ({len(archive)} elites; use --best or a cell of "
+                             f"archive.as_columns()['cell'])")
+            elite = archive.elite(cell, with_snapshot=False)
+            actor = actor_from_params(archive.network_config, archive.snapshot(cell)["actor"])
+            label = f"cell {cell}, map performance {elite.performance:.2f} m"
         if args.heatmap is not None:
             from mmprl_rl.map_plots import plot_map_heatmap
 
             written.append(plot_map_heatmap(archive, args.heatmap))
-        if args.cell is not None or args.best:
-            cell = archive.best().cell if args.best else _parse_cell(args.cell)
-            if len(cell) != len(archive.grid_shape):
-                raise SystemExit(f"--cell needs {len(archive.grid_shape)} coordinates for "
-                                 f"grid {archive.grid_shape}, got {cell}")
-            if cell not in archive:
-                raise SystemExit(f"cell {cell} of {path} is empty ({len(archive)} elites; "
-                                 f"use --best or a cell of archive.as_columns()['cell'])")
-            elite = archive.elite(cell, with_snapshot=False)
-            actor = actor_from_params(archive.network_config, archive.snapshot(cell)["actor"])
-            label = f"cell {cell}, map performance {elite.performance:.2f} m"
     else:
         from mmprl_rl.baselines.ddpg import load_baseline_policies, read_baseline_meta
 
         meta = read_baseline_meta(args.baselines)
         domain = meta["domain"]
+        _check_scenario(parser, domain, args.scenario)
         policies = dict(load_baseline_policies(args.baselines))
         name = args.policy or next(iter(policies))
         if name not in policies:
-            raise SystemExit(f"no policy {name!r}; the directory holds {sorted(policies)}")
+            parser.error(f"--policy {name!r}: the directory holds {sorted(policies)}")
         actor, label = policies[name], name
     summary = {"domain": domain, "scenario": args.scenario}
     if actor is not None:

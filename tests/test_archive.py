@@ -536,9 +536,9 @@ def test_load_rejects_corruption_missing_files_and_foreign_paths(tmp_path):
     data = bytearray(leaf.read_bytes())
     data[3] ^= 0x01
     leaf.write_bytes(bytes(data))
-    GridArchive.load(root2)  # snapshot files are checked by size unless verify=True
+    GridArchive.load(root2, verify=False)  # the opt-out checks snapshot files by size only
     with pytest.raises(ArchiveFormatError, match="CRC-32"):
-        GridArchive.load(root2, verify=True)
+        GridArchive.load(root2)
     leaf.unlink()
     with pytest.raises(ArchiveFormatError, match="missing"):
         GridArchive.load(root2)

@@ -12,7 +12,6 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from domains.common import UnknownScenarioError
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.baselines.compare import compare_at_budgets, format_comparison, row_at
 from mmprl_rl.baselines.ddpg import (
@@ -310,7 +309,7 @@ def test_ddpg_recipe_evaluate_writes_the_crosses(ddpg_run, capsys):
                                                                     "ddpg_seed1"]
     assert crosses["L3"] == pytest.approx(evaluate_baseline_policies(
         load_baseline_policies(out), "walker2d", "L3", episodes=1, seed=0))
-    with pytest.raises(UnknownScenarioError, match="X9"):
+    with pytest.raises(SystemExit, match="2"):  # one line naming the scenario, exit 2
         main(["--evaluate", str(out), "--scenario", "X9"])
 
 

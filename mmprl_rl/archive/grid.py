@@ -666,7 +666,7 @@ class GridArchive:
     def load(cls, path: str | Path, *, expected_domain: str | None = None,
              expected_descriptor_space: DescriptorSpace | None = None,
              storage: str = "memory", storage_path: str | Path | None = None,
-             chunk_size: int | None = None, verify: bool = False) -> GridArchive:
+             chunk_size: int | None = None, verify: bool = True) -> GridArchive:
         """Loads the map saved at ``path`` (format version 1 or 2).
 
         Args:
@@ -681,11 +681,15 @@ class GridArchive:
                 them read-write.
             storage_path: See ``storage``.
             chunk_size: Elites per chunk for elites added after loading.
-            verify: Also check the CRC-32 of every snapshot file (reads all of them).
+            verify: Check the CRC-32 written at save of every file, snapshot files
+                included (reads all of them: about 0.5 GB/s, docs/archive.md). False
+                checks the snapshot files by size only, for a caller who has just
+                verified the same files or accepts the risk.
 
         Raises:
             FileNotFoundError: ``path`` does not exist.
-            ArchiveFormatError: a foreign, truncated, corrupted file or directory, another
+            ArchiveFormatError: a foreign, truncated, corrupted file or directory (the
+                message names the file), another
                 format version, another domain or descriptor space, or networks that do
                 not match the saved network config. Nothing is changed on disk.
         """

@@ -185,15 +185,15 @@ def _map_directory(root: Path) -> tuple[Path, int]:
     return root, FORMAT_VERSION
 
 
-def read_map(path: Path, *, fields: Callable[[int], FieldDesc], verify: bool = False
+def read_map(path: Path, *, fields: Callable[[int], FieldDesc], verify: bool = True
              ) -> SavedMap:
     """Reads and validates the map saved in the directory ``path``.
 
     Checks: ``meta.json`` (magic, format version, required entries), the presence and
-    byte size of every recorded file (catches truncation), the CRC-32 of the small files
-    (and of the snapshot files when ``verify``), and the per-elite arrays against the
-    field table ``fields(ndim)`` of the saved grid's ``ndim``. Reads nothing else and
-    writes nothing.
+    byte size of every recorded file (catches truncation), the CRC-32 of every file
+    recorded at save (with ``verify=False`` only of the small files, not of the snapshot
+    files), and the per-elite arrays against the field table ``fields(ndim)`` of the
+    saved grid's ``ndim``. Reads nothing else and writes nothing.
 
     Raises:
         ArchiveFormatError: anything is wrong.
@@ -244,7 +244,7 @@ def _check_files(directory: Path, files: Mapping[str, Any], *, verify: bool) -> 
     for rel, record in file_records(directory, to_check).items():
         if record["crc32"] != files[rel].get("crc32"):
             raise ArchiveFormatError(f"archive file {str(directory / rel)!r} fails its CRC-32 "
-                                     f"check (corrupted or modified)")
+                                     f"check (corrupted or modified since it was saved)")
 
 
 def _read_arrays(path: Path, n: int, fields: FieldDesc) -> dict[str, np.ndarray]:

@@ -16,6 +16,7 @@ holds what it keeps and what ``recipes/adapt_eval.py --baselines`` reads:
 from __future__ import annotations
 
 import json
+import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,7 @@ from mmprl_rl.networks import NetworkConfig, build_actor
 
 __all__ = [
     "BASELINE_FORMAT",
+    "BaselineFormatError",
     "BestPolicyTracker",
     "evaluate_baseline_policies",
     "load_baseline_policies",
@@ -40,8 +42,15 @@ __all__ = [
 ]
 
 BASELINE_FORMAT = "mmprl_rl.ddpg_baseline_policies"
-"""``format`` entry of a baseline directory's ``meta.json`` (version 1)."""
-_FORMAT_VERSION = 1
+"""``format`` entry of a baseline directory's ``meta.json``."""
+_FORMAT_VERSION = 2  # 2: a size and CRC-32 per policy file; 1 (no checksums) is still read
+_READ_VERSIONS = (1, 2)
+
+
+class BaselineFormatError(ValueError):
+    """A path holds no usable baseline-policy directory: foreign or damaged ``meta.json``,
+    another version or domain, a policy file that is truncated, corrupted or does not fit
+    the network config. The message names the file."""
 
 # -- best-not-last selection ----------------------------------------------------------------
 
@@ -126,18 +135,21 @@ def save_baseline_policies(path: str | Path, tracker: BestPolicyTracker, *, doma
                            config: Mapping[str, Any] | None = None) -> Path:
     """Writes the kept policies of ``tracker`` as a baseline directory.
 
-    Format (version 1)::
+    Format (version 2)::
 
-        <path>/meta.json      {"format": BASELINE_FORMAT, "version": 1, "domain": ...,
+        <path>/meta.json      {"format": BASELINE_FORMAT, "version": 2, "domain": ...,
                                "network_config": NetworkConfig.to_dict(),
                                "selection": "...", "config": {...},
                                "policies": [{"name": "ddpg_seed0", "seed": 0,
-                                             "file": "seed_0.pt", "eval_return": ...,
+                                             "file": "seed_0.pt", "bytes": ...,
+                                             "crc32": ..., "eval_return": ...,
                                              "last_eval_return": ..., ...}, ...]}
         <path>/seed_<s>.pt    torch.save of TensorDict.from_module(actor).to_dict()
                               (a nested dict of tensors: loads with weights_only=True)
 
-    Each file is written atomically, policy files before ``meta.json``.
+    Each file is written atomically, policy files before ``meta.json``; ``bytes`` and
+    ``crc32`` are read back from the written file, and
+    :func:`load_baseline_policies` checks them.
 
     Raises:
         ValueError: An agent has no kept policy yet.
@@ -154,6 +166,8 @@ def save_baseline_policies(path: str | Path, tracker: BestPolicyTracker, *, doma
         name = f"seed_{int(seed)}.pt"
         atomic_torch_save(params.to_dict(), path / name)
         entries.append({"name": f"ddpg_seed{int(seed)}", "seed": int(seed), "file": name,
+                        "bytes": (path / name).stat().st_size,
+                        "crc32": _file_crc32(path / name),
                         "eval_return": float(tracker.best_score[i]),
                         "last_eval_return": float(tracker.last_score[i]),
                         **tracker.info[i]})
@@ -164,6 +178,10 @@ def save_baseline_policies(path: str | Path, tracker: BestPolicyTracker, *, doma
             "config": dict(config or {}), "policies": entries}
     atomic_write_json(meta, path / "meta.json")
     return path
+
+
+def _file_crc32(path: Path) -> int:
+    return zlib.crc32(path.read_bytes())
 
 
 def _meta_path(path: Path) -> Path:
@@ -180,20 +198,23 @@ def read_baseline_meta(path: str | Path) -> dict[str, Any]:
 
     Raises:
         FileNotFoundError: No baseline directory at ``path``.
-        ValueError: The file is not a version-1 baseline directory.
+        BaselineFormatError: The file is not a baseline directory of version 1 or 2.
     """
     meta_path = _meta_path(Path(path))
     try:
         meta = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{str(meta_path)!r} is not valid JSON: {err}") from err
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise BaselineFormatError(f"{str(meta_path)!r} is not valid JSON (truncated or "
+                                  f"corrupted): {err}") from err
     if not isinstance(meta, dict) or meta.get("format") != BASELINE_FORMAT:
-        raise ValueError(f"{str(meta_path)!r} is not a baseline-policy directory (format "
-                         f"{meta.get('format') if isinstance(meta, dict) else None!r}, "
-                         f"expected {BASELINE_FORMAT!r})")
-    if meta.get("version") != _FORMAT_VERSION:
-        raise ValueError(f"{str(meta_path)!r} has format version {meta.get('version')!r}; "
-                         f"this library reads version {_FORMAT_VERSION}")
+        raise BaselineFormatError(
+            f"{str(meta_path)!r} is not a baseline-policy directory (format "
+            f"{meta.get('format') if isinstance(meta, dict) else None!r}, expected "
+            f"{BASELINE_FORMAT!r})")
+    if meta.get("version") not in _READ_VERSIONS:
+        raise BaselineFormatError(f"{str(meta_path)!r} has format version "
+                                  f"{meta.get('version')!r}; this library reads versions "
+                                  f"{list(_READ_VERSIONS)}")
     meta["_dir"] = str(meta_path.parent)
     return meta
 
@@ -211,15 +232,20 @@ def load_baseline_policies(path: str | Path, *, expected_domain: str | None = No
         (``"observation" -> "action"``) in eval mode, as :func:`~mmprl_rl.networks.
         build_actor` builds it.
 
+    Every policy file is checked against the size and CRC-32 that ``meta.json`` records
+    for it before it is read (version 2; a version-1 directory records none, so only
+    its tensors' keys and shapes are checked).
+
     Raises:
         FileNotFoundError: No baseline directory, or a policy file is missing.
-        ValueError: Another format or version, another domain, or a policy file that does
-            not match the network config.
+        BaselineFormatError: Another format or version, another domain, a policy file of
+            another size or CRC-32 than recorded (truncated or corrupted), or one that
+            does not match the network config.
     """
     meta = read_baseline_meta(path)
     if expected_domain is not None and meta["domain"] != expected_domain:
-        raise ValueError(f"baseline policies at {meta['_dir']!r} are for domain "
-                         f"{meta['domain']!r}, expected {expected_domain!r}")
+        raise BaselineFormatError(f"baseline policies at {meta['_dir']!r} are for domain "
+                                  f"{meta['domain']!r}, expected {expected_domain!r}")
     network_config = NetworkConfig.from_dict(meta["network_config"])
     out = []
     for entry in meta["policies"]:
@@ -227,18 +253,35 @@ def load_baseline_policies(path: str | Path, *, expected_domain: str | None = No
         if not file.is_file():
             raise FileNotFoundError(f"baseline policy file {str(file)!r} listed in meta.json "
                                     f"is missing")
-        data = torch.load(file, weights_only=True, map_location="cpu")
+        if meta["version"] >= 2:
+            _check_policy_file(file, entry)
+        try:
+            data = torch.load(file, weights_only=True, map_location="cpu")
+        except Exception as err:  # torch raises many types on a damaged file
+            raise BaselineFormatError(f"cannot read baseline policy file {str(file)!r}: "
+                                      f"{err}") from err
         actor = build_actor(network_config)
         live = TensorDict.from_module(actor)
         params = TensorDict(data, batch_size=[])
         if set(params.keys(True, True)) != set(live.keys(True, True)) or any(
                 params[k].shape != live[k].shape for k in live.keys(True, True)):
-            raise ValueError(f"{str(file)!r} does not match the actor of network config "
-                             f"{network_config}")
+            raise BaselineFormatError(f"{str(file)!r} does not match the actor of network "
+                                      f"config {network_config}")
         params.to_module(actor)
         actor.eval()
         out.append((str(entry["name"]), actor))
     return out
+
+
+def _check_policy_file(file: Path, entry: Mapping[str, Any]) -> None:
+    size = file.stat().st_size
+    if size != entry.get("bytes"):
+        raise BaselineFormatError(f"baseline policy file {str(file)!r} has {size} bytes, "
+                                  f"meta.json records {entry.get('bytes')!r} (truncated or "
+                                  f"modified)")
+    if _file_crc32(file) != entry.get("crc32"):
+        raise BaselineFormatError(f"baseline policy file {str(file)!r} fails its CRC-32 "
+                                  f"check (corrupted or modified since it was saved)")
 
 
 def evaluate_baseline_policies(policies: Sequence[tuple[str, TensorDictModule]], domain: str,
