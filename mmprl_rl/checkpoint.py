@@ -6,31 +6,68 @@ Every crash-safe write of the project goes through the two primitives here:
 top of them: checkpoint directories behind an atomically replaced ``latest.json``
 pointer, and ``metrics.csv`` rows that a resumed run truncates to its checkpoint.
 docs/archive.md describes the protocol and what a crash leaves behind.
+
+A run directory has one writer at a time: :func:`hold_run_dir` takes an exclusive
+``flock`` on its ``.lock`` file for the run's life (the operating system releases it when
+the process dies, so a killed run never blocks its own resume), and :func:`remove_debris`
+clears what killed writes left, once the lock is held. A write that fails on the disk
+(full, read-only) raises an :class:`OSError` naming the file and the cause, and leaves no
+temporary behind. docs/failures.md describes what the user sees.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import errno
+import fcntl
 import io
 import json
 import os
 import secrets
 import shutil
 import tempfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any
 
 import torch
 
-__all__ = ["append_metrics_row", "atomic_torch_save", "atomic_write_dir", "atomic_write_file",
-           "atomic_write_json", "latest_checkpoint", "readable_dir", "truncate_metrics",
-           "write_checkpoint_dir"]
+__all__ = ["RunDirBusyError", "append_metrics_row", "atomic_torch_save", "atomic_write_dir",
+           "atomic_write_file", "atomic_write_json", "hold_run_dir", "latest_checkpoint",
+           "readable_dir", "remove_debris", "truncate_metrics", "write_checkpoint_dir"]
 
 _NEW = ".new-"  # .<name>.new-<token>: a directory being written
 _OLD = ".old-"  # .<name>.old-<token>: the previous copy, moved aside during the swap
+
+
+LOCK_NAME = ".lock"
+"""The file in a run directory whose ``flock`` marks the run that writes there."""
+
+
+_DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EFBIG})
+
+
+def _disk_error(err: BaseException, path: Path) -> OSError | None:
+    """The :class:`OSError` behind ``err`` (itself, its cause or context), naming ``path``.
+
+    ``torch.save`` reports a full disk as a ``RuntimeError`` from its zip writer with the
+    ``OSError`` (``No space left on device``) only in the exception's context; this
+    digs it out so the message names the cause. None when no OSError is behind ``err``.
+    """
+    if isinstance(err, OSError):
+        if err.errno is None or err.filename is not None:
+            return None  # not the disk's, or already names its file: raise it as it is
+        return OSError(err.errno, os.strerror(err.errno), str(path))
+    seen: set[int] = set()
+    cause = err.__cause__ or err.__context__
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, OSError) and cause.errno in _DISK_ERRNOS:
+            return OSError(cause.errno, os.strerror(cause.errno), str(path))
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return None
 
 
 def _fsync_path(path: Path) -> None:
@@ -68,9 +105,12 @@ def atomic_write_file(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        disk = _disk_error(err, path)
+        if disk is not None:
+            raise disk from err
         raise
     _fsync_path(path.parent)
 
@@ -128,8 +168,11 @@ def atomic_write_dir(path: str | os.PathLike, fill: Callable[[Path], Any]) -> Pa
         else:
             os.rename(tmp, path)
         _fsync_path(path.parent)
-    except BaseException:
+    except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
+        disk = _disk_error(err, path)
+        if disk is not None:
+            raise disk from err
         raise
     for previous in _siblings(path, _OLD):
         shutil.rmtree(previous, ignore_errors=True)
@@ -154,11 +197,17 @@ def append_metrics_row(path: str | os.PathLike, row: Mapping[str, Any],
     """Appends one row to a metrics CSV, writing the header when the file is new."""
     path = Path(path)
     new = not path.exists()
-    with open(path, "a", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(fieldnames))
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
+    try:
+        with open(path, "a", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(fieldnames))
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+    except OSError as err:
+        disk = _disk_error(err, path)
+        if disk is not None:
+            raise disk from err
+        raise
 
 
 def truncate_metrics(path: str | os.PathLike, *, last_round: int,
@@ -168,12 +217,22 @@ def truncate_metrics(path: str | os.PathLike, *, last_round: int,
     if not path.exists():
         return
     with open(path, newline="") as handle:
-        rows = [r for r in csv.DictReader(handle) if int(r["round"]) <= last_round]
+        rows = [r for r in csv.DictReader(handle) if _round_of(r) <= last_round]
     text = io.StringIO(newline="")
     writer = csv.DictWriter(text, fieldnames=list(fieldnames))
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_file(path, lambda handle: handle.write(text.getvalue().encode()))
+
+
+def _round_of(row: Mapping[str, Any]) -> float:
+    """A row's round; infinite (dropped) for a row cut short by a crash or a full disk."""
+    if None in row or any(value is None for value in row.values()):
+        return float("inf")
+    try:
+        return int(row["round"])
+    except (KeyError, ValueError):
+        return float("inf")
 
 
 def latest_checkpoint(root: str | os.PathLike) -> Path | None:
@@ -201,3 +260,85 @@ def write_checkpoint_dir(root: str | os.PathLike, name: str, fill: Callable[[Pat
     if previous is not None and previous != target:
         shutil.rmtree(previous, ignore_errors=True)
     return target
+
+
+class RunDirBusyError(RuntimeError):
+    """Another live process holds the run directory (:func:`hold_run_dir`)."""
+
+
+_HELD: dict[Path, list[int]] = {}  # resolved run directory -> [lock fd, holds]
+
+
+@contextlib.contextmanager
+def hold_run_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """Holds the run directory ``path`` for one writer while the ``with`` block runs.
+
+    Creates ``path`` and ``path/.lock`` and takes an exclusive, non-blocking ``flock``
+    on the file. The lock belongs to the process: the operating system drops it when the
+    process ends, however it ends (``kill -9`` included), so a stale lock never blocks a
+    resume. Nested holds in one process are counted (the recipe holds the directory
+    from before anything is built, the loop again while it runs).
+
+    Raises:
+        RunDirBusyError: If another process holds the directory.
+        OSError: If the directory or its lock file cannot be created (read-only, full).
+    """
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    key = path.resolve()
+    held = _HELD.get(key)
+    if held is not None:
+        held[1] += 1
+    else:
+        lock = path / LOCK_NAME
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            owner = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            if err.errno in (errno.EWOULDBLOCK, errno.EACCES):
+                raise RunDirBusyError(
+                    f"{path} is in use by another run (pid {owner}): wait for it to end, "
+                    f"or choose another --out") from None
+            raise
+        with contextlib.suppress(OSError):  # the pid is for the message only
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        held = _HELD[key] = [fd, 1]
+    try:
+        yield path
+    finally:
+        held[1] -= 1
+        if held[1] == 0:
+            del _HELD[key]
+            os.close(held[0])  # closing the descriptor releases the lock
+
+
+def remove_debris(root: str | os.PathLike) -> list[Path]:
+    """Removes what killed writes left directly in ``root``; returns what was removed.
+
+    The temporary files of :func:`atomic_write_file` (``.<name>.<random>.tmp``) and the
+    temporary directories of :func:`atomic_write_dir` (``.<name>.new-<token>``). A
+    previous copy moved aside (``.<name>.old-<token>``) is kept while its directory is
+    missing, since :func:`readable_dir` reads it then. Call it only while holding the
+    run directory (:func:`hold_run_dir`): another writer's temporaries look the same.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    removed = []
+    for entry in root.iterdir():
+        name = entry.name
+        if not name.startswith("."):
+            continue
+        if name.endswith(".tmp") and entry.is_file():
+            entry.unlink(missing_ok=True)
+        elif _NEW in name and entry.is_dir():
+            shutil.rmtree(entry, ignore_errors=True)
+        elif _OLD in name and entry.is_dir() and (root / name[1:name.index(_OLD)]).exists():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            continue
+        removed.append(entry)
+    return removed

@@ -9,15 +9,29 @@ their method. The configuration is resolved in this order, and saved as the run'
 2. ``--config FILE`` (JSON or YAML, any part of the configuration);
 3. ``--set key=value`` (repeatable, dotted: ``--set emitter.ddpg.batch_size=128``);
 4. ``--seed``, ``--map-updates``, ``--env-steps``.
+
+The recipe checks its arguments before it builds anything: a value out of range ends it
+with one line naming the flag, the value and what is allowed (exit status 2, argparse's
+``error``). It then holds ``--out`` for the run's life
+(:func:`mmprl_rl.checkpoint.hold_run_dir`), so a second run into the same directory is
+refused at once, and records the recipe and preset in ``recipe.json``. ``--resume``
+continues the saved run: a ``--preset``, ``--seed``, ``--config`` or ``--set`` that
+contradicts it is refused, and so is a budget below what is done. Expected errors
+(configuration, a busy, read-only or full disk) end the program with one line; unexpected
+ones keep their traceback. docs/failures.md lists what the user sees.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import json
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
+from mmprl_rl.checkpoint import RunDirBusyError, atomic_write_json, hold_run_dir
 from mmprl_rl.config import ConfigError, apply_overrides, load_file, merge
 from mmprl_rl.presets import PRESETS, preset
 from mmprl_rl.qd import RunConfig
@@ -29,6 +43,34 @@ _TITLES = {"mmprl": "MMPRL map creation (paper Algorithm 1)",
            "ddpg": "Standalone DDPG policies, the adaptation baseline (paper Sec. IV-E-2)"}
 
 
+MAX_SEED = 2**32 - 1
+"""The largest seed (NumPy's and MuJoCo's seeds are unsigned 32-bit integers)."""
+
+RECIPE_FILE = "recipe.json"
+"""The run directory's record of the recipe and preset that started the run."""
+
+_DISK_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO,
+                errno.EFBIG, errno.ENOTDIR, errno.EEXIST)
+
+
+def _integer(text: str, low: int, high: int | None, allowed: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer ({allowed})") from None
+    if value < low or (high is not None and value > high):
+        raise argparse.ArgumentTypeError(f"{value} is not allowed ({allowed})")
+    return value
+
+
+def _seed(text: str) -> int:
+    return _integer(text, 0, MAX_SEED, f"a seed is an integer from 0 to {MAX_SEED}")
+
+
+def _count(text: str) -> int:
+    return _integer(text, 1, None, "a positive integer")
+
+
 def build_parser(method: str, *, domain: str | None = None) -> argparse.ArgumentParser:
     """The arguments of ``method``'s recipe (``domain`` fixed, or chosen by ``--domain``)."""
     where = f" for the {domain} domain" if domain else ""
@@ -37,9 +79,10 @@ def build_parser(method: str, *, domain: str | None = None) -> argparse.Argument
         domains = sorted(PRESETS[method])
         parser.add_argument("--domain", default=domains[-1] if "walker2d" not in domains
                             else "walker2d", choices=domains)
-    parser.add_argument("--preset", default="demo", choices=["smoke", "demo", "paper"],
+    parser.add_argument("--preset", default=None, choices=["smoke", "demo", "paper"],
                         help="smoke: seconds; demo (default): a useful result on a 2-core "
-                             "laptop; paper: the paper's values and budget")
+                             "laptop; paper: the paper's values and budget (with --resume: "
+                             "the saved run's)")
     parser.add_argument("--config", type=Path, default=None, metavar="FILE",
                         help="JSON or YAML file with fields to change (any part of the "
                              "run's config.json)")
@@ -49,10 +92,12 @@ def build_parser(method: str, *, domain: str | None = None) -> argparse.Argument
                              "(repeatable; applied after --config)")
     parser.add_argument("--out", type=Path, default=None,
                         help=f"output directory (default: runs/{method}_<domain>_<preset>)")
-    parser.add_argument("--seed", type=int, default=None, help="seed of everything")
-    parser.add_argument("--map-updates", type=int, default=None,
-                        help="the map-update budget (with --resume: a new stopping point)")
-    parser.add_argument("--env-steps", type=int, default=None,
+    parser.add_argument("--seed", type=_seed, default=None,
+                        help=f"seed of everything (0 to {MAX_SEED})")
+    parser.add_argument("--map-updates", type=_count, default=None,
+                        help="the map-update budget (with --resume: a new stopping point, "
+                             "not below the updates done)")
+    parser.add_argument("--env-steps", type=_count, default=None,
                         help="also stop after this many environment steps")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its last checkpoint")
@@ -66,7 +111,7 @@ def build_parser(method: str, *, domain: str | None = None) -> argparse.Argument
         parser.add_argument("--address", default=None, metavar="auto|HOST:PORT",
                             help="with --backend ray: the Ray cluster to join (default: "
                                  "start Ray on this machine's CPUs)")
-        parser.add_argument("--workers", type=int, default=None,
+        parser.add_argument("--workers", type=_count, default=None,
                             help="with --backend ray: number of Ray actors (default: one "
                                  "per CPU, at most one per agent)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -75,7 +120,7 @@ def build_parser(method: str, *, domain: str | None = None) -> argparse.Argument
 
 def resolve_config(method: str, domain: str, args: argparse.Namespace) -> RunConfig:
     """The run's configuration from the preset and the overriding arguments."""
-    config = preset(method, domain, args.preset)
+    config = preset(method, domain, args.preset or "demo")
     if args.config is not None:
         config = merge(config, load_file(args.config))
     config = apply_overrides(config, args.assignments)
@@ -97,23 +142,25 @@ def resolve_config(method: str, domain: str, args: argparse.Namespace) -> RunCon
 def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None = None) -> int:
     """Runs ``method``'s recipe with command-line arguments ``argv``; returns 0.
 
-    Bad arguments end the program with one line that names the bad value.
+    Bad arguments end the program with one line that names the bad value (exit status
+    2); a refused resume, a busy ``--out`` and a disk error with one line (status 1).
     """
     import torch
 
     from mmprl_rl.plugins import import_plugin
     from mmprl_rl.qd import QDLoop
 
-    args = build_parser(method, domain=domain).parse_args(argv)
+    parser = build_parser(method, domain=domain)
+    args = parser.parse_args(argv)
     domain = domain or args.domain
     backend = getattr(args, "backend", "local")
-    if backend != "ray" and (getattr(args, "address", None) is not None
-                             or getattr(args, "workers", None) is not None):
-        raise SystemExit("--address needs --backend ray (and so does --workers)")
+    for flag in ("address", "workers"):
+        if backend != "ray" and getattr(args, flag, None) is not None:
+            parser.error(f"argument --{flag}: {getattr(args, flag)} needs --backend ray")
     for plugin in args.plugin:
         import_plugin(plugin)
     torch.set_num_threads(1)
-    out = args.out or Path("runs") / f"{method}_{domain}_{args.preset}"
+    out = args.out or Path("runs") / f"{method}_{domain}_{args.preset or 'demo'}"
 
     def build_emitter(config: RunConfig):
         if backend != "ray":
@@ -123,22 +170,86 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
         return config.emitter.build(config, backend=lambda run: RayBackend(
             run, address=args.address, num_workers=args.workers, plugins=args.plugin))
 
-    try:
-        if args.resume:
-            if args.config is not None or args.assignments or args.seed is not None:
-                raise ConfigError("--resume continues the run with its saved configuration: "
-                                  "leave out --config, --set and --seed")
-            loop = QDLoop.resume(out, emitter=build_emitter,
-                                 total_map_updates=args.map_updates,
-                                 total_env_steps=args.env_steps)
-        else:
-            if (out / "checkpoints" / "latest.json").exists():
-                raise SystemExit(f"{out} already holds a run: pass --resume to continue it, "
-                                 f"or choose another --out (nothing was overwritten)")
-            loop = QDLoop(resolve_config(method, domain, args), out_dir=out,
-                          emitter=build_emitter)
-    except ConfigError as err:
-        raise SystemExit(f"error: {err}") from None
-    loop.run(progress=not args.no_progress)
-    print(json.dumps({"method": method, "preset": args.preset, **loop.summary()}, indent=2))
+    with _one_line_errors(out):
+        config = None if args.resume else resolve_config(method, domain, args)
+        with hold_run_dir(out):
+            if args.resume:
+                chosen = _check_resume(method, domain, args, out)
+                loop = QDLoop.resume(out, emitter=build_emitter,
+                                     total_map_updates=args.map_updates,
+                                     total_env_steps=args.env_steps)
+            else:
+                if (out / "checkpoints" / "latest.json").exists():
+                    raise ConfigError(f"{out} already holds a run: pass --resume to continue "
+                                      f"it, or choose another --out (nothing was overwritten)")
+                chosen = args.preset or "demo"
+                atomic_write_json({"method": method, "preset": chosen}, out / RECIPE_FILE)
+                loop = QDLoop(config, out_dir=out, emitter=build_emitter)
+            loop.run(progress=not args.no_progress)
+    print(json.dumps({"method": method, "preset": chosen, **loop.summary()}, indent=2))
     return 0
+
+
+@contextlib.contextmanager
+def _one_line_errors(out: Path) -> Iterator[None]:
+    """Expected errors as one line (exit status 1); unexpected ones keep their trace."""
+    try:
+        yield
+    except (ConfigError, RunDirBusyError) as err:
+        raise SystemExit(f"error: {err}") from None
+    except OSError as err:
+        if err.errno not in _DISK_ERRNOS:
+            raise
+        where = err.filename if err.filename is not None else f"writing in {out}"
+        raise SystemExit(f"error: {where}: {err.strerror}") from None
+
+
+def _check_resume(method: str, domain: str, args: argparse.Namespace, out: Path) -> str | None:
+    """Refuses flags that contradict the run saved in ``out``; returns its preset."""
+    if not (out / "config.json").is_file():
+        if not (out / "checkpoints" / "latest.json").is_file():
+            raise ConfigError(f"{out} holds no run to resume (no config.json, no "
+                              f"checkpoints/latest.json): leave out --resume to start one")
+        return args.preset
+    recipe = {}
+    if (out / RECIPE_FILE).is_file():
+        recipe = json.loads((out / RECIPE_FILE).read_text())
+    if recipe.get("method", method) != method:
+        raise ConfigError(f"{out} holds a {recipe['method']} run, this recipe runs {method}")
+    saved_preset = recipe.get("preset")
+    if args.preset is not None and saved_preset is not None and args.preset != saved_preset:
+        raise ConfigError(f"--resume continues the run with its saved configuration: "
+                          f"--preset {args.preset} contradicts its preset {saved_preset} "
+                          f"(leave --preset out)")
+    saved = RunConfig.from_dict(json.loads((out / "config.json").read_text()))
+    if saved.domain != domain:
+        raise ConfigError(f"{out} holds a run on domain {saved.domain!r}, this recipe runs "
+                          f"{domain!r}")
+    asked = saved
+    if args.config is not None:
+        asked = merge(asked, load_file(args.config))
+    asked = apply_overrides(asked, args.assignments)
+    if args.seed is not None:
+        asked = asked.replace(seed=args.seed)
+    changed = _differences(saved.to_dict(), asked.to_dict())
+    if changed:
+        key, (was, now) = next(iter(changed.items()))
+        more = f" and {len(changed) - 1} more" if len(changed) > 1 else ""
+        raise ConfigError(f"--resume continues the run with its saved configuration: "
+                          f"--seed/--config/--set change {key} from {was!r} to "
+                          f"{now!r}{more} (leave them out; --map-updates and --env-steps "
+                          f"extend the budget)")
+    return saved_preset if saved_preset is not None else args.preset
+
+
+def _differences(a: Mapping[str, Any], b: Mapping[str, Any],
+                 prefix: str = "") -> dict[str, tuple[Any, Any]]:
+    """The dotted keys whose values differ between two nested dicts."""
+    out: dict[str, tuple[Any, Any]] = {}
+    for key in sorted(set(a) | set(b), key=str):
+        x, y = a.get(key), b.get(key)
+        if isinstance(x, Mapping) and isinstance(y, Mapping):
+            out.update(_differences(x, y, f"{prefix}{key}."))
+        elif x != y:
+            out[f"{prefix}{key}"] = (x, y)
+    return out

@@ -13,10 +13,21 @@ CSV and TensorBoard loggers, ``checkpoints/``, ``map/``), the budget, the progre
 resume. A checkpoint holds the map, the loop's counters and the emitter's
 :meth:`~mmprl_rl.qd.Emitter.state_dict`; a resumed run continues bit-exactly when the
 emitter's state is complete (the DDPG emitters' replay buffers included).
+
+The run directory keeps one record of the run whatever happened to it: :meth:`QDLoop.run`
+holds it against a second writer (:func:`mmprl_rl.checkpoint.hold_run_dir`), clears the
+temporaries of killed writes, and drops from ``metrics.csv`` and ``logs/`` what was logged
+after the checkpoint it starts from (all of it for a run started from round 0), so no
+round or step appears twice (docs/failures.md).
 """
 
 from __future__ import annotations
 
+import contextlib
+import csv
+import io
+import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -31,11 +42,15 @@ from mmprl_rl.archive import AddResult, AddStatus, GridArchive
 from mmprl_rl.checkpoint import (
     append_metrics_row,
     atomic_torch_save,
+    atomic_write_file,
     atomic_write_json,
+    hold_run_dir,
     latest_checkpoint,
+    remove_debris,
     truncate_metrics,
     write_checkpoint_dir,
 )
+from mmprl_rl.config import ConfigError
 from mmprl_rl.envs import load_domain
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
@@ -100,6 +115,7 @@ class QDLoop:
         self.last_train_stats: dict[str, float] = {}
         self._tensorboard = tensorboard
         self._loggers: list[Any] | None = None
+        self._purge_step: int | None = None  # TensorBoard drops earlier files' steps from it
 
     # -- one round --------------------------------------------------------------------
     def ask(self) -> Candidates:
@@ -154,14 +170,40 @@ class QDLoop:
         Returns:
             The map (also saved to ``out_dir/map``).
         """
-        loop = self.config.loop
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        with contextlib.ExitStack() as stack:
+            try:
+                stack.enter_context(hold_run_dir(self.out_dir))
+            except BaseException:
+                if self._owns_emitter:
+                    self.emitter.close()
+                raise
+            return self._run(progress=progress, callback=callback)
+
+    def _start_records(self) -> None:
+        """Clears killed writes' debris and what was logged after this loop's state."""
+        remove_debris(self.out_dir)
+        remove_debris(self.out_dir / "checkpoints")
+        if self.round == 0:  # a fresh start: an attempt killed before its checkpoint
+            (self.out_dir / "metrics.csv").unlink(missing_ok=True)
+            shutil.rmtree(self.out_dir / "logs", ignore_errors=True)
+        elif self._loggers is None:  # a resume: this loop's first logged step is above
+            self._purge_step = self.map_updates + 1
+            truncate_metrics(self.out_dir / "metrics.csv", last_round=self.round,
+                             fieldnames=METRIC_FIELDS)
+            _truncate_csv_logs(self.out_dir / "logs" / "torchrl" / "scalars",
+                               last_step=self.map_updates)
+        # else: this loop ran before and its records end where it stands
         atomic_write_json(self.config.to_dict(), self.out_dir / "config.json")
+
+    def _run(self, *, progress: bool,
+             callback: Callable[[RoundReport], None] | None) -> GridArchive:
+        loop = self.config.loop
         bar = tqdm(total=loop.total_map_updates, initial=self.map_updates,
                    disable=not progress, unit="upd",
                    desc=f"{self.emitter.name} {self.config.domain}")
         report = None
         try:
+            self._start_records()
             while not self.done():
                 report = self.step()
                 bar.update(min(report.map_updates, loop.total_map_updates) - bar.n)
@@ -222,7 +264,8 @@ class QDLoop:
             log_dir = str(self.out_dir / "logs")
             self._loggers = [CSVLogger(exp_name="torchrl", log_dir=log_dir)]
             if self._tensorboard:
-                self._loggers.append(TensorboardLogger(exp_name="tb", log_dir=log_dir))
+                self._loggers.append(_tensorboard_logger(TensorboardLogger, log_dir,
+                                                         purge_step=self._purge_step))
         return self._loggers
 
     # -- checkpoints ------------------------------------------------------------------
@@ -249,6 +292,9 @@ class QDLoop:
                tensorboard: bool = True) -> QDLoop:
         """Rebuilds a run from the last checkpoint in ``out_dir``.
 
+        A run killed before its first checkpoint starts again from round 0 with its
+        saved ``config.json``.
+
         Args:
             out_dir: The run's directory.
             emitter: As for the constructor, given the checkpoint's configuration
@@ -258,19 +304,25 @@ class QDLoop:
             tensorboard: Whether to log to TensorBoard as well.
 
         Raises:
-            FileNotFoundError: If ``out_dir`` holds no checkpoint.
+            FileNotFoundError: If ``out_dir`` holds neither a checkpoint nor a
+                ``config.json``.
+            ConfigError: If a new budget is below what the run has already done.
         """
         out_dir = Path(out_dir)
         latest = latest_checkpoint(out_dir / "checkpoints")
         if latest is None or not (latest / "state.pt").exists():
+            if latest is None and (out_dir / "config.json").is_file():
+                return cls._restart(out_dir, emitter=emitter, tensorboard=tensorboard,
+                                    total_map_updates=total_map_updates,
+                                    total_env_steps=total_env_steps)
             raise FileNotFoundError(f"no checkpoint to resume in {out_dir} "
                                     f"(expected {out_dir / 'checkpoints' / 'latest.json'})")
         state = torch.load(latest / "state.pt", weights_only=False)
-        config = RunConfig.from_dict(state["config"])
-        budget = {k: v for k, v in (("total_map_updates", total_map_updates),
-                                    ("total_env_steps", total_env_steps)) if v is not None}
-        if budget:
-            config = replace(config, loop=replace(config.loop, **budget))
+        config = _extended(RunConfig.from_dict(state["config"]), out_dir,
+                           {"total_map_updates": total_map_updates,
+                            "total_env_steps": total_env_steps},
+                           {"total_map_updates": state["map_updates"],
+                            "total_env_steps": state["env_steps"]})
         run = cls(config, out_dir=out_dir, emitter=emitter, tensorboard=tensorboard)
         try:
             run.archive = GridArchive.load(latest / "map", expected_domain=config.domain)
@@ -281,6 +333,74 @@ class QDLoop:
             if run._owns_emitter:
                 run.emitter.close()
             raise
-        truncate_metrics(out_dir / "metrics.csv", last_round=run.round,
-                         fieldnames=METRIC_FIELDS)
         return run
+
+    @classmethod
+    def _restart(cls, out_dir: Path, *, emitter: EmitterSource, tensorboard: bool,
+                 total_map_updates: int | None, total_env_steps: int | None) -> QDLoop:
+        """A run killed before its first checkpoint, from round 0 with its config.json."""
+        import json
+
+        config = RunConfig.from_dict(json.loads((out_dir / "config.json").read_text()))
+        config = _extended(config, out_dir, {"total_map_updates": total_map_updates,
+                                             "total_env_steps": total_env_steps},
+                           {"total_map_updates": 0, "total_env_steps": 0})
+        return cls(config, out_dir=out_dir, emitter=emitter, tensorboard=tensorboard)
+
+
+def _extended(config: RunConfig, out_dir: Path, budget: dict[str, int | None],
+              done: dict[str, int]) -> RunConfig:
+    """``config`` with the new ``budget``, refused below what the run has ``done``."""
+    budget = {k: v for k, v in budget.items() if v is not None}
+    for key, value in budget.items():
+        if value < done[key]:
+            raise ConfigError(f"{key}={value} is below the {done[key]} "
+                              f"{key.removeprefix('total_').replace('_', ' ')} the run in "
+                              f"{out_dir} has done: a resumed run can only be extended")
+    if not budget:
+        return config
+    try:
+        return replace(config, loop=replace(config.loop, **budget))
+    except ValueError as err:
+        raise ConfigError(str(err)) from err
+
+
+def _tensorboard_logger(base: type, log_dir: str, *, purge_step: int | None) -> Any:
+    """TorchRL's TensorBoard logger, its writer opened with ``purge_step``.
+
+    A resumed run's new event file starts with TensorBoard's purge marker: when reading
+    the directory, TensorBoard drops the earlier files' events from that step on, so the
+    steps logged after the checkpoint and before the kill appear once.
+    """
+    class ResumableTensorboardLogger(base):
+        def _create_experiment(self) -> Any:  # TorchRL's hook: the logger's backend
+            from torch.utils.tensorboard import SummaryWriter
+
+            return SummaryWriter(log_dir=os.path.join(self.log_dir, self.exp_name),
+                                 purge_step=purge_step)
+
+    return ResumableTensorboardLogger(exp_name="tb", log_dir=log_dir)
+
+
+def _truncate_csv_logs(scalars: Path, *, last_step: int) -> None:
+    """Drops the rows after ``last_step`` from TorchRL's CSV logger files (``step,value``)."""
+    if not scalars.is_dir():
+        return
+    for path in sorted(scalars.glob("**/*.csv")):
+        with open(path, newline="") as handle:
+            lines = list(csv.reader(handle))
+        rows = [row for row in lines if _step_of(row) <= last_step]
+        if len(rows) == len(lines):
+            continue  # nothing to drop: leave the file (and a live logger's handle) alone
+        text = io.StringIO(newline="")
+        csv.writer(text, lineterminator="\n").writerows(rows)
+        data = text.getvalue().encode()
+        atomic_write_file(path, lambda handle, data=data: handle.write(data))
+
+
+def _step_of(row: list[str]) -> float:
+    with contextlib.suppress(ValueError, IndexError):
+        if len(row) == 2:
+            float(row[1])
+            return int(row[0])
+    return float("inf")  # a line cut short by a crash or a full disk

@@ -1,0 +1,292 @@
+"""One record of a run whatever happens to it: one writer per run directory, resume and
+restart without repeated rows or steps, flags that contradict the saved run, argument
+errors as one line, and a full or read-only disk (docs/failures.md)."""
+
+import contextlib
+import csv
+import errno
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from mmprl_rl import checkpoint
+from mmprl_rl.checkpoint import RunDirBusyError, atomic_torch_save, hold_run_dir
+from mmprl_rl.cli import main
+from mmprl_rl.presets import preset
+from mmprl_rl.qd import QDLoop
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ["--preset", "smoke", "--no-progress"]
+
+
+class _Killed(Exception):
+    """Stands in for a kill: the run stops where it is, without its final writes."""
+
+
+def _kill_after(rounds):
+    def callback(report):
+        if report.round >= rounds:
+            raise _Killed
+    return callback
+
+
+def _config(total=8, checkpoint_every=2):
+    base = preset("mmprl", "walker2d", "smoke")
+    return base.replace(loop=base.loop.replace(total_map_updates=total, log_every=1,
+                                               checkpoint_every=checkpoint_every))
+
+
+def _rounds(out):
+    with open(out / "metrics.csv", newline="") as handle:
+        return [int(row["round"]) for row in csv.DictReader(handle)]
+
+
+def _csv_steps(out, name="num_elites"):
+    text = (out / "logs" / "torchrl" / "scalars" / f"{name}.csv").read_text()
+    return [int(line.split(",")[0]) for line in text.splitlines()]
+
+
+def _tensorboard_steps(out, name="num_elites"):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(out / "logs" / "tb"))
+    events.Reload()
+    return [event.step for event in events.Scalars(name)]
+
+
+def _run_killed(out, *, rounds, checkpoint_every, tensorboard=False):
+    loop = QDLoop(_config(checkpoint_every=checkpoint_every), out_dir=out,
+                  tensorboard=tensorboard)
+    with pytest.raises(_Killed):
+        loop.run(progress=False, callback=_kill_after(rounds))
+
+
+# -- one writer per run directory -------------------------------------------------------
+_HOLDER = ("import sys, time\n"
+           "from mmprl_rl.checkpoint import hold_run_dir\n"
+           "with hold_run_dir(sys.argv[1]):\n"
+           "    print('held', flush=True)\n"
+           "    time.sleep(120)\n")
+
+
+def test_a_second_run_into_one_out_is_refused_and_a_killed_run_frees_it(tmp_path, capsys):
+    out = tmp_path / "run"
+    holder = subprocess.Popen([sys.executable, "-c", _HOLDER, str(out)], cwd=ROOT,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(SystemExit, match=f"in use by another run \\(pid {holder.pid}\\)"):
+            main("mmprl", [*SMOKE, "--out", str(out), "--seed", "6"], domain="walker2d")
+        assert not (out / "config.json").exists()  # the refused run wrote nothing
+        with pytest.raises(RunDirBusyError):  # the library's loop is refused as well
+            QDLoop(_config(), out_dir=out, tensorboard=False).run(progress=False)
+    finally:
+        holder.kill()  # kill -9: the operating system drops the lock
+        holder.wait()
+    assert main("mmprl", [*SMOKE, "--out", str(out), "--map-updates", "4"],
+                domain="walker2d") == 0
+    assert json.loads(capsys.readouterr().out)["map_updates"] == 4
+    assert _rounds(out) == [1, 2]
+
+
+def test_holds_nest_in_one_process_and_end_with_the_outermost(tmp_path):
+    with hold_run_dir(tmp_path / "d"), hold_run_dir(tmp_path / "d"):
+        pass
+    probe = ("import sys\nfrom mmprl_rl.checkpoint import hold_run_dir\n"
+             "with hold_run_dir(sys.argv[1]): print('free')\n")
+    proc = subprocess.run([sys.executable, "-c", probe, str(tmp_path / "d")], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.stdout.strip() == "free", proc.stderr[-2000:]
+
+
+# -- records around resume and restart --------------------------------------------------
+@pytest.mark.parametrize("again", ["start", "resume"])
+def test_a_run_killed_before_its_first_checkpoint_starts_again_without_duplicates(
+        tmp_path, capsys, again):
+    out = tmp_path / "run"
+    _run_killed(out, rounds=2, checkpoint_every=100)
+    assert _rounds(out) == [1, 2] and not (out / "checkpoints" / "latest.json").exists()
+    (out / "recipe.json").write_text(json.dumps({"method": "mmprl", "preset": "smoke"}))
+    argv = [*SMOKE, "--out", str(out)] if again == "start" else \
+        ["--out", str(out), "--resume", "--no-progress"]
+    assert main("mmprl", argv, domain="walker2d") == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["preset"] == "smoke"
+    rounds = _rounds(out)
+    assert rounds == sorted(set(rounds)) and rounds[0] == 1
+    assert summary["map_updates"] == (8 if again == "resume" else 12)  # saved / preset
+
+
+def test_a_resumed_run_repeats_no_round_and_no_logged_step(tmp_path):
+    out = tmp_path / "run"
+    _run_killed(out, rounds=3, checkpoint_every=2, tensorboard=True)  # checkpoint at 2
+    assert _rounds(out) == [1, 2, 3]
+    resumed = QDLoop.resume(out, tensorboard=True)
+    assert resumed.round == 2
+    resumed.run(progress=False)
+    assert _rounds(out) == [1, 2, 3, 4]
+    for steps in (_csv_steps(out), _csv_steps(out, "train/loss_value"),
+                  _tensorboard_steps(out), _tensorboard_steps(out, "train/loss_value")):
+        assert steps == [2, 4, 6, 8]  # map updates 6 were logged twice, kept once
+
+
+def test_resume_refuses_flags_that_contradict_the_saved_run(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main("mmprl", [*SMOKE, "--out", str(out), "--seed", "5", "--map-updates", "6"],
+                domain="walker2d") == 0
+    capsys.readouterr()
+    saved = (out / "config.json").read_text()
+    settings = tmp_path / "settings.json"
+    settings.write_text(json.dumps({"emitter": {"ddpg": {"tau": 0.9}}}))
+    resume = ["--out", str(out), "--resume", "--no-progress"]
+    for extra, message in [(["--seed", "6"], "change seed from 5 to 6"),
+                           (["--preset", "demo"], "--preset demo contradicts its preset smoke"),
+                           (["--set", "emitter.ddpg.tau=0.9"], "change emitter.ddpg.tau"),
+                           (["--config", str(settings)], "change emitter.ddpg.tau"),
+                           (["--map-updates", "4"], "total_map_updates=4 is below the 6")]:
+        with pytest.raises(SystemExit, match=message):
+            main("mmprl", [*resume, *extra], domain="walker2d")
+        assert (out / "config.json").read_text() == saved  # never rewritten
+    with pytest.raises(SystemExit, match="holds a mmprl run, this recipe runs map_elites"):
+        main("map_elites", resume)
+    # flags that agree with the saved run are accepted; the summary is the saved run's
+    assert main("mmprl", [*resume, "--seed", "5", "--map-updates", "8"],
+                domain="walker2d") == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["preset"] == "smoke" and summary["map_updates"] == 8
+    assert _rounds(out) == [1, 2, 3, 4]
+
+
+def test_stray_temporaries_are_cleaned_when_a_run_starts(tmp_path):
+    out = tmp_path / "run"
+    _run_killed(out, rounds=3, checkpoint_every=2)
+    stray = [out / "checkpoints" / ".latest.json.k2j4.tmp", out / ".metrics.csv.x1.tmp",
+             out / "checkpoints" / ".round_00000003.new-dead"]
+    stray[0].write_text("{")
+    stray[1].write_text("round")
+    stray[2].mkdir()
+    (stray[2] / "state.pt").write_bytes(b"half")
+    resumed = QDLoop.resume(out, tensorboard=False)
+    resumed.run(progress=False)
+    assert not any(path.exists() for path in stray)
+    assert not [p for p in (out / "checkpoints").iterdir() if p.name.startswith(".")]
+
+
+# -- argument errors --------------------------------------------------------------------
+@pytest.mark.parametrize(("method", "domain", "argv", "flag", "value"), [
+    ("mmprl", "walker2d", ["--seed", "-1"], "--seed", "-1"),
+    ("mmprl", "walker2d", ["--seed", str(2**32)], "--seed", str(2**32)),
+    ("mmprl", "walker2d", ["--seed", "x"], "--seed", "'x'"),
+    ("mmprl", "walker2d", ["--map-updates", "0"], "--map-updates", "0"),
+    ("mmprl", "hexapod", ["--env-steps", "0"], "--env-steps", "0"),
+    ("mmprl", "walker2d", ["--backend", "ray", "--workers", "0"], "--workers", "0"),
+    ("mmprl", "walker2d", ["--workers", "2"], "--workers", "2"),
+    ("ddpg", None, ["--domain", "moon"], "--domain", "'moon'"),
+    ("map_elites", "walker2d", ["--map-updates", "-3"], "--map-updates", "-3"),
+])
+def test_bad_arguments_end_with_one_line_and_status_2(tmp_path, capsys, method, domain,
+                                                      argv, flag, value):
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_info:
+        main(method, [*SMOKE, "--out", str(out), *argv], domain=domain)
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"argument {flag}: " in error and value in error
+    assert not out.exists()  # checked before anything was built or written
+
+
+# -- disk trouble -----------------------------------------------------------------------
+@contextlib.contextmanager
+def _tmpfs(path, options):
+    path.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({proc.stderr.strip() or 'not root'})")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "--lazy", str(path)], check=False)  # a file may be open
+
+
+def test_a_full_disk_names_the_file_and_the_cause_and_leaves_no_temporary(tmp_path):
+    with _tmpfs(tmp_path / "fs", "size=64k") as disk:
+        with pytest.raises(OSError) as error:
+            atomic_torch_save({"x": torch.zeros(100_000)}, disk / "state.pt")
+        assert error.value.errno == errno.ENOSPC
+        assert error.value.filename == str(disk / "state.pt")
+        assert "No space left on device" in str(error.value)
+        assert os.listdir(disk) == []
+        with contextlib.suppress(OSError), open(disk / "filler", "wb") as filler:
+            while True:
+                filler.write(b"\0" * 4096)
+                filler.flush()
+        with pytest.raises(OSError, match="No space left on device") as error:
+            checkpoint.append_metrics_row(disk / "metrics.csv", {"round": 1}, ["round"])
+        assert error.value.filename == str(disk / "metrics.csv")
+
+
+def test_a_recipe_on_a_full_disk_says_so_in_one_line_and_leaves_no_checkpoint(
+        tmp_path, capsys):
+    with _tmpfs(tmp_path / "fs", "size=2m") as disk:  # a smoke checkpoint is ~4 MB
+        out = disk / "run"
+        with pytest.raises(SystemExit) as exit_info:
+            main("mmprl", [*SMOKE, "--out", str(out)], domain="walker2d")
+        message = str(exit_info.value.code)
+        assert message.startswith(f"error: {out}") and "No space left on device" in message
+        assert "\n" not in message
+        checkpoints = out / "checkpoints"
+        assert not (checkpoints / "latest.json").exists()
+        assert [p.name for p in checkpoints.iterdir()] == []  # no half-written round
+
+
+def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    loop = QDLoop(_config(checkpoint_every=2), out_dir=out, tensorboard=False)
+    real_save = torch.save
+    calls = []
+
+    def full_disk(obj, handle, *args, **kwargs):  # as torch reports a full disk
+        calls.append(1)
+        if len(calls) == 2:
+            try:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            except OSError:
+                raise RuntimeError("[enforce fail at inline_container.cc:672] .") from None
+        return real_save(obj, handle, *args, **kwargs)
+
+    monkeypatch.setattr(checkpoint.torch, "save", full_disk)
+    with pytest.raises(OSError, match="No space left on device") as error:
+        loop.run(progress=False)
+    assert "round_00000004" in error.value.filename
+    monkeypatch.undo()
+    assert json.loads((out / "checkpoints" / "latest.json").read_text())["round"] == 2
+    assert [p.name for p in (out / "checkpoints").iterdir()] == ["latest.json",
+                                                                 "round_00000002"]
+    resumed = QDLoop.resume(out, tensorboard=False)
+    assert resumed.round == 2
+    resumed.run(progress=False)
+    assert _rounds(out) == [1, 2, 3, 4]
+
+
+def test_a_read_only_out_is_refused_before_anything_is_built(tmp_path, monkeypatch):
+    def never(*args, **kwargs):
+        raise AssertionError("the loop was built for a read-only --out")
+
+    monkeypatch.setattr(QDLoop, "__init__", never)
+    if os.geteuid() != 0:  # without root: a directory without write permission
+        (tmp_path / "locked").mkdir(mode=0o555)
+        with pytest.raises(SystemExit,
+                           match=f"error: {tmp_path / 'locked' / 'run'}: Permission denied"):
+            main("mmprl", [*SMOKE, "--out", str(tmp_path / "locked" / "run")],
+                 domain="walker2d")
+        return
+    with _tmpfs(tmp_path / "fs", "ro,size=1m") as disk:
+        with pytest.raises(SystemExit,
+                           match=f"error: {disk / 'run'}: Read-only file system"):
+            main("mmprl", [*SMOKE, "--out", str(disk / "run")], domain="walker2d")
