@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 from dm_control.rl import control
+from dm_control.rl.control import PhysicsError
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import DMControlWrapper, DoubleToFloat, EnvBase, TransformedEnv
@@ -137,6 +138,16 @@ class BatchedDomainEnv(EnvBase):
     ``numpy.random.SeedSequence(seed)``, so a batch split over several processes (the
     Ray backend) seeds every simulation as one batch would.
 
+    A simulation that diverges in a step (dm_control's ``PhysicsError``: MuJoCo found a
+    non-finite or huge state, or a non-finite action) ends its episode as a fall: the step
+    returns its last finite observation with reward 0 and ``terminated`` set, so the
+    collector resets it, and :attr:`physics_errors` counts it. One that diverges in its
+    reset raises (the scenario, not the policy, is at fault).
+
+    Attributes:
+        physics_errors: Steps that diverged since construction or the last
+            :meth:`take_physics_errors` (see above).
+
     Args:
         domain: Domain name.
         num_envs: Number of simulations.
@@ -169,6 +180,7 @@ class BatchedDomainEnv(EnvBase):
                 return make_dm_env(domain, scenario=scenario, task=task, **task_kwargs)
         self.scenario = scenario
         self.envs = [env_factory(i) for i in range(int(num_envs))]
+        self.physics_errors = 0
         if len({id(env.task.random) for env in self.envs}) < len(self.envs):
             raise ValueError("BatchedDomainEnv: the simulations' tasks share a RandomState; "
                              "give each task its own (env_factory)")
@@ -205,6 +217,11 @@ class BatchedDomainEnv(EnvBase):
             if s is not None:
                 env.task.random.seed(s)
 
+    def take_physics_errors(self) -> int:
+        """Returns :attr:`physics_errors` and sets it back to 0 (a count per round)."""
+        count, self.physics_errors = self.physics_errors, 0
+        return count
+
     # -- stepping ---------------------------------------------------------------------
     @staticmethod
     def _obs_arrays(observation: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
@@ -239,7 +256,13 @@ class BatchedDomainEnv(EnvBase):
         terminated = np.zeros((n, 1), dtype=bool)
         truncated = np.zeros((n, 1), dtype=bool)
         for i, env in enumerate(self.envs):
-            ts = env.step(actions[i])
+            try:
+                ts = env.step(actions[i])
+            except PhysicsError:
+                # a fall at the last finite state; the collector resets this simulation
+                self.physics_errors += 1
+                terminated[i, 0] = True
+                continue
             reward[i, 0] = ts.reward
             self._last_rows[i] = self._obs_arrays(ts.observation)
             if ts.last():

@@ -10,6 +10,12 @@ each simulation is the domain's own dm_control ``Environment``.
 Conventions (docs/design.md): the behaviour record of an episode holds the ``behavior``
 entry observed after each control step (the reset state is not included); an episode that
 terminates early (a fall) ends there, and its distance is the distance covered until then.
+A simulation that diverges ends its episode the same way, as a fall at the last finite
+state: its distance and behaviour record are those up to that state, and it is flagged in
+:attr:`EvaluationResult.diverged`. Divergence is dm_control's ``PhysicsError``, raised on
+MuJoCo's own checks of every physics step: a non-finite or huge state (BADQPOS, BADQVEL,
+BADQACC) or a non-finite action (BADCTRL, which a non-finite actor or observation gives),
+so the guard costs nothing on a step that does not diverge.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from types import ModuleType
 import numpy as np
 import torch
 from dm_control.rl import control
+from dm_control.rl.control import PhysicsError
 from tensordict import TensorDictBase
 from torch import nn
 from torch.func import functional_call
@@ -37,7 +44,10 @@ class EvaluationResult:
         raw_descriptor: The domain's raw behaviour descriptor, shape ``(k, d)``.
         episode_return: Sum of rewards, shape ``(k,)``.
         steps: Control steps until the episode ended, shape ``(k,)``.
-        terminated: Whether the episode ended by termination (a fall), shape ``(k,)``.
+        terminated: Whether the episode ended by termination (a fall), shape ``(k,)``; a
+            diverged simulation counts as a fall.
+        diverged: Whether the simulation diverged (and the episode ended as a fall),
+            shape ``(k,)``; ``None`` means none did (results built by other code).
     """
 
     performance: np.ndarray
@@ -45,6 +55,12 @@ class EvaluationResult:
     episode_return: np.ndarray
     steps: np.ndarray
     terminated: np.ndarray
+    diverged: np.ndarray | None = None
+
+    @property
+    def physics_errors(self) -> int:
+        """How many of the episodes diverged."""
+        return 0 if self.diverged is None else int(np.count_nonzero(self.diverged))
 
 
 class StackedActor:
@@ -102,7 +118,14 @@ def evaluate_actors(
         max_steps: Episode length cap; defaults to the domain's ``EPISODE_STEPS``.
 
     Returns:
-        The per-actor :class:`EvaluationResult`.
+        The per-actor :class:`EvaluationResult`. A simulation that diverges during the
+        episode (``PhysicsError``: a non-finite state or action) ends it as a fall at its
+        last finite state (``terminated`` and ``diverged`` set); with no step done, its
+        behaviour record is the reset state's.
+
+    Raises:
+        dm_control.rl.control.PhysicsError: If a simulation diverges in its reset (the
+            scenario, not the actor, is at fault).
     """
     k = actor_params.batch_size[0]
     if len(envs) != k:
@@ -114,15 +137,18 @@ def evaluate_actors(
     max_steps = int(max_steps or domain.EPISODE_STEPS)
     obs = []
     x0 = np.zeros(k)
+    reset_behaviors = []
     for i, env in enumerate(envs):
         o = env.reset().observation
         obs.append(o["observation"])
+        reset_behaviors.append(np.asarray(o["behavior"], dtype=np.float64))
         x0[i] = float(np.asarray(o["x_position"]).reshape(-1)[0])
     x_last = x0.copy()
     active = np.ones(k, dtype=bool)
     steps = np.zeros(k, dtype=np.int64)
     returns = np.zeros(k)
     terminated = np.zeros(k, dtype=bool)
+    diverged = np.zeros(k, dtype=bool)
     behaviors: list[list[np.ndarray]] = [[] for _ in range(k)]
     obs_arr = np.stack(obs)
     for _ in range(max_steps):
@@ -130,7 +156,13 @@ def evaluate_actors(
             break
         actions = policy(torch.as_tensor(obs_arr, dtype=torch.float32)).numpy()
         for i in np.flatnonzero(active):
-            ts = envs[i].step(actions[i].astype(np.float64))
+            try:
+                ts = envs[i].step(actions[i].astype(np.float64))
+            except PhysicsError:
+                # a fall at the last finite state; the env is reset by its next user
+                active[i] = False
+                terminated[i] = diverged[i] = True
+                continue
             o = ts.observation
             obs_arr[i] = o["observation"]
             behaviors[i].append(np.asarray(o["behavior"], dtype=np.float64))
@@ -140,6 +172,8 @@ def evaluate_actors(
             if ts.last():
                 active[i] = False
                 terminated[i] = ts.discount == 0.0
-    raw = np.stack([domain.raw_descriptor(np.stack(b)) for b in behaviors])
+    raw = np.stack([domain.raw_descriptor(np.stack(b if b else [reset_behaviors[i]]))
+                    for i, b in enumerate(behaviors)])
     return EvaluationResult(performance=x_last - x0, raw_descriptor=raw,
-                            episode_return=returns, steps=steps, terminated=terminated)
+                            episode_return=returns, steps=steps, terminated=terminated,
+                            diverged=diverged)

@@ -142,3 +142,21 @@ def test_smoke_recipe_end_to_end(tmp_path, domain):
         == summary["num_elites"]
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode != 0 and "--resume" in (again.stderr + again.stdout)
+
+
+def test_candidates_of_agent_groups_join_in_order_with_counts_summed():
+    def part(n, loss, errors, first):
+        return Candidates(snapshots=TensorDict({"x": torch.arange(first, first + n)},
+                                               batch_size=[n]),
+                          performance=np.arange(first, first + n, dtype=float),
+                          raw_descriptor=np.zeros((n, 6)), episode_return=np.zeros(n),
+                          env_steps=10 * n, agent_id=np.arange(first, first + n),
+                          iteration=np.ones(n, dtype=np.int64), from_map=1,
+                          train_stats={"loss": loss, "physics_errors": errors})
+
+    joined = Candidates.concatenate([part(1, 1.0, 1.0, 0), part(3, 3.0, 2.0, 1)])
+    assert joined.agent_id.tolist() == [0, 1, 2, 3] and joined.env_steps == 40
+    assert joined.from_map == 2 and torch.equal(joined.snapshots["x"], torch.arange(4))
+    assert joined.train_stats == {"loss": 2.5, "physics_errors": 3.0}
+    with pytest.raises(ValueError, match="at least one part"):
+        Candidates.concatenate([])

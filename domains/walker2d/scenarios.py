@@ -4,7 +4,9 @@ Forms:
 
 * ``N``: the intact walker on flat ground (the training situation).
 * ``L<j>``, j in 0..5: the control range of joint j limited to [-0.01, 0.01].
-* ``H<l>``, real l > 0: the torso ("head") capsule's radius l/10 * 0.05 m.
+* ``H<l>``, real l in [0.1, 200]: the torso ("head") capsule's radius l/10 * 0.05 m, from
+  0.5 mm to 1 m: a larger head reaches the floor in the initial pose (the torso capsule
+  runs from z 1.05 m to 1.45 m), a smaller one has no mass MuJoCo accepts (``H1e-5``).
 * ``S<d>``, real d in (-90, 90): a slope of d degrees (d > 0 uphill), by tilting gravity.
 
 Every scenario but ``N`` changes the model through its ``mjcf_edit`` (an
@@ -20,7 +22,10 @@ import re
 from domains.common.scenarios import MjcfEdit, Scenario, ScenarioRegistry
 from domains.walker2d import model
 
-__all__ = ["DEFAULT_SET", "LIMITED_CTRLRANGE", "SCENARIOS"]
+__all__ = ["DEFAULT_SET", "HEAD_SIZE_RANGE", "LIMITED_CTRLRANGE", "SCENARIOS"]
+
+HEAD_SIZE_RANGE = (0.1, 200.0)
+"""Accepted l of scenario ``H<l>`` (module docstring)."""
 
 LIMITED_CTRLRANGE = (-0.01, 0.01)
 """Control range of the limited joint in scenario ``L<j>`` (paper IV-B-2)."""
@@ -67,8 +72,10 @@ def _limited_joint(match: re.Match[str]) -> Scenario:
 
 def _head_size(match: re.Match[str]) -> Scenario:
     size = _finite(match.group(1), "head size l")
-    if not size > 0:
-        raise ValueError(f"head size l must be > 0, got {match.group(1)}")
+    low, high = HEAD_SIZE_RANGE
+    if not low <= size <= high:
+        raise ValueError(f"head size l must be in [{low:g}, {high:g}] (torso radius 0.5 mm "
+                         f"to 1 m), got {match.group(1)}")
     radius = size / 10 * model.TORSO_RADIUS
     return Scenario(
         name=f"H{_canonical(size)}", kind="head_size",
@@ -107,7 +114,8 @@ def _registry() -> ScenarioRegistry:
                       usage="L<j>, j in 0..5 (joint j's control range limited to "
                             "[-0.01, 0.01])")
     registry.register("head_size", rf"H({_NUMBER})", _head_size,
-                      usage="H<l>, real l > 0 (torso capsule radius l/10 * 0.05 m)")
+                      usage="H<l>, real l in [0.1, 200] (torso capsule radius "
+                            "l/10 * 0.05 m)")
     registry.register("slope", rf"S({_NUMBER})", _slope,
                       usage="S<d>, real d in (-90, 90) (slope of d degrees, d > 0 uphill)")
     return registry

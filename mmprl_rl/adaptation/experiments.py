@@ -10,7 +10,12 @@ reports:
 - ``post_adaptation``: the distance of the best elite found (the best observed trial);
 - ``initial``: the distance of the map's best elite (the first trial: with no data M-BOA
   suggests the map's best), i.e. what the robot gets without adaptation;
-- ``wall_time_s``, ``sim_time_s``: wall time of the run and simulated robot time.
+- ``wall_time_s``, ``sim_time_s``: wall time of the run and simulated robot time;
+- ``diverged_trials``: trials whose simulation diverged (dm_control's ``PhysicsError``: a
+  non-finite or huge state, or a non-finite action). Such a trial is scored as a failure:
+  its distance so far, but never more than 0 (standing still), so that a simulation that
+  blew up cannot pass for the best elite (0 if it diverged in its reset); the run goes on
+  with M-BOA's next suggestion.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
+from dm_control.rl.control import PhysicsError
 from tensordict import TensorDict
 
 from mmprl_rl.adaptation.mboa import MBOA, run_adaptation
@@ -100,6 +106,7 @@ class RunRecord:
     wall_time_s: float
     sim_time_s: float
     best_so_far: list[float] = field(default_factory=list)
+    diverged_trials: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable form."""
@@ -119,13 +126,22 @@ class _EliteRunner:
         self.max_steps = max_steps
         self.template = build_actor(archive.network_config)
         self.sim_steps = 0
+        self.diverged = 0
 
     def __call__(self, cell: tuple[int, ...]) -> float:
         params = TensorDict.stack([self.archive.snapshot(cell)["actor"]])
-        result = evaluate_actors(self.template, params, [self.env], self.domain,
-                                 max_steps=self.max_steps)
+        try:
+            result = evaluate_actors(self.template, params, [self.env], self.domain,
+                                     max_steps=self.max_steps)
+        except PhysicsError:  # diverged in its reset: no distance at all
+            self.diverged += 1
+            return 0.0
         self.sim_steps += int(result.steps[0])
-        return float(result.performance[0])
+        distance = float(result.performance[0])
+        if result.physics_errors:
+            self.diverged += 1
+            return min(distance, 0.0)  # a failure (module docstring)
+        return distance
 
 
 def adapt_in_scenario(archive: GridArchive, scenario: str, *, runs: int, seed: int = 0,
@@ -166,14 +182,14 @@ def adapt_in_scenario(archive: GridArchive, scenario: str, *, runs: int, seed: i
             initial=result.history[0].performance, best_cell=tuple(result.best.id),
             wall_time_s=time.perf_counter() - start,
             sim_time_s=runner.sim_steps * float(env.control_timestep()),
-            best_so_far=result.best_so_far))
+            best_so_far=result.best_so_far, diverged_trials=runner.diverged))
         if progress is not None:
             progress.update(1)
     return records
 
 
-def summarise(records: Sequence[RunRecord]) -> dict[str, float]:
-    """Medians and quartiles of a scenario's runs."""
+def summarise(records: Sequence[RunRecord]) -> dict[str, Any]:
+    """Medians and quartiles of a scenario's runs, and their diverged trials in all."""
     def q(values: list[float]) -> dict[str, float]:
         arr = np.asarray(values, dtype=np.float64)
         return {"median": float(np.median(arr)), "p25": float(np.percentile(arr, 25)),
@@ -184,5 +200,6 @@ def summarise(records: Sequence[RunRecord]) -> dict[str, float]:
             "post_adaptation": q([r.post_adaptation for r in records]),
             "initial": q([r.initial for r in records]),
             "wall_time_s": q([r.wall_time_s for r in records]),
-            "sim_time_s": q([r.sim_time_s for r in records])}
+            "sim_time_s": q([r.sim_time_s for r in records]),
+            "diverged_trials": sum(r.diverged_trials for r in records)}
 

@@ -27,6 +27,14 @@ those same parameters (the elite's targets are not stored, and lagging targets o
 agent's old networks would pull the new critic's bootstrap towards a different policy's
 values); its Adam moments, its replay buffer (paper: "each agent uses its own replay buffer
 at all times") and its noise schedule position are kept (docs/agents.md says why).
+
+Divergence: after each update block, an agent whose block losses, networks, targets or Adam
+moments hold a non-finite value is put back to its state at the start of the block (its
+networks, targets and Adam moments; that state is finite, being the end of the last good
+block or a finite elite loaded since) or, if that state is not finite either, re-initialised
+from its seed; :meth:`DDPGEnsemble.load_snapshot` refuses a non-finite elite and the agent
+keeps its own state. Both are counted in ``train_block()``'s ``agents_restored``. Adam's step
+counter is shared by the agents and goes on. Nothing changes when nothing diverges.
 """
 
 from __future__ import annotations
@@ -173,6 +181,9 @@ class DDPGEnsemble:
         self.episodes = torch.zeros(n, dtype=torch.long)
         self.updates = 0
         self.blocks = 0
+        # the state every agent is put back to if its block diverges (_keep_good)
+        self._good: list[torch.Tensor] | None = None
+        self._restored = 0
 
     # -- acting -------------------------------------------------------------------------
     def actor_forward(self, observation: torch.Tensor) -> torch.Tensor:
@@ -278,13 +289,96 @@ class DDPGEnsemble:
 
         Returns:
             Per-agent block means ``loss_actor``, ``loss_value``, ``pred_value`` (each
-            ``[n]``) and ``updates`` (per agent).
+            ``[n]``; a diverged agent's are its non-finite ones), ``updates`` (per agent)
+            and ``agents_restored``: agents put back to a good state (module docstring)
+            in this block, plus non-finite elites refused since the last block.
         """
         if not all(len(rb) for rb in self.replays):
             raise RuntimeError("DDPGEnsemble.train_block: an agent's replay buffer is empty;"
                                " call observe() first")
+        self._keep_good()
         with flush_denormal(self.config.flush_denormal):
-            return self._train_block()
+            stats = self._train_block()
+        bad = ~(self._agents_finite(self._state_tensors())
+                & torch.isfinite(torch.stack([stats["loss_actor"], stats["loss_value"],
+                                              stats["pred_value"]])).all(0))
+        if bool(bad.any()):
+            self._restore([int(i) for i in torch.nonzero(bad).flatten()])
+        stats["agents_restored"] = self._restored
+        self._restored = 0
+        return stats
+
+    # -- divergence ---------------------------------------------------------------------
+    def _state_tensors(self) -> list[torch.Tensor]:
+        """Networks, targets, then the Adam moments once they exist; each ``[n, ...]``."""
+        state = self.adam.optimizer.state
+        moments = [state[p][name] for group in self.adam.optimizer.param_groups
+                   for p in group["params"] for name in ("exp_avg", "exp_avg_sq")
+                   if name in state[p]]
+        return [t.detach() for t in self._sources] + self._targets + moments
+
+    def _agents_finite(self, tensors: Sequence[torch.Tensor]) -> torch.Tensor:
+        """Per agent, whether all its values in ``tensors`` are finite (``[n]`` bool).
+
+        One sum per tensor and agent: a NaN or an infinity propagates; a sum that
+        overflows (values near 1e38) counts as divergence too.
+        """
+        n = self.num_agents
+        with torch.no_grad():
+            sums = torch.stack([t.reshape(n, -1).sum(1, dtype=torch.float32)
+                                for t in tensors])
+        return torch.isfinite(sums).all(0)
+
+    @torch.no_grad()
+    def _keep_good(self) -> None:
+        """Copies every agent's state at the start of a block (see the module docstring)."""
+        tensors = self._state_tensors()
+        if self._good is None or len(self._good) != len(tensors):
+            self._good = [t.clone() for t in tensors]
+        else:
+            for good, t in zip(self._good, tensors, strict=True):
+                good.copy_(t)
+
+    @torch.no_grad()
+    def _restore(self, agents: Sequence[int]) -> None:
+        """Puts ``agents`` back to the block's start state, or re-initialises them.
+
+        Adam moments created during the block (the first one) are put back to zero.
+        """
+        tensors = self._state_tensors()
+        good = self._good or []
+        finite = self._agents_finite(good) if good else torch.zeros(self.num_agents,
+                                                                    dtype=torch.bool)
+        for i in agents:
+            if bool(finite[i]):
+                for j, live in enumerate(tensors):
+                    if j < len(good):
+                        live[i].copy_(good[j][i])
+                    else:
+                        live[i].zero_()
+            else:
+                self._reinitialise(i)
+            self._restored += 1
+
+    @torch.no_grad()
+    def _reinitialise(self, i: int) -> None:
+        """Agent ``i``'s initial networks (from its seed) as networks and targets, and
+        zero Adam moments."""
+        actor, critic = init_networks(self.network_config,
+                                      agent_seeds(self.seeds[i])["networks"])
+        fresh = TensorDict({"actor": TensorDict.from_module(actor).detach(),
+                            "critic": TensorDict.from_module(critic).detach()}, batch_size=[])
+        for name, live, target in (
+                ("actor", self.actor_params, self.target_actor_params),
+                ("critic", self.critic_params, self.target_critic_params)):
+            live[i].update_(fresh[name])
+            target[i].update_(fresh[name])
+        state = self.adam.optimizer.state
+        for group in self.adam.optimizer.param_groups:
+            for p in group["params"]:
+                for name in ("exp_avg", "exp_avg_sq"):
+                    if name in state[p]:
+                        state[p][name][i].zero_()
 
     def _train_block(self) -> dict[str, torch.Tensor]:
         cfg = self.config
@@ -351,22 +445,33 @@ class DDPGEnsemble:
                            "critic": self.critic_params[i].detach().clone()}, batch_size=[])
 
     @torch.no_grad()
-    def load_snapshot(self, i: int, snapshot: TensorDictBase) -> None:
+    def load_snapshot(self, i: int, snapshot: TensorDictBase) -> bool:
         """Agent ``i`` continues from an elite's actor AND critic (paper Alg. 1).
 
         Its targets are reset to the loaded parameters; its Adam moments, replay buffer and
-        noise schedule position are kept.
+        noise schedule position are kept. An elite with a non-finite value is refused: the
+        agent keeps its own state and the next ``train_block()`` counts it in
+        ``agents_restored``.
+
+        Returns:
+            Whether the elite was loaded.
         """
         self._check_agent(i)
+        for name, live in (("actor", self.actor_params), ("critic", self.critic_params)):
+            if name not in snapshot.keys():
+                raise KeyError(f"snapshot lacks {name!r}; it has {sorted(snapshot.keys())}")
+            check_same_structure(live[i], snapshot[name], name)
+        values = [v for name in ("actor", "critic")
+                  for v in snapshot[name].values(include_nested=True, leaves_only=True)]
+        if not all(bool(torch.isfinite(v).all()) for v in values):
+            self._restored += 1
+            return False
         for name, live, target in (
                 ("actor", self.actor_params, self.target_actor_params),
                 ("critic", self.critic_params, self.target_critic_params)):
-            if name not in snapshot.keys():
-                raise KeyError(f"snapshot lacks {name!r}; it has {sorted(snapshot.keys())}")
-            source = snapshot[name]
-            check_same_structure(live[i], source, name)
-            live[i].update_(source)
-            target[i].update_(source)
+            live[i].update_(snapshot[name])
+            target[i].update_(snapshot[name])
+        return True
 
     # -- checkpoints --------------------------------------------------------------------
     def state_dict(self, *, include_replay: bool = False) -> dict[str, Any]:

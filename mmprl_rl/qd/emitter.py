@@ -26,7 +26,10 @@ if TYPE_CHECKING:
     from mmprl_rl.archive import AddResult, GridArchive
     from mmprl_rl.networks import NetworkConfig
 
-__all__ = ["Candidates", "Emitter"]
+__all__ = ["COUNT_STATS", "Candidates", "Emitter"]
+
+COUNT_STATS = frozenset({"physics_errors", "agents_restored"})
+"""Training statistics that are counts: summed, not averaged, across producers."""
 
 
 @dataclass
@@ -63,8 +66,9 @@ class Candidates:
     def concatenate(cls, parts: Sequence[Candidates]) -> Candidates:
         """Joins the candidates of several producers, in the order given.
 
-        ``env_steps`` and ``from_map`` add up; each training statistic is the mean over
-        the parts that report it, weighted by their number of candidates.
+        ``env_steps``, ``from_map`` and the counts in :data:`COUNT_STATS` add up; every
+        other training statistic is the mean over the parts that report it, weighted by
+        their number of candidates.
 
         Raises:
             ValueError: If ``parts`` is empty.
@@ -76,7 +80,10 @@ class Candidates:
         for key in sorted({k for p in parts for k in p.train_stats}):
             weighted = [(p.train_stats[key], n) for p, n in zip(parts, sizes, strict=True)
                         if key in p.train_stats]
-            stats[key] = sum(v * n for v, n in weighted) / sum(n for _, n in weighted)
+            if key in COUNT_STATS:
+                stats[key] = float(sum(v for v, _ in weighted))
+            else:
+                stats[key] = sum(v * n for v, n in weighted) / sum(n for _, n in weighted)
         return cls(snapshots=torch.cat([p.snapshots for p in parts]),
                    performance=np.concatenate([p.performance for p in parts]),
                    raw_descriptor=np.concatenate([p.raw_descriptor for p in parts]),
