@@ -304,3 +304,17 @@ def test_the_local_backend_runs_on_through_a_learning_rate_of_1e6_and_a_nan_elit
         assert restored > 0
     finally:
         backend.close()
+
+
+def test_a_rounds_physics_errors_reach_the_train_stats():
+    from mmprl_rl.emitters import LocalBackend
+    from mmprl_rl.presets import preset
+
+    backend = LocalBackend(preset("mmprl", "walker2d", "smoke"))
+    try:
+        backend.train_env.physics_errors += 2  # as if two training simulations diverged
+        stats = backend.run_iteration({}).train_stats
+        assert stats["physics_errors"] == 2.0
+        assert backend.run_iteration({}).train_stats["physics_errors"] == 0.0
+    finally:
+        backend.close()

@@ -1,11 +1,17 @@
 """The MMPRL emitter's agents on Ray: same map as the local backend, dead workers, resume.
 
-Ray runs in-process on 2 CPUs, as on a machine with no cluster.
+Ray runs in-process on 2 CPUs, as on a machine with no cluster; the slow tests at the end
+start a cluster of several Ray nodes on this machine (``ray.cluster_utils.Cluster``) and a
+driver that is killed.
 """
 
 import os
+import shutil
 import signal
+import subprocess
+import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -88,6 +94,27 @@ def test_a_group_of_agents_evolves_as_in_the_whole_run():
             group.run_iteration({0: previous.snapshots[0]})
         with pytest.raises(ValueError, match=r"checkpoint holds agents \[1, 2\]"):
             whole.load_state_dict(group.state_dict())
+        # agent i's state does not depend on its group: the whole run's state regroups
+        state = whole.state_dict(include_replay=True)
+        assert [a["agent"] for a in state["agent_states"]] == [0, 1, 2]
+        regrouped = LocalBackend(config, agents=[1, 2])
+        older = LocalBackend(config, agents=[1, 2])
+        try:
+            regrouped.load_state_dict(state)
+            # the older layout (one ensemble state for the group) still loads
+            older.load_state_dict({
+                "backend": "local", "agents": [0, 1, 2],
+                "ensemble": whole.ensemble.state_dict(include_replay=True),
+                "train_rng": [e.task.random.get_state() for e in whole.train_env.envs],
+                "eval_rng": [e.task.random.get_state() for e in whole.eval_env.envs]})
+            a, b, c = (x.run_iteration({}) for x in (whole, regrouped, older))
+            for other in (b, c):
+                np.testing.assert_array_equal(a.performance[1:], other.performance)
+                assert (a.snapshots[1:] == other.snapshots).all()
+            assert b.train_stats and b.train_stats == c.train_stats
+        finally:
+            regrouped.close()
+            older.close()
     finally:
         whole.close()
         group.close()
@@ -136,28 +163,45 @@ def test_a_killed_worker_is_restarted_and_the_map_loses_nothing(tmp_path, local_
     assert all(after[cell] >= perf for cell, perf in before.items())
 
 
-def test_ray_run_resumes_like_an_uninterrupted_one(tmp_path, local_ray):
+def checkpoint_after_three_rounds(config, out_dir, emitter=None):
+    """Three rounds, a checkpoint, and one more round lost with a "crash"."""
+    part = QDLoop(config, out_dir=out_dir, emitter=emitter, tensorboard=False)
+    for _ in range(3):
+        part.step()
+    part.checkpoint()
+    part.step()
+    return part
+
+
+def test_a_checkpoint_resumes_on_any_backend_and_number_of_workers(tmp_path, local_ray):
+    """Agent i's state does not depend on its group: Ray (2 workers) -> local, Ray (2) ->
+    Ray (3), local -> Ray (2), each like the uninterrupted run."""
     config = smoke()
     whole = QDLoop(config, out_dir=tmp_path / "whole", tensorboard=False)
     whole.run(progress=False)
-    with RayBackend(config, num_workers=2) as backend:
-        part = QDLoop(config, out_dir=tmp_path / "part", emitter=on(backend),
-                      tensorboard=False)
-        for _ in range(3):
-            part.step()
-        part.checkpoint()
-        part.step()  # lost with the "crash"
-    with pytest.raises(ValueError, match="'ray' backend"):
-        QDLoop.resume(tmp_path / "part", tensorboard=False)
-    with RayBackend(config, num_workers=3) as other_split, \
-            pytest.raises(ValueError, match="num_workers=2"):
-        QDLoop.resume(tmp_path / "part", emitter=on(other_split), tensorboard=False)
-    with RayBackend(config, num_workers=2) as backend:
-        resumed = QDLoop.resume(tmp_path / "part", emitter=on(backend), tensorboard=False)
+
+    def finish(out_dir, backend=None):
+        resumed = QDLoop.resume(out_dir, emitter=None if backend is None else on(backend),
+                                tensorboard=False)
         assert resumed.round == 3
         resumed.run(progress=False)
-    assert_same_map(whole.archive, resumed.archive)
-    assert resumed.env_steps == whole.env_steps
+        assert_same_map(whole.archive, resumed.archive)
+        assert resumed.env_steps == whole.env_steps
+
+    with RayBackend(config, num_workers=2) as backend:
+        checkpoint_after_three_rounds(config, tmp_path / "ray", on(backend))
+    shutil.copytree(tmp_path / "ray", tmp_path / "ray-again")
+    finish(tmp_path / "ray")
+    # three workers on the fixture's two CPUs
+    with RayBackend(config, num_workers=3, cpus_per_worker=0.5) as backend:
+        finish(tmp_path / "ray-again", backend)
+    checkpoint_after_three_rounds(config, tmp_path / "local").emitter.close()
+    with RayBackend(config, num_workers=2) as backend:
+        finish(tmp_path / "local", backend)
+    with RayBackend(config.replace(emitter=config.emitter.replace(num_agents=2, i_init=(2, 2))),
+                    num_workers=1) as fewer, \
+            pytest.raises(ValueError, match=r"holds agents \[0, 1, 2\], the run has agents 0..1"):
+        QDLoop.resume(tmp_path / "ray-again", emitter=on(fewer), tensorboard=False)
 
 
 def test_recipe_flag_runs_and_resumes_on_ray(tmp_path, local_ray, capsys):
@@ -168,7 +212,135 @@ def test_recipe_flag_runs_and_resumes_on_ray(tmp_path, local_ray, capsys):
     assert '"map_updates": 6' in capsys.readouterr().out
     assert cli_main("walker2d", [*args[:-1], "10", "--resume"]) == 0
     assert '"map_updates": 10' in capsys.readouterr().out
-    with pytest.raises(SystemExit, match="--address needs --backend ray"):
+    with pytest.raises(SystemExit, match="2"):  # argparse: --address needs --backend ray
         cli_main("walker2d", ["--preset", "smoke", "--out", str(tmp_path / "x"),
                               "--address", "auto"])
     torch.set_num_threads(1)
+
+
+# -- slow: a killed driver, several nodes --------------------------------------------------
+DRIVER = """
+import sys, time
+from mmprl_rl.emitters.ray_agents import RayBackend
+from mmprl_rl.presets import preset
+config = preset("mmprl", "walker2d", "smoke")
+config = config.replace(emitter=config.emitter.replace(num_agents=1, i_init=(2,)))
+backend = RayBackend(config, num_workers=1, ray_init_kwargs={
+    "num_cpus": 1, "log_to_driver": False, "object_store_memory": 128 * 2**20})
+backend.worker_pids()
+print("ready", flush=True)
+time.sleep(600)
+"""
+
+
+def descendants(root):
+    """Pids of the processes under ``root`` (Linux /proc), with their start times."""
+    table = {}
+    for name in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{name}/stat") as f:
+                rest = f.read().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        table[int(name)] = (int(rest[1]), rest[19])
+    found, frontier = {}, [root]
+    while frontier:
+        parent = frontier.pop()
+        for pid, (ppid, start) in table.items():
+            if ppid == parent:
+                found[pid] = start
+                frontier.append(pid)
+    return found
+
+
+def still_running(procs):
+    running = []
+    for pid, start in procs.items():
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[19] == start:
+                    running.append(pid)
+        except OSError:
+            pass
+    return running
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="reads Linux /proc")
+def test_a_killed_driver_leaves_no_ray_processes_behind():
+    """SIGKILL gives Ray no chance to shut down; the backend's watchdog stops what is left
+    (Ray's own agents otherwise stay about a minute, docs/map_creation.md)."""
+    driver = subprocess.Popen([sys.executable, "-c", DRIVER], stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True)
+    procs = {}
+    try:
+        assert driver.stdout.readline().strip() == "ready"
+        procs = descendants(driver.pid)
+        assert len(procs) >= 4, "Ray's processes and the watchdog run under the driver"
+    finally:
+        driver.kill()
+        driver.wait()
+    deadline = time.monotonic() + 20
+    while still_running(procs) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    left = still_running(procs)
+    for pid in left:  # do not leave them to the next tests
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"processes left 20 s after the driver was killed: {left}"
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """Three Ray nodes of one CPU each on this machine (the head and two more)."""
+    from ray.cluster_utils import Cluster
+
+    ray.shutdown()  # the in-process Ray of the tests above
+    try:
+        nodes = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+        for _ in range(2):
+            nodes.add_node(num_cpus=1)
+        nodes.wait_for_nodes()
+        ray.init(address=nodes.address, log_to_driver=False)
+    except Exception as err:  # noqa: BLE001 - whatever keeps Ray's nodes from starting
+        pytest.skip(f"ray.cluster_utils.Cluster cannot start here: {err!r}")
+    yield nodes
+    ray.shutdown()
+    nodes.shutdown()
+
+
+@pytest.mark.slow
+def test_a_run_across_nodes_gives_the_same_map_as_the_local_backend(tmp_path, cluster):
+    config = smoke()
+    local = QDLoop(config, out_dir=tmp_path / "local", tensorboard=False)
+    local.run(progress=False)
+    with RayBackend(config, num_workers=2) as backend:
+        assert len(set(backend.worker_nodes())) == 2, "one worker per one-CPU node"
+        across = QDLoop(config, out_dir=tmp_path / "across", emitter=on(backend),
+                        tensorboard=False)
+        across.run(progress=False)
+    assert_same_map(local.archive, across.archive)
+
+
+@pytest.mark.slow
+def test_a_node_removed_mid_run_loses_nothing_in_the_map(tmp_path, cluster):
+    config = smoke(total_map_updates=24)
+    before: dict = {}
+    with RayBackend(config, num_workers=2) as backend:
+        run = QDLoop(config, out_dir=tmp_path / "run", emitter=on(backend), tensorboard=False)
+        head = cluster.head_node.node_id
+        victim, node = next((g, n) for g, n in enumerate(backend.worker_nodes()) if n != head)
+        doomed = next(n for n in cluster.list_all_nodes() if n.node_id == node)
+
+        def remove_during_next_round(report):
+            if report.round == 3:  # after the round-2 checkpoint, one round after it
+                before.update(cells(run.archive))
+                threading.Timer(0.05, cluster.remove_node, (doomed,)).start()
+
+        with pytest.warns(RuntimeWarning, match=f"worker {victim} .* died"):
+            run.run(progress=False, callback=remove_during_next_round)
+        assert backend.restarts == 1
+        assert node not in backend.worker_nodes()
+    assert run.map_updates == config.loop.total_map_updates
+    after = cells(run.archive)
+    assert before and set(before) <= set(after)
+    assert all(after[cell] >= perf for cell, perf in before.items())

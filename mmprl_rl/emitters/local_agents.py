@@ -15,6 +15,10 @@ One iteration of every agent (docs/design.md):
    (DDPG cuts it on ``terminated`` only);
 3. one block of DDPG updates for all agents at once;
 4. each new actor mu' runs one noise-free episode in its own evaluation simulation.
+
+Checkpoints hold one self-contained state per agent (:func:`split_agents`): its slice of
+the ensemble, its replay buffer, noise and generators, and its simulations' RNG states.
+Any grouping of the run's agents (this backend, or the Ray backend's workers) loads them.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from mmprl_rl.networks import build_actor, domain_network
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates
 
-__all__ = ["LocalBackend"]
+__all__ = ["LocalBackend", "agent_states", "join_agents", "split_agents"]
 
 
 class LocalBackend:
@@ -107,6 +111,9 @@ class LocalBackend:
                            for k, v in stats.items()}
         result = evaluate_actors(self._actor_template, self.ensemble.actor_params,
                                  self.eval_env.envs, self.domain)
+        # diverged simulations ended as falls (mmprl_rl.evaluation, BatchedDomainEnv)
+        train_stats["physics_errors"] = float(result.physics_errors
+                                              + self.train_env.take_physics_errors())
         snapshots = torch.stack([self.ensemble.snapshot(i) for i in range(self.num_agents)])
         env_steps = int(batch.numel()) + int(result.steps.sum())
         return Candidates(snapshots=snapshots, performance=result.performance,
@@ -118,35 +125,151 @@ class LocalBackend:
                           train_stats=train_stats)
 
     def state_dict(self, *, include_replay: bool = False) -> dict[str, Any]:
-        """Agents (networks, optimisers, noise, replay RNGs) and simulation RNG states."""
-        return {
-            "backend": "local",
-            "agents": list(self.agents),
-            "ensemble": self.ensemble.state_dict(include_replay=include_replay),
-            "train_rng": [env.task.random.get_state() for env in self.train_env.envs],
-            "eval_rng": [env.task.random.get_state() for env in self.eval_env.envs],
-        }
+        """One state per agent (see :func:`split_agents`), for any grouping to load."""
+        return {"written_by": "local", "network_config": self.network_config.to_dict(),
+                "agent_states": split_agents(
+                    self.ensemble.state_dict(include_replay=include_replay), self.agents,
+                    train_rng=[env.task.random.get_state() for env in self.train_env.envs],
+                    eval_rng=[env.task.random.get_state() for env in self.eval_env.envs])}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        """Restores :meth:`state_dict`.
+        """Restores this backend's agents from a state of any backend and grouping.
+
+        ``state`` is a :meth:`state_dict` of this or any other :class:`LocalBackend` or
+        :class:`~mmprl_rl.emitters.ray_agents.RayBackend` that holds at least this
+        backend's agents (older, one-entry-per-group states load too).
 
         Raises:
-            ValueError: If ``state`` was written by another backend or for other agents.
+            ValueError: If ``state`` lacks some of this backend's agents, holds other
+                networks or was seeded otherwise.
         """
-        kind = state.get("backend", "local")
-        if kind != "local":
-            raise ValueError(f"this checkpoint was written by the {kind!r} backend; resume it "
-                             f"with that backend (the local backend reads only its own)")
-        if list(state.get("agents", self.agents)) != self.agents:
-            raise ValueError(f"checkpoint holds agents {state['agents']}, this backend runs "
-                             f"{self.agents}")
-        self.ensemble.load_state_dict(state["ensemble"])
-        for env, rng in zip(self.train_env.envs, state["train_rng"], strict=True):
-            env.task.random.set_state(rng)
-        for env, rng in zip(self.eval_env.envs, state["eval_rng"], strict=True):
-            env.task.random.set_state(rng)
+        by_agent = agent_states(state)
+        missing = [a for a in self.agents if a not in by_agent]
+        if missing:
+            raise ValueError(f"checkpoint holds agents {sorted(by_agent)}, this backend runs "
+                             f"{self.agents} (agents {missing} are missing)")
+        own, stored = self.network_config.to_dict(), state.get("network_config")
+        if stored is not None and stored != own:
+            raise ValueError(f"checkpoint networks {stored} differ from this backend's {own}")
+        mine = [by_agent[a] for a in self.agents]
+        for a, agent, seed in zip(self.agents, mine, self.ensemble.seeds, strict=True):
+            if int(agent["seed"]) != seed:
+                raise ValueError(f"checkpoint seeds agent {a} with {agent['seed']}, this run "
+                                 f"with {seed}")
+        self.ensemble.load_state_dict(
+            join_agents(self.ensemble.state_dict(include_replay=False), mine))
+        for env, agent in zip(self.train_env.envs, mine, strict=True):
+            env.task.random.set_state(agent["train_rng"])
+        for env, agent in zip(self.eval_env.envs, mine, strict=True):
+            env.task.random.set_state(agent["eval_rng"])
 
     def close(self) -> None:
         """Shuts the collector down."""
         self.collector.shutdown()
 
+
+
+# -- per-agent states ---------------------------------------------------------------------
+_NETWORKS = ("actor", "critic", "target_actor", "target_critic")
+
+
+def split_agents(ensemble_state: Mapping[str, Any], agents: Sequence[int], *,
+                 train_rng: Sequence[Any], eval_rng: Sequence[Any]) -> list[dict[str, Any]]:
+    """Cuts a :meth:`DDPGEnsemble.state_dict` into one self-contained state per agent.
+
+    Agent ``agents[j]`` (row ``j`` of the ensemble) gets its slice of the stacked
+    networks and Adam moments (copies, so that saving one agent does not save the
+    ensemble's storage), its noise counter and generator, its replay generator and
+    buffer, its counters, and the RNG states of its training and evaluation simulations.
+    Nothing in it depends on which other agents shared its process.
+    """
+    optimizer = ensemble_state["optimizer"]
+    noise = ensemble_state["noise"]
+    counters = ensemble_state["counters"]
+    replays = ensemble_state["replays"]
+    out = []
+    for j, agent in enumerate(agents):
+        moments = {key: {name: (value.clone() if name == "step" else value[j].clone())
+                         for name, value in per_param.items()}
+                   for key, per_param in optimizer["state"].items()}
+        out.append({
+            "agent": int(agent), "seed": int(ensemble_state["seeds"][j]),
+            **{name: ensemble_state[name][j].clone() for name in _NETWORKS},
+            "optimizer": {"state": moments, "param_groups": optimizer["param_groups"]},
+            "noise": {"episode": noise["episode"][j].clone(),
+                      "rng": noise["_extra_state"]["rng"][j]},
+            "replay_rng": ensemble_state["replay_rng"][j],
+            "replay": None if replays is None else replays[j],
+            "counters": {"env_steps": int(counters["env_steps"][j]),
+                         "episodes": int(counters["episodes"][j]),
+                         "updates": int(counters["updates"]),
+                         "blocks": int(counters["blocks"])},
+            "train_rng": train_rng[j], "eval_rng": eval_rng[j],
+        })
+    return out
+
+
+def join_agents(template: Mapping[str, Any], agents: Sequence[Mapping[str, Any]]
+                ) -> dict[str, Any]:
+    """The :meth:`DDPGEnsemble.state_dict` of a group made of per-agent states.
+
+    Args:
+        template: A state dict of the ensemble that will load the result (its config,
+            networks and optimiser layout).
+        agents: One :func:`split_agents` state per row of that ensemble, in row order.
+
+    Raises:
+        ValueError: If the agents trained a different number of steps (they train in
+            lock-step in a run) or only some of them carry replay buffers.
+    """
+    first = agents[0]
+    moments: dict[Any, dict[str, Any]] = {}
+    for key, per_param in first["optimizer"]["state"].items():
+        moments[key] = {}
+        for name, value in per_param.items():
+            if name == "step":
+                if any(not torch.equal(a["optimizer"]["state"][key][name], value)
+                       for a in agents):
+                    raise ValueError("the agents' optimisers took different numbers of steps")
+                moments[key][name] = value.clone()
+            else:
+                moments[key][name] = torch.stack([a["optimizer"]["state"][key][name]
+                                                  for a in agents])
+    if any(len(a["optimizer"]["state"]) != len(moments) for a in agents):
+        raise ValueError("only some of the agents have optimiser state")
+    replays = [a["replay"] for a in agents]
+    if any(r is None for r in replays) and not all(r is None for r in replays):
+        raise ValueError("only some of the agents carry their replay buffers")
+    noise = dict(template["noise"])
+    noise["episode"] = torch.stack([a["noise"]["episode"] for a in agents])
+    noise["_extra_state"] = {"rng": [a["noise"]["rng"] for a in agents]}
+    return {
+        **template,
+        "seeds": [a["seed"] for a in agents],
+        **{name: torch.stack([a[name] for a in agents]) for name in _NETWORKS},
+        "optimizer": {"state": moments, "param_groups": first["optimizer"]["param_groups"]},
+        "noise": noise,
+        "replay_rng": [a["replay_rng"] for a in agents],
+        "replays": None if replays[0] is None else replays,
+        "counters": {"env_steps": torch.tensor([a["counters"]["env_steps"] for a in agents]),
+                     "episodes": torch.tensor([a["counters"]["episodes"] for a in agents]),
+                     "updates": first["counters"]["updates"],
+                     "blocks": first["counters"]["blocks"]},
+    }
+
+
+def agent_states(state: Mapping[str, Any]) -> dict[int, dict[str, Any]]:
+    """The per-agent states in a backend's state, by agent index.
+
+    Reads :meth:`LocalBackend.state_dict` and
+    :meth:`~mmprl_rl.emitters.ray_agents.RayBackend.state_dict`, and the older layouts
+    with one ensemble state per group (``"ensemble"``; Ray's ``"states"``).
+    """
+    if "agent_states" in state:
+        return {int(a["agent"]): a for a in state["agent_states"]}
+    if "states" in state:  # older Ray layout: one older local state per group
+        return {a: s for group in state["states"] for a, s in agent_states(group).items()}
+    agents = [int(a) for a in state["agents"]]
+    return dict(zip(agents, split_agents(state["ensemble"], agents,
+                                         train_rng=state["train_rng"],
+                                         eval_rng=state["eval_rng"]), strict=True))

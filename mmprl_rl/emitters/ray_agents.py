@@ -15,13 +15,18 @@ emitter calls :meth:`RayBackend.run_iteration` once a round, as with the local b
   every worker runs its iteration in parallel, and the round ends when all have answered
   (the barrier). The candidates are joined in agent order and inserted into the map in
   one batched, deterministically ordered add, as with the local backend.
-* Checkpoints and resume go through :meth:`state_dict` / :meth:`load_state_dict` like the
-  local backend's. The state of every group at the last checkpoint is also kept in Ray's
-  object store: when a worker process dies, its group is restarted from that state (or
-  from its initial state before the first checkpoint), re-runs the round and the run
-  goes on. The map, held by the loop, loses nothing; the restarted agents lose what
-  they learnt since the checkpoint, so such a run is no longer bit-identical to an
+* A checkpoint holds one state per agent, as the local backend's does, and agent ``i``'s
+  state does not depend on its group: a Ray checkpoint resumes on any number of workers
+  or on the local backend, and a local one on Ray, each like the uninterrupted run. The
+  state of every group at the last checkpoint is also kept in Ray's object store: when
+  a worker process dies (or its node), its group is restarted from that state (or from
+  its initial state before the first checkpoint), re-runs the round and the run goes
+  on. The map, held by the loop, loses nothing; the restarted agents lose what they
+  learnt since the checkpoint, so such a run is no longer bit-identical to an
   uninterrupted one.
+* When the backend starts Ray itself, Ray's processes end with this one: Ray's own
+  atexit and SIGTERM handlers shut it down, and a small watchdog process stops what a
+  ``SIGKILL`` of this process would leave running (docs/map_creation.md).
 
 Why Ray and not torch.distributed or TorchRL's distributed collectors: an MMPRL "agent"
 is a whole learner (collection, updates and evaluation, about a second of work per
@@ -35,6 +40,8 @@ Install with ``pip install .[ray]``.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -44,6 +51,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from mmprl_rl.emitters.local_agents import agent_states
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates
 
@@ -74,6 +82,68 @@ def agent_groups(num_agents: int, num_workers: int) -> list[list[int]]:
             for part in np.array_split(np.arange(num_agents), int(num_workers))]
 
 
+# The watchdog that a backend which starts Ray runs beside it (Linux: it reads /proc). It
+# notes the Ray processes under the driver every second; when the driver goes away (its
+# end of the pipe on stdin closes, whatever killed it), it stops those still running.
+_WATCHDOG = r"""
+import os, signal, sys, threading, time
+signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C reaches the driver, which shuts down
+driver, me, seen = int(sys.argv[1]), os.getpid(), {}
+packages = tuple(os.fsencode(p) for p in sys.argv[2:])  # Ray's directory, as written
+def table():
+    procs = {}
+    for name in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{name}/stat") as f:
+                rest = f.read().rsplit(")", 1)[1].split()
+            with open(f"/proc/{name}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        procs[int(name)] = (int(rest[1]), rest[19], argv)
+    return procs
+def is_ray(argv):
+    # Ray's workers and agents are named ray::..., its other processes run its files
+    return argv[0].startswith(b"ray::") or any(a.startswith(packages) for a in argv[:3])
+gone = threading.Event()
+threading.Thread(target=lambda: (sys.stdin.buffer.read(), gone.set()), daemon=True).start()
+while True:
+    procs, frontier = table(), [driver]
+    while frontier:
+        parent = frontier.pop()
+        for pid, (ppid, start, argv) in procs.items():
+            if ppid == parent and pid != me:
+                frontier.append(pid)
+                if is_ray(argv):
+                    seen[pid] = start
+    if gone.wait(1.0):
+        break
+def alive():
+    procs = table()
+    return [pid for pid, start in seen.items() if pid in procs and procs[pid][1] == start]
+for sig, wait in ((signal.SIGTERM, 3.0), (signal.SIGKILL, 0.0)):
+    for pid in alive():
+        try:
+            os.kill(pid, sig)
+        except OSError:
+            pass
+    deadline = time.monotonic() + wait
+    while alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+"""
+
+
+def _start_watchdog(ray: Any) -> subprocess.Popen | None:
+    """Starts :data:`_WATCHDOG` for this process (None where there is no /proc)."""
+    if not Path("/proc/self/stat").exists():
+        return None
+    where = Path(os.path.abspath(ray.__file__)).parent
+    packages = sorted({str(where) + os.sep, str(where.resolve()) + os.sep})
+    return subprocess.Popen([sys.executable, "-c", _WATCHDOG, str(os.getpid()), *packages],
+                            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+
+
 class _AgentGroup:
     """What runs inside one Ray actor: a :class:`LocalBackend` over a group of agents."""
 
@@ -99,6 +169,11 @@ class _AgentGroup:
 
     def pid(self) -> int:
         return os.getpid()
+
+    def node_id(self) -> str:
+        import ray
+
+        return ray.get_runtime_context().get_node_id()
 
     def close(self) -> None:
         self.backend.close()
@@ -133,11 +208,18 @@ class RayBackend:
         self.config = config
         self.num_agents = config.emitter.num_agents
         self._owns_ray = not ray.is_initialized()
+        self._watchdog = None
         if self._owns_ray:
             kwargs = {"include_dashboard": False, **(ray_init_kwargs or {})}
+            # Ray's own atexit and SIGTERM handlers shut it down when this process ends;
+            # the watchdog stops what a kill without them (SIGKILL) would leave behind
+            self._watchdog = _start_watchdog(ray)
             try:
                 ray.init(address=address, **kwargs)
-            except ConnectionError as err:
+            except BaseException as err:
+                self._stop_watchdog()
+                if not isinstance(err, ConnectionError):
+                    raise
                 raise ConnectionError(
                     f"no Ray cluster to join at address={address!r}: start one (`ray start "
                     f"--head` on the head node) or leave the address out to run Ray on this "
@@ -175,7 +257,14 @@ class RayBackend:
             pass
         worker = self._spawn(g)
         if self._saved[g] is not None:
-            self._ray.get(worker.load_state_dict.remote(self._saved[g]))
+            try:
+                self._ray.get(worker.load_state_dict.remote(self._saved[g]))
+            except self._ray.exceptions.ObjectLostError as lost:
+                # the copies of the state in the object store went with their nodes
+                raise RuntimeError(f"worker {g} (agents {self.groups[g]}) died and its state "
+                                   f"of the last checkpoint is no longer in Ray's object "
+                                   f"store; resume the run from that checkpoint (on any "
+                                   f"number of workers)") from lost
         self._workers[g] = worker
 
     def _call_all(self, method: str, args: Sequence[tuple[Any, ...]]
@@ -212,34 +301,41 @@ class RayBackend:
         return Candidates.concatenate(self._call_all("run_iteration", per_group)[0])
 
     def state_dict(self, *, include_replay: bool = False) -> dict[str, Any]:
-        """Every group's state (see :meth:`LocalBackend.state_dict`), kept for restarts."""
+        """One state per agent, as :meth:`LocalBackend.state_dict`; kept for restarts.
+
+        Any backend and any number of workers can load it.
+        """
         states, refs = self._call_all("state_dict", [(include_replay,)] * len(self._workers))
         self._saved = refs  # the states stay in the object store, not copied again
-        return {"backend": "ray", "groups": [list(g) for g in self.groups], "states": states}
+        return {"written_by": "ray", "network_config": states[0]["network_config"],
+                "groups": [list(g) for g in self.groups],
+                "agent_states": [a for s in states for a in s["agent_states"]]}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        """Restores :meth:`state_dict`.
+        """Restores a state of any backend and grouping (:meth:`LocalBackend.load_state_dict`).
 
         Raises:
-            ValueError: If ``state`` was written by another backend or another split.
+            ValueError: If ``state`` does not hold every agent of the run.
         """
-        kind = state.get("backend", "local")
-        if kind != "ray":
-            raise ValueError(f"this checkpoint was written by the {kind!r} backend; resume it "
-                             f"with that backend")
-        if [list(g) for g in state["groups"]] != self.groups:
-            raise ValueError(f"checkpoint splits the agents as {state['groups']}, this backend "
-                             f"as {self.groups}: resume with num_workers="
-                             f"{len(state['groups'])}")
-        # each state goes into the object store once: the workers read it from there and
-        # it stays there for restarts
-        refs = [self._ray.put(s) for s in state["states"]]
+        by_agent = agent_states(state)
+        if sorted(by_agent) != list(range(self.num_agents)):
+            raise ValueError(f"checkpoint holds agents {sorted(by_agent)}, the run has agents "
+                             f"0..{self.num_agents - 1}")
+        # each group's state goes into the object store once: its worker reads it from
+        # there and it stays there for restarts
+        refs = [self._ray.put({"network_config": state.get("network_config"),
+                               "agent_states": [by_agent[a] for a in group]})
+                for group in self.groups]
         self._call_all("load_state_dict", [(ref,) for ref in refs])
         self._saved = refs
 
     def worker_pids(self) -> list[int]:
         """Process id of each worker (on its own node), in group order."""
         return self._call_all("pid", [()] * len(self._workers))[0]
+
+    def worker_nodes(self) -> list[str]:
+        """Ray node id (hex) each worker runs on, in group order."""
+        return self._call_all("node_id", [()] * len(self._workers))[0]
 
     def close(self) -> None:
         """Stops the workers, and Ray itself when this backend started it."""
@@ -252,6 +348,16 @@ class RayBackend:
         self._workers = []
         if self._owns_ray and self._ray.is_initialized():
             self._ray.shutdown()
+        self._stop_watchdog()
+
+    def _stop_watchdog(self) -> None:
+        if self._watchdog is not None:
+            self._watchdog.stdin.close()  # it stops whatever Ray left running, then exits
+            try:
+                self._watchdog.wait(timeout=30)
+            except subprocess.TimeoutExpired:  # pragma: no cover - it has seconds of work
+                self._watchdog.kill()
+            self._watchdog = None
 
     def __enter__(self) -> RayBackend:
         return self
