@@ -239,12 +239,23 @@ def merge(config: T, changes: Mapping[str, Any]) -> T:
 
 
 def _parse_value(text: str) -> Any:
+    """A ``--set`` value: YAML, with numbers such as ``1e6`` read as numbers.
+
+    (YAML 1.1 reads ``1e6`` and ``1e-3`` as text: they need a dot there.)
+    """
     import yaml
 
     try:
-        return yaml.safe_load(text) if text.strip() else ""
+        value = yaml.safe_load(text) if text.strip() else ""
     except yaml.YAMLError:
         return text
+    if isinstance(value, str):
+        for number in (int, float):
+            try:
+                return number(value)
+            except ValueError:
+                pass
+    return value
 
 
 def apply_overrides(config: T, assignments: Iterable[str]) -> T:

@@ -45,9 +45,11 @@ def test_dotted_overrides_reach_nested_fields_and_keep_the_rest():
     changed = apply_overrides(config, ["emitter.ddpg.batch_size=128", "seed=3",
                                        "loop.total_env_steps=null", "emitter.freq=7",
                                        "emitter.ddpg.noise.stages=[[10, 0.2], [null, 0.05]]",
-                                       "task_kwargs.reset_noise_scale=0.01"])
+                                       "task_kwargs.reset_noise_scale=0.01",
+                                       "emitter.ddpg.lr_actor=1e-3", "emitter.ddpg.tau=5e-3"])
     assert changed.emitter.ddpg.batch_size == 128 and changed.seed == 3
     assert changed.emitter.freq == 7
+    assert (changed.emitter.ddpg.lr_actor, changed.emitter.ddpg.tau) == (1e-3, 5e-3)
     assert changed.emitter.ddpg.noise.stages == ((10, 0.2), (None, 0.05))
     assert changed.task_kwargs == {"reset_noise_scale": 0.01}
     assert changed.emitter.ddpg.lr_actor == config.emitter.ddpg.lr_actor
