@@ -27,6 +27,7 @@ import os
 import secrets
 import shutil
 import tempfile
+import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -34,9 +35,10 @@ from typing import IO, Any
 
 import torch
 
-__all__ = ["RunDirBusyError", "append_metrics_row", "atomic_torch_save", "atomic_write_dir",
-           "atomic_write_file", "atomic_write_json", "hold_run_dir", "latest_checkpoint",
-           "readable_dir", "remove_debris", "truncate_metrics", "write_checkpoint_dir"]
+__all__ = ["CheckpointError", "RunDirBusyError", "append_metrics_row", "atomic_torch_save",
+           "atomic_write_dir", "atomic_write_file", "atomic_write_json", "hold_run_dir",
+           "latest_checkpoint", "readable_dir", "remove_debris", "truncate_metrics",
+           "verify_file_record", "write_checkpoint_dir", "write_file_record"]
 
 _NEW = ".new-"  # .<name>.new-<token>: a directory being written
 _OLD = ".old-"  # .<name>.old-<token>: the previous copy, moved aside during the swap
@@ -260,6 +262,33 @@ def write_checkpoint_dir(root: str | os.PathLike, name: str, fill: Callable[[Pat
     if previous is not None and previous != target:
         shutil.rmtree(previous, ignore_errors=True)
     return target
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that differs from what was written (size or CRC-32)."""
+
+
+def write_file_record(path: Path) -> None:
+    """Writes ``path``'s size and CRC-32 beside it (``<name>.json``), atomically."""
+    data = path.read_bytes()
+    atomic_write_json({"bytes": len(data), "crc32": zlib.crc32(data)},
+                      path.with_name(path.name + ".json"))
+
+
+def verify_file_record(path: Path) -> None:
+    """Checks ``path`` against :func:`write_file_record`'s record, if there is one.
+
+    Raises:
+        CheckpointError: The size or CRC-32 differs (the message names the file).
+    """
+    record_path = path.with_name(path.name + ".json")
+    if not record_path.is_file():
+        return
+    record = json.loads(record_path.read_text())
+    data = path.read_bytes()
+    if len(data) != record["bytes"] or zlib.crc32(data) != record["crc32"]:
+        raise CheckpointError(f"checkpoint file {str(path)!r} fails its size/CRC-32 check "
+                              f"(corrupted or modified since it was saved)")
 
 
 class RunDirBusyError(RuntimeError):

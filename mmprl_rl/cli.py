@@ -31,7 +31,8 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from mmprl_rl.checkpoint import RunDirBusyError, atomic_write_json, hold_run_dir
+from mmprl_rl.archive import ArchiveFormatError
+from mmprl_rl.checkpoint import CheckpointError, RunDirBusyError, atomic_write_json, hold_run_dir
 from mmprl_rl.config import ConfigError, apply_overrides, load_file, merge
 from mmprl_rl.presets import PRESETS, preset
 from mmprl_rl.qd import RunConfig
@@ -195,7 +196,7 @@ def _one_line_errors(out: Path) -> Iterator[None]:
     """Expected errors as one line (exit status 1); unexpected ones keep their trace."""
     try:
         yield
-    except (ConfigError, RunDirBusyError) as err:
+    except (ConfigError, RunDirBusyError, CheckpointError, ArchiveFormatError) as err:
         raise SystemExit(f"error: {err}") from None
     except OSError as err:
         if err.errno not in _DISK_ERRNOS:

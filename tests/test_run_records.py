@@ -290,3 +290,30 @@ def test_a_read_only_out_is_refused_before_anything_is_built(tmp_path, monkeypat
         with pytest.raises(SystemExit,
                            match=f"error: {disk / 'run'}: Read-only file system"):
             main("mmprl", [*SMOKE, "--out", str(disk / "run")], domain="walker2d")
+
+
+def test_a_corrupted_checkpoint_is_refused_naming_the_file(tmp_path):
+    from mmprl_rl.cli import main
+    from mmprl_rl.presets import preset
+    from mmprl_rl.qd import QDLoop
+
+    out = tmp_path / "run"
+    loop = QDLoop(preset("mmprl", "walker2d", "smoke"), out_dir=out, tensorboard=False)
+    loop.step()
+    path = loop.checkpoint() / "state.pt"
+    loop.emitter.close()
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one byte flipped in place: same size
+    path.write_bytes(bytes(data))
+    with pytest.raises(SystemExit, match=r"state\.pt' fails its size/CRC-32 check"):
+        main("mmprl", ["--out", str(out), "--resume", "--no-progress"], domain="walker2d")
+    snapshot = next((path.parent / "map").rglob("*.memmap"), None)
+    if snapshot is not None:  # the map's own checksums give the same one line
+        path.write_bytes(bytes(data))
+        path.with_name("state.pt.json").unlink()
+        raw = bytearray(snapshot.read_bytes())
+        raw[0] ^= 0xFF
+        snapshot.write_bytes(bytes(raw))
+        with pytest.raises(SystemExit, match="CRC-32"):
+            main("mmprl", ["--out", str(out), "--resume", "--no-progress"],
+                 domain="walker2d")

@@ -48,7 +48,9 @@ from mmprl_rl.checkpoint import (
     latest_checkpoint,
     remove_debris,
     truncate_metrics,
+    verify_file_record,
     write_checkpoint_dir,
+    write_file_record,
 )
 from mmprl_rl.config import ConfigError
 from mmprl_rl.envs import load_domain
@@ -282,6 +284,7 @@ class QDLoop:
                      "wall_time": self.wall_time, "emitter": self.emitter.state_dict(),
                      "config": self.config.to_dict()}
             atomic_torch_save(state, target / "state.pt")
+            write_file_record(target / "state.pt")  # verified by resume
 
         return write_checkpoint_dir(self.out_dir / "checkpoints", f"round_{self.round:08d}",
                                     fill, {"round": self.round})
@@ -317,6 +320,7 @@ class QDLoop:
                                     total_env_steps=total_env_steps)
             raise FileNotFoundError(f"no checkpoint to resume in {out_dir} "
                                     f"(expected {out_dir / 'checkpoints' / 'latest.json'})")
+        verify_file_record(latest / "state.pt")
         state = torch.load(latest / "state.pt", weights_only=False)
         config = _extended(RunConfig.from_dict(state["config"]), out_dir,
                            {"total_map_updates": total_map_updates,
