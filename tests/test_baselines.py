@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 from pathlib import Path
 
@@ -26,18 +25,13 @@ from mmprl_rl.map_plots import nested_grid, nested_position, plot_map_heatmap
 from mmprl_rl.networks import actor_from_params
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import METRIC_FIELDS, LoopConfig, QDLoop, RunConfig
+from tests.recipes import load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 WALKER_PARAMS = 3306  # the paper (Sec. V-A): "The policies contain 3306 parameters"
 
 
-def _recipe(name: str):
-    """A recipe script as a module (its ``main(argv)`` runs in this process)."""
-    spec = importlib.util.spec_from_file_location(f"recipe_{name}", ROOT / "recipes" /
-                                                  f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+_recipe = load_recipe
 
 
 def _small(*, total_map_updates=40, total_env_steps=None, task_kwargs=None,

@@ -10,7 +10,6 @@ name) ends it with one line, exit status 2; an unexpected error keeps its traceb
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -27,18 +26,13 @@ from mmprl_rl.baselines.ddpg import (
     save_baseline_policies,
 )
 from mmprl_rl.networks import build_actor, domain_network
+from tests.recipes import load_recipe
 from tests.test_adapt_eval import small_map
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _recipe(name: str):
-    """A recipe script as a module (its ``main(argv)`` runs in this process)."""
-    spec = importlib.util.spec_from_file_location(f"recipe_{name}", ROOT / "recipes" /
-                                                  f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+_recipe = load_recipe
 
 
 def _refused(capsys, name: str, argv: list[str]) -> str:
