@@ -19,6 +19,10 @@ continues the saved run: a ``--preset``, ``--seed``, ``--config`` or ``--set`` t
 contradicts it is refused, and so is a budget below what is done. Expected errors
 (configuration, a busy, read-only or full disk) end the program with one line; unexpected
 ones keep their traceback. docs/failures.md lists what the user sees.
+
+The other recipes (``adapt_eval.py``, ``ddpg_baselines.py --evaluate``,
+``render_policy.py``, ``compare_map_creation.py``) use :func:`check_scenarios` and
+:func:`library_errors_as_one_line` from here for the same rules.
 """
 
 from __future__ import annotations
@@ -31,13 +35,16 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from domains.common import UnknownScenarioError
 from mmprl_rl.archive import ArchiveFormatError
+from mmprl_rl.baselines.ddpg import BaselineFormatError
 from mmprl_rl.checkpoint import CheckpointError, RunDirBusyError, atomic_write_json, hold_run_dir
 from mmprl_rl.config import ConfigError, apply_overrides, load_file, merge
 from mmprl_rl.presets import PRESETS, preset
 from mmprl_rl.qd import RunConfig
 
-__all__ = ["build_parser", "main", "resolve_config"]
+__all__ = ["LIBRARY_ERRORS", "build_parser", "check_scenarios", "library_errors_as_one_line",
+           "main", "resolve_config"]
 
 _TITLES = {"mmprl": "MMPRL map creation (paper Algorithm 1)",
            "map_elites": "MAP-Elites, the map-creation baseline (paper Sec. IV-E-1)",
@@ -119,14 +126,19 @@ def build_parser(method: str, *, domain: str | None = None) -> argparse.Argument
     return parser
 
 
-def resolve_config(method: str, domain: str, args: argparse.Namespace) -> RunConfig:
-    """The run's configuration from the preset and the overriding arguments."""
-    config = preset(method, domain, args.preset or "demo")
+def _with_arguments(config: RunConfig, args: argparse.Namespace) -> RunConfig:
+    """``config`` with ``--config``, ``--set`` and ``--seed`` applied, in that order."""
     if args.config is not None:
         config = merge(config, load_file(args.config))
     config = apply_overrides(config, args.assignments)
     if args.seed is not None:
         config = config.replace(seed=args.seed)
+    return config
+
+
+def resolve_config(method: str, domain: str, args: argparse.Namespace) -> RunConfig:
+    """The run's configuration from the preset and the overriding arguments."""
+    config = _with_arguments(preset(method, domain, args.preset or "demo"), args)
     budget = {k: v for k, v in (("total_map_updates", args.map_updates),
                                 ("total_env_steps", args.env_steps)) if v is not None}
     if budget:
@@ -226,13 +238,7 @@ def _check_resume(method: str, domain: str, args: argparse.Namespace, out: Path)
     if saved.domain != domain:
         raise ConfigError(f"{out} holds a run on domain {saved.domain!r}, this recipe runs "
                           f"{domain!r}")
-    asked = saved
-    if args.config is not None:
-        asked = merge(asked, load_file(args.config))
-    asked = apply_overrides(asked, args.assignments)
-    if args.seed is not None:
-        asked = asked.replace(seed=args.seed)
-    changed = _differences(saved.to_dict(), asked.to_dict())
+    changed = _differences(saved.to_dict(), _with_arguments(saved, args).to_dict())
     if changed:
         key, (was, now) = next(iter(changed.items()))
         more = f" and {len(changed) - 1} more" if len(changed) > 1 else ""
@@ -254,3 +260,38 @@ def _differences(a: Mapping[str, Any], b: Mapping[str, Any],
         elif x != y:
             out[f"{prefix}{key}"] = (x, y)
     return out
+
+
+LIBRARY_ERRORS = (ArchiveFormatError, BaselineFormatError, CheckpointError, ConfigError,
+                  UnknownScenarioError)
+"""The library's errors about a user's input (a file, a name, a value): one line each."""
+
+
+@contextlib.contextmanager
+def library_errors_as_one_line(parser: argparse.ArgumentParser) -> Iterator[None]:
+    """:data:`LIBRARY_ERRORS` as ``<prog>: error: <message>``, exit status 2.
+
+    The library's ``FileNotFoundError`` (no map, a listed file missing) carries no
+    filename and becomes one line too; one from the operating system does, and keeps
+    its traceback like every other unexpected error.
+    """
+    try:
+        yield
+    except (*LIBRARY_ERRORS, FileNotFoundError) as err:
+        if isinstance(err, FileNotFoundError) and err.filename is not None:
+            raise
+        parser.exit(2, f"{parser.prog}: error: {err}\n")
+
+
+def check_scenarios(parser: argparse.ArgumentParser, domain: str, names: Sequence[str]
+                    ) -> None:
+    """Parses every scenario name of ``domain`` before any work; a bad one ends the recipe
+    with ``--scenario NAME: <why>`` (argparse's error, exit status 2)."""
+    from mmprl_rl.envs import load_domain
+
+    registry = load_domain(domain).SCENARIOS
+    for name in names:
+        try:
+            registry.parse(name)
+        except ValueError as err:  # UnknownScenarioError and the domain's range checks
+            parser.error(f"--scenario {name!r}: {err}")

@@ -94,6 +94,7 @@ def parse_args(argv=None):
 
 def check_names(args):
     """Checks what plugins may add to: the domain, the scenario names (after --plugin)."""
+    from mmprl_rl.cli import check_scenarios
     from mmprl_rl.envs import DOMAINS, load_domain
     from mmprl_rl.plugins import import_plugin
 
@@ -112,11 +113,7 @@ def check_names(args):
     domain = load_domain(args.domain)
     scenarios = (list(domain.SCENARIOS.default_set) if args.all_scenarios
                  else args.scenario or ["N"])
-    for name in scenarios:  # a bad name fails before any work
-        try:
-            domain.SCENARIOS.parse(name)
-        except ValueError as err:  # UnknownScenarioError and range checks of the domain
-            parser.error(f"--scenario {name!r}: {err}")
+    check_scenarios(parser, args.domain, scenarios)
     return scenarios
 
 
@@ -124,21 +121,11 @@ def main(argv=None):
     """Runs the recipe; an expected library error (a damaged or foreign map or baseline
     directory, a bad name) ends it with one line and exit status 2, anything else keeps
     its traceback."""
-    from domains.common import UnknownScenarioError
-    from mmprl_rl.archive import ArchiveFormatError
-    from mmprl_rl.baselines.ddpg import BaselineFormatError
-    from mmprl_rl.config import ConfigError
+    from mmprl_rl.cli import library_errors_as_one_line
 
     args = parse_args(argv)
-    try:
+    with library_errors_as_one_line(args.parser):
         return run(args, check_names(args))
-    except (ArchiveFormatError, BaselineFormatError, UnknownScenarioError, ConfigError,
-            FileNotFoundError) as err:
-        # the library's FileNotFoundError (no map, a policy file missing) carries no
-        # filename; one from the OS does, and keeps its traceback
-        if not isinstance(err, FileNotFoundError) or err.filename is None:
-            args.parser.exit(2, f"{args.parser.prog}: error: {err}\n")
-        raise
 
 
 def run(args, scenarios):

@@ -161,14 +161,11 @@ def main(argv=None) -> int:
     """Runs the recipe; an expected library error (a damaged or foreign map, a bad config
     value, no metrics row within --mmprl-upto) ends it with one line and exit status 2,
     anything else keeps its traceback."""
-    from mmprl_rl.archive import ArchiveFormatError
-    from mmprl_rl.config import ConfigError
+    from mmprl_rl.cli import library_errors_as_one_line
 
     args = parse_args(argv)
-    try:
+    with library_errors_as_one_line(args.parser):
         return _compare(args)
-    except (ArchiveFormatError, ConfigError) as err:
-        args.parser.exit(2, f"{args.parser.prog}: error: {err}\n")
 
 
 def _compare(args) -> int:

@@ -70,19 +70,10 @@ def evaluate(args) -> int:
     scenario name) ends it with one line and exit status 2; anything else keeps its
     traceback.
     """
-    from domains.common import UnknownScenarioError
-    from mmprl_rl.archive import ArchiveFormatError
-    from mmprl_rl.baselines.ddpg import BaselineFormatError
+    from mmprl_rl.cli import library_errors_as_one_line
 
-    try:
+    with library_errors_as_one_line(args.parser):
         return _evaluate(args)
-    except (ArchiveFormatError, BaselineFormatError, UnknownScenarioError,
-            FileNotFoundError) as err:
-        # the library's FileNotFoundError (no policy directory, a policy file missing)
-        # carries no filename; one from the OS does, and keeps its traceback
-        if not isinstance(err, FileNotFoundError) or err.filename is None:
-            args.parser.exit(2, f"{args.parser.prog}: error: {err}\n")
-        raise
 
 
 def _evaluate(args) -> int:
@@ -91,6 +82,7 @@ def _evaluate(args) -> int:
         load_baseline_policies,
         read_baseline_meta,
     )
+    from mmprl_rl.cli import check_scenarios
     from mmprl_rl.envs import load_domain
 
     meta = read_baseline_meta(args.evaluate)
@@ -98,11 +90,7 @@ def _evaluate(args) -> int:
     module = load_domain(domain)
     scenarios = (list(module.SCENARIOS.default_set) if args.all_scenarios
                  else args.scenario or ["N"])
-    for name in scenarios:  # a bad name fails before any work
-        try:
-            module.SCENARIOS.parse(name)
-        except ValueError as err:  # UnknownScenarioError and range checks of the domain
-            args.parser.error(f"--scenario {name!r}: {err}")
+    check_scenarios(args.parser, domain, scenarios)  # a bad name fails before any work
     policies = load_baseline_policies(args.evaluate)
     extra = {}
     if args.map is not None:

@@ -80,34 +80,17 @@ def main(argv=None) -> int:
     """Renders; an expected library error (a damaged or foreign map or policy directory, a
     bad scenario name) ends it with one line and exit status 2, anything else keeps its
     traceback."""
-    from domains.common import UnknownScenarioError
-    from mmprl_rl.archive import ArchiveFormatError
-    from mmprl_rl.baselines.ddpg import BaselineFormatError
+    from mmprl_rl.cli import library_errors_as_one_line
 
     args = parse_args(argv)
-    try:
+    with library_errors_as_one_line(args.parser):
         return _render(args)
-    except (ArchiveFormatError, BaselineFormatError, UnknownScenarioError,
-            FileNotFoundError) as err:
-        # the library's FileNotFoundError (no policy directory, a policy file missing)
-        # carries no filename; one from the OS does, and keeps its traceback
-        if not isinstance(err, FileNotFoundError) or err.filename is None:
-            args.parser.exit(2, f"{args.parser.prog}: error: {err}\n")
-        raise
-
-
-def _check_scenario(parser, domain: str, scenario: str) -> None:
-    from mmprl_rl.envs import load_domain
-
-    try:
-        load_domain(domain).SCENARIOS.parse(scenario)
-    except ValueError as err:  # UnknownScenarioError and range checks of the domain
-        parser.error(f"--scenario {scenario!r}: {err}")
 
 
 def _render(args) -> int:
     import torch
 
+    from mmprl_rl.cli import check_scenarios
     from mmprl_rl.render import record_rollout, save_gif, save_overlay, save_strip
 
     parser = args.parser
@@ -120,7 +103,7 @@ def _render(args) -> int:
         path = args.map / "map" if (args.map / "map").is_dir() else args.map
         archive = GridArchive.load(path)
         domain = archive.domain
-        _check_scenario(parser, domain, args.scenario)
+        check_scenarios(parser, domain, [args.scenario])
         if args.best and len(archive) == 0:
             parser.error(f"--best: the map at {str(path)!r} is empty")
         if args.cell is not None or args.best:
@@ -146,7 +129,7 @@ def _render(args) -> int:
 
         meta = read_baseline_meta(args.baselines)
         domain = meta["domain"]
-        _check_scenario(parser, domain, args.scenario)
+        check_scenarios(parser, domain, [args.scenario])
         policies = dict(load_baseline_policies(args.baselines))
         name = args.policy or next(iter(policies))
         if name not in policies:
