@@ -39,7 +39,7 @@ counter is shared by the agents and goes on. Nothing changes when nothing diverg
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
@@ -70,7 +70,7 @@ from mmprl_rl.agents.per_agent_adam import PerAgentAdam
 from mmprl_rl.agents.replay import agent_replay_buffer, extend_quietly
 from mmprl_rl.networks import NetworkConfig
 
-__all__ = ["DDPGEnsemble"]
+__all__ = ["DDPGEnsemble", "join_state_dicts", "split_state_dict"]
 
 
 def _flat(td: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -520,3 +520,89 @@ class DDPGEnsemble:
         self.episodes.copy_(counters["episodes"])
         self.updates = int(counters["updates"])
         self.blocks = int(counters["blocks"])
+
+
+# -- per-agent states (any grouping of a run's agents loads them) ---------------------
+_NETWORKS = ("actor", "critic", "target_actor", "target_critic")
+
+
+def split_state_dict(ensemble_state: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Cuts a :meth:`DDPGEnsemble.state_dict` into one self-contained state per agent.
+
+    Row ``j`` gets its slice of the stacked networks and Adam moments (copies, so that
+    saving one agent does not save the ensemble's storage), its seed, noise counter and
+    generator, its replay generator and buffer, and its counters: nothing in it depends
+    on which other agents shared the ensemble (:func:`join_state_dicts` regroups them).
+    """
+    optimizer = ensemble_state["optimizer"]
+    noise = ensemble_state["noise"]
+    counters = ensemble_state["counters"]
+    replays = ensemble_state["replays"]
+    out = []
+    for j in range(len(ensemble_state["seeds"])):
+        moments = {key: {name: (value.clone() if name == "step" else value[j].clone())
+                         for name, value in per_param.items()}
+                   for key, per_param in optimizer["state"].items()}
+        out.append({
+            "seed": int(ensemble_state["seeds"][j]),
+            **{name: ensemble_state[name][j].clone() for name in _NETWORKS},
+            "optimizer": {"state": moments, "param_groups": optimizer["param_groups"]},
+            "noise": {"episode": noise["episode"][j].clone(),
+                      "rng": noise["_extra_state"]["rng"][j]},
+            "replay_rng": ensemble_state["replay_rng"][j],
+            "replay": None if replays is None else replays[j],
+            "counters": {"env_steps": int(counters["env_steps"][j]),
+                         "episodes": int(counters["episodes"][j]),
+                         "updates": int(counters["updates"]),
+                         "blocks": int(counters["blocks"])},
+        })
+    return out
+
+
+def join_state_dicts(template: Mapping[str, Any], agents: Sequence[Mapping[str, Any]]
+                ) -> dict[str, Any]:
+    """The :meth:`DDPGEnsemble.state_dict` of a group made of per-agent states.
+
+    Args:
+        template: A state dict of the ensemble that will load the result (its config,
+            networks and optimiser layout).
+        agents: One :func:`split_state_dict` state per row of that ensemble, in row order.
+
+    Raises:
+        ValueError: If the agents trained a different number of steps (they train in
+            lock-step in a run) or only some of them carry replay buffers.
+    """
+    first = agents[0]
+    moments: dict[Any, dict[str, Any]] = {}
+    for key, per_param in first["optimizer"]["state"].items():
+        moments[key] = {}
+        for name, value in per_param.items():
+            if name == "step":
+                if any(not torch.equal(a["optimizer"]["state"][key][name], value)
+                       for a in agents):
+                    raise ValueError("the agents' optimisers took different numbers of steps")
+                moments[key][name] = value.clone()
+            else:
+                moments[key][name] = torch.stack([a["optimizer"]["state"][key][name]
+                                                  for a in agents])
+    if any(len(a["optimizer"]["state"]) != len(moments) for a in agents):
+        raise ValueError("only some of the agents have optimiser state")
+    replays = [a["replay"] for a in agents]
+    if any(r is None for r in replays) and not all(r is None for r in replays):
+        raise ValueError("only some of the agents carry their replay buffers")
+    noise = dict(template["noise"])
+    noise["episode"] = torch.stack([a["noise"]["episode"] for a in agents])
+    noise["_extra_state"] = {"rng": [a["noise"]["rng"] for a in agents]}
+    return {
+        **template,
+        "seeds": [a["seed"] for a in agents],
+        **{name: torch.stack([a[name] for a in agents]) for name in _NETWORKS},
+        "optimizer": {"state": moments, "param_groups": first["optimizer"]["param_groups"]},
+        "noise": noise,
+        "replay_rng": [a["replay_rng"] for a in agents],
+        "replays": None if replays[0] is None else replays,
+        "counters": {"env_steps": torch.tensor([a["counters"]["env_steps"] for a in agents]),
+                     "episodes": torch.tensor([a["counters"]["episodes"] for a in agents]),
+                     "updates": first["counters"]["updates"],
+                     "blocks": first["counters"]["blocks"]},
+    }

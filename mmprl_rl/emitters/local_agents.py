@@ -32,13 +32,14 @@ from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 
 from mmprl_rl.agents import DDPGEnsemble
+from mmprl_rl.agents.ensemble import join_state_dicts, split_state_dict
 from mmprl_rl.envs import BatchedDomainEnv, load_domain
 from mmprl_rl.evaluation import evaluate_actors
 from mmprl_rl.networks import build_actor, domain_network
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates
 
-__all__ = ["LocalBackend", "agent_states", "join_agents", "split_agents"]
+__all__ = ["LocalBackend", "agent_states", "split_agents"]
 
 
 class LocalBackend:
@@ -157,7 +158,7 @@ class LocalBackend:
                 raise ValueError(f"checkpoint seeds agent {a} with {agent['seed']}, this run "
                                  f"with {seed}")
         self.ensemble.load_state_dict(
-            join_agents(self.ensemble.state_dict(include_replay=False), mine))
+            join_state_dicts(self.ensemble.state_dict(include_replay=False), mine))
         for env, agent in zip(self.train_env.envs, mine, strict=True):
             env.task.random.set_state(agent["train_rng"])
         for env, agent in zip(self.eval_env.envs, mine, strict=True):
@@ -170,92 +171,14 @@ class LocalBackend:
 
 
 # -- per-agent states ---------------------------------------------------------------------
-_NETWORKS = ("actor", "critic", "target_actor", "target_critic")
-
-
 def split_agents(ensemble_state: Mapping[str, Any], agents: Sequence[int], *,
                  train_rng: Sequence[Any], eval_rng: Sequence[Any]) -> list[dict[str, Any]]:
-    """Cuts a :meth:`DDPGEnsemble.state_dict` into one self-contained state per agent.
-
-    Agent ``agents[j]`` (row ``j`` of the ensemble) gets its slice of the stacked
-    networks and Adam moments (copies, so that saving one agent does not save the
-    ensemble's storage), its noise counter and generator, its replay generator and
-    buffer, its counters, and the RNG states of its training and evaluation simulations.
-    Nothing in it depends on which other agents shared its process.
-    """
-    optimizer = ensemble_state["optimizer"]
-    noise = ensemble_state["noise"]
-    counters = ensemble_state["counters"]
-    replays = ensemble_state["replays"]
-    out = []
-    for j, agent in enumerate(agents):
-        moments = {key: {name: (value.clone() if name == "step" else value[j].clone())
-                         for name, value in per_param.items()}
-                   for key, per_param in optimizer["state"].items()}
-        out.append({
-            "agent": int(agent), "seed": int(ensemble_state["seeds"][j]),
-            **{name: ensemble_state[name][j].clone() for name in _NETWORKS},
-            "optimizer": {"state": moments, "param_groups": optimizer["param_groups"]},
-            "noise": {"episode": noise["episode"][j].clone(),
-                      "rng": noise["_extra_state"]["rng"][j]},
-            "replay_rng": ensemble_state["replay_rng"][j],
-            "replay": None if replays is None else replays[j],
-            "counters": {"env_steps": int(counters["env_steps"][j]),
-                         "episodes": int(counters["episodes"][j]),
-                         "updates": int(counters["updates"]),
-                         "blocks": int(counters["blocks"])},
-            "train_rng": train_rng[j], "eval_rng": eval_rng[j],
-        })
-    return out
-
-
-def join_agents(template: Mapping[str, Any], agents: Sequence[Mapping[str, Any]]
-                ) -> dict[str, Any]:
-    """The :meth:`DDPGEnsemble.state_dict` of a group made of per-agent states.
-
-    Args:
-        template: A state dict of the ensemble that will load the result (its config,
-            networks and optimiser layout).
-        agents: One :func:`split_agents` state per row of that ensemble, in row order.
-
-    Raises:
-        ValueError: If the agents trained a different number of steps (they train in
-            lock-step in a run) or only some of them carry replay buffers.
-    """
-    first = agents[0]
-    moments: dict[Any, dict[str, Any]] = {}
-    for key, per_param in first["optimizer"]["state"].items():
-        moments[key] = {}
-        for name, value in per_param.items():
-            if name == "step":
-                if any(not torch.equal(a["optimizer"]["state"][key][name], value)
-                       for a in agents):
-                    raise ValueError("the agents' optimisers took different numbers of steps")
-                moments[key][name] = value.clone()
-            else:
-                moments[key][name] = torch.stack([a["optimizer"]["state"][key][name]
-                                                  for a in agents])
-    if any(len(a["optimizer"]["state"]) != len(moments) for a in agents):
-        raise ValueError("only some of the agents have optimiser state")
-    replays = [a["replay"] for a in agents]
-    if any(r is None for r in replays) and not all(r is None for r in replays):
-        raise ValueError("only some of the agents carry their replay buffers")
-    noise = dict(template["noise"])
-    noise["episode"] = torch.stack([a["noise"]["episode"] for a in agents])
-    noise["_extra_state"] = {"rng": [a["noise"]["rng"] for a in agents]}
-    return {
-        **template,
-        "seeds": [a["seed"] for a in agents],
-        **{name: torch.stack([a[name] for a in agents]) for name in _NETWORKS},
-        "optimizer": {"state": moments, "param_groups": first["optimizer"]["param_groups"]},
-        "noise": noise,
-        "replay_rng": [a["replay_rng"] for a in agents],
-        "replays": None if replays[0] is None else replays,
-        "counters": {"env_steps": torch.tensor([a["counters"]["env_steps"] for a in agents]),
-                     "episodes": torch.tensor([a["counters"]["episodes"] for a in agents]),
-                     "updates": first["counters"]["updates"],
-                     "blocks": first["counters"]["blocks"]},
-    }
+    """One self-contained state per agent of this backend: the ensemble's slice
+    (:func:`~mmprl_rl.agents.ensemble.split_state_dict`), the run's agent index, and the
+    RNG states of the agent's training and evaluation simulations."""
+    return [{"agent": int(agent), **state, "train_rng": train, "eval_rng": evaluation}
+            for agent, state, train, evaluation in zip(
+                agents, split_state_dict(ensemble_state), train_rng, eval_rng, strict=True)]
 
 
 def agent_states(state: Mapping[str, Any]) -> dict[int, dict[str, Any]]:
