@@ -176,10 +176,10 @@ def _compare(args) -> int:
         compare_at_budgets,
         format_comparison,
         plot_map_creation_by,
-        reevaluate_elites,
     )
     from mmprl_rl.map_plots import plot_map_heatmap
     from mmprl_rl.plotting import plot_map_creation
+    from mmprl_rl.reevaluation import reevaluate
 
     torch.set_num_threads(1)
     if args.run:
@@ -216,11 +216,13 @@ def _compare(args) -> int:
                  f"{s.obj_max:.2f} m, {s.map_updates:,} map updates")
         written.append(plot_map_heatmap(archive, out / f"heatmap_{name}.png", title=title))
         if args.reevaluate:
-            r = reevaluate_elites(archive, top=args.reevaluate, episodes=10)
+            # task seeds 10,000-10,009: the ones the recorded comparison used
+            r = reevaluate(archive, top=args.reevaluate, episodes=10, seed=10_000)
             reevaluated[label] = {"map": str(maps[name]), "map_updates": s.map_updates,
-                                  "cells": r["cells"].tolist(),
-                                  "map_performance": r["map_performance"].tolist(),
-                                  "mean": r["mean"].tolist(), "std": r["std"].tolist()}
+                                  "cells": r.cells.tolist(),
+                                  "map_performance": r.stored.tolist(),
+                                  "mean": r.means.tolist(),
+                                  "std": r.distances.std(axis=1).tolist()}
         archive.close()
     if reevaluated:
         lines = ["| method | map (map updates) | stored distance of the K best (mean) | "

@@ -20,20 +20,17 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
 
-from mmprl_rl.archive import GridArchive  # noqa: E402
 from mmprl_rl.plotting import read_metrics  # noqa: E402
 
 __all__ = ["BudgetComparison", "COMPARED", "DEFAULT_QD_OFFSET", "compare_at_budgets",
-           "format_comparison", "plot_map_creation_by", "reevaluate_elites", "row_at"]
+           "format_comparison", "plot_map_creation_by", "row_at"]
 
 COMPARED = ("num_elites", "coverage", "qd_score", "qd_score_offset", "obj_max", "obj_mean",
             "obj_p50")
@@ -145,46 +142,6 @@ def format_comparison(comparisons: Sequence[BudgetComparison]) -> str:
                 f"{row['qd_score_offset']:.1f} | "
                 f"{row['obj_max']:.2f} | {row['obj_mean']:.2f} | {row['obj_p50']:.2f} |")
     return "\n".join(lines)
-
-
-def reevaluate_elites(archive: GridArchive, *, top: int = 10, episodes: int = 10,
-                      seed: int = 10_000, max_steps: int | None = None) -> dict[str, Any]:
-    """Re-runs the ``top`` best elites of a map for ``episodes`` fresh episodes each.
-
-    A map keeps, per cell, the best evaluation it was offered. Where evaluations are noisy
-    (initial-state noise; MAP-Elites offers every policy 10 times) the stored performance
-    of the best elites is optimistic; this measures by how much.
-
-    Args:
-        archive: The map.
-        top: Number of elites, by stored performance (descending).
-        episodes: Fresh episodes per elite (task seeds ``seed .. seed + episodes - 1``,
-            the same for every elite).
-        seed: First task seed.
-        max_steps: Episode cap (None: the domain's).
-
-    Returns:
-        ``cells`` (``(top, ndim)``), ``map_performance`` (stored), ``mean`` and ``std``
-        (of the fresh distances), ``distances`` (``(top, episodes)``).
-    """
-    from mmprl_rl.envs import load_domain, make_dm_env
-    from mmprl_rl.evaluation import evaluate_actors
-    from mmprl_rl.networks import build_actor
-
-    if top < 1 or episodes < 1:
-        raise ValueError(f"top and episodes must be >= 1, got top={top}, episodes={episodes}")
-    columns = archive.as_columns()
-    order = np.argsort(-columns["performance"], kind="stable")[:top]
-    cells = columns["cell"][order]
-    actors = torch.stack([archive.snapshot(tuple(int(c) for c in cell))["actor"]
-                          for cell in cells]).repeat_interleave(episodes, dim=0)
-    envs = [make_dm_env(archive.domain, seed=seed + j) for _ in cells for j in range(episodes)]
-    result = evaluate_actors(build_actor(archive.network_config), actors,
-                             envs, load_domain(archive.domain), max_steps=max_steps)
-    distances = result.performance.reshape(len(cells), episodes)
-    return {"cells": cells, "map_performance": columns["performance"][order],
-            "mean": distances.mean(axis=1), "std": distances.std(axis=1),
-            "distances": distances}
 
 
 def plot_map_creation_by(runs: Mapping[str, str | Path], path: str | Path, *,
