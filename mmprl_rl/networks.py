@@ -13,6 +13,7 @@ critic's output layer is linear here (docs/design.md).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -23,15 +24,19 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import ValueOperator
 
+from mmprl_rl.config import Config
+
 __all__ = [
     "ActorNet",
     "CriticNet",
     "NetworkConfig",
+    "NetworkSizes",
     "actor_from_params",
     "build_actor",
     "build_critic",
     "critic_from_params",
     "domain_network",
+    "run_network",
     "snapshot_template",
 ]
 
@@ -86,6 +91,48 @@ class NetworkConfig:
     def from_dict(cls, data: dict[str, Any]) -> NetworkConfig:
         """Inverse of :meth:`to_dict`."""
         return cls(**data)
+
+
+@dataclass(frozen=True)
+class NetworkSizes(Config):
+    """A run's changes to its domain's network sizes (None: the domain's own).
+
+    The paper fixes the sizes per robot (Sec. IV-D; each domain's ``NETWORK``); a run may
+    change the hidden layers (``RunConfig.network``, e.g. ``--set
+    network.critic_hidden=[256,256]``). Observation and action sizes and bounds stay the
+    domain's. The map stores the resulting :class:`NetworkConfig`, so a map made with
+    other sizes loads as any other.
+
+    Attributes:
+        actor_hidden: Hidden layer sizes of the actor.
+        critic_obs_units: Units of the critic's observation branch.
+        critic_action_units: Units of the critic's action branch.
+        critic_hidden: Hidden sizes of the critic after the concatenation.
+    """
+
+    actor_hidden: tuple[int, ...] | None = None
+    critic_obs_units: int | None = None
+    critic_action_units: int | None = None
+    critic_hidden: tuple[int, ...] | None = None
+
+    def __post_init__(self) -> None:
+        for name, value in asdict(self).items():
+            sizes = value if isinstance(value, (list, tuple)) else (value,)
+            if value is not None and (not sizes or any(int(s) < 1 for s in sizes)):
+                raise ValueError(f"network.{name} must be sizes >= 1 (or null for the "
+                                 f"domain's), got {value}")
+
+    def apply(self, base: NetworkConfig) -> NetworkConfig:
+        """``base`` with the sizes that are set here (checked by :class:`NetworkConfig`)."""
+        changes = {k: v for k, v in asdict(self).items() if v is not None}
+        return dataclasses.replace(base, **changes) if changes else base
+
+
+def run_network(run: Any) -> NetworkConfig:
+    """The networks of a run: its domain's (:func:`domain_network`) with ``run.network``."""
+    base = domain_network(run.domain)
+    sizes = getattr(run, "network", None)
+    return sizes.apply(base) if sizes is not None else base
 
 
 def domain_network(domain: str) -> NetworkConfig:

@@ -147,3 +147,24 @@ def test_a_kind_change_takes_the_new_kinds_fields_in_the_same_set():
     assert changed.emitter == GaussianConfig(mutation_std=0.3)
     with pytest.raises(ConfigError, match="emitter has no field 'freq'"):
         apply_overrides(config, ["emitter.kind=gaussian", "emitter.freq=2"])
+
+
+def test_a_run_can_change_its_network_sizes_and_the_map_records_them(tmp_path):
+    from mmprl_rl.qd import QDLoop
+
+    config = apply_overrides(preset("mmprl", "walker2d", "smoke"),
+                             ["network.actor_hidden=[16]", "network.critic_hidden=[24, 8]"])
+    assert RunConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    loop = QDLoop(config, out_dir=tmp_path / "run", tensorboard=False)
+    try:
+        loop.step()
+        nc = loop.archive.network_config
+        assert (nc.actor_hidden, nc.critic_hidden) == ((16,), (24, 8))
+        assert nc.critic_obs_units == 48  # not set: the domain's
+        elite = next(iter(loop.archive))
+        weights = [v for k, v in elite.snapshot["actor"].items(True, True) if "weight" in k[-1]]
+        assert weights[0].shape == (16, 17)
+    finally:
+        loop.emitter.close()
+    with pytest.raises(ConfigError, match=r"network.critic_hidden must be sizes >= 1"):
+        apply_overrides(config, ["network.critic_hidden=[0]"])

@@ -50,7 +50,7 @@ from tensordict import TensorDict, TensorDictBase
 from mmprl_rl.agents.common import init_networks
 from mmprl_rl.envs import BatchedDomainEnv, load_domain
 from mmprl_rl.evaluation import EvaluationResult, evaluate_actors
-from mmprl_rl.networks import build_actor, domain_network
+from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.config import EmitterConfig, RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
 
@@ -208,7 +208,7 @@ class GaussianEmitter(Emitter):
         self.run = run
         self.config: GaussianConfig = run.emitter
         self.domain = load_domain(run.domain)
-        self.network_config = domain_network(run.domain)
+        self.network_config = run_network(run)
         seeds = np.random.SeedSequence(run.seed).generate_state(3, dtype=np.uint32)
         actor_seed, env_seed, gen_seed = (int(s) for s in seeds)
         # The actor's own initial values are never used (only its layout and buffers); the

@@ -35,7 +35,7 @@ from mmprl_rl.agents import DDPGEnsemble
 from mmprl_rl.agents.ensemble import join_state_dicts, split_state_dict
 from mmprl_rl.envs import BatchedDomainEnv, load_domain
 from mmprl_rl.evaluation import evaluate_actors
-from mmprl_rl.networks import build_actor, domain_network
+from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates
 
@@ -71,7 +71,7 @@ class LocalBackend:
         self.agents = agents
         self.num_agents = n = len(agents)
         self.domain = load_domain(config.domain)
-        self.network_config = domain_network(config.domain)
+        self.network_config = run_network(config)
         self.ensemble = DDPGEnsemble(spec.ddpg, self.network_config, n,
                                      seeds=[config.seed + a for a in agents])
         seeds = np.random.SeedSequence(config.seed).spawn(2)

@@ -23,7 +23,7 @@ from tensordict import TensorDictBase
 
 from mmprl_rl.agents import DDPG_PRESETS, DDPGConfig
 from mmprl_rl.emitters.backend import AgentBackend
-from mmprl_rl.networks import domain_network
+from mmprl_rl.networks import run_network
 from mmprl_rl.qd.config import EmitterConfig, RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
 
@@ -136,7 +136,7 @@ class MMPRLEmitter(Emitter):
                             f"{type(run.emitter).__name__}")
         self.run = run
         self.config: MMPRLConfig = run.emitter
-        self.network_config = domain_network(run.domain)
+        self.network_config = run_network(run)
         self.backend = make_backend(run, backend=backend)
         self.generator = torch.Generator().manual_seed(int(run.seed) + 7919)
         self.iteration = 0

@@ -28,7 +28,7 @@ import numpy as np
 from mmprl_rl.baselines.ddpg import BestPolicyTracker, save_baseline_policies
 from mmprl_rl.emitters.backend import AgentBackend
 from mmprl_rl.emitters.mmprl import BackendFactory, DDPGAgentsConfig, make_backend
-from mmprl_rl.networks import domain_network
+from mmprl_rl.networks import run_network
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
 
@@ -69,7 +69,7 @@ class StandaloneDDPGEmitter(Emitter):
                             f"{type(run.emitter).__name__}")
         self.run = run
         self.config: StandaloneDDPGConfig = run.emitter
-        self.network_config = domain_network(run.domain)
+        self.network_config = run_network(run)
         self.backend = make_backend(run, backend=backend)
         self.tracker = BestPolicyTracker(self.config.num_agents)
         self.iteration = 0

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from mmprl_rl.config import Config, Registered
+from mmprl_rl.networks import NetworkSizes
 
 if TYPE_CHECKING:
     from mmprl_rl.qd.emitter import Emitter
@@ -87,6 +88,7 @@ class RunConfig(Config):
         loop: Budget, logging and checkpoints.
         scenario: Scenario of the training simulations (the paper: the intact robot).
         task_kwargs: Extra arguments of the domain's ``load`` (hexapod: the stairs).
+        network: Changes to the domain's network sizes (default: none, the paper's).
         seed: Seed of everything (same seed, same map).
     """
 
@@ -95,6 +97,7 @@ class RunConfig(Config):
     loop: LoopConfig = field(default_factory=LoopConfig)
     scenario: str = "N"
     task_kwargs: dict[str, Any] = field(default_factory=dict)
+    network: NetworkSizes = field(default_factory=NetworkSizes)
     seed: int = 0
 
     def __post_init__(self) -> None:
