@@ -25,8 +25,13 @@ def _split(n: int, a: int, b: int) -> tuple[int, ...]:
     return (a,) * (n - n // 2) + (b,) * (n // 2)
 
 
-def _loop(total: int, *, log: int, checkpoint: int) -> LoopConfig:
-    return LoopConfig(total_map_updates=total, log_every=log, checkpoint_every=checkpoint)
+def _loop(total: int, *, log: int, checkpoint: int, **reevaluation: int) -> LoopConfig:
+    return LoopConfig(total_map_updates=total, log_every=log, checkpoint_every=checkpoint,
+                      **reevaluation)
+
+
+# Smoke runs re-evaluate their two best elites once, at the end, to stay seconds long.
+_SMOKE_REEVALUATION = {"reevaluate_top": 2, "reevaluate_episodes": 1}
 
 
 PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
@@ -36,7 +41,7 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 num_agents=2, i_init=(2, 3), freq=2, steps_per_iteration=100,
                 ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
                                    buffer_size=10_000)),
-                loop=_loop(12, log=1, checkpoint=2)),
+                loop=_loop(12, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
             "demo": RunConfig("walker2d", MMPRLConfig(
                 i_init=_split(8, 60, 120), ddpg=_FAST.replace(buffer_size=300_000)),
                 loop=_loop(4_000, log=5, checkpoint=25)),
@@ -48,7 +53,7 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 num_agents=2, i_init=(2, 3), freq=2, steps_per_iteration=50,
                 ddpg=_FAST.replace(updates_per_block=3, batch_size=16, warmup_steps=50,
                                    buffer_size=10_000)),
-                loop=_loop(8, log=1, checkpoint=2), task_kwargs=_STAIRS),
+                loop=_loop(8, log=1, checkpoint=2, **_SMOKE_REEVALUATION), task_kwargs=_STAIRS),
             # The hexapod's networks are 150x the Walker2D's (0.5 M parameters an agent):
             # one update of 8 agents at batch 256 took about 0.2 s here, so the demo uses
             # batches of 64 and 100 updates per 1000 steps (docs/map_creation.md).
@@ -65,7 +70,7 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
             # Seconds: 4 policies (2 random, 2 mutated), 40 map updates, 100-step episodes.
             "smoke": RunConfig("walker2d", GaussianConfig(
                 random_init_policies=2, policies_per_batch=2, max_steps=100),
-                loop=_loop(40, log=1, checkpoint=1)),
+                loop=_loop(40, log=1, checkpoint=1, **_SMOKE_REEVALUATION)),
             # 6,000 policies = 60,000 map updates; the random phase keeps the paper's share
             # of the budget (4,000 of 32,100 policies = 12.5%): 750 policies.
             "demo": RunConfig("walker2d", GaussianConfig(random_init_policies=750),
@@ -83,7 +88,7 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 num_agents=2, steps_per_iteration=100,
                 ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
                                    buffer_size=10_000)),
-                loop=_loop(8, log=1, checkpoint=2)),
+                loop=_loop(8, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
             # 8 agents x 150 iterations of 1000 steps with the fast DDPG (MMPRL's demo agents).
             "demo": RunConfig("walker2d", StandaloneDDPGConfig(
                 ddpg=_FAST.replace(buffer_size=300_000)),
@@ -97,7 +102,7 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 num_agents=2, steps_per_iteration=50,
                 ddpg=_FAST.replace(updates_per_block=5, batch_size=16, warmup_steps=50,
                                    buffer_size=10_000)),
-                loop=_loop(6, log=1, checkpoint=2), task_kwargs=_STAIRS),
+                loop=_loop(6, log=1, checkpoint=2, **_SMOKE_REEVALUATION), task_kwargs=_STAIRS),
             "demo": RunConfig("hexapod", StandaloneDDPGConfig(
                 ddpg=_FAST.replace(buffer_size=300_000)),
                 loop=_loop(8 * 60, log=2, checkpoint=10), task_kwargs=_STAIRS),

@@ -85,7 +85,8 @@ class Reevaluation:
 
 def reevaluate(archive: Any, *, top: int = 20, episodes: int = 5,
                seed: int = REEVALUATION_SEED, max_steps: int | None = None,
-               task_kwargs: dict[str, Any] | None = None) -> Reevaluation:
+               scenario: str = "N", task_kwargs: dict[str, Any] | None = None
+               ) -> Reevaluation:
     """Re-runs the ``top`` best elites of ``archive`` for ``episodes`` fresh episodes each.
 
     Args:
@@ -95,6 +96,7 @@ def reevaluate(archive: Any, *, top: int = 20, episodes: int = 5,
             ``seed + j`` (the same initial states for all elites).
         seed: First task seed.
         max_steps: Episode cap (None: the domain's ``EPISODE_STEPS``).
+        scenario: The scenario to run them in (default: the intact robot).
         task_kwargs: The task's options (None: the map's own, from its run
             configuration, e.g. the hexapod's ``{"terrain": "stairs"}``).
 
@@ -117,7 +119,7 @@ def reevaluate(archive: Any, *, top: int = 20, episodes: int = 5,
     cells = columns["cell"][order]
     actors = torch.stack([archive.snapshot(tuple(int(c) for c in cell))["actor"]
                           for cell in cells]).repeat_interleave(episodes, dim=0)
-    envs = [make_dm_env(archive.domain, seed=seed + j, **task_kwargs)
+    envs = [make_dm_env(archive.domain, scenario=scenario, seed=seed + j, **task_kwargs)
             for _ in cells for j in range(episodes)]
     result = evaluate_actors(build_actor(archive.network_config), actors, envs,
                              load_domain(archive.domain), max_steps=max_steps)

@@ -160,3 +160,43 @@ def test_candidates_of_agent_groups_join_in_order_with_counts_summed():
     assert joined.train_stats == {"loss": 2.5, "physics_errors": 3.0}
     with pytest.raises(ValueError, match="at least one part"):
         Candidates.concatenate([])
+
+
+def test_reevaluation_records_fresh_episodes_and_leaves_the_map_alone(tmp_path):
+    import csv
+
+    from mmprl_rl.reevaluation import reevaluate
+
+    base = preset("mmprl", "walker2d", "smoke")
+    config = base.replace(loop=base.loop.replace(
+        total_map_updates=12, checkpoint_every=3, reevaluate_every=2, reevaluate_top=3,
+        reevaluate_episodes=2))
+    run = QDLoop(config, out_dir=tmp_path / "run", tensorboard=False)
+    run.run(progress=False)
+    plain = QDLoop(config.replace(loop=config.loop.replace(reevaluate_top=0)),
+                   out_dir=tmp_path / "plain", tensorboard=False)
+    plain.run(progress=False)
+    _archives_equal(run.archive, plain.archive)  # re-evaluating changes nothing
+    assert not (tmp_path / "plain" / "reevaluation.csv").exists()
+    with open(tmp_path / "run" / "reevaluation.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [int(r["round"]) for r in rows] == [2, 4, 6]  # every 2 rounds; the end is one
+    fresh = reevaluate(run.archive, top=3, episodes=2)
+    assert float(rows[-1]["best_median"]) == pytest.approx(fresh.best_median)
+    assert float(rows[-1]["stored_best"]) == pytest.approx(run.archive.stats.obj_max)
+    assert run.summary()["reevaluated"]["best_median"] == pytest.approx(fresh.best_median)
+    # resumed after its round-3 checkpoint: rows after round 3 are written once again
+    part = QDLoop(config, out_dir=tmp_path / "part", tensorboard=False)
+    for _ in range(4):
+        part.step()
+        if part.round % 2 == 0:
+            part.reevaluate()
+        if part.round == 3:
+            part.checkpoint()
+    part.emitter.close()
+    resumed = QDLoop.resume(tmp_path / "part", tensorboard=False)
+    resumed.run(progress=False)
+    with open(tmp_path / "part" / "reevaluation.csv", newline="") as handle:
+        again = list(csv.DictReader(handle))
+    assert [int(r["round"]) for r in again] == [2, 4, 6]
+    assert [r["best_median"] for r in again] == [r["best_median"] for r in rows]

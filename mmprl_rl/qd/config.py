@@ -36,12 +36,20 @@ class LoopConfig(Config):
             step budget); checked between rounds.
         log_every: Rounds between ``metrics.csv`` rows (0: only the last round).
         checkpoint_every: Rounds between checkpoints (0: only at the end).
+        reevaluate_top: Best elites re-run on fresh episodes for ``reevaluation.csv``
+            (:func:`mmprl_rl.reevaluation.reevaluate`; 0: never). A map's stored best is
+            one lucky episode; the re-evaluated best is the number to trust.
+        reevaluate_episodes: Fresh episodes per re-run elite.
+        reevaluate_every: Rounds between re-evaluations (0: only at the end of the run).
     """
 
     total_map_updates: int = 321_000
     total_env_steps: int | None = None
     log_every: int = 5
     checkpoint_every: int = 50
+    reevaluate_top: int = 20
+    reevaluate_episodes: int = 5
+    reevaluate_every: int = 0
 
     def __post_init__(self) -> None:
         if self.total_map_updates < 1:
@@ -49,9 +57,12 @@ class LoopConfig(Config):
         if self.total_env_steps is not None and self.total_env_steps < 1:
             raise ValueError(f"total_env_steps must be >= 1 or null, got "
                              f"{self.total_env_steps}")
-        for name in ("log_every", "checkpoint_every"):
+        for name in ("log_every", "checkpoint_every", "reevaluate_top", "reevaluate_every"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.reevaluate_episodes < 1:
+            raise ValueError(f"reevaluate_episodes must be >= 1, got "
+                             f"{self.reevaluate_episodes}")
 
 
 @dataclass(frozen=True)

@@ -57,7 +57,7 @@ from mmprl_rl.envs import load_domain
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
 
-__all__ = ["METRIC_FIELDS", "QDLoop", "RoundReport"]
+__all__ = ["METRIC_FIELDS", "QDLoop", "REEVALUATION_FIELDS", "RoundReport"]
 
 METRIC_FIELDS = ("round", "iteration", "map_updates", "env_steps", "wall_time", "num_elites",
                  "coverage", "qd_score", "obj_max", "obj_mean", "obj_std", "obj_p25",
@@ -65,6 +65,13 @@ METRIC_FIELDS = ("round", "iteration", "map_updates", "env_steps", "wall_time", 
 """Columns of ``metrics.csv``: ``iteration`` is the emitter's (MMPRL: the agents'
 iteration; MAP-Elites: policies generated so far), ``switched`` the round's candidates
 that descend from an elite drawn from the map, ``added`` those that entered the map."""
+
+REEVALUATION_FIELDS = ("round", "map_updates", "env_steps", "wall_time", "num_elites",
+                       "stored_best", "best_median", "mean_of_medians", "mean_of_means",
+                       "top", "episodes", "seconds")
+"""Columns of ``reevaluation.csv``: the map's ``top`` best elites re-run for ``episodes``
+fresh episodes each (:class:`~mmprl_rl.reevaluation.Reevaluation`); ``wall_time`` is the
+run's (re-evaluation excluded), ``seconds`` what the re-evaluation took."""
 
 EmitterSource = Emitter | Callable[[RunConfig], Emitter] | None
 
@@ -115,6 +122,7 @@ class QDLoop:
         self.env_steps = 0
         self.wall_time = 0.0
         self.last_train_stats: dict[str, float] = {}
+        self.last_reevaluation: dict[str, float] | None = None
         self._tensorboard = tensorboard
         self._loggers: list[Any] | None = None
         self._purge_step: int | None = None  # TensorBoard drops earlier files' steps from it
@@ -187,11 +195,16 @@ class QDLoop:
         remove_debris(self.out_dir / "checkpoints")
         if self.round == 0:  # a fresh start: an attempt killed before its checkpoint
             (self.out_dir / "metrics.csv").unlink(missing_ok=True)
+            (self.out_dir / "reevaluation.csv").unlink(missing_ok=True)
             shutil.rmtree(self.out_dir / "logs", ignore_errors=True)
         elif self._loggers is None:  # a resume: this loop's first logged step is above
             self._purge_step = self.map_updates + 1
             truncate_metrics(self.out_dir / "metrics.csv", last_round=self.round,
                              fieldnames=METRIC_FIELDS)
+            truncate_metrics(self.out_dir / "reevaluation.csv", last_round=self.round,
+                             fieldnames=REEVALUATION_FIELDS)
+            self.last_reevaluation = _last_row_of_round(self.out_dir / "reevaluation.csv",
+                                                        self.round)
             _truncate_csv_logs(self.out_dir / "logs" / "torchrl" / "scalars",
                                last_step=self.map_updates)
         # else: this loop ran before and its records end where it stands
@@ -213,12 +226,17 @@ class QDLoop:
                                 best=f"{self.archive.stats.obj_max or 0.0:.2f}")
                 if loop.log_every and self.round % loop.log_every == 0:
                     self._log(report)
+                if loop.reevaluate_every and self.round % loop.reevaluate_every == 0:
+                    self.reevaluate()
                 if loop.checkpoint_every and self.round % loop.checkpoint_every == 0:
                     self.checkpoint()
                 if callback is not None:
                     callback(report)
             if report is not None and (not loop.log_every or self.round % loop.log_every):
                 self._log(report)  # the last round, when it was not a logging round
+            if (self.last_reevaluation is None
+                    or self.last_reevaluation["round"] != self.round):
+                self.reevaluate()
             self.checkpoint()
             self.archive.save(self.out_dir / "map")
             self.emitter.save_outputs(self.out_dir)
@@ -236,7 +254,40 @@ class QDLoop:
                 "env_steps": self.env_steps, "wall_time_s": round(self.wall_time, 1),
                 "num_elites": s.num_elites, "coverage": s.coverage, "qd_score": s.qd_score,
                 "best_m": s.obj_max, "mean_m": s.obj_mean, "std_m": s.obj_std,
-                **self.emitter.summary()}
+                "reevaluated": self.last_reevaluation, **self.emitter.summary()}
+
+    def reevaluate(self) -> dict[str, float] | None:
+        """Re-runs the map's best elites (``loop.reevaluate_top``, fresh episodes) and
+        appends the result to ``reevaluation.csv``; None when disabled or the map is empty.
+
+        Deterministic and outside the run's random streams (its own simulations on fixed
+        task seeds), so it does not change the map that follows.
+        """
+        loop = self.config.loop
+        if not loop.reevaluate_top or len(self.archive) == 0:
+            return None
+        from mmprl_rl.reevaluation import reevaluate
+
+        start = time.perf_counter()
+        fresh = reevaluate(self.archive, top=loop.reevaluate_top,
+                           episodes=loop.reevaluate_episodes, scenario=self.config.scenario,
+                           task_kwargs=dict(self.config.task_kwargs))
+        summary = fresh.summary()
+        row = {"round": self.round, "map_updates": self.map_updates,
+               "env_steps": self.env_steps, "wall_time": round(self.wall_time, 3),
+               "num_elites": len(self.archive), "stored_best": summary["stored_best"],
+               "best_median": summary["best_median"],
+               "mean_of_medians": summary["mean_of_medians"],
+               "mean_of_means": summary["mean_of_means"], "top": summary["top"],
+               "episodes": summary["episodes"],
+               "seconds": round(time.perf_counter() - start, 3)}
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        append_metrics_row(self.out_dir / "reevaluation.csv", row, REEVALUATION_FIELDS)
+        for logger in self._get_loggers():
+            for key in ("best_median", "mean_of_medians"):
+                logger.log_scalar(f"reevaluated/{key}", float(row[key]), step=self.map_updates)
+        self.last_reevaluation = row
+        return row
 
     def metrics_row(self, report: RoundReport) -> dict[str, float]:
         """The ``metrics.csv`` row after ``report``'s round (:data:`METRIC_FIELDS`)."""
@@ -400,6 +451,15 @@ def _truncate_csv_logs(scalars: Path, *, last_step: int) -> None:
         csv.writer(text, lineterminator="\n").writerows(rows)
         data = text.getvalue().encode()
         atomic_write_file(path, lambda handle, data=data: handle.write(data))
+
+
+def _last_row_of_round(path: Path, round_: int) -> dict[str, float] | None:
+    """The last row of a CSV record whose ``round`` is ``round_`` (numbers), or None."""
+    if not path.exists():
+        return None
+    with open(path, newline="") as handle:
+        rows = [r for r in csv.DictReader(handle) if r.get("round") == str(round_)]
+    return {k: float(v) for k, v in rows[-1].items()} if rows else None
 
 
 def _step_of(row: list[str]) -> float:
