@@ -5,6 +5,7 @@
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --terrain     # boxes vs hfield
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --accessors   # cached structs
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --facts       # docs numbers
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_hexapod.py --rewards     # reward readings
 
 The domain's rate is full ``control.Environment.step`` calls (5 physics steps, 13 rays,
 contacts, reward, termination) driven by the open-loop tripod gait; the raw rate is
@@ -280,7 +281,7 @@ def facts() -> None:
     print(f"1 Hz tripod gait, w1 ||tau||^2 per step: as implemented mean "
           f"{np.mean(norm_terms):.3f} max {np.max(norm_terms):.3f}; quartic reading mean "
           f"{np.mean(quartic_terms):.3f} max {np.max(quartic_terms):.3f}")
-    for frequency in (1.0, 1.5, 2.0, 2.5):
+    for frequency in GAIT_FREQUENCIES:
         env.reset()
         x0 = env.physics.body_position()[0]
         beh, heights, rewards = [], [], []
@@ -329,6 +330,98 @@ def facts() -> None:
               f"a fall, highest body {top:.3f} m, MuJoCo warnings {warnings}")
 
 
+GAIT_FREQUENCIES = (1.0, 1.5, 2.0, 2.5)
+"""The tripod gaits of ``--facts`` and ``--rewards`` (Hz)."""
+
+ADVANCE_WINDOW = 20  # control steps (1 s)
+ADVANCE_MIN = 0.05  # m: a step "advances" when the body is this far ahead 1 s later
+
+
+def reading_rewards(terrain: str, episodes: int, seed: int = 0) -> dict[str, dict]:
+    """Per-step reward of every reading for standing still and each scripted tripod gait.
+
+    Each behaviour runs ``episodes`` episodes of one env seeded ``seed`` (so every
+    behaviour meets the same terrains and initial noise); every step evaluates the reward
+    terms of every reading of ``hexapod.REWARD_READINGS`` on the same state, so the
+    readings are compared on identical rollouts. A step *advances* when the body's x
+    ``ADVANCE_WINDOW`` steps later (or at the episode's end) is at least ``ADVANCE_MIN``
+    ahead: an open-loop gait stalls against a step it cannot climb.
+
+    Returns:
+        Behaviour label -> ``{"reward": {reading: mean reward per step}, "return":
+        {reading: mean episode return}, "advancing": {reading: mean reward per advancing
+        step}, "advancing_share": share of advancing steps, "steps": mean steps an
+        episode, "falls": episodes ended by a fall, "distance": mean forward distance (m)}``.
+    """
+    behaviours = {"stand": None, **{f"tripod {f:g} Hz": f for f in GAIT_FREQUENCIES}}
+    names = list(hexapod.REWARD_READINGS)
+    out = {}
+    for label, frequency in behaviours.items():
+        env = hexapod.load("walk", terrain=terrain, random=seed)
+        task, physics = env.task, env.physics
+        rows, advancing = [], []
+        falls = 0
+        distance = 0.0
+        for _ in range(episodes):
+            env.reset()
+            xs = []
+            for k in range(hexapod.EPISODE_STEPS):
+                action = (np.zeros(18) if frequency is None
+                          else tripod_gait(k * hexapod.CONTROL_TIMESTEP, frequency=frequency))
+                ts = env.step(action)
+                rows.append([task.combine(task.reward_terms(physics, reading=n))
+                             for n in names])
+                xs.append(ts.observation["x_position"][0])
+                if ts.last():
+                    break
+            xs = np.array(xs)
+            ahead = xs[np.minimum(np.arange(len(xs)) + ADVANCE_WINDOW, len(xs) - 1)]
+            advancing.extend((ahead - xs >= ADVANCE_MIN).tolist())
+            falls += int(ts.discount == 0)
+            distance += xs[-1]
+        rows, advancing = np.array(rows), np.array(advancing)
+        moving = rows[advancing].mean(axis=0) if advancing.any() else np.full(len(names),
+                                                                               np.nan)
+        out[label] = {"reward": dict(zip(names, rows.mean(axis=0), strict=True)),
+                      "return": dict(zip(names, rows.sum(axis=0) / episodes, strict=True)),
+                      "advancing": dict(zip(names, moving, strict=True)),
+                      "advancing_share": float(advancing.mean()),
+                      "steps": len(rows) / episodes, "falls": falls,
+                      "distance": distance / episodes}
+    return out
+
+
+def _reading_table(res: dict[str, dict], key: str) -> None:
+    labels = list(res)
+    print("| reading | " + " | ".join(labels) + " | best gait - stand |")
+    print("| --- |" + " --- |" * (len(labels) + 1))
+    for name in hexapod.REWARD_READINGS:
+        cells = [f"{res[b][key][name]:.4f}" for b in labels]
+        if key == "reward":
+            cells = [f"{c} ({res[b]['return'][name]:.0f})" for c, b in zip(cells, labels,
+                                                                             strict=True)]
+        margin = max(res[b][key][name] for b in labels[1:]) - res["stand"][key][name]
+        print(f"| {name} | " + " | ".join(cells) + f" | {margin:+.4f} |")
+
+
+def rewards(episodes: int) -> None:
+    """Markdown tables of the reward readings (docs/hexapod.md, "Reward readings")."""
+    for terrain_kind in ("flat", hexapod.TRAINING_TERRAIN):
+        res = reading_rewards(terrain_kind, episodes)
+        print(f"\n{terrain_kind}, {episodes} episodes a behaviour: mean reward per step "
+              f"(mean episode return)\n")
+        _reading_table(res, "reward")
+        print("| distance, steps, falls | " + " | ".join(
+            f"{r['distance']:.2f} m, {r['steps']:.0f}, {r['falls']}" for r in res.values())
+            + " | |")
+        if terrain_kind != "flat":
+            print(f"\n{terrain_kind}: mean reward per advancing step (stand: all steps)\n")
+            _reading_table({b: r if b != "stand" else {**r, "advancing": r["reward"]}
+                            for b, r in res.items()}, "advancing")
+            print("| share of steps advancing | " + " | ".join(
+                f"{r['advancing_share']:.2f}" for r in res.values()) + " | |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000, help="control steps per timing")
@@ -337,9 +430,14 @@ def main() -> None:
     parser.add_argument("--terrain", action="store_true")
     parser.add_argument("--accessors", action="store_true")
     parser.add_argument("--facts", action="store_true")
+    parser.add_argument("--rewards", action="store_true")
+    parser.add_argument("--episodes", type=int, default=5, help="episodes a behaviour "
+                        "(--rewards)")
     args = parser.parse_args()
     if args.facts:
         facts()
+    elif args.rewards:
+        rewards(args.episodes)
     elif args.integrators:
         integrators(args.repeats)
     elif args.terrain:

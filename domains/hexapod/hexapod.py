@@ -13,6 +13,8 @@ contacts (6), relative heights of 12 grid points below the robot (12); reward
 ``R = dx + s + w0 C - w1 ||tau||^2 - w2 ||phi||^2`` with w = (0.03, 0.0005, 0.05); the
 episode ends when the robot falls or jumps above a height; performance = forward distance;
 descriptor = stance-time fraction of each leg, quantised to {0, .25, .5, .75, 1}.
+The reward's open units (dx, phi, tau) are read as :mod:`domains.hexapod.rewards` names them
+(task option ``reward``, default ``"literal"``).
 Choices the paper leaves open are documented where they are made and in docs/hexapod.md.
 """
 
@@ -34,10 +36,12 @@ from domains.common.descriptors import DescriptorSpace
 from domains.common.scenarios import Scenario
 from domains.hexapod import model as hexapod_model
 from domains.hexapod import terrain as terrain_lib
+from domains.hexapod.rewards import DEFAULT_REWARD, REWARD_READINGS, RewardReading, reward_reading
 from domains.hexapod.scenarios import DEFAULT_SET, SCENARIOS
 
 __all__ = [
     "CONTROL_TIMESTEP",
+    "DEFAULT_REWARD",
     "DEFAULT_SET",
     "DESCRIPTOR_SPACE",
     "EPISODE_STEPS",
@@ -49,6 +53,7 @@ __all__ = [
     "N_SUB_STEPS",
     "OBSERVATION_SIZE",
     "RESET_NOISE",
+    "REWARD_READINGS",
     "REWARD_WEIGHTS",
     "SCENARIOS",
     "SUITE",
@@ -56,12 +61,14 @@ __all__ = [
     "TRAINING_TERRAIN",
     "UPRIGHT_MIN",
     "Physics",
+    "RewardReading",
     "Walk",
     "get_model_and_assets",
     "load",
     "make_physics",
     "raw_descriptor",
     "resolve_terrain",
+    "reward_reading",
 ]
 
 EPISODE_STEPS = 1000
@@ -191,6 +198,7 @@ class Physics(mujoco.Physics):
                 self._geom_leg[g] = int(leg)
         joints = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, n) for n in hexapod_model.joint_names()]
         self._qpos_adr = m.jnt_qposadr[joints]
+        self._link_bodies = m.jnt_bodyid[joints]
         sensors = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_SENSOR, f"{n}_{kind}")
                    for n in hexapod_model.joint_names() for kind in ("force", "torque")]
         self._sensor_idx = (m.sensor_adr[sensors][:, None] + np.arange(3)).ravel()
@@ -333,6 +341,16 @@ class Physics(mujoco.Physics):
         """
         return self._d.sensordata[self._sensor_idx].reshape(-1, 6)
 
+    def link_external_wrenches(self) -> np.ndarray:
+        """External wrench on the link each joint moves, (18, 6), in action order.
+
+        MuJoCo's ``cfrc_ext`` (torque, then force; com-based, i.e. about the robot's centre
+        of mass, world axes): the contact forces the terrain and the other legs exert on
+        the link, from the same pass as :meth:`joint_wrenches` (``mj_rnePostConstraint``,
+        which the model's force and torque sensors make MuJoCo run) at the last substep.
+        """
+        return self._d.cfrc_ext[self._link_bodies]
+
     def joint_wrench_norms(self) -> np.ndarray:
         """tau of the reward: sqrt(|F|^2 + |T|^2) of each joint's wrench (18,)."""
         return np.sqrt(np.sum(self.joint_wrenches() ** 2, axis=1))
@@ -399,14 +417,22 @@ class Walk(base.Task):
             ``"flat"``, or ``"stairs"`` for the training's random stairs (new each episode).
         reset_noise: Half-width (rad) of the uniform noise on the initial joint angles.
         stairs: Distributions of the random stairs.
+        reward: Name of the reward's reading in :data:`REWARD_READINGS` (default
+            ``"literal"``, the paper's text as written); only the reward depends on it.
         random: Seed or ``numpy.random.RandomState`` for terrain and initial state.
+
+    Raises:
+        ValueError: For an unknown terrain or reward reading, or a bad option.
     """
 
     def __init__(self, *, scenario: str | Scenario = "N", terrain: str | None = None,
                  reset_noise: float = RESET_NOISE,
                  stairs: terrain_lib.StairsConfig = terrain_lib.DEFAULT_STAIRS,
+                 reward: str = DEFAULT_REWARD,
                  random: int | np.random.RandomState | None = None) -> None:
         super().__init__(random=random)
+        self.reward_reading = reward_reading(reward)
+        self.reward = reward
         self.scenario = SCENARIOS.parse(scenario)
         self.terrain = resolve_terrain(self.scenario, terrain)
         if self.terrain == "staircase" and not self.scenario.params.get("stair_amplitude"):
@@ -514,23 +540,54 @@ class Walk(base.Task):
         m = self._measure(physics)
         return bool(m["fell"] or m["jumped"])
 
-    def reward_terms(self, physics: Physics) -> dict[str, float]:
-        """The reward's terms of this step, unweighted: dx, s, C, ||tau||^2, ||phi||^2."""
+    def reward_terms(self, physics: Physics, *, reading: str | RewardReading | None = None
+                     ) -> dict[str, float]:
+        """The reward's terms of this step, unweighted: dx, s, C, ||tau||^2, ||phi||^2.
+
+        Args:
+            physics: The physics this task steps.
+            reading: The reading of dx, tau and phi (a name of :data:`REWARD_READINGS` or a
+                :class:`RewardReading`); ``None``: this task's own (``reward=``).
+        """
+        if reading is None:
+            r = self.reward_reading
+        elif isinstance(reading, RewardReading):
+            r = reading
+        else:
+            r = reward_reading(reading)
         m = self._measure(physics)
+        dx = physics.body_x() - self._x_before
+        if r.progress == "velocity":
+            dx = dx / CONTROL_TIMESTEP
+        if r.tau == "joint":
+            tau_sq = float(np.sum(physics.joint_wrenches() ** 2))
+        elif r.tau == "joint_quartic":
+            per_joint = np.sum(physics.joint_wrenches() ** 2, axis=1)
+            tau_sq = float(per_joint @ per_joint)
+        elif r.tau == "external":
+            tau_sq = float(np.sum(physics.link_external_wrenches() ** 2))
+        else:  # "external_clipped"
+            tau_sq = float(np.sum(np.clip(physics.link_external_wrenches(), -1.0, 1.0) ** 2))
+        phi = self._action if r.phi == "radians" else self._action / hexapod_model.CTRL_LIMIT
         return {
-            "dx": physics.body_x() - self._x_before,
+            "dx": dx,
             "survival": 0.0 if self.terminated(physics) else SURVIVAL_REWARD,
             "contacts": float(m["legs"].sum()),
-            "tau_sq": float(np.sum(physics.joint_wrenches() ** 2)),
-            "phi_sq": float(self._action @ self._action),
+            "tau_sq": tau_sq,
+            "phi_sq": float(phi @ phi),
         }
 
-    def get_reward(self, physics: Physics) -> float:
-        """R = dx + s + w0 C - w1 ||tau||^2 - w2 ||phi||^2 (paper Sec. IV-A-1)."""
-        t = self.reward_terms(physics)
+    @staticmethod
+    def combine(terms: Mapping[str, float]) -> float:
+        """R = dx + s + w0 C - w1 ||tau||^2 - w2 ||phi||^2 of :meth:`reward_terms`."""
         w0, w1, w2 = REWARD_WEIGHTS
-        return (t["dx"] + t["survival"] + w0 * t["contacts"] - w1 * t["tau_sq"]
-                - w2 * t["phi_sq"])
+        return (terms["dx"] + terms["survival"] + w0 * terms["contacts"]
+                - w1 * terms["tau_sq"] - w2 * terms["phi_sq"])
+
+    def get_reward(self, physics: Physics) -> float:
+        """R = dx + s + w0 C - w1 ||tau||^2 - w2 ||phi||^2 (paper Sec. IV-A-1), its terms
+        read as the task's ``reward`` names (see :mod:`domains.hexapod.rewards`)."""
+        return self.combine(self.reward_terms(physics))
 
     def get_termination(self, physics: Physics) -> float | None:
         """0.0 (discount) when the robot fell or jumped, else None."""
@@ -550,7 +607,8 @@ def walk(*, scenario: str | Scenario = "N", random: int | np.random.RandomState 
         random: Seed or ``numpy.random.RandomState`` of the task (terrain, initial state).
         environment_kwargs: Extra ``control.Environment`` arguments (default time limit:
             ``EPISODE_STEPS`` control steps).
-        **task_kwargs: :class:`Walk` options (``terrain``, ``reset_noise``, ``stairs``).
+        **task_kwargs: :class:`Walk` options (``terrain``, ``reset_noise``, ``stairs``,
+            ``reward``).
     """
     scenario = SCENARIOS.parse(scenario)
     task = Walk(scenario=scenario, random=random, **task_kwargs)  # resolves the terrain
@@ -573,14 +631,15 @@ def load(task_name: str = "walk", *, scenario: str | Scenario = "N",
             object; see :data:`SCENARIOS`.
         random: Seed or ``numpy.random.RandomState`` of the task (terrain, initial state).
         environment_kwargs: Extra ``control.Environment`` arguments.
-        **task_kwargs: :class:`Walk` options (``terrain``, ``reset_noise``, ``stairs``);
-            ``terrain="stairs"`` is the paper's training terrain.
+        **task_kwargs: :class:`Walk` options (``terrain``, ``reset_noise``, ``stairs``,
+            ``reward``); ``terrain="stairs"`` is the paper's training terrain, ``reward``
+            a reading of :data:`REWARD_READINGS` (default ``"literal"``).
 
     Returns:
         A ``dm_control.rl.control.Environment``.
 
     Raises:
-        ValueError: For an unknown task or terrain, or a bad option.
+        ValueError: For an unknown task, terrain or reward reading, or a bad option.
         domains.common.UnknownScenarioError: For a bad scenario name.
     """
     if task_name not in SUITE:
