@@ -14,6 +14,10 @@ per second (one agent's one gradient update = 1) for:
 * ``(c) ensemble bmm compiled``: the ensemble with ``torch.compile`` of its per-update loss
   (``--compile``; the first call compiles for tens of seconds, not counted).
 
+``--algorithm ddpg td3`` gives row (b) once per algorithm (``DDPGConfig.algorithm``; TD3
+with its defaults, ``target_update="update"`` for both), to compare the cost of a TD3
+update with a DDPG one; the other rows are DDPG.
+
 It also reports whether TorchRL's DDPGLoss runs over ``tensordict.nn.EnsembleModule``.
 
 ``--adam`` instead compares the ensemble's Adam steps on the same work (agent-updates/s,
@@ -32,7 +36,7 @@ docs/agents.md).
 Usage::
 
     .venv/bin/python benchmarks/bench_ddpg_update.py [--agents 8] [--nets walker2d hexapod]
-        [--batch 1 256] [--seconds 2] [--compile] [--clock cpu|wall]
+        [--batch 1 256] [--seconds 2] [--compile] [--clock cpu|wall] [--algorithm ddpg td3]
     .venv/bin/python benchmarks/bench_ddpg_update.py --adam [--repeats 3] [--nets ...]
     .venv/bin/python benchmarks/bench_ddpg_update.py --learning 360 [--settings paper fast]
 """
@@ -258,6 +262,8 @@ def main() -> None:
     parser.add_argument("--batch", nargs="+", type=int, default=[1, 256])
     parser.add_argument("--seconds", type=float, default=2.0, help="time per measurement")
     parser.add_argument("--compile", action="store_true", help="also measure (c)")
+    parser.add_argument("--algorithm", nargs="+", default=["ddpg"], choices=["ddpg", "td3"],
+                        help="row (b) once per algorithm")
     parser.add_argument("--adam", action="store_true",
                         help="compare the ensemble's Adam steps instead")
     parser.add_argument("--repeats", type=int, default=3, help="runs per --adam variant")
@@ -311,10 +317,14 @@ def main() -> None:
             rows.append((f"(a) {n} x DDPGAgent", timed(all_agents, n * updates, args.seconds)))
             ens_updates = updates_for(args.seconds, guess * 20)
             ecfg = cfg.replace(updates_per_block=ens_updates)
-            ens = DDPGEnsemble(ecfg, nc, n, seed=0)
-            ens.observe(torch.stack([fake_stream(nc, 2000, i) for i in range(n)]))
-            rows.append(("(b) ensemble bmm", timed(ens.train_block, n * ens_updates,
-                                                   args.seconds)))
+            for algorithm in args.algorithm:
+                acfg = (ecfg if args.algorithm == ["ddpg"] else
+                        ecfg.replace(algorithm=algorithm, target_update="update"))
+                ens = DDPGEnsemble(acfg, nc, n, seed=0)
+                ens.observe(torch.stack([fake_stream(nc, 2000, i) for i in range(n)]))
+                label = "" if args.algorithm == ["ddpg"] else f" {algorithm}"
+                rows.append((f"(b) ensemble bmm{label}",
+                             timed(ens.train_block, n * ens_updates, args.seconds)))
             ens_v = use_vmap(DDPGEnsemble(ecfg, nc, n, seed=0), nc)
             ens_v.observe(torch.stack([fake_stream(nc, 2000, i) for i in range(n)]))
             rows.append(("(b') ensemble vmap", timed(ens_v.train_block, n * ens_updates,

@@ -16,6 +16,12 @@ delay_actor=True, delay_value=True)`` with a TD(0) estimator:
 * ``loss_actor = -mean_batch Q_detached(s, mu(s))`` (the critic's parameters detached).
 
 ``tests/test_agents.py`` checks values and gradients against TorchRL's DDPGLoss per agent.
+
+TD3 (Fujimoto et al. 2018) uses the same pieces with twin critics: :func:`td3_target` is
+``r + gamma (1 - terminated) min_j Q_j'(s', clip(mu'(s') + eps, low, high))`` with the
+clipped smoothing noise ``eps`` given by the caller, :func:`critic_loss` sums the twins'
+MSEs and :func:`actor_loss` follows the first critic, as TorchRL's ``TD3Loss`` does
+(tests/test_agents_td3.py).
 The layer walk reads the module structure from :mod:`mmprl_rl.networks` (the Sequential
 bodies), so it follows changes to layer sizes; a new kind of layer raises ``TypeError``.
 
@@ -30,15 +36,17 @@ gradients into the parameters' layout than multiplying). :func:`to_compute_layou
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import functools
+from collections.abc import Callable, Mapping, Sequence
 
 import torch
 from torch import nn
 
 from mmprl_rl.networks import ActorNet, CriticNet, NetworkConfig
 
-__all__ = ["BatchedActor", "BatchedCritic", "ddpg_losses", "is_linear_weight", "td0_target",
-           "to_compute_layout", "to_module_layout"]
+__all__ = ["BatchedActor", "BatchedCritic", "actor_loss", "critic_loss", "ddpg_losses",
+           "is_linear_weight", "td0_target", "td3_target", "to_compute_layout",
+           "to_module_layout"]
 
 Params = Mapping[str, torch.Tensor]
 
@@ -139,27 +147,71 @@ class BatchedCritic:
         return _run(self.program, params, joined)
 
 
-@torch.no_grad()
-def td0_target(actor: Callable[[Params, torch.Tensor], torch.Tensor],
-               critic: Callable[[Params, torch.Tensor, torch.Tensor], torch.Tensor],
-               target_actor_params: Params, target_critic_params: Params, *,
-               next_obs: torch.Tensor, reward: torch.Tensor, terminated: torch.Tensor,
+Actor = Callable[[Params, torch.Tensor], torch.Tensor]
+Critic = Callable[[Params, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def _bootstrap(next_value: torch.Tensor, *, reward: torch.Tensor, terminated: torch.Tensor,
                gamma: float) -> torch.Tensor:
+    # the same expression as torchrl's td0_return_estimate
+    not_terminated = (~terminated.squeeze(-1)).int()
+    return reward.squeeze(-1) + gamma * not_terminated * next_value
+
+
+@torch.no_grad()
+def td0_target(actor: Actor, critic: Critic, target_actor_params: Params,
+               target_critic_params: Params, *, next_obs: torch.Tensor, reward: torch.Tensor,
+               terminated: torch.Tensor, gamma: float) -> torch.Tensor:
     """TD(0) target ``r + gamma (1 - terminated) Q'(s', mu'(s'))``, shape ``[n, B]``.
 
     ``reward`` and ``terminated`` are ``[n, B, 1]`` as TorchRL stores them.
     """
     next_value = critic(target_critic_params, next_obs,
                         actor(target_actor_params, next_obs)).squeeze(-1)
-    # the same expression as torchrl's td0_return_estimate
-    not_terminated = (~terminated.squeeze(-1)).int()
-    return reward.squeeze(-1) + gamma * not_terminated * next_value
+    return _bootstrap(next_value, reward=reward, terminated=terminated, gamma=gamma)
 
 
-def ddpg_losses(actor: Callable[[Params, torch.Tensor], torch.Tensor],
-                critic: Callable[[Params, torch.Tensor, torch.Tensor], torch.Tensor],
-                actor_params: Params, critic_params: Params, *, obs: torch.Tensor,
+@torch.no_grad()
+def td3_target(actor: Actor, critic: Critic, target_actor_params: Params,
+               target_critic_params: Sequence[Params], *, next_obs: torch.Tensor,
+               reward: torch.Tensor, terminated: torch.Tensor, gamma: float,
+               smoothing_noise: torch.Tensor, action_low: float, action_high: float
+               ) -> torch.Tensor:
+    """TD3's target ``r + gamma (1 - terminated) min_j Q_j'(s', a')``, shape ``[n, B]``.
+
+    ``a' = clip(mu'(s') + smoothing_noise, action_low, action_high)`` (target policy
+    smoothing; the noise ``[n, B, action_dim]`` is already clipped, as TorchRL's
+    ``TD3Loss`` clips it before adding it), and the minimum is over the target critics.
+    """
+    next_action = (actor(target_actor_params, next_obs) + smoothing_noise).clamp(
+        action_low, action_high)
+    next_values = [critic(p, next_obs, next_action).squeeze(-1) for p in target_critic_params]
+    next_value = torch.stack(next_values).min(0).values
+    return _bootstrap(next_value, reward=reward, terminated=terminated, gamma=gamma)
+
+
+def critic_loss(critic: Critic, critic_params: Sequence[Params], *, obs: torch.Tensor,
                 action: torch.Tensor, target: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-agent critic loss and mean prediction, each ``[n]``.
+
+    The loss is ``sum_j mean_batch (Q_j(s, a) - target)^2`` over the critics given (one
+    for DDPG, the twins for TD3); the prediction is the first critic's.
+    """
+    preds = [critic(p, obs, action).squeeze(-1) for p in critic_params]
+    loss_value = functools.reduce(torch.add, [(p - target).pow(2).mean(-1) for p in preds])
+    return loss_value, preds[0].detach().mean(-1)
+
+
+def actor_loss(actor: Actor, critic: Critic, actor_params: Params, critic_params: Params, *,
+               obs: torch.Tensor) -> torch.Tensor:
+    """Per-agent ``-mean_batch Q(s, mu(s))`` (``[n]``), the critic's parameters detached."""
+    detached = {k: v.detach() for k, v in critic_params.items()}
+    return -critic(detached, obs, actor(actor_params, obs)).squeeze(-1).mean(-1)
+
+
+def ddpg_losses(actor: Actor, critic: Critic, actor_params: Params, critic_params: Params, *,
+                obs: torch.Tensor, action: torch.Tensor, target: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Per-agent DDPG losses, each ``[n]``: ``(loss_actor, loss_value, pred_value_mean)``.
 
@@ -169,8 +221,6 @@ def ddpg_losses(actor: Callable[[Params, torch.Tensor], torch.Tensor],
         obs: ``[n, B, obs_dim]``; action: ``[n, B, action_dim]``.
         target: The TD target ``[n, B]`` (:func:`td0_target`).
     """
-    pred = critic(critic_params, obs, action).squeeze(-1)
-    loss_value = (pred - target).pow(2).mean(-1)
-    detached = {k: v.detach() for k, v in critic_params.items()}
-    loss_actor = -critic(detached, obs, actor(actor_params, obs)).squeeze(-1).mean(-1)
-    return loss_actor, loss_value, pred.detach().mean(-1)
+    loss_value, pred = critic_loss(critic, [critic_params], obs=obs, action=action,
+                                   target=target)
+    return actor_loss(actor, critic, actor_params, critic_params, obs=obs), loss_value, pred

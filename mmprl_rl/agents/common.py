@@ -18,7 +18,7 @@ from tensordict.nn import TensorDictModule
 from mmprl_rl.networks import NetworkConfig, build_actor, build_critic
 
 __all__ = ["TRANSITION_KEYS", "agent_seeds", "check_same_structure", "check_transitions",
-           "init_networks", "sample_chunk_updates"]
+           "init_critic", "init_networks", "sample_chunk_updates"]
 
 TRANSITION_KEYS: tuple[Any, ...] = ("observation", "action", ("next", "observation"),
                                     ("next", "reward"), ("next", "done"),
@@ -38,9 +38,16 @@ def sample_chunk_updates(batch_size: int) -> int:
 
 
 def agent_seeds(seed: int) -> dict[str, int]:
-    """The seeds one agent derives from its ``seed`` (networks, replay, noise)."""
-    nets, replay, noise = np.random.SeedSequence(seed).generate_state(3, dtype=np.uint32)
-    return {"networks": int(nets), "replay": int(replay), "noise": int(noise)}
+    """The seeds one agent derives from its ``seed``.
+
+    ``"networks"`` (actor and critic), ``"replay"``, ``"noise"`` (exploration), and TD3's
+    ``"critic2"`` (its second critic) and ``"target_noise"`` (target policy smoothing).
+    The first three are the same words of the seed sequence whether or not the TD3 ones
+    are drawn, so a DDPG agent's streams do not depend on TD3's existence.
+    """
+    words = np.random.SeedSequence(seed).generate_state(5, dtype=np.uint32)
+    return {name: int(w) for name, w in zip(
+        ("networks", "replay", "noise", "critic2", "target_noise"), words, strict=True)}
 
 
 def init_networks(network_config: NetworkConfig, seed: int) -> tuple[TensorDictModule,
@@ -51,6 +58,13 @@ def init_networks(network_config: NetworkConfig, seed: int) -> tuple[TensorDictM
         actor = build_actor(network_config)
         critic = build_critic(network_config)
     return actor, critic
+
+
+def init_critic(network_config: NetworkConfig, seed: int) -> TensorDictModule:
+    """Builds one critic with parameters drawn from ``seed`` (TD3's second critic)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return build_critic(network_config)
 
 
 def check_transitions(transitions: TensorDictBase, *, what: str = "transitions"

@@ -1,4 +1,4 @@
-"""DDPG hyper-parameters (paper Sec. IV-D) and named presets."""
+"""DDPG (paper Sec. IV-D) and TD3 hyper-parameters, and named presets."""
 
 from __future__ import annotations
 
@@ -12,15 +12,19 @@ __all__ = ["DDPGConfig", "DDPG_PRESETS", "ddpg_preset"]
 
 _TARGET_UPDATES = ("block", "update")
 _NEWEST_MODES = ("completed", "current")
+_ALGORITHMS = ("ddpg", "td3")
 
 
 @dataclass(frozen=True)
 class DDPGConfig(Config):
-    """Everything that sets how one DDPG agent learns.
+    """Everything that sets how one DDPG (or TD3) agent learns.
 
     The defaults are the paper's values (Sec. IV-D). How many environment steps come
     between two update blocks is the emitter's ``steps_per_iteration`` (the paper: 1000),
-    and the agents' seeds come from the run's seed.
+    and the agents' seeds come from the run's seed. ``algorithm="td3"`` swaps the paper's
+    DDPG for TD3 (Fujimoto et al. 2018; the paper, Sec. III-C: "other methods can also be
+    used"); the last three settings are TD3's, with the TD3 paper's defaults, and are
+    unused with DDPG (docs/agents.md, "TD3").
 
     Attributes:
         lr_actor: Adam learning rate of the actor (paper: 1e-4).
@@ -38,11 +42,21 @@ class DDPGConfig(Config):
             for 50 / 50 / remaining episodes).
         target_update: ``"block"``: one soft target update after each block (the paper:
             "after which the soft target policy and critic is also updated");
-            ``"update"``: one after every gradient update (the usual DDPG/TD3 practice).
+            ``"update"``: one after every gradient update (the usual DDPG/TD3 practice;
+            with TD3, after every actor update, i.e. every ``policy_delay``-th update).
         warmup_steps: Transitions the buffer must hold before the first update block.
         flush_denormal: Flush subnormal floats to zero during update blocks (not a
             hyper-parameter of the paper: a CPU speed setting; see
             :mod:`mmprl_rl.agents.numerics`).
+        algorithm: ``"ddpg"`` (the paper's) or ``"td3"``: twin critics and the minimum of
+            their targets, target policy smoothing, delayed actor and target updates.
+        policy_delay: TD3: the actor and the target networks are updated on every
+            ``policy_delay``-th critic update (TD3 paper: 2).
+        target_noise: TD3: std of the Gaussian smoothing noise added to the target
+            actor's action, as a fraction of the action range's half-width
+            ``(action_high - action_low) / 2`` (TD3 paper: 0.2 on [-1, 1]).
+        target_noise_clip: TD3: the smoothing noise is clipped to ``+-`` this fraction of
+            the half-width (TD3 paper: 0.5 on [-1, 1]).
     """
 
     lr_actor: float = 1e-4
@@ -58,6 +72,10 @@ class DDPGConfig(Config):
     target_update: Literal["block", "update"] = "block"
     warmup_steps: int = 0
     flush_denormal: bool = True
+    algorithm: Literal["ddpg", "td3"] = "ddpg"
+    policy_delay: int = 2
+    target_noise: float = 0.2
+    target_noise_clip: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("lr_actor", "lr_critic"):
@@ -81,6 +99,15 @@ class DDPGConfig(Config):
         if self.target_update not in _TARGET_UPDATES:
             raise ValueError(f"DDPGConfig.target_update must be one of {_TARGET_UPDATES}, "
                              f"got {self.target_update!r}")
+        if self.algorithm not in _ALGORITHMS:
+            raise ValueError(f"DDPGConfig.algorithm must be one of {_ALGORITHMS}, got "
+                             f"{self.algorithm!r}")
+        if int(self.policy_delay) < 1:
+            raise ValueError(f"DDPGConfig.policy_delay must be >= 1, got {self.policy_delay}")
+        for name in ("target_noise", "target_noise_clip"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"DDPGConfig.{name} must be >= 0 (a fraction of the action "
+                                 f"range's half-width), got {getattr(self, name)}")
 
 
 DDPG_PRESETS: dict[str, DDPGConfig] = {

@@ -21,6 +21,16 @@ in tests/test_agents.py). With ``target_update="block"`` (the paper's) the targe
 are fixed during a block, so the TD targets of the whole block are computed in one batched
 pass before the updates.
 
+TD3 (``DDPGConfig(algorithm="td3")``, Fujimoto et al. 2018) is the same learner with a
+second critic and its target (stacked like the first, initialised from the agent's own
+``"critic2"`` seed), TD3's target (:func:`~mmprl_rl.agents.batched.td3_target`: the
+minimum of the target twins at the target actor's action plus clipped smoothing noise
+drawn from a per-agent generator), both critics updated on every update by one Adam and
+the actor (``-Q1(s, mu(s))``, after the critics' step) by its own Adam on every
+``policy_delay``-th update, with the soft target updates (``target_update="update"``)
+only then; ``target_update="block"`` keeps one soft update after the block. Snapshots
+stay ``{"actor", "critic"}`` with Q1 as the critic.
+
 Switching to an elite (MMPRL, paper Alg. 1, :meth:`DDPGEnsemble.load_snapshot`): the
 agent's actor and critic take the elite's parameters; its target networks are reset to
 those same parameters (the elite's targets are not stored, and lagging targets of the
@@ -50,8 +60,11 @@ from torch import nn
 from mmprl_rl.agents.batched import (
     BatchedActor,
     BatchedCritic,
+    actor_loss,
+    critic_loss,
     ddpg_losses,
     td0_target,
+    td3_target,
     to_compute_layout,
     to_module_layout,
 )
@@ -60,6 +73,7 @@ from mmprl_rl.agents.common import (
     agent_seeds,
     check_same_structure,
     check_transitions,
+    init_critic,
     init_networks,
     sample_chunk_updates,
 )
@@ -83,6 +97,17 @@ def _unflat(compute: dict[str, torch.Tensor], n: int) -> TensorDict:
     views = to_module_layout(compute)
     return TensorDict({("module", *k.split(".")): v for k, v in views.items()},
                       batch_size=[n])
+
+
+def _stacked(modules: Sequence[TensorDictModule]
+             ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    """Online (trainable) and target compute-layout tensors of n agents' modules."""
+    online = to_compute_layout(_flat(torch.stack(
+        [TensorDict.from_module(m).detach() for m in modules])))
+    target = {k: v.clone() for k, v in online.items()}
+    for name, _ in modules[0].module.named_parameters():
+        online[name].requires_grad_(True)
+    return online, target
 
 
 class _EnsembleActorNet(nn.Module):
@@ -114,13 +139,20 @@ class DDPGEnsemble:
             trained tensors, which hold Linear weights transposed, see
             :mod:`mmprl_rl.agents.batched`).
         target_actor_params, target_critic_params: Stacked target parameters (views too).
-        adam: The :class:`~mmprl_rl.agents.per_agent_adam.PerAgentAdam` (actor and
-            critic groups; its ``optimizer``, one fused Adam over the stacked parameters,
-            holds the state).
+        critic2_params, target_critic2_params: TD3's second critic and its target
+            (``None`` with DDPG).
+        td3: Whether the agents learn with TD3 (``config.algorithm == "td3"``).
+        adam: The :class:`~mmprl_rl.agents.per_agent_adam.PerAgentAdam` stepped on every
+            update (DDPG: actor and critic groups; TD3: both critics; its ``optimizer``,
+            one fused Adam over the stacked parameters, holds the state).
+        actor_adam: TD3's actor Adam, stepped on every ``policy_delay``-th update
+            (``None`` with DDPG).
         noise: Per-agent scheduled exploration (``num_agents=n``).
         exploration_policy: TensorDict module ``"observation" [n, ..., o] -> "action"``
             with noise, for a collector over an env of batch size ``[n]``.
         replays: The agents' own replay buffers.
+        target_noise_generators: TD3's per-agent generators of the target smoothing
+            noise (empty with DDPG).
     """
 
     def __init__(self, config: DDPGConfig, network_config: NetworkConfig, num_agents: int,
@@ -135,32 +167,54 @@ class DDPGEnsemble:
         self.seeds = [int(s) for s in seeds]
         self.config = config
         self.network_config = network_config
+        self.td3 = config.algorithm == "td3"
         derived = [agent_seeds(s) for s in self.seeds]
         nets = [init_networks(network_config, d["networks"]) for d in derived]
-        actor = torch.stack([TensorDict.from_module(a).detach() for a, _ in nets])
-        critic = torch.stack([TensorDict.from_module(c).detach() for _, c in nets])
         # the tensors that are trained: flat dicts in the compute layout (batched.py)
-        self._actor_compute = to_compute_layout(_flat(actor))
-        self._critic_compute = to_compute_layout(_flat(critic))
-        self._target_actor_compute = {k: v.clone() for k, v in self._actor_compute.items()}
-        self._target_critic_compute = {k: v.clone() for k, v in self._critic_compute.items()}
-        for compute, module in ((self._actor_compute, nets[0][0]),
-                                (self._critic_compute, nets[0][1])):
-            for name, _ in module.module.named_parameters():
-                compute[name].requires_grad_(True)
+        self._actor_compute, self._target_actor_compute = _stacked([a for a, _ in nets])
+        self._critic_compute, self._target_critic_compute = _stacked([c for _, c in nets])
+        self._critics = [self._critic_compute]  # online critics, Q1 first
+        self._target_critics = [self._target_critic_compute]
+        if self.td3:
+            # the twin: its own seed stream, so that the two critics start different
+            self._critic2_compute, self._target_critic2_compute = _stacked(
+                [init_critic(network_config, d["critic2"]) for d in derived])
+            self._critics.append(self._critic2_compute)
+            self._target_critics.append(self._target_critic2_compute)
         # module-layout views of the same memory (snapshots, checkpoints, loading elites)
         self.actor_params = _unflat(self._actor_compute, n)
         self.critic_params = _unflat(self._critic_compute, n)
         self.target_actor_params = _unflat(self._target_actor_compute, n)
         self.target_critic_params = _unflat(self._target_critic_compute, n)
+        self.critic2_params = self.target_critic2_params = None
+        if self.td3:
+            self.critic2_params = _unflat(self._critic2_compute, n)
+            self.target_critic2_params = _unflat(self._target_critic2_compute, n)
+        # every network by its state-dict name (checkpoints, re-initialisation)
+        self._networks: dict[str, TensorDict] = {
+            "actor": self.actor_params, "critic": self.critic_params,
+            "target_actor": self.target_actor_params,
+            "target_critic": self.target_critic_params}
+        if self.td3:
+            self._networks.update(critic2=self.critic2_params,
+                                  target_critic2=self.target_critic2_params)
         self._actor_trainable = [v for v in self._actor_compute.values() if v.requires_grad]
-        self._critic_trainable = [v for v in self._critic_compute.values() if v.requires_grad]
-        self._sources = list(self._actor_compute.values()) + list(
-            self._critic_compute.values())
-        self._targets = (list(self._target_actor_compute.values())
-                         + list(self._target_critic_compute.values()))
-        self.adam = PerAgentAdam([(self._actor_trainable, config.lr_actor),
-                                  (self._critic_trainable, config.lr_critic)], n)
+        self._critic_trainable = [v for c in self._critics for v in c.values()
+                                  if v.requires_grad]
+        self._sources = list(self._actor_compute.values()) + [
+            v for c in self._critics for v in c.values()]
+        self._targets = list(self._target_actor_compute.values()) + [
+            v for c in self._target_critics for v in c.values()]
+        if self.td3:
+            # two Adams: TD3 steps the actor on every policy_delay-th update only
+            self.adam = PerAgentAdam([(self._critic_trainable, config.lr_critic)], n)
+            self.actor_adam: PerAgentAdam | None = PerAgentAdam(
+                [(self._actor_trainable, config.lr_actor)], n)
+        else:
+            self.adam = PerAgentAdam([(self._actor_trainable, config.lr_actor),
+                                      (self._critic_trainable, config.lr_critic)], n)
+            self.actor_adam = None
+        self._adams = [a for a in (self.adam, self.actor_adam) if a is not None]
         # the same weight SoftUpdate(tau=...) uses: lerp by 1 - (1 - tau)
         self._lerp_weight = 1 - (1 - config.tau)
         self.batched_actor = BatchedActor(network_config)
@@ -172,6 +226,12 @@ class DDPGEnsemble:
                                         out_keys=["action"])
         self.exploration_policy = TensorDictSequential(actor_module, self.noise)
         self.replay_generators = [torch.Generator().manual_seed(d["replay"]) for d in derived]
+        # TD3's target policy smoothing: per-agent generators, noise in action units
+        self.target_noise_generators = [torch.Generator().manual_seed(d["target_noise"])
+                                        for d in derived] if self.td3 else []
+        half_range = (network_config.action_high - network_config.action_low) / 2
+        self._smoothing_std = config.target_noise * half_range
+        self._smoothing_clip = config.target_noise_clip * half_range
         self.replays = [
             agent_replay_buffer(config.buffer_size, fraction=config.newest_fraction,
                                 batch_size=config.batch_size, newest=config.newest,
@@ -268,17 +328,59 @@ class DDPGEnsemble:
             out[key if isinstance(key, str) else "next_" + key[1]] = value.contiguous()
         return out
 
-    def _targets_for(self, batch: dict[str, torch.Tensor], sl: Any) -> torch.Tensor:
-        return td0_target(self.batched_actor, self.batched_critic, self._target_actor_compute,
-                          self._target_critic_compute, next_obs=batch["next_observation"][sl],
-                          reward=batch["next_reward"][sl],
-                          terminated=batch["next_terminated"][sl], gamma=self.config.gamma)
+    def _smoothing_noise(self, updates: int) -> torch.Tensor:
+        """TD3's clipped target smoothing noise of a block, ``[U, n, B, action_dim]``.
+
+        Agent ``i`` draws one ``[B, action_dim]`` standard normal per update from its own
+        generator (as TorchRL's ``TD3Loss`` draws ``randn_like(action)`` per loss), scaled
+        by ``target_noise`` and clipped to ``target_noise_clip`` half-widths.
+        """
+        cfg = self.config
+        noise = torch.empty(updates, self.num_agents, cfg.batch_size,
+                            self.network_config.action_dim)
+        for i, g in enumerate(self.target_noise_generators):
+            for u in range(updates):
+                noise[u, i].normal_(generator=g)
+        return (noise * self._smoothing_std).clamp(-self._smoothing_clip,
+                                                   self._smoothing_clip)
+
+    def _td_targets(self, next_obs: torch.Tensor, reward: torch.Tensor,
+                    terminated: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
+        """The TD targets ``[n, B]``: DDPG's TD(0) or TD3's (twin minimum, smoothing)."""
+        if not self.td3:
+            return td0_target(self.batched_actor, self.batched_critic,
+                              self._target_actor_compute, self._target_critic_compute,
+                              next_obs=next_obs, reward=reward, terminated=terminated,
+                              gamma=self.config.gamma)
+        return td3_target(self.batched_actor, self.batched_critic, self._target_actor_compute,
+                          self._target_critics, next_obs=next_obs, reward=reward,
+                          terminated=terminated, gamma=self.config.gamma,
+                          smoothing_noise=noise, action_low=self.network_config.action_low,
+                          action_high=self.network_config.action_high)
 
     def _adam_step(self, loss: torch.Tensor) -> None:
-        """Gradients of ``loss`` (``torch.autograd.grad``: no ``.grad`` to accumulate and
-        zero) and one per-agent Adam step."""
+        """DDPG: gradients of ``loss`` (``torch.autograd.grad``: no ``.grad`` to accumulate
+        and zero) and one per-agent Adam step of actor and critic."""
         self.adam.step(torch.autograd.grad(loss, self._actor_trainable
                                            + self._critic_trainable))
+
+    def _td3_update(self, obs: torch.Tensor, action: torch.Tensor, target: torch.Tensor,
+                    *, delayed: bool) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+        """One TD3 update: both critics, then, if ``delayed``, the actor.
+
+        The actor follows ``-Q1(s, mu(s))`` of the critic just updated, on the same batch
+        (TD3 paper, Alg. 1; TorchRL's TD3 training loop). Returns ``(loss_actor or None,
+        loss_value, pred_value)``, each ``[n]``.
+        """
+        loss_value, pred = critic_loss(self.batched_critic, self._critics, obs=obs,
+                                       action=action, target=target)
+        self.adam.step(torch.autograd.grad(loss_value.sum(), self._critic_trainable))
+        if not delayed:
+            return None, loss_value, pred
+        loss_actor = actor_loss(self.batched_actor, self.batched_critic, self._actor_compute,
+                                self._critic_compute, obs=obs)
+        self.actor_adam.step(torch.autograd.grad(loss_actor.sum(), self._actor_trainable))
+        return loss_actor, loss_value, pred
 
     def _soft_update(self) -> None:
         with torch.no_grad():
@@ -291,7 +393,11 @@ class DDPGEnsemble:
             Per-agent block means ``loss_actor``, ``loss_value``, ``pred_value`` (each
             ``[n]``; a diverged agent's are its non-finite ones), ``updates`` (per agent)
             and ``agents_restored``: agents put back to a good state (module docstring)
-            in this block, plus non-finite elites refused since the last block.
+            in this block, plus non-finite elites refused since the last block. With TD3,
+            ``loss_value`` is the sum of the twins' losses, ``pred_value`` is Q1's, and
+            ``loss_actor`` the mean over the block's actor updates (a block without one,
+            ``updates_per_block < policy_delay``, reports the actor's loss on its last
+            batch, without a step).
         """
         if not all(len(rb) for rb in self.replays):
             raise RuntimeError("DDPGEnsemble.train_block: an agent's replay buffer is empty;"
@@ -310,12 +416,18 @@ class DDPGEnsemble:
 
     # -- divergence ---------------------------------------------------------------------
     def _state_tensors(self) -> list[torch.Tensor]:
-        """Networks, targets, then the Adam moments once they exist; each ``[n, ...]``."""
-        state = self.adam.optimizer.state
-        moments = [state[p][name] for group in self.adam.optimizer.param_groups
-                   for p in group["params"] for name in ("exp_avg", "exp_avg_sq")
-                   if name in state[p]]
-        return [t.detach() for t in self._sources] + self._targets + moments
+        """Networks, targets, then the Adam moments once they exist; each ``[n, ...]``.
+
+        TD3's actor Adam comes last: its moments appear after the critics' (the critics
+        step first), so moments created during a block are always at the end.
+        """
+        return [t.detach() for t in self._sources] + self._targets + self._moments()
+
+    def _moments(self) -> list[torch.Tensor]:
+        """Every Adam's existing ``exp_avg`` / ``exp_avg_sq`` tensors (``[n, ...]``)."""
+        return [adam.optimizer.state[p][name] for adam in self._adams
+                for group in adam.optimizer.param_groups for p in group["params"]
+                for name in ("exp_avg", "exp_avg_sq") if name in adam.optimizer.state[p]]
 
     def _agents_finite(self, tensors: Sequence[torch.Tensor]) -> torch.Tensor:
         """Per agent, whether all its values in ``tensors`` are finite (``[n]`` bool).
@@ -364,67 +476,80 @@ class DDPGEnsemble:
     def _reinitialise(self, i: int) -> None:
         """Agent ``i``'s initial networks (from its seed) as networks and targets, and
         zero Adam moments."""
-        actor, critic = init_networks(self.network_config,
-                                      agent_seeds(self.seeds[i])["networks"])
-        fresh = TensorDict({"actor": TensorDict.from_module(actor).detach(),
-                            "critic": TensorDict.from_module(critic).detach()}, batch_size=[])
-        for name, live, target in (
-                ("actor", self.actor_params, self.target_actor_params),
-                ("critic", self.critic_params, self.target_critic_params)):
-            live[i].update_(fresh[name])
-            target[i].update_(fresh[name])
-        state = self.adam.optimizer.state
-        for group in self.adam.optimizer.param_groups:
-            for p in group["params"]:
-                for name in ("exp_avg", "exp_avg_sq"):
-                    if name in state[p]:
-                        state[p][name][i].zero_()
+        seeds = agent_seeds(self.seeds[i])
+        actor, critic = init_networks(self.network_config, seeds["networks"])
+        modules = {"actor": actor, "critic": critic}
+        if self.td3:
+            modules["critic2"] = init_critic(self.network_config, seeds["critic2"])
+        for name, module in modules.items():
+            fresh = TensorDict.from_module(module).detach()
+            self._networks[name][i].update_(fresh)
+            self._networks["target_" + name][i].update_(fresh)
+        for moment in self._moments():
+            moment[i].zero_()
 
     def _train_block(self) -> dict[str, torch.Tensor]:
         cfg = self.config
         per_update = cfg.target_update == "update"
         batch = self._sample_block()
-        U = cfg.updates_per_block
+        U, B, n = cfg.updates_per_block, cfg.batch_size, self.num_agents
+        noise = self._smoothing_noise(U) if self.td3 else None
+        next_obs, reward = batch["next_observation"], batch["next_reward"]
+        terminated = batch["next_terminated"]
         targets = None
         if not per_update:
             # targets are fixed during the block: one pass for the whole block, done in
             # [n, chunk*B] slabs to bound memory
-            step = max(1, (1 << 15) // cfg.batch_size)
+            step = max(1, (1 << 15) // B)
             parts = []
             for start in range(0, U, step):
                 sl = slice(start, start + step)
-                nb = batch["next_observation"][sl]
-                k = nb.shape[0]
+                k = next_obs[sl].shape[0]
 
-                def merge(x: torch.Tensor, k: int = k) -> torch.Tensor:
+                def merge(x: torch.Tensor | None, k: int = k) -> torch.Tensor | None:
                     # [k, n, B, ...] -> [n, k*B, ...]
-                    return x.transpose(0, 1).reshape(self.num_agents, k * cfg.batch_size,
-                                                     *x.shape[3:])
+                    return None if x is None else x.transpose(0, 1).reshape(
+                        n, k * B, *x.shape[3:])
 
-                y = td0_target(self.batched_actor, self.batched_critic,
-                               self._target_actor_compute, self._target_critic_compute,
-                               next_obs=merge(nb), reward=merge(batch["next_reward"][sl]),
-                               terminated=merge(batch["next_terminated"][sl]),
-                               gamma=cfg.gamma)
-                parts.append(y.reshape(self.num_agents, k, cfg.batch_size).transpose(0, 1))
+                y = self._td_targets(merge(next_obs[sl]), merge(reward[sl]),
+                                     merge(terminated[sl]),
+                                     merge(None if noise is None else noise[sl]))
+                parts.append(y.reshape(n, k, B).transpose(0, 1))
             targets = torch.cat(parts)  # [U, n, B]
-        stats = torch.zeros(3, self.num_agents)
+        stats = torch.zeros(3, n)
+        actor_updates = 0
         obs, action = batch["observation"], batch["action"]
         for u in range(U):
-            y = targets[u] if targets is not None else self._targets_for(batch, u)
-            loss_actor, loss_value, pred = ddpg_losses(
-                self.batched_actor, self.batched_critic, self._actor_compute, self._critic_compute,
-                obs=obs[u], action=action[u], target=y)
-            self._adam_step((loss_actor + loss_value).sum())
-            if per_update:
+            y = targets[u] if targets is not None else self._td_targets(
+                next_obs[u], reward[u], terminated[u], None if noise is None else noise[u])
+            if self.td3:
+                delayed = (self.updates + u + 1) % cfg.policy_delay == 0
+                loss_actor, loss_value, pred = self._td3_update(obs[u], action[u], y,
+                                                                delayed=delayed)
+            else:
+                delayed = True
+                loss_actor, loss_value, pred = ddpg_losses(
+                    self.batched_actor, self.batched_critic, self._actor_compute,
+                    self._critic_compute, obs=obs[u], action=action[u], target=y)
+                self._adam_step((loss_actor + loss_value).sum())
+            if per_update and delayed:
                 self._soft_update()
             with torch.no_grad():
-                stats += torch.stack([loss_actor, loss_value, pred])
+                stats[1:] += torch.stack([loss_value, pred])
+                if loss_actor is not None:
+                    stats[0] += loss_actor
+                    actor_updates += 1
         if not per_update:
             self._soft_update()
+        if actor_updates == 0:  # TD3 with updates_per_block < policy_delay
+            with torch.no_grad():
+                stats[0] = actor_loss(self.batched_actor, self.batched_critic,
+                                      self._actor_compute, self._critic_compute, obs=obs[-1])
+            actor_updates = 1
         self.updates += U
         self.blocks += 1
-        stats /= U
+        stats[0] /= actor_updates
+        stats[1:] /= U
         return {"loss_actor": stats[0], "loss_value": stats[1], "pred_value": stats[2],
                 "updates": U}
 
@@ -435,6 +560,9 @@ class DDPGEnsemble:
 
     def snapshot(self, i: int) -> TensorDict:
         """Agent ``i``'s actor and critic, cloned, as ``{"actor", "critic"}``.
+
+        With TD3 the critic is Q1, so maps hold the same entries whichever algorithm made
+        them (docs/agents.md, "TD3").
 
         Each entry has the layout of ``TensorDict.from_module`` of the agent's module
         (:func:`~mmprl_rl.networks.build_actor` / ``build_critic``); it does not change
@@ -452,6 +580,12 @@ class DDPGEnsemble:
         noise schedule position are kept. An elite with a non-finite value is refused: the
         agent keeps its own state and the next ``train_block()`` counts it in
         ``agents_restored``.
+
+        With TD3 the elite's critic is loaded as Q1 (the critic :meth:`snapshot` stores,
+        the one TD3's actor follows) and the agent keeps its own Q2 and Q2's target:
+        loading the same critic into both would make the twins equal, and twins that
+        start equal and learn from the same batches stay equal, which undoes the minimum
+        of two estimates that TD3's target is built on.
 
         Returns:
             Whether the elite was loaded.
@@ -475,18 +609,22 @@ class DDPGEnsemble:
 
     # -- checkpoints --------------------------------------------------------------------
     def state_dict(self, *, include_replay: bool = False) -> dict[str, Any]:
-        """Everything needed to continue bit-exactly; replay buffers only if asked."""
+        """Everything needed to continue bit-exactly; replay buffers only if asked.
+
+        TD3 adds ``"critic2"``, ``"target_critic2"``, ``"actor_optimizer"`` (the actor's
+        Adam; ``"optimizer"`` is then the critics') and ``"target_noise_rng"``.
+        """
         return {
             "config": self.config.to_dict(),
             "network_config": self.network_config.to_dict(),
             "seeds": list(self.seeds),
-            "actor": self.actor_params.detach().clone(),
-            "critic": self.critic_params.detach().clone(),
-            "target_actor": self.target_actor_params.clone(),
-            "target_critic": self.target_critic_params.clone(),
+            **{name: td.detach().clone() for name, td in self._networks.items()},
             "optimizer": self.adam.state_dict(),
+            **({"actor_optimizer": self.actor_adam.state_dict()} if self.td3 else {}),
             "noise": self.noise.state_dict(),
             "replay_rng": [g.get_state() for g in self.replay_generators],
+            **({"target_noise_rng": [g.get_state() for g in self.target_noise_generators]}
+               if self.td3 else {}),
             "replays": [rb.state_dict() for rb in self.replays] if include_replay else None,
             "counters": {"env_steps": self.env_steps.clone(), "episodes": self.episodes.clone(),
                          "updates": self.updates, "blocks": self.blocks},
@@ -501,12 +639,18 @@ class DDPGEnsemble:
         if len(state["seeds"]) != self.num_agents:
             raise ValueError(f"checkpoint has {len(state['seeds'])} agents, this ensemble "
                              f"{self.num_agents}")
-        for name, td in (("actor", self.actor_params), ("critic", self.critic_params),
-                         ("target_actor", self.target_actor_params),
-                         ("target_critic", self.target_critic_params)):
+        if ("critic2" in state) != self.td3:
+            mine, theirs = ("TD3", "DDPG") if self.td3 else ("DDPG", "TD3")
+            raise ValueError(f"checkpoint is of {theirs} agents, this ensemble's are {mine}")
+        for name, td in self._networks.items():
             check_same_structure(td, state[name], name)
             td.update_(state[name])
         self.adam.load_state_dict(state["optimizer"])
+        if self.td3:
+            self.actor_adam.load_state_dict(state["actor_optimizer"])
+            for g, rng in zip(self.target_noise_generators, state["target_noise_rng"],
+                              strict=True):
+                g.set_state(rng)
         self.noise.load_state_dict(state["noise"])
         for i, rb in enumerate(self.replays):
             if state["replays"] is not None:
@@ -523,7 +667,41 @@ class DDPGEnsemble:
 
 
 # -- per-agent states (any grouping of a run's agents loads them) ---------------------
-_NETWORKS = ("actor", "critic", "target_actor", "target_critic")
+# the entries of a state dict that hold networks, Adams and per-agent generators (TD3's
+# are absent from a DDPG ensemble's)
+_NETWORKS = ("actor", "critic", "target_actor", "target_critic", "critic2", "target_critic2")
+_OPTIMIZERS = ("optimizer", "actor_optimizer")
+_GENERATORS = ("replay_rng", "target_noise_rng")
+
+
+def _present(state: Mapping[str, Any], names: Sequence[str]) -> list[str]:
+    return [name for name in names if name in state]
+
+
+def _agent_optimizer(optimizer: Mapping[str, Any], j: int) -> dict[str, Any]:
+    """Row ``j``'s Adam moments (copies) and the shared step counters."""
+    moments = {key: {name: (value.clone() if name == "step" else value[j].clone())
+                     for name, value in per_param.items()}
+               for key, per_param in optimizer["state"].items()}
+    return {"state": moments, "param_groups": optimizer["param_groups"]}
+
+
+def _join_optimizers(optimizers: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """One stacked Adam state of per-agent ones (:func:`_agent_optimizer`)."""
+    first = optimizers[0]
+    moments: dict[Any, dict[str, Any]] = {}
+    for key, per_param in first["state"].items():
+        moments[key] = {}
+        for name, value in per_param.items():
+            if name == "step":
+                if any(not torch.equal(o["state"][key][name], value) for o in optimizers):
+                    raise ValueError("the agents' optimisers took different numbers of steps")
+                moments[key][name] = value.clone()
+            else:
+                moments[key][name] = torch.stack([o["state"][key][name] for o in optimizers])
+    if any(len(o["state"]) != len(moments) for o in optimizers):
+        raise ValueError("only some of the agents have optimiser state")
+    return {"state": moments, "param_groups": first["param_groups"]}
 
 
 def split_state_dict(ensemble_state: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -531,25 +709,25 @@ def split_state_dict(ensemble_state: Mapping[str, Any]) -> list[dict[str, Any]]:
 
     Row ``j`` gets its slice of the stacked networks and Adam moments (copies, so that
     saving one agent does not save the ensemble's storage), its seed, noise counter and
-    generator, its replay generator and buffer, and its counters: nothing in it depends
-    on which other agents shared the ensemble (:func:`join_state_dicts` regroups them).
+    generator, its replay generator and buffer (and TD3's target noise generator), and its
+    counters: nothing in it depends on which other agents shared the ensemble
+    (:func:`join_state_dicts` regroups them).
     """
-    optimizer = ensemble_state["optimizer"]
     noise = ensemble_state["noise"]
     counters = ensemble_state["counters"]
     replays = ensemble_state["replays"]
     out = []
     for j in range(len(ensemble_state["seeds"])):
-        moments = {key: {name: (value.clone() if name == "step" else value[j].clone())
-                         for name, value in per_param.items()}
-                   for key, per_param in optimizer["state"].items()}
         out.append({
             "seed": int(ensemble_state["seeds"][j]),
-            **{name: ensemble_state[name][j].clone() for name in _NETWORKS},
-            "optimizer": {"state": moments, "param_groups": optimizer["param_groups"]},
+            **{name: ensemble_state[name][j].clone()
+               for name in _present(ensemble_state, _NETWORKS)},
+            **{name: _agent_optimizer(ensemble_state[name], j)
+               for name in _present(ensemble_state, _OPTIMIZERS)},
             "noise": {"episode": noise["episode"][j].clone(),
                       "rng": noise["_extra_state"]["rng"][j]},
-            "replay_rng": ensemble_state["replay_rng"][j],
+            **{name: ensemble_state[name][j]
+               for name in _present(ensemble_state, _GENERATORS)},
             "replay": None if replays is None else replays[j],
             "counters": {"env_steps": int(counters["env_steps"][j]),
                          "episodes": int(counters["episodes"][j]),
@@ -573,20 +751,6 @@ def join_state_dicts(template: Mapping[str, Any], agents: Sequence[Mapping[str, 
             lock-step in a run) or only some of them carry replay buffers.
     """
     first = agents[0]
-    moments: dict[Any, dict[str, Any]] = {}
-    for key, per_param in first["optimizer"]["state"].items():
-        moments[key] = {}
-        for name, value in per_param.items():
-            if name == "step":
-                if any(not torch.equal(a["optimizer"]["state"][key][name], value)
-                       for a in agents):
-                    raise ValueError("the agents' optimisers took different numbers of steps")
-                moments[key][name] = value.clone()
-            else:
-                moments[key][name] = torch.stack([a["optimizer"]["state"][key][name]
-                                                  for a in agents])
-    if any(len(a["optimizer"]["state"]) != len(moments) for a in agents):
-        raise ValueError("only some of the agents have optimiser state")
     replays = [a["replay"] for a in agents]
     if any(r is None for r in replays) and not all(r is None for r in replays):
         raise ValueError("only some of the agents carry their replay buffers")
@@ -596,10 +760,12 @@ def join_state_dicts(template: Mapping[str, Any], agents: Sequence[Mapping[str, 
     return {
         **template,
         "seeds": [a["seed"] for a in agents],
-        **{name: torch.stack([a[name] for a in agents]) for name in _NETWORKS},
-        "optimizer": {"state": moments, "param_groups": first["optimizer"]["param_groups"]},
+        **{name: torch.stack([a[name] for a in agents])
+           for name in _present(template, _NETWORKS)},
+        **{name: _join_optimizers([a[name] for a in agents])
+           for name in _present(template, _OPTIMIZERS)},
         "noise": noise,
-        "replay_rng": [a["replay_rng"] for a in agents],
+        **{name: [a[name] for a in agents] for name in _present(template, _GENERATORS)},
         "replays": None if replays[0] is None else replays,
         "counters": {"env_steps": torch.tensor([a["counters"]["env_steps"] for a in agents]),
                      "episodes": torch.tensor([a["counters"]["episodes"] for a in agents]),
