@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import resource
 import sys
 import time
@@ -36,7 +37,8 @@ def _variant(text: str) -> tuple[str, list[str]]:
     name, sep, sets = text.partition("=")
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"--variant needs NAME=SET[,SET...], got {text!r}")
-    return name, [s for s in sets.split(",") if s]
+    # commas inside [...] belong to a list value: emitter.i_init=[400,400]
+    return name, [s for s in re.split(r",(?![^\[]*\])", sets) if s]
 
 
 def main() -> None:
@@ -66,10 +68,16 @@ def main() -> None:
     results_path = args.out / "results.json"
     results = json.loads(results_path.read_text()) if results_path.exists() else {}
     budget_s = args.minutes * 60
+    configs = {}  # every variant checked before the first one runs
     for name, sets in args.variant:
-        config = apply_overrides(preset("mmprl", args.domain, args.preset), sets)
-        config = config.replace(seed=args.seed, loop=config.loop.replace(
-            total_map_updates=10**9, log_every=0, checkpoint_every=0))
+        try:
+            config = apply_overrides(preset("mmprl", args.domain, args.preset), sets)
+        except ValueError as err:
+            parser.error(f"--variant {name}: {err}")
+        configs[name] = config.replace(seed=args.seed, loop=config.loop.replace(
+            total_map_updates=10**9, log_every=0, checkpoint_every=0, reevaluate_top=0))
+    for name, sets in args.variant:
+        config = configs[name]
         emitter = None
         if args.backend == "ray":
             from mmprl_rl.emitters.ray_agents import RayBackend
