@@ -14,6 +14,7 @@ nav:
   - DDPG agents: agents.md
   - Map creation: map_creation.md
   - M-BOA adaptation: adaptation.md
+  - On a real robot: real_robot.md
   - Baselines: baselines.md
   - Examples: examples.md
   - "Design: architecture and decisions": design.md

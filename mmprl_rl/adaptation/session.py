@@ -1,0 +1,695 @@
+"""A resumable, crash-safe M-BOA adaptation session for a real robot (paper Sec. II-B-2).
+
+After damage, M-BOA picks which elite of the map the robot tries next. On a real robot a
+trial is a person running the suggested policy and typing in the distance it walked, so
+the optimiser cannot live in one process: every command is a separate program run (often
+minutes apart), and any of them may be killed. :class:`AdaptationSession` keeps the whole
+state in one session directory::
+
+    <session>/
+      session.json          the map (path and fingerprint), the M-BOA options, the
+                            trials [(cell, measured distance)], the pending suggestion
+      policies/<cell>/      the exported actor of each suggested elite (on next)
+
+The M-BOA state itself is never stored: every command rebuilds it by replaying the
+recorded trials into a fresh :class:`~mmprl_rl.adaptation.MBOA` over the map. M-BOA is
+deterministic (same map, same options, same trials -> same posterior, same next
+suggestion), so ``session.json`` stays small and human-readable. Every command writes it
+with :func:`mmprl_rl.checkpoint.atomic_write_json` while holding the directory
+(:func:`mmprl_rl.checkpoint.hold_run_dir`), so a command killed at any moment (``kill
+-9`` included) leaves the state of before or after it, and the next command resumes
+identically.
+
+The map is read from its two record files (``meta.json`` and ``elites.npz``, the format of
+:mod:`mmprl_rl.archive.io`); their SHA-256 is taken at :meth:`AdaptationSession.start`
+and checked by every later command, which refuses to go on if the map changed on disk.
+The snapshots are read only to export a policy. docs/real_robot.md is the user's guide::
+
+    session = AdaptationSession.start("runs/map", "adapt/L3", preset="paper")
+    suggestion = session.next()         # cell, predicted distance +- std, policy files
+    session.tell(1.73)                  # what the robot walked
+    session.status().stop_reason        # None while M-BOA goes on
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from domains.common.descriptors import DescriptorSpace
+from mmprl_rl.adaptation.config import MBOAConfig
+from mmprl_rl.adaptation.mboa import MBOA
+from mmprl_rl.checkpoint import (
+    RunDirBusyError,
+    atomic_write_json,
+    hold_run_dir,
+    readable_dir,
+    remove_debris,
+)
+
+__all__ = ["POLICY_DIR", "SESSION_FILE", "AdaptationSession", "SessionBusyError",
+           "SessionError", "SessionStatus", "Suggestion", "TrialRecord", "map_fingerprint"]
+
+SESSION_FILE = "session.json"
+"""The session directory's one state file."""
+
+POLICY_DIR = "policies"
+"""Where :meth:`AdaptationSession.next` exports the suggested elites' actors."""
+
+_MAGIC = "mmprl_rl.adaptation.session"
+_VERSION = 1
+_PENDING_KEYS = ("trial", "cell", "predicted", "std", "acquisition", "map_performance",
+                 "policy", "suggested_at")
+
+# The map's record files (mmprl_rl.archive.io: META_FILE, ARRAYS_FILE, and the format-1
+# POINTER_FILE). Named here so that a command reads them without importing the archive
+# package (tensordict), which would add seconds to the start-up of every command.
+_META_FILE = "meta.json"
+_ARRAYS_FILE = "elites.npz"
+_POINTER_FILE = "current.json"
+
+
+class SessionError(ValueError):
+    """A command that cannot run on this session as it is (the message says why and what
+    to do): no session, no pending suggestion, a bad distance, a changed map, ..."""
+
+
+class SessionBusyError(SessionError):
+    """Another live process runs a command on the session; nothing was done."""
+
+
+@dataclass(frozen=True)
+class Suggestion:
+    """The elite to try next (:meth:`AdaptationSession.next`).
+
+    Attributes:
+        trial: 1-based number of the trial it is for.
+        cell: Grid cell of the elite.
+        predicted: Posterior mean ``mu_{t-1}`` there: the distance M-BOA expects (m).
+        std: Posterior standard deviation ``sigma_{t-1}`` there (m).
+        acquisition: ``mu + kappa * sigma`` there (the maximum over the map).
+        map_performance: The map's own distance for the elite (the intact robot's).
+        policy: Files of the exported actor, ``{format: path}`` (empty if not exported).
+    """
+
+    trial: int
+    cell: tuple[int, ...]
+    predicted: float
+    std: float
+    acquisition: float
+    map_performance: float
+    policy: dict[str, Path] = dataclasses.field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable form (paths as strings)."""
+        data = dataclasses.asdict(self)
+        data["cell"] = list(self.cell)
+        data["policy"] = {k: str(v) for k, v in self.policy.items()}
+        return data
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """One completed trial: the suggestion and the distance measured.
+
+    Attributes:
+        trial: 1-based trial number.
+        cell: Grid cell of the elite tried.
+        distance: Measured distance (m), as told.
+        predicted: Posterior mean there when it was suggested (m).
+        std: Posterior standard deviation there when it was suggested (m).
+        best_distance: Best measured distance after this trial.
+        max_mean: ``max_x mu_t(x)`` after this trial (the stopping rule's reference).
+    """
+
+    trial: int
+    cell: tuple[int, ...]
+    distance: float
+    predicted: float
+    std: float
+    best_distance: float
+    max_mean: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable form."""
+        return {**dataclasses.asdict(self), "cell": list(self.cell)}
+
+
+@dataclass(frozen=True)
+class SessionStatus:
+    """Where the session stands (:meth:`AdaptationSession.status`).
+
+    Attributes:
+        map_path: The map.
+        num_elites: Elites of the map (M-BOA's candidates).
+        config: The M-BOA options.
+        trials: Every completed trial, in order.
+        best: The best tested elite so far (``None`` before the first trial).
+        max_mean: ``max_x mu_t(x)``: the best distance the posterior expects anywhere.
+        threshold: ``alpha * max_mean``: the stopping rule fires once ``best.distance``
+            reaches it (``None`` when alpha is off).
+        stop_reason: ``"alpha"``, ``"max_trials"``, ``"exhausted"`` or ``None`` (go on).
+        pending: The suggestion awaiting a distance, if any.
+        posterior_best_cell: The cell of ``max_mean``.
+        posterior_best_mean, posterior_best_std: The posterior there (m).
+        episode_seconds: How long one trial runs (the domain's episode length x control
+            period), ``None`` when the domain was not importable at start.
+    """
+
+    map_path: Path
+    num_elites: int
+    config: MBOAConfig
+    trials: tuple[TrialRecord, ...]
+    best: TrialRecord | None
+    max_mean: float
+    threshold: float | None
+    stop_reason: str | None
+    pending: Suggestion | None
+    posterior_best_cell: tuple[int, ...]
+    posterior_best_mean: float
+    posterior_best_std: float
+    episode_seconds: float | None
+
+    @property
+    def done(self) -> bool:
+        """Whether M-BOA's stopping rule has fired."""
+        return self.stop_reason is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable form."""
+        return {"map_path": str(self.map_path), "num_elites": self.num_elites,
+                "config": self.config.to_dict(),
+                "trials": [t.to_dict() for t in self.trials],
+                "best": None if self.best is None else self.best.to_dict(),
+                "max_mean": self.max_mean, "threshold": self.threshold,
+                "stop_reason": self.stop_reason, "done": self.done,
+                "pending": None if self.pending is None else self.pending.to_dict(),
+                "posterior_best_cell": list(self.posterior_best_cell),
+                "posterior_best_mean": self.posterior_best_mean,
+                "posterior_best_std": self.posterior_best_std,
+                "episode_seconds": self.episode_seconds}
+
+
+# -- the map ----------------------------------------------------------------------------
+
+def _record_files(map_dir: Path) -> list[Path]:
+    """The map's record files: ``meta.json`` and ``elites.npz`` (after format 1's
+    pointer)."""
+    root = readable_dir(map_dir)  # the previous copy if a save was killed mid-swap
+    if root is None or not root.is_dir():
+        raise SessionError(f"map {str(map_dir)!r} is missing (moved or deleted since the "
+                           f"session started?)")
+    pointer = root / _POINTER_FILE
+    if pointer.is_file():  # format version 1: the files live in the version directory
+        try:
+            name = str(json.loads(pointer.read_text())["current"])
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise SessionError(f"map {str(map_dir)!r}: unreadable {_POINTER_FILE}: "
+                               f"{err}") from err
+        return [pointer, root / name / _META_FILE, root / name / _ARRAYS_FILE]
+    return [root / _META_FILE, root / _ARRAYS_FILE]
+
+
+def map_fingerprint(map_dir: str | os.PathLike) -> str:
+    """SHA-256 over the map's record files: ``meta.json`` (which holds every file's size
+    and CRC-32) and ``elites.npz`` (the cells and performances). Any save changes it.
+
+    Raises:
+        SessionError: The map or one of the files is missing.
+    """
+    digest = hashlib.sha256()
+    for path in _record_files(Path(map_dir)):
+        try:
+            data = path.read_bytes()
+        except OSError as err:
+            raise SessionError(f"map {str(map_dir)!r}: cannot read {path.name}: "
+                               f"{err.strerror or err}") from err
+        digest.update(path.name.encode() + b"\0" + len(data).to_bytes(8, "little") + data)
+    return digest.hexdigest()
+
+
+@dataclass(frozen=True)
+class _MapColumns:
+    """What M-BOA needs of the map, in the archive's slot order (as ``as_columns``)."""
+
+    cells: np.ndarray          # (n, ndim) grid coordinates
+    descriptors: np.ndarray    # (n, ndim) in [0, 1]
+    performance: np.ndarray    # (n,)
+
+
+def _read_columns(map_dir: Path) -> _MapColumns:
+    """The cells, normalised descriptors and performances, exactly as
+    :func:`~mmprl_rl.adaptation.experiments.mboa_for_archive` gives them to M-BOA."""
+    files = _record_files(map_dir)
+    meta = json.loads(files[-2].read_text())
+    space = DescriptorSpace.from_dict(meta["descriptor_space"])
+    with np.load(files[-1], allow_pickle=False) as data:
+        flat, performance = data["cell"], data["performance"]
+    cells = np.stack(np.unravel_index(flat.astype(np.int64), space.grid_shape),
+                     axis=-1).astype(np.int64)
+    return _MapColumns(cells=cells, descriptors=space.normalise_index(cells),
+                       performance=performance.astype(np.float64))
+
+
+def _cell_name(cell: Sequence[int]) -> str:
+    return "_".join(str(int(c)) for c in cell)
+
+
+# -- the session -------------------------------------------------------------------------
+
+class AdaptationSession:
+    """An M-BOA adaptation whose whole state lives in one directory (module docstring).
+
+    Make one with :meth:`start`; reopen it (in another process, after a crash) with
+    :meth:`open`. Each command (:meth:`next`, :meth:`tell`, :meth:`status`, :meth:`undo`,
+    :meth:`export_best`) holds the directory, re-reads ``session.json``, checks the map's
+    fingerprint, brings M-BOA up to date by replaying the trials (kept in memory between
+    commands of one process while the file is unchanged), acts, and writes the new state
+    atomically before it returns.
+
+    Args:
+        session_dir: The session directory (see :meth:`open`).
+    """
+
+    def __init__(self, session_dir: str | os.PathLike) -> None:
+        self._dir = Path(session_dir)
+        self._state: dict[str, Any] | None = None
+        self._columns: _MapColumns | None = None
+        self._mboa: MBOA | None = None
+        self._replayed: list[Any] | None = None
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def start(cls, map_dir: str | os.PathLike, session_dir: str | os.PathLike, *,
+              preset: str = "paper", **overrides: Any) -> AdaptationSession:
+        """Starts a session over the map saved at ``map_dir``.
+
+        The map is read and fully verified once here (every file's CRC-32,
+        :func:`mmprl_rl.archive.io.read_map`); later commands check its fingerprint.
+
+        Args:
+            map_dir: A map saved by :meth:`mmprl_rl.archive.GridArchive.save`.
+            session_dir: A new or empty directory for the session.
+            preset: M-BOA preset, ``"paper"`` or ``"ite"``
+                (:data:`~mmprl_rl.adaptation.PRESETS`).
+            **overrides: M-BOA options replacing the preset's (e.g. ``max_trials=20``,
+                ``alpha=None``).
+
+        Raises:
+            SessionError: ``session_dir`` already holds a session or other files, or the
+                map has no elites.
+            ValueError, TypeError: A bad preset or option (the message names it).
+            FileNotFoundError: No map at ``map_dir``.
+            mmprl_rl.archive.ArchiveFormatError: ``map_dir`` holds no readable map.
+        """
+        from mmprl_rl.archive.grid import elite_fields
+        from mmprl_rl.archive.io import read_map
+
+        config = MBOAConfig.from_preset(preset, **overrides)
+        session_dir, map_dir = Path(session_dir), Path(map_dir).resolve()
+        directory = readable_dir(map_dir)
+        if directory is None:
+            raise FileNotFoundError(f"no map at {str(map_dir)!r}: the path does not exist")
+        saved = read_map(directory, fields=elite_fields, verify=True)
+        meta = saved.meta
+        if meta["num_elites"] == 0:
+            raise SessionError(f"map {str(map_dir)!r} has no elites: nothing to adapt with")
+        state = {
+            "magic": _MAGIC, "format_version": _VERSION,
+            "map": {"path": str(map_dir), "sha256": map_fingerprint(map_dir),
+                    "domain": meta["domain"], "num_elites": int(meta["num_elites"]),
+                    "grid_shape": list(meta["grid_shape"])},
+            "preset": preset, "config": config.to_dict(),
+            "episode": _episode_info(meta["domain"]),
+            "trials": [], "pending": None, "started_at": time.time(),
+        }
+        session = cls(session_dir)
+        with session._hold(create=True):
+            if (session_dir / SESSION_FILE).exists():
+                raise SessionError(f"{session_dir} already holds an adaptation session: "
+                                   f"continue it (next, tell, status), or choose another "
+                                   f"session directory (nothing was changed)")
+            others = sorted(p.name for p in session_dir.iterdir() if p.name != ".lock")
+            if others:
+                raise SessionError(f"{session_dir} is not empty and holds no session (found "
+                                   f"{others[:5]}): choose a new or empty directory")
+            session._write(state)
+        return session
+
+    @classmethod
+    def open(cls, session_dir: str | os.PathLike) -> AdaptationSession:
+        """The session saved in ``session_dir``, checked (its file, the map's fingerprint,
+        the replay of its trials).
+
+        Raises:
+            SessionError: No session there, an unreadable one, or the map changed.
+        """
+        session = cls(session_dir)
+        with session._hold():
+            session._load()
+        return session
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def directory(self) -> Path:
+        """The session directory."""
+        return self._dir
+
+    @property
+    def map_path(self) -> Path:
+        """The map's directory."""
+        return Path(self._loaded()["map"]["path"])
+
+    @property
+    def config(self) -> MBOAConfig:
+        """The M-BOA options."""
+        return MBOAConfig(**self._loaded()["config"])
+
+    @property
+    def mboa(self) -> MBOA:
+        """M-BOA as rebuilt from the recorded trials (with the pending suggestion made).
+        Changing it changes nothing on disk; the next command rebuilds it if needed."""
+        self._loaded()
+        assert self._mboa is not None
+        return self._mboa
+
+    # ------------------------------------------------------------------ commands
+    def next(self, *, export: bool = True,
+             formats: Sequence[str] | None = None) -> Suggestion:
+        """The elite to try next, recorded as pending.
+
+        Calling it again before :meth:`tell` returns the same suggestion (and exports its
+        policy if that was not done yet).
+
+        Args:
+            export: Export the elite's actor into ``<session>/policies/<cell>/`` with
+                :func:`mmprl_rl.export.export_actor` (once per format; later calls reuse
+                the files).
+            formats: The export formats (None: the export module's default,
+                ``("torch_export", "onnx")``).
+
+        Raises:
+            SessionError: The stopping rule has fired (the message gives the best cell).
+            mmprl_rl.export.ExportError: The export failed (e.g. a missing ONNX package).
+        """
+        with self._hold():
+            state = self._load()
+            mboa = self._mboa
+            assert mboa is not None and self._columns is not None
+            if state["pending"] is None and mboa.done:
+                best = mboa.best
+                raise SessionError(
+                    f"M-BOA has stopped after {mboa.num_trials} trials ({_reason(mboa)}): "
+                    f"the best is cell {best.id} with {best.performance!r} m; export it "
+                    f"with export-best, or undo the last trial")
+            suggestion = mboa.suggest()  # the pending one again if there is one
+            pending = state["pending"] or {
+                "trial": suggestion.trial, "cell": list(suggestion.id),
+                "predicted": suggestion.mean, "std": suggestion.std,
+                "acquisition": suggestion.acquisition,
+                "map_performance": float(self._columns.performance[suggestion.index]),
+                "policy": {}, "suggested_at": time.time()}
+            if export and not self._exported(pending["policy"], formats):
+                cell = tuple(pending["cell"])
+                files = self._export(cell, self._dir / POLICY_DIR / _cell_name(cell), formats)
+                pending = {**pending, "policy": {
+                    **pending["policy"],
+                    **{k: Path(p).relative_to(self._dir).as_posix() for k, p in files.items()}}}
+            if pending != state["pending"]:
+                self._write({**state, "pending": pending})
+            return self._suggestion(pending)
+
+    def tell(self, distance: float) -> TrialRecord:
+        """Records the distance measured for the pending suggestion.
+
+        Args:
+            distance: What the robot walked (m; finite; negative is backwards).
+
+        Returns:
+            The completed trial.
+
+        Raises:
+            SessionError: No pending suggestion (the message names the last recorded
+                trial: after a ``tell`` that was killed, check it before telling again),
+                or a distance that is not a finite real number.
+        """
+        value = _distance(distance)
+        with self._hold():
+            state = self._load()
+            if state["pending"] is None:
+                last = state["trials"][-1] if state["trials"] else None
+                what = ("no trial is recorded yet" if last is None else
+                        f"the last recorded trial is {last['trial']}: cell "
+                        f"{tuple(last['cell'])}, {last['distance']!r} m")
+                raise SessionError(f"no pending suggestion to tell a distance for ({what}); "
+                                   f"run next first")
+            pending = state["pending"]
+            mboa = self._mboa
+            assert mboa is not None and mboa.pending is not None
+            observed = mboa.observe(value)
+            trial = {**{k: pending[k] for k in _PENDING_KEYS}, "distance": value,
+                     "told_at": time.time()}
+            new_state = {**state, "trials": [*state["trials"], trial], "pending": None}
+            try:
+                self._write(new_state)
+            except BaseException:
+                self._mboa = None  # it holds an observation that the disk does not
+                raise
+            return self._record(trial, observed.best_performance, observed.max_mean)
+
+    def undo(self) -> TrialRecord:
+        """Removes the last told trial; its suggestion becomes pending again (a suggestion
+        made after it is dropped).
+
+        Returns:
+            The removed trial.
+
+        Raises:
+            SessionError: No trial to undo.
+        """
+        with self._hold():
+            state = self._load()
+            if not state["trials"]:
+                raise SessionError("no trial to undo: nothing has been told yet")
+            last, observed = state["trials"][-1], self._mboa.history[-1]
+            removed = self._record(last, observed.best_performance, observed.max_mean)
+            new_state = {**state, "trials": state["trials"][:-1],
+                         "pending": {k: last[k] for k in _PENDING_KEYS}}
+            self._rebuild(new_state)  # checks that the replay suggests that cell again
+            self._write(new_state)
+            return removed
+
+    def status(self) -> SessionStatus:
+        """The trials, the best so far, the stopping rule's state, the posterior's best."""
+        with self._hold():
+            state = self._load()
+            mboa = self._mboa
+            assert mboa is not None and self._columns is not None
+            mean, std = mboa.posterior()
+            top = int(mean.argmax())
+            trials = tuple(self._record(t, h.best_performance, h.max_mean)
+                           for t, h in zip(state["trials"], mboa.history, strict=True))
+            best = None if mboa.best is None else trials[mboa.best.trial - 1]
+            alpha = mboa.config.alpha
+            pending = state["pending"]
+            return SessionStatus(
+                map_path=Path(state["map"]["path"]), num_elites=mboa.num_elites,
+                config=mboa.config, trials=trials, best=best, max_mean=mboa.max_mean,
+                threshold=None if alpha is None else alpha * mboa.max_mean,
+                stop_reason=mboa.stop_reason,
+                pending=None if pending is None else self._suggestion(pending),
+                posterior_best_cell=tuple(int(c) for c in self._columns.cells[top]),
+                posterior_best_mean=float(mean[top]), posterior_best_std=float(std[top]),
+                episode_seconds=(state["episode"] or {}).get("seconds"))
+
+    def export_best(self, out_dir: str | os.PathLike, *,
+                    formats: Sequence[str] | None = None) -> dict[str, Path]:
+        """Exports the actor of the best tested elite into ``out_dir`` (atomically; an
+        earlier export there is replaced) with :func:`mmprl_rl.export.export_actor`.
+
+        Args:
+            out_dir: The export directory.
+            formats: As :meth:`next`.
+
+        Returns:
+            ``{format: model file, "policy": policy.json}``.
+
+        Raises:
+            SessionError: No trial has been told yet.
+            mmprl_rl.export.ExportError: The export failed.
+        """
+        with self._hold():
+            self._load()
+            best = self._mboa.best
+            if best is None:
+                raise SessionError("no trial has been told yet: there is no best elite to "
+                                   "export (run next, try it, tell its distance)")
+            return self._export(tuple(best.id), Path(out_dir), formats)
+
+    # ------------------------------------------------------------------ internals
+    @contextmanager
+    def _hold(self, *, create: bool = False) -> Iterator[None]:
+        """Holds the session directory (one command at a time) and clears the debris that
+        killed writes left there."""
+        if not create and not (self._dir / SESSION_FILE).is_file():
+            raise SessionError(f"{self._dir} holds no adaptation session (no {SESSION_FILE})"
+                               f": start one with start --map DIR --session {self._dir}")
+        try:
+            with hold_run_dir(self._dir):
+                remove_debris(self._dir)
+                remove_debris(self._dir / POLICY_DIR)
+                yield
+        except RunDirBusyError as err:
+            owner = str(err).split("(pid ")[-1].split(")")[0]
+            raise SessionBusyError(f"session {self._dir} is in use by another command (pid "
+                               f"{owner}): wait for it to end") from None
+
+    def _loaded(self) -> dict[str, Any]:
+        if self._state is None or self._mboa is None:
+            with self._hold():
+                self._load()
+        assert self._state is not None
+        return self._state
+
+    def _load(self) -> dict[str, Any]:
+        """Reads ``session.json``, checks the map, and brings M-BOA up to date."""
+        path = self._dir / SESSION_FILE
+        try:
+            state = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise SessionError(f"cannot read {path}: {err}") from err
+        if not isinstance(state, dict) or state.get("magic") != _MAGIC:
+            raise SessionError(f"{path} is not an adaptation session file")
+        if state.get("format_version") != _VERSION:
+            raise SessionError(f"{path} has session format version "
+                               f"{state.get('format_version')!r}; this library reads "
+                               f"version {_VERSION}")
+        map_path = Path(state["map"]["path"])
+        now = map_fingerprint(map_path)
+        if now != state["map"]["sha256"]:
+            raise SessionError(f"map {str(map_path)!r} changed on disk since the session "
+                               f"started (SHA-256 {now[:12]}... now, "
+                               f"{state['map']['sha256'][:12]}... then): its trials were "
+                               f"chosen on the old map; restore it, or start a new session")
+        if self._columns is None:
+            self._columns = _read_columns(map_path)
+        if self._mboa is None or self._replayed != _replay_key(state):
+            self._rebuild(state)
+        self._state = state
+        return state
+
+    def _rebuild(self, state: Mapping[str, Any]) -> None:
+        """A fresh M-BOA with ``state``'s trials replayed (and its pending suggested)."""
+        columns = self._columns
+        assert columns is not None
+        mboa = MBOA(columns.descriptors, columns.performance,
+                    ids=list(map(tuple, columns.cells.tolist())),
+                    config=MBOAConfig(**state["config"]))
+        records = [*state["trials"], *([state["pending"]] if state["pending"] else [])]
+        for i, record in enumerate(records):
+            if mboa.done:
+                raise SessionError(f"{self._dir / SESSION_FILE}: trial {i + 1} is recorded "
+                                   f"after M-BOA stopped ({_reason(mboa)})")
+            suggested = mboa.suggest()
+            if tuple(suggested.id) != tuple(record["cell"]):
+                raise SessionError(
+                    f"{self._dir / SESSION_FILE}: replaying the trials, M-BOA suggests cell "
+                    f"{suggested.id} for trial {i + 1} but the session recorded "
+                    f"{tuple(record['cell'])} (the file was edited, or the M-BOA code "
+                    f"changed since the session started)")
+            if i < len(state["trials"]):
+                mboa.observe(float(record["distance"]))
+        self._mboa = mboa
+        self._replayed = _replay_key(state)
+        self._state = dict(state)
+
+    def _write(self, state: Mapping[str, Any]) -> None:
+        atomic_write_json(dict(state), self._dir / SESSION_FILE)
+        self._state = dict(state)
+        if self._mboa is not None:  # every caller has brought M-BOA to this state
+            self._replayed = _replay_key(state)
+
+    def _suggestion(self, pending: Mapping[str, Any]) -> Suggestion:
+        return Suggestion(trial=int(pending["trial"]), cell=tuple(pending["cell"]),
+                          predicted=pending["predicted"], std=pending["std"],
+                          acquisition=pending["acquisition"],
+                          map_performance=pending["map_performance"],
+                          policy={k: self._dir / v for k, v in pending["policy"].items()})
+
+    @staticmethod
+    def _exported(policy: Mapping[str, str], formats: Sequence[str] | None) -> bool:
+        if formats is None:
+            from mmprl_rl.export import DEFAULT_FORMATS
+
+            formats = DEFAULT_FORMATS
+        return "policy" in policy and all(f in policy for f in formats)
+
+    @staticmethod
+    def _record(trial: Mapping[str, Any], best: float, max_mean: float) -> TrialRecord:
+        return TrialRecord(trial=int(trial["trial"]), cell=tuple(trial["cell"]),
+                           distance=trial["distance"], predicted=trial["predicted"],
+                           std=trial["std"], best_distance=best, max_mean=max_mean)
+
+    def _export(self, cell: tuple[int, ...], out_dir: Path,
+                formats: Sequence[str] | None) -> dict[str, Path]:
+        """:func:`mmprl_rl.export.export_actor` of ``cell`` into ``out_dir`` (replaced)."""
+        from mmprl_rl.archive import GridArchive
+        from mmprl_rl.export import DEFAULT_FORMATS, export_actor
+
+        # The record files' fingerprint was just checked, the CRC-32 of every file at
+        # start: the snapshot files are checked by size only here.
+        archive = GridArchive.load(self.map_path, storage="memmap", verify=False)
+        try:
+            return export_actor(archive, cell, out_dir, formats=formats or DEFAULT_FORMATS,
+                                overwrite=True, map_path=self.map_path)
+        finally:
+            archive.close()
+
+
+def _replay_key(state: Mapping[str, Any]) -> list[Any]:
+    """What M-BOA's state depends on: the (cell, distance) trials and the pending cell."""
+    pending = state["pending"]
+    return [[list(t["cell"]), t["distance"]] for t in state["trials"]] + [
+        None if pending is None else list(pending["cell"])]
+
+
+def _reason(mboa: MBOA) -> str:
+    cfg = mboa.config
+    if mboa.stop_reason == "alpha":
+        return (f"alpha: best {mboa.best.performance:.4g} m >= {cfg.alpha:g} x the best "
+                f"predicted {mboa.max_mean:.4g} m")
+    if mboa.stop_reason == "max_trials":
+        return f"max_trials: {cfg.max_trials} trials"
+    return str(mboa.stop_reason)
+
+
+def _distance(value: Any) -> float:
+    if isinstance(value, bool | np.bool_) or not isinstance(
+        value, int | float | np.integer | np.floating
+    ) or not math.isfinite(float(value)):
+        raise SessionError(f"distance must be a finite real number (the metres walked), "
+                           f"got {value!r}")
+    return float(value)
+
+
+def _episode_info(domain: str) -> dict[str, float] | None:
+    """How long one trial runs: the domain's episode length x control period."""
+    try:
+        from mmprl_rl.envs import load_domain
+
+        module = load_domain(domain)
+        steps, dt = int(module.EPISODE_STEPS), float(module.CONTROL_TIMESTEP)
+    except (ImportError, ValueError, AttributeError):
+        return None
+    return {"steps": steps, "control_timestep": dt, "seconds": steps * dt}
