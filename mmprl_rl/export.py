@@ -45,12 +45,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from mmprl_rl.archive import ArchiveFormatError, Elite, GridArchive
-from mmprl_rl.checkpoint import atomic_write_dir, atomic_write_json, readable_dir
+from mmprl_rl.archive import Elite, GridArchive
+from mmprl_rl.checkpoint import atomic_write_dir, atomic_write_json
+from mmprl_rl.map_files import map_fingerprint, record_files
 from mmprl_rl.networks import actor_from_params
 
 __all__ = ["DEFAULT_FORMATS", "FORMATS", "ExportError", "cell_name", "export_actor",
-           "export_best", "export_map", "map_fingerprint", "observation_layout",
+           "export_best", "export_map", "observation_layout",
            "parse_cell"]
 
 FORMATS: dict[str, str] = {"torch_export": "actor.pt2", "onnx": "actor.onnx"}
@@ -204,42 +205,6 @@ _ACTION_MEANING = {
 
 # -- the map --------------------------------------------------------------------------------
 
-def _metadata_files(path: str | os.PathLike) -> list[Path]:
-    """The files that identify a saved map: its ``meta.json`` (last), after the
-    ``current.json`` pointer of format version 1."""
-    root = readable_dir(path)  # the previous copy, if a save was killed mid-swap
-    if root is None:
-        raise FileNotFoundError(f"no map at {str(path)!r}: the path does not exist")
-    files = []
-    pointer = root / "current.json"
-    if pointer.is_file():
-        files.append(pointer)
-        try:
-            root = root / str(json.loads(pointer.read_bytes())["current"])
-        except (ValueError, KeyError, TypeError) as err:
-            raise ArchiveFormatError(f"{str(pointer)!r} names no map version: {err}") from err
-    if not (root / "meta.json").is_file():
-        raise ArchiveFormatError(f"{str(path)!r} is not an mmprl_rl map: no meta.json")
-    return [*files, root / "meta.json"]
-
-
-def map_fingerprint(path: str | os.PathLike) -> str:
-    """``"sha256:<hex>"`` of a saved map's metadata files.
-
-    ``meta.json`` records the size and CRC-32 of every other file of the map and the
-    time of the save, so any change of the map changes the fingerprint (format version 1:
-    the ``current.json`` pointer and the ``meta.json`` it names).
-
-    Raises:
-        FileNotFoundError: no map at ``path``.
-        ArchiveFormatError: ``path`` holds no map's metadata.
-    """
-    digest = hashlib.sha256()
-    for file in _metadata_files(path):
-        digest.update(file.read_bytes())
-    return f"sha256:{digest.hexdigest()}"
-
-
 @contextlib.contextmanager
 def _opened(archive: GridArchive | str | os.PathLike, map_path: str | os.PathLike | None
             ) -> Iterator[tuple[GridArchive, Path | None]]:
@@ -261,7 +226,7 @@ def _map_record(archive: GridArchive, map_path: Path | None) -> dict[str, Any]:
     if map_path is None:
         return {"path": None, "fingerprint": None}
     fingerprint = map_fingerprint(map_path)
-    meta = json.loads(_metadata_files(map_path)[-1].read_text())
+    meta = json.loads(record_files(map_path)[-2].read_text())
     saved = (meta.get("domain"), meta.get("num_elites"), meta.get("map_updates"))
     held = (archive.domain, len(archive), archive.map_updates)
     if saved != held:

@@ -29,10 +29,10 @@ from mmprl_rl.export import (
     export_actor,
     export_best,
     export_map,
-    map_fingerprint,
     observation_layout,
     parse_cell,
 )
+from mmprl_rl.map_files import map_fingerprint
 from mmprl_rl.networks import actor_from_params
 from tests.recipes import load_recipe
 from tests.test_adapt_eval import small_map

@@ -34,7 +34,6 @@ The snapshots are read only to export a policy. docs/real_robot.md is the user's
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -57,9 +56,10 @@ from mmprl_rl.checkpoint import (
     readable_dir,
     remove_debris,
 )
+from mmprl_rl.map_files import map_fingerprint, record_files
 
 __all__ = ["POLICY_DIR", "SESSION_FILE", "AdaptationSession", "SessionBusyError",
-           "SessionError", "SessionStatus", "Suggestion", "TrialRecord", "map_fingerprint"]
+           "SessionError", "SessionStatus", "Suggestion", "TrialRecord"]
 
 SESSION_FILE = "session.json"
 """The session directory's one state file."""
@@ -71,14 +71,6 @@ _MAGIC = "mmprl_rl.adaptation.session"
 _VERSION = 1
 _PENDING_KEYS = ("trial", "cell", "predicted", "std", "acquisition", "map_performance",
                  "policy", "suggested_at")
-
-# The map's record files (mmprl_rl.archive.io: META_FILE, ARRAYS_FILE, and the format-1
-# POINTER_FILE). Named here so that a command reads them without importing the archive
-# package (tensordict), which would add seconds to the start-up of every command.
-_META_FILE = "meta.json"
-_ARRAYS_FILE = "elites.npz"
-_POINTER_FILE = "current.json"
-
 
 class SessionError(ValueError):
     """A command that cannot run on this session as it is (the message says why and what
@@ -203,40 +195,25 @@ class SessionStatus:
 
 # -- the map ----------------------------------------------------------------------------
 
-def _record_files(map_dir: Path) -> list[Path]:
-    """The map's record files: ``meta.json`` and ``elites.npz`` (after format 1's
-    pointer)."""
-    root = readable_dir(map_dir)  # the previous copy if a save was killed mid-swap
-    if root is None or not root.is_dir():
+def _record_files(map_dir: Path) -> tuple[Path, ...]:
+    """:func:`mmprl_rl.map_files.record_files`, its errors as one :class:`SessionError`."""
+    try:
+        return record_files(map_dir)
+    except FileNotFoundError:
         raise SessionError(f"map {str(map_dir)!r} is missing (moved or deleted since the "
-                           f"session started?)")
-    pointer = root / _POINTER_FILE
-    if pointer.is_file():  # format version 1: the files live in the version directory
-        try:
-            name = str(json.loads(pointer.read_text())["current"])
-        except (OSError, ValueError, KeyError, TypeError) as err:
-            raise SessionError(f"map {str(map_dir)!r}: unreadable {_POINTER_FILE}: "
-                               f"{err}") from err
-        return [pointer, root / name / _META_FILE, root / name / _ARRAYS_FILE]
-    return [root / _META_FILE, root / _ARRAYS_FILE]
+                           f"session started?)") from None
+    except ValueError as err:
+        raise SessionError(f"map {str(map_dir)!r}: {err}") from None
 
 
-def map_fingerprint(map_dir: str | os.PathLike) -> str:
-    """SHA-256 over the map's record files: ``meta.json`` (which holds every file's size
-    and CRC-32) and ``elites.npz`` (the cells and performances). Any save changes it.
-
-    Raises:
-        SessionError: The map or one of the files is missing.
-    """
-    digest = hashlib.sha256()
-    for path in _record_files(Path(map_dir)):
-        try:
-            data = path.read_bytes()
-        except OSError as err:
-            raise SessionError(f"map {str(map_dir)!r}: cannot read {path.name}: "
-                               f"{err.strerror or err}") from err
-        digest.update(path.name.encode() + b"\0" + len(data).to_bytes(8, "little") + data)
-    return digest.hexdigest()
+def _fingerprint(map_dir: Path) -> str:
+    """:func:`mmprl_rl.map_files.map_fingerprint`, its errors as one :class:`SessionError`."""
+    _record_files(map_dir)
+    try:
+        return map_fingerprint(map_dir)
+    except OSError as err:
+        raise SessionError(f"map {str(map_dir)!r}: cannot read it: "
+                           f"{err.strerror or err}") from err
 
 
 @dataclass(frozen=True)
@@ -327,7 +304,7 @@ class AdaptationSession:
             raise SessionError(f"map {str(map_dir)!r} has no elites: nothing to adapt with")
         state = {
             "magic": _MAGIC, "format_version": _VERSION,
-            "map": {"path": str(map_dir), "sha256": map_fingerprint(map_dir),
+            "map": {"path": str(map_dir), "sha256": _fingerprint(map_dir),
                     "domain": meta["domain"], "num_elites": int(meta["num_elites"]),
                     "grid_shape": list(meta["grid_shape"])},
             "preset": preset, "config": config.to_dict(),
@@ -576,7 +553,7 @@ class AdaptationSession:
                                f"{state.get('format_version')!r}; this library reads "
                                f"version {_VERSION}")
         map_path = Path(state["map"]["path"])
-        now = map_fingerprint(map_path)
+        now = _fingerprint(map_path)
         if now != state["map"]["sha256"]:
             raise SessionError(f"map {str(map_path)!r} changed on disk since the session "
                                f"started (SHA-256 {now[:12]}... now, "

@@ -32,6 +32,7 @@ import numpy as np
 from tensordict import TensorDictBase
 
 from mmprl_rl.archive.storage import FieldDesc
+from mmprl_rl.map_files import ARRAYS_FILE, META_FILE, POINTER_FILE, SNAPSHOT_DIR
 
 __all__ = ["FORMAT_VERSION", "MAGIC", "ArchiveFormatError", "SavedMap", "check_replaceable",
            "file_records", "read_map", "write_map"]
@@ -42,10 +43,6 @@ MAGIC = "mmprl_rl.archive"
 FORMAT_VERSION = 2
 """Version of the format written; versions 1 and 2 are read."""
 
-META_FILE = "meta.json"
-ARRAYS_FILE = "elites.npz"
-SNAPSHOT_DIR = "snapshots"
-POINTER_FILE = "current.json"  # format version 1 only
 _V1_VERSION_DIR = re.compile(r"^v(\d{6,})-[0-9a-f]{8}$")
 
 _REQUIRED_META = {
