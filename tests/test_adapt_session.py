@@ -20,10 +20,10 @@ from mmprl_rl.adaptation.session import (
     SESSION_FILE,
     AdaptationSession,
     SessionError,
-    map_fingerprint,
 )
 from mmprl_rl.envs import load_domain, make_dm_env
 from mmprl_rl.evaluation import evaluate_actors
+from mmprl_rl.map_files import map_fingerprint
 from mmprl_rl.networks import build_actor
 from tests.test_adapt_eval import small_map
 
@@ -183,10 +183,10 @@ def kill_when(proc, condition, timeout=120.0):
     proc.wait()
 
 
-def simulated_robot(archive):
-    """The damaged walker, one env for the whole session as in adapt_in_scenario."""
-    domain = load_domain("walker2d")
-    env = make_dm_env("walker2d", scenario=SCENARIO, seed=SEED)
+def simulated_robot(archive, scenario=SCENARIO):
+    """The damaged robot, one env for the whole session as in adapt_in_scenario."""
+    domain = load_domain(archive.domain)
+    env = make_dm_env(archive.domain, scenario=scenario, seed=SEED)
     template = build_actor(archive.network_config)
 
     def robot(cell):
@@ -257,6 +257,36 @@ def test_cli_session_survives_kill_9_and_equals_the_in_process_run(tmp_path, cap
     code, text, _ = run_main(capsys, "status", "--session", session)
     assert code == 0
     assert f"M-BOA stops after {record.trials} trials ({record.stop_reason}" in text
+
+
+def test_cli_session_on_a_hexapod_with_a_lost_toe_survives_kill_9(tmp_path):
+    # the hexapod with leg 3's toe gone (T3): one process per command, a tell killed
+    # right after its write; the cells and stop equal the in-process M-BOA run
+    archive = small_map("hexapod", n=10, seed=4)
+    archive.save(tmp_path / "map")
+    session, robot = tmp_path / "session", simulated_robot(archive, "T3")
+    reference = mboa_for_archive(archive, config="paper", max_trials=TRIALS)
+    while not reference.done:
+        reference.observe(robot(reference.suggest().id))
+    cli("start", "--map", tmp_path / "map", "--session", session, "--max-trials", TRIALS)
+    robot, cells = simulated_robot(archive, "T3"), []  # the same initial states again
+    while True:
+        shown = json.loads(cli("next", "--session", session, "--no-export", "--json").stdout)
+        cells.append(tuple(shown["cell"]))
+        distance = robot(cells[-1])
+        if len(cells) == 2:
+            proc = popen("tell", repr(distance), "--session", session)
+            kill_when(proc, lambda: len(json.loads(
+                (session / SESSION_FILE).read_text())["trials"]) == 2)
+            told = AdaptationSession.open(session).status().to_dict()
+        else:
+            told = json.loads(cli("tell", repr(distance), "--session", session,
+                                  "--json").stdout)["status"]
+        if told["done"]:
+            break
+    assert cells == [t.id for t in reference.history]
+    assert told["stop_reason"] == reference.stop_reason
+    assert_same_posterior(AdaptationSession.open(session).mboa, reference)
 
 
 def run_main(capsys, *args):

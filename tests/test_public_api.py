@@ -8,7 +8,9 @@ import pytest
 PUBLIC_MODULES = ["mmprl_rl", "mmprl_rl.archive", "mmprl_rl.agents", "mmprl_rl.adaptation",
                   "mmprl_rl.qd", "mmprl_rl.emitters", "mmprl_rl.envs", "mmprl_rl.evaluation",
                   "mmprl_rl.networks", "mmprl_rl.plotting", "mmprl_rl.adaptation.experiments",
-                  "domains", "domains.walker2d", "domains.hexapod"]
+                  "mmprl_rl.reevaluation", "mmprl_rl.export", "mmprl_rl.map_files",
+                  "mmprl_rl.adaptation.session", "domains", "domains.walker2d",
+                  "domains.hexapod", "domains.hexapod.rewards"]
 
 
 @pytest.mark.parametrize("name", PUBLIC_MODULES)

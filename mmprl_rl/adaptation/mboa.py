@@ -37,6 +37,16 @@ __all__ = ["MBOA", "AdaptationResult", "MBOAStateError", "Trial", "run_adaptatio
 _DESCRIPTOR_TOLERANCE = 1e-9
 
 
+def _has_duplicate_rows(x: torch.Tensor) -> bool:
+    """Whether two rows of ``x`` are equal: one lexicographic sort, then neighbours
+    (several times faster than ``torch.unique(dim=0)`` on a 15,625-row map)."""
+    rows = x.detach().cpu().numpy()
+    if len(rows) < 2:
+        return False
+    ordered = rows[np.lexsort(rows.T[::-1])]
+    return bool((ordered[1:] == ordered[:-1]).all(axis=1).any())
+
+
 class MBOAStateError(RuntimeError):
     """The ask/tell protocol was broken (e.g. observe without a pending suggestion)."""
 
@@ -165,7 +175,7 @@ class MBOA:
         if lo < -_DESCRIPTOR_TOLERANCE or hi > 1.0 + _DESCRIPTOR_TOLERANCE:
             raise ValueError(f"descriptors must be normalised to [0, 1], got values in "
                              f"[{lo:g}, {hi:g}]")
-        if torch.unique(x, dim=0).shape[0] != n:
+        if _has_duplicate_rows(x):
             raise ValueError("descriptors has duplicate rows: a map holds at most one elite "
                              "per cell")
         if ids is not None:
