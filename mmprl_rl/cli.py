@@ -31,6 +31,7 @@ import argparse
 import contextlib
 import errno
 import json
+import sys
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -43,8 +44,8 @@ from mmprl_rl.config import ConfigError, apply_overrides, load_file, merge
 from mmprl_rl.presets import PRESETS, preset
 from mmprl_rl.qd import RunConfig
 
-__all__ = ["LIBRARY_ERRORS", "build_parser", "check_scenarios", "library_errors_as_one_line",
-           "main", "resolve_config"]
+__all__ = ["LIBRARY_ERRORS", "build_parser", "check_scenarios", "describe",
+           "library_errors_as_one_line", "main", "resolve_config"]
 
 _TITLES = {"mmprl": "MMPRL map creation (paper Algorithm 1)",
            "map_elites": "MAP-Elites, the map-creation baseline (paper Sec. IV-E-1)",
@@ -87,10 +88,11 @@ def build_parser(method: str, *, domain: str | None = None) -> argparse.Argument
         domains = sorted(PRESETS[method])
         parser.add_argument("--domain", default=domains[-1] if "walker2d" not in domains
                             else "walker2d", choices=domains)
-    parser.add_argument("--preset", default=None, choices=["smoke", "demo", "paper"],
+    names = sorted({name for by_domain in PRESETS[method].values() for name in by_domain})
+    parser.add_argument("--preset", default=None, choices=names,
                         help="smoke: seconds; demo (default): a useful result on a 2-core "
-                             "laptop; paper: the paper's values and budget (with --resume: "
-                             "the saved run's)")
+                             "laptop in about 30 minutes; long: about 2 hours; paper: the "
+                             "paper's values and budget (with --resume: the saved run's)")
     parser.add_argument("--config", type=Path, default=None, metavar="FILE",
                         help="JSON or YAML file with fields to change (any part of the "
                              "run's config.json)")
@@ -198,9 +200,35 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
                 chosen = args.preset or "demo"
                 atomic_write_json({"method": method, "preset": chosen}, out / RECIPE_FILE)
                 loop = QDLoop(config, out_dir=out, emitter=build_emitter)
+            # what runs, on stderr with the progress bar: stdout stays the JSON summary
+            print(describe(loop.config, loop.emitter.network_config, preset=chosen),
+                  file=sys.stderr, flush=True)
             loop.run(progress=not args.no_progress)
     print(json.dumps({"method": method, "preset": chosen, **loop.summary()}, indent=2))
     return 0
+
+
+def describe(config: RunConfig, network: Any, *, preset: str) -> str:
+    """One line saying what a run runs: emitter, mutation and its settings, networks,
+    task, budget (printed by the recipes before the first round)."""
+    emitter = config.emitter
+    parts = [f"{config.domain}, preset {preset}, seed {config.seed}: emitter "
+             f"{type(emitter).kind}"]
+    ddpg = getattr(emitter, "ddpg", None)
+    if ddpg is not None:
+        parts.append(f"{getattr(emitter, 'num_agents', 1)} {ddpg.algorithm.upper()} agents "
+                     f"(lr {ddpg.lr_actor:g}/{ddpg.lr_critic:g}, batch {ddpg.batch_size}, "
+                     f"{ddpg.updates_per_block} updates per "
+                     f"{getattr(emitter, 'steps_per_iteration', 1000)} steps)")
+    if hasattr(emitter, "i_init"):
+        parts.append(f"I_init {sorted(set(emitter.i_init))}, FREQ {emitter.freq}")
+    parts.append(f"actor {list(network.actor_hidden)}, critic "
+                 f"{network.critic_obs_units}+{network.critic_action_units} -> "
+                 f"{list(network.critic_hidden)}")
+    if config.task_kwargs:
+        parts.append("task " + ", ".join(f"{k}={v}" for k, v in config.task_kwargs.items()))
+    parts.append(f"budget {config.loop.total_map_updates:,} map updates")
+    return "; ".join(parts)
 
 
 @contextlib.contextmanager

@@ -4,7 +4,8 @@
 ``"mmprl"`` (paper Algorithm 1), ``"map_elites"`` (the map-creation baseline) or
 ``"ddpg"`` (the standalone DDPG adaptation baseline). Every method has ``smoke``
 (seconds, for tests), ``demo`` (the default: a useful result on a 2-core laptop) and
-``paper`` (the paper's values and budget). A recipe's ``--config FILE`` and ``--set
+``paper`` (the paper's values and budget); MMPRL also has ``long`` (about 2 hours on a
+2-core laptop). A recipe's ``--config FILE`` and ``--set
 key=value`` change any field of the preset it starts from.
 """
 
@@ -42,9 +43,17 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
                                    buffer_size=10_000)),
                 loop=_loop(12, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
+            # About 30 minutes on both cores of a quiet 2-core machine (`make demo`, Ray
+            # backend: 3,600 map updates in 30.1 min, docs/results.md); the map's 20 best
+            # elites are re-run on 5 fresh episodes every 1,000 map updates.
             "demo": RunConfig("walker2d", MMPRLConfig(
                 i_init=_split(8, 60, 120), ddpg=_FAST.replace(buffer_size=300_000)),
-                loop=_loop(4_000, log=5, checkpoint=25)),
+                loop=_loop(3_600, log=5, checkpoint=25, reevaluate_every=125)),
+            # About 2 hours on both cores: four demos' budget at the demo's measured rate,
+            # I_init scaled with it.
+            "long": RunConfig("walker2d", MMPRLConfig(
+                i_init=_split(8, 240, 480), ddpg=_FAST.replace(buffer_size=1_000_000)),
+                loop=_loop(14_400, log=10, checkpoint=50, reevaluate_every=500)),
             "paper": RunConfig("walker2d", MMPRLConfig(save_replay=False),
                                loop=_loop(321_000, log=5, checkpoint=50)),
         },
@@ -57,10 +66,20 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
             # The hexapod's networks are 150x the Walker2D's (0.5 M parameters an agent):
             # one update of 8 agents at batch 256 took about 0.2 s here, so the demo uses
             # batches of 64 and 100 updates per 1000 steps (docs/map_creation.md).
+            # The reward read so that walking pays more than standing (dx as a velocity and
+            # Gym Ant's contact cost, docs/hexapod.md "Reward readings"); agents learn alone
+            # for a quarter / half of the run before they start from elites.
             "demo": RunConfig("hexapod", MMPRLConfig(
-                i_init=_split(8, 15, 30),
+                i_init=_split(8, 60, 120),
                 ddpg=_FAST.replace(buffer_size=200_000, batch_size=64, updates_per_block=100)),
-                loop=_loop(800, log=2, checkpoint=10), task_kwargs=_STAIRS),
+                loop=_loop(2_000, log=2, checkpoint=10, reevaluate_every=100),
+                task_kwargs={**_STAIRS, "reward": "gym_ant"}),
+            # About 2 hours on both cores: three demos' budget.
+            "long": RunConfig("hexapod", MMPRLConfig(
+                i_init=_split(8, 180, 360),
+                ddpg=_FAST.replace(buffer_size=500_000, batch_size=64, updates_per_block=100)),
+                loop=_loop(6_000, log=5, checkpoint=25, reevaluate_every=250),
+                task_kwargs={**_STAIRS, "reward": "gym_ant"}),
             "paper": RunConfig("hexapod", MMPRLConfig(save_replay=False),
                                loop=_loop(61_000, log=5, checkpoint=50), task_kwargs=_STAIRS),
         },
@@ -113,7 +132,7 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
         },
     },
 }
-"""Per method and domain: ``smoke``, ``demo`` (the default) and ``paper``."""
+"""Per method and domain: ``smoke``, ``demo`` (the default), ``paper``; MMPRL: ``long``."""
 
 
 def preset(method: str, domain: str, name: str) -> RunConfig:
