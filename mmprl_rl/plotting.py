@@ -20,7 +20,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_adaptation", "plot_map_creation", "plot_trial_curves", "read_metrics"]
+__all__ = ["plot_adaptation", "plot_map_creation", "plot_map_quality", "plot_trial_curves",
+           "read_metrics"]
 
 
 def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
@@ -47,6 +48,39 @@ def plot_map_creation(runs: Mapping[str, str | Path], path: str | Path) -> Path:
     for ax in (ax_cov, ax_perf):
         ax.grid(alpha=0.3)
         ax.legend()
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_map_quality(run_dir: str | Path, path: str | Path, *, title: str = "") -> Path:
+    """Elites, stored best and re-evaluated best of one run against wall time and env steps.
+
+    Reads the run's ``metrics.csv`` and ``reevaluation.csv`` (written by
+    :class:`~mmprl_rl.qd.QDLoop`; the re-evaluated best is the highest median over fresh
+    episodes of the map's best elites, :func:`mmprl_rl.reevaluation.reevaluate`).
+    """
+    run_dir = Path(run_dir)
+    metrics = read_metrics(run_dir / "metrics.csv")
+    fresh_path = run_dir / "reevaluation.csv"
+    fresh = read_metrics(fresh_path) if fresh_path.exists() else None
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, (x, label, scale) in zip(axes, (("wall_time", "run wall time (min)", 60.0),
+                                            ("env_steps", "env steps (M)", 1e6)), strict=True):
+        ax.plot(metrics[x] / scale, metrics["num_elites"], color="tab:blue")
+        ax.set_xlabel(label)
+        ax.set_ylabel("elites", color="tab:blue")
+        right = ax.twinx()
+        right.plot(metrics[x] / scale, metrics["obj_max"], color="tab:orange",
+                   label="stored best")
+        if fresh is not None:
+            right.plot(fresh[x] / scale, fresh["best_median"], "o-", color="tab:green",
+                       label="re-evaluated best (median)")
+            right.plot(fresh[x] / scale, fresh["mean_of_medians"], "s--", color="tab:olive",
+                       label="re-evaluated mean of the best")
+        right.set_ylabel("distance (m)")
+        right.legend(loc="upper left", fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 

@@ -185,6 +185,10 @@ def test_reevaluation_records_fresh_episodes_and_leaves_the_map_alone(tmp_path):
     assert float(rows[-1]["best_median"]) == pytest.approx(fresh.best_median)
     assert float(rows[-1]["stored_best"]) == pytest.approx(run.archive.stats.obj_max)
     assert run.summary()["reevaluated"]["best_median"] == pytest.approx(fresh.best_median)
+    from mmprl_rl.plotting import plot_map_quality
+
+    figure = plot_map_quality(tmp_path / "run", tmp_path / "quality.png")
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure.stat().st_size > 10_000
     # resumed after its round-3 checkpoint: rows after round 3 are written once again
     part = QDLoop(config, out_dir=tmp_path / "part", tensorboard=False)
     for _ in range(4):
