@@ -201,15 +201,17 @@ def build_critic(config: NetworkConfig, *, observation_key: str = "observation",
                          out_keys=["state_action_value"])
 
 
-def snapshot_template(config: NetworkConfig) -> TensorDict:
+def snapshot_template(config: NetworkConfig, *, parts: Sequence[str] = ("actor", "critic")
+                      ) -> TensorDict:
     """A detached snapshot ``{"actor": ..., "critic": ...}`` of freshly built networks.
 
     Its structure (keys, shapes, dtypes) is what a map stores per elite (paper
-    Algorithm 1 keeps the actor and the critic); the values are a fresh initialisation.
+    Algorithm 1 keeps the actor and the critic; ``parts=("actor",)`` is the map a robot
+    needs, without critics); the values are a fresh initialisation.
     """
-    actor = TensorDict.from_module(build_actor(config))
-    critic = TensorDict.from_module(build_critic(config))
-    return TensorDict({"actor": actor, "critic": critic}, batch_size=[]).detach().clone()
+    built = {"actor": lambda: build_actor(config), "critic": lambda: build_critic(config)}
+    return TensorDict({part: TensorDict.from_module(built[part]()) for part in parts},
+                      batch_size=[]).detach().clone()
 
 
 def _load_params(module: nn.Module, params: TensorDictBase, what: str) -> None:

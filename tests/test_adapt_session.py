@@ -21,6 +21,7 @@ from mmprl_rl.adaptation.session import (
     AdaptationSession,
     SessionError,
 )
+from mmprl_rl.archive import GridArchive
 from mmprl_rl.envs import load_domain, make_dm_env
 from mmprl_rl.evaluation import evaluate_actors
 from mmprl_rl.map_files import map_fingerprint
@@ -361,3 +362,32 @@ def test_a_second_command_while_one_runs_is_refused(tmp_path):
         holder.wait()
     with hold_run_dir(tmp_path / "s"):  # released by the kill
         pass
+
+
+def test_a_map_without_critics_saves_loads_exports_and_adapts(tmp_path):
+    archive = small_map("walker2d", n=8, seed=3)
+    actors = archive.actors_only(batch=3)  # several batches
+    assert actors.parts == ("actor",) and archive.parts == ("actor", "critic")
+    actors.save(tmp_path / "actors")
+    loaded = GridArchive.load(tmp_path / "actors")
+    assert loaded.parts == ("actor",) and loaded.map_updates == archive.map_updates
+    assert loaded.layout.nbytes < archive.layout.nbytes
+    for full, slim in zip(archive, loaded, strict=True):
+        assert (full.cell, full.performance, full.agent_id, full.map_update) == (
+            slim.cell, slim.performance, slim.agent_id, slim.map_update)
+        assert list(slim.snapshot.keys()) == ["actor"]
+        assert (slim.snapshot["actor"] == full.snapshot["actor"]).all()
+    # the session on the actor-only map suggests what it suggests on the full one
+    archive.save(tmp_path / "full")
+    cells = []
+    for name in ("full", "actors"):
+        session = AdaptationSession.start(tmp_path / name, tmp_path / f"s_{name}",
+                                          max_trials=2)
+        shown = session.next(formats=("torch_export",))
+        assert shown.policy["torch_export"].is_file()
+        session.tell(1.5)
+        cells.append((shown.cell, session.next(export=False).cell))
+    assert cells[0] == cells[1]
+    with pytest.raises(ValueError, match=r"parts must be \('actor', 'critic'\) or"):
+        GridArchive(archive.descriptor_space, network_config=archive.network_config,
+                    domain="walker2d", parts=("critic",))

@@ -39,8 +39,11 @@ from mmprl_rl.archive.storage import (
 from mmprl_rl.checkpoint import atomic_write_dir, readable_dir
 from mmprl_rl.networks import NetworkConfig, snapshot_template
 
-__all__ = ["PROVENANCE_FIELDS", "AddResult", "AddStatus", "Elite", "EmptyArchiveError",
-           "GridArchive", "Sample", "SingleAddResult", "elite_fields"]
+SNAPSHOT_PARTS = ("actor", "critic")
+"""What an elite of the paper's map holds (Algorithm 1 stores and re-selects both)."""
+
+__all__ = ["PROVENANCE_FIELDS", "SNAPSHOT_PARTS", "AddResult", "AddStatus", "Elite",
+           "EmptyArchiveError", "GridArchive", "Sample", "SingleAddResult", "elite_fields"]
 
 Cell = int | Sequence[int] | np.ndarray
 
@@ -197,7 +200,8 @@ class GridArchive:
     def __init__(self, descriptor_space: DescriptorSpace, *, network_config: NetworkConfig,
                  domain: str, storage: str = "memory", path: str | Path | None = None,
                  config: Mapping[str, Any] | None = None, qd_offset: float = 0.0,
-                 chunk_size: int | None = None) -> None:
+                 chunk_size: int | None = None,
+                 parts: Sequence[str] = SNAPSHOT_PARTS) -> None:
         if not isinstance(descriptor_space, DescriptorSpace):
             raise TypeError(f"descriptor_space must be a DescriptorSpace, got "
                             f"{type(descriptor_space).__name__}")
@@ -221,7 +225,13 @@ class GridArchive:
         self._qd_offset = float(qd_offset)
         self._grid_shape = tuple(descriptor_space.grid_shape)
         self._num_cells = int(np.prod(self._grid_shape))
-        self._layout = SnapshotLayout.from_template(snapshot_template(network_config))
+        parts = tuple(parts)
+        if parts not in (SNAPSHOT_PARTS, ("actor",)):
+            raise ValueError(f"parts must be ('actor', 'critic') or ('actor',) (a map "
+                             f"without critics), got {parts}")
+        self._parts = parts
+        self._layout = SnapshotLayout.from_template(snapshot_template(network_config,
+                                                                      parts=parts))
         self._cell_slot = np.full(self._num_cells, -1, dtype=np.int64)
         self._fields = ArrayStore(elite_fields(descriptor_space.ndim))
         self._map_updates = 0
@@ -254,6 +264,12 @@ class GridArchive:
     def layout(self) -> SnapshotLayout:
         """Structure of one snapshot."""
         return self._layout
+
+    @property
+    def parts(self) -> tuple[str, ...]:
+        """What each elite holds: ``("actor", "critic")``, or ``("actor",)`` for a map
+        made by :meth:`actors_only`."""
+        return self._parts
 
     @property
     def domain(self) -> str:
@@ -632,6 +648,27 @@ class GridArchive:
                              "tensordict": tensordict.__version__}}
 
 
+    def actors_only(self, *, batch: int = 256) -> GridArchive:
+        """A copy of the map without the critics: the same cells, performances,
+        descriptors and provenance, each elite's actor only (in memory).
+
+        A robot-side laptop needs the actors (and M-BOA only the cells and
+        performances); the critics are half or more of a map's size. MMPRL cannot
+        continue from such a map (Algorithm 1 re-selects actor AND critic).
+        """
+        copy = GridArchive(self._space, network_config=self._network_config,
+                           domain=self._domain, config=self._config, qd_offset=self._qd_offset,
+                           parts=("actor",))
+        fields = self._fields
+        for start in range(0, len(self), batch):
+            slots = np.arange(start, min(start + batch, len(self)))
+            actors = self._storage.read(slots).select("actor")
+            copy.add(actors, fields["performance"][slots], fields["raw_descriptor"][slots],
+                     **{name: fields[name][slots] for name in PROVENANCE_FIELDS})
+        copy._map_updates = self._map_updates
+        copy._stats = None
+        return copy
+
     def save(self, path: str | Path) -> Path:
         """Saves the map to the directory ``path``, atomically (docs/archive.md).
 
@@ -720,9 +757,13 @@ class GridArchive:
         if list(space.grid_shape) != meta["grid_shape"]:
             raise ArchiveFormatError(f"archive {str(path)!r}: grid shape {meta['grid_shape']}"
                                      f" differs from its descriptor bins {space.grid_shape}")
+        parts = tuple(dict.fromkeys(_first_key(leaf.key) for leaf in layout.leaves))
+        if parts not in (SNAPSHOT_PARTS, ("actor",)):
+            raise ArchiveFormatError(f"archive {str(path)!r} stores snapshot parts {parts}; "
+                                     f"known: {SNAPSHOT_PARTS} or ('actor',)")
         archive = cls(space, network_config=network_config, domain=meta["domain"],
                       config=meta["config"], qd_offset=float(meta["qd_offset"]),
-                      storage=storage, path=storage_path, chunk_size=chunk_size)
+                      storage=storage, path=storage_path, chunk_size=chunk_size, parts=parts)
         try:
             archive._fill_from(saved, layout, storage=storage, storage_path=storage_path,
                                where=str(path))
@@ -773,3 +814,8 @@ class GridArchive:
         self._fields.write(np.arange(n), arrays)
         self._cell_slot[cells] = np.arange(n, dtype=np.int64)
         self._map_updates = int(saved.meta["map_updates"])
+
+
+def _first_key(key: Any) -> str:
+    """The top-level part (``"actor"`` / ``"critic"``) of a layout leaf's key."""
+    return key[0] if isinstance(key, tuple) else str(key).split(".")[0]
