@@ -78,9 +78,11 @@ def test_td3_target_is_the_min_of_twins_at_the_smoothed_target_action() -> None:
     ens = DDPGEnsemble(cfg, WIDE, n, seed=3)
     assert not torch.equal(ens.critic_params["module", "head", "1", "weight"],
                            ens.critic2_params["module", "head", "1", "weight"])
-    with torch.no_grad():  # targets that differ from the online networks
+    with torch.no_grad():  # targets that differ from the online networks (seeded)
+        perturb = torch.Generator().manual_seed(11)
         for name in ("target_actor", "target_critic", "target_critic2"):
-            ens._networks[name].apply_(lambda x: x + 0.3 * torch.randn_like(x))
+            ens._networks[name].apply_(
+                lambda x: x + 0.3 * torch.randn(x.shape, generator=perturb))
     # the smoothing noise: the agent's own generator, one [B, a] normal per update, times
     # 0.4 half-widths (0.8), clipped at 0.5 half-widths (1.0)
     noise = ens._smoothing_noise(3)
