@@ -129,10 +129,9 @@ class NetworkSizes(Config):
 
 
 def run_network(run: Any) -> NetworkConfig:
-    """The networks of a run: its domain's (:func:`domain_network`) with ``run.network``."""
-    base = domain_network(run.domain)
-    sizes = getattr(run, "network", None)
-    return sizes.apply(base) if sizes is not None else base
+    """The networks of a :class:`~mmprl_rl.qd.RunConfig`: its domain's
+    (:func:`domain_network`) with ``run.network`` applied."""
+    return run.network.apply(domain_network(run.domain))
 
 
 def domain_network(domain: str) -> NetworkConfig:

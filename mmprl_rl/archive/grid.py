@@ -42,6 +42,8 @@ from mmprl_rl.networks import NetworkConfig, snapshot_template
 SNAPSHOT_PARTS = ("actor", "critic")
 """What an elite of the paper's map holds (Algorithm 1 stores and re-selects both)."""
 
+_KNOWN_PARTS = (SNAPSHOT_PARTS, ("actor",))  # the paper's map, and one without critics
+
 __all__ = ["PROVENANCE_FIELDS", "SNAPSHOT_PARTS", "AddResult", "AddStatus", "Elite",
            "EmptyArchiveError", "GridArchive", "Sample", "SingleAddResult", "elite_fields"]
 
@@ -226,7 +228,7 @@ class GridArchive:
         self._grid_shape = tuple(descriptor_space.grid_shape)
         self._num_cells = int(np.prod(self._grid_shape))
         parts = tuple(parts)
-        if parts not in (SNAPSHOT_PARTS, ("actor",)):
+        if parts not in _KNOWN_PARTS:
             raise ValueError(f"parts must be ('actor', 'critic') or ('actor',) (a map "
                              f"without critics), got {parts}")
         self._parts = parts
@@ -757,8 +759,8 @@ class GridArchive:
         if list(space.grid_shape) != meta["grid_shape"]:
             raise ArchiveFormatError(f"archive {str(path)!r}: grid shape {meta['grid_shape']}"
                                      f" differs from its descriptor bins {space.grid_shape}")
-        parts = tuple(dict.fromkeys(_first_key(leaf.key) for leaf in layout.leaves))
-        if parts not in (SNAPSHOT_PARTS, ("actor",)):
+        parts = tuple(dict.fromkeys(leaf.key[0] for leaf in layout.leaves))
+        if parts not in _KNOWN_PARTS:
             raise ArchiveFormatError(f"archive {str(path)!r} stores snapshot parts {parts}; "
                                      f"known: {SNAPSHOT_PARTS} or ('actor',)")
         archive = cls(space, network_config=network_config, domain=meta["domain"],
@@ -814,8 +816,3 @@ class GridArchive:
         self._fields.write(np.arange(n), arrays)
         self._cell_slot[cells] = np.arange(n, dtype=np.int64)
         self._map_updates = int(saved.meta["map_updates"])
-
-
-def _first_key(key: Any) -> str:
-    """The top-level part (``"actor"`` / ``"critic"``) of a layout leaf's key."""
-    return key[0] if isinstance(key, tuple) else str(key).split(".")[0]
