@@ -136,6 +136,14 @@ def test_refusals_name_the_problem(tmp_path):
         with pytest.raises(SessionError, match="changed on disk since the session started"):
             command(AdaptationSession(tmp_path / "s"))
     assert (tmp_path / "s" / SESSION_FILE).read_bytes() == before
+    # the map moved away, or replaced by a directory that holds no map: one line each
+    (tmp_path / "map").rename(tmp_path / "moved")
+    with pytest.raises(SessionError, match=r"map '.*map' is missing \(moved or deleted"):
+        AdaptationSession(tmp_path / "s").status()
+    (tmp_path / "map").mkdir()
+    with pytest.raises(SessionError, match=r"is not an mmprl_rl map: no meta.json"):
+        AdaptationSession(tmp_path / "s").status()
+    assert (tmp_path / "s" / SESSION_FILE).read_bytes() == before
 
 
 def test_next_exports_the_suggested_policy_once_and_export_best(tmp_path):

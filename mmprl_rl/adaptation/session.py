@@ -195,25 +195,25 @@ class SessionStatus:
 
 # -- the map ----------------------------------------------------------------------------
 
-def _record_files(map_dir: Path) -> tuple[Path, ...]:
-    """:func:`mmprl_rl.map_files.record_files`, its errors as one :class:`SessionError`."""
+@contextmanager
+def _map_errors(map_dir: Path) -> Iterator[None]:
+    """The map's missing or unreadable files as one :class:`SessionError`."""
     try:
-        return record_files(map_dir)
+        yield
     except FileNotFoundError:
         raise SessionError(f"map {str(map_dir)!r} is missing (moved or deleted since the "
                            f"session started?)") from None
-    except ValueError as err:
+    except ValueError as err:  # no map's meta.json there, or an unreadable pointer
         raise SessionError(f"map {str(map_dir)!r}: {err}") from None
+    except OSError as err:
+        raise SessionError(f"map {str(map_dir)!r}: cannot read it: "
+                           f"{err.strerror or err}") from err
 
 
 def _fingerprint(map_dir: Path) -> str:
     """:func:`mmprl_rl.map_files.map_fingerprint`, its errors as one :class:`SessionError`."""
-    _record_files(map_dir)
-    try:
+    with _map_errors(map_dir):
         return map_fingerprint(map_dir)
-    except OSError as err:
-        raise SessionError(f"map {str(map_dir)!r}: cannot read it: "
-                           f"{err.strerror or err}") from err
 
 
 @dataclass(frozen=True)
@@ -228,7 +228,8 @@ class _MapColumns:
 def _read_columns(map_dir: Path) -> _MapColumns:
     """The cells, normalised descriptors and performances, exactly as
     :func:`~mmprl_rl.adaptation.experiments.mboa_for_archive` gives them to M-BOA."""
-    files = _record_files(map_dir)
+    with _map_errors(map_dir):
+        files = record_files(map_dir)
     meta = json.loads(files[-2].read_text())
     space = DescriptorSpace.from_dict(meta["descriptor_space"])
     with np.load(files[-1], allow_pickle=False) as data:
