@@ -30,7 +30,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
+import importlib.util
 import json
+import os
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -44,8 +46,8 @@ from mmprl_rl.config import ConfigError, apply_overrides, load_file, merge
 from mmprl_rl.presets import PRESETS, preset
 from mmprl_rl.qd import RunConfig
 
-__all__ = ["LIBRARY_ERRORS", "build_parser", "check_scenarios", "describe",
-           "library_errors_as_one_line", "main", "resolve_config"]
+__all__ = ["BACKENDS", "LIBRARY_ERRORS", "build_parser", "check_scenarios", "describe",
+           "library_errors_as_one_line", "main", "resolve_backend", "resolve_config"]
 
 _TITLES = {"mmprl": "MMPRL map creation (paper Algorithm 1)",
            "map_elites": "MAP-Elites, the map-creation baseline (paper Sec. IV-E-1)",
@@ -78,6 +80,39 @@ def _seed(text: str) -> int:
 
 def _count(text: str) -> int:
     return _integer(text, 1, None, "a positive integer")
+
+
+BACKENDS = ("auto", "local", "ray")
+"""The ``--backend`` choices of the DDPG recipes (``auto`` resolves with
+:func:`resolve_backend`)."""
+
+
+def resolve_backend(requested: str, *, preset: str | None, cpu_count: int | None = None,
+                    ray_installed: bool | None = None) -> str:
+    """The backend a run uses: ``"local"`` or ``"ray"``.
+
+    ``auto`` picks Ray (both cores of a laptop, the same map as the local backend) when
+    Ray is installed, the machine has more than one CPU and the preset is not ``smoke``
+    (a run of seconds, which Ray's start of a few seconds would dominate); otherwise
+    ``local``.
+
+    Args:
+        requested: ``"auto"``, ``"local"`` or ``"ray"``.
+
+    Keyword Args:
+        preset: The run's preset name (``None``: the default, ``demo``).
+        cpu_count: CPUs of this machine (default: ``os.cpu_count()``).
+        ray_installed: Whether Ray can be imported (default: looked up).
+    """
+    if requested not in BACKENDS:
+        raise ConfigError(f"backend {requested!r} is not one of {', '.join(BACKENDS)}")
+    if requested != "auto":
+        return requested
+    if cpu_count is None:
+        cpu_count = os.cpu_count() or 1
+    if ray_installed is None:
+        ray_installed = importlib.util.find_spec("ray") is not None
+    return "ray" if ray_installed and cpu_count > 1 and preset != "smoke" else "local"
 
 
 def build_parser(method: str, *, domain: str | None = None) -> argparse.ArgumentParser:
@@ -115,9 +150,12 @@ def build_parser(method: str, *, domain: str | None = None) -> argparse.Argument
                         help="import a module (or .py file) first, e.g. a custom emitter "
                              "or domain; repeatable")
     if method != "map_elites":
-        parser.add_argument("--backend", default="local", choices=["local", "ray"],
-                            help="local (default): all agents in this process; ray: groups "
-                                 "of agents as Ray actors (pip install .[ray])")
+        parser.add_argument("--backend", default="auto", choices=list(BACKENDS),
+                            help="auto (default): ray when Ray is installed, the machine has "
+                                 "more than one CPU and the preset is not smoke, else local; "
+                                 "local: all agents in this process, on one core; ray: groups "
+                                 "of agents as Ray actors, one per CPU (pip install .[ray]); "
+                                 "the same map on every backend")
         parser.add_argument("--address", default=None, metavar="auto|HOST:PORT",
                             help="with --backend ray: the Ray cluster to join (default: "
                                  "start Ray on this machine's CPUs)")
@@ -168,14 +206,16 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
     parser = build_parser(method, domain=domain)
     args = parser.parse_args(argv)
     domain = domain or args.domain
-    backend = getattr(args, "backend", "local")
+    requested = getattr(args, "backend", "local")
     for flag in ("address", "workers"):
-        if backend != "ray" and getattr(args, flag, None) is not None:
+        if requested != "ray" and getattr(args, flag, None) is not None:
             parser.error(f"argument --{flag}: {getattr(args, flag)} needs --backend ray")
     for plugin in args.plugin:
         import_plugin(plugin)
     torch.set_num_threads(1)
     out = args.out or Path("runs") / f"{method}_{domain}_{args.preset or 'demo'}"
+
+    backend = "local"
 
     def build_emitter(config: RunConfig):
         if backend != "ray":
@@ -188,8 +228,10 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
     with _one_line_errors(out):
         config = None if args.resume else resolve_config(method, domain, args)
         with hold_run_dir(out):
+            chosen = _check_resume(method, domain, args, out) if args.resume else (
+                args.preset or "demo")
+            backend = resolve_backend(requested, preset=chosen)
             if args.resume:
-                chosen = _check_resume(method, domain, args, out)
                 loop = QDLoop.resume(out, emitter=build_emitter,
                                      total_map_updates=args.map_updates,
                                      total_env_steps=args.env_steps)
@@ -197,20 +239,21 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
                 if (out / "checkpoints" / "latest.json").exists():
                     raise ConfigError(f"{out} already holds a run: pass --resume to continue "
                                       f"it, or choose another --out (nothing was overwritten)")
-                chosen = args.preset or "demo"
                 atomic_write_json({"method": method, "preset": chosen}, out / RECIPE_FILE)
                 loop = QDLoop(config, out_dir=out, emitter=build_emitter)
             # what runs, on stderr with the progress bar: stdout stays the JSON summary
-            print(describe(loop.config, loop.emitter.network_config, preset=chosen),
-                  file=sys.stderr, flush=True)
+            print(describe(loop.config, loop.emitter.network_config, preset=chosen,
+                           backend=backend), file=sys.stderr, flush=True)
             loop.run(progress=not args.no_progress)
     print(json.dumps({"method": method, "preset": chosen, **loop.summary()}, indent=2))
     return 0
 
 
-def describe(config: RunConfig, network: Any, *, preset: str) -> str:
+def describe(config: RunConfig, network: Any, *, preset: str,
+             backend: str | None = None) -> str:
     """One line saying what a run runs: emitter, mutation and its settings, networks,
-    task, budget (printed by the recipes before the first round)."""
+    task, budget and, when given, the backend (printed by the recipes before the first
+    round)."""
     emitter = config.emitter
     parts = [f"{config.domain}, preset {preset}, seed {config.seed}: emitter "
              f"{type(emitter).kind}"]
@@ -228,6 +271,8 @@ def describe(config: RunConfig, network: Any, *, preset: str) -> str:
     if config.task_kwargs:
         parts.append("task " + ", ".join(f"{k}={v}" for k, v in config.task_kwargs.items()))
     parts.append(f"budget {config.loop.total_map_updates:,} map updates")
+    if backend is not None:
+        parts.append(f"backend {backend}")
     return "; ".join(parts)
 
 

@@ -16,7 +16,8 @@ import torch
 
 from mmprl_rl import checkpoint
 from mmprl_rl.checkpoint import RunDirBusyError, atomic_torch_save, hold_run_dir
-from mmprl_rl.cli import main
+from mmprl_rl.cli import main, resolve_backend
+from mmprl_rl.config import ConfigError
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
 
@@ -198,6 +199,34 @@ def test_bad_arguments_end_with_one_line_and_status_2(tmp_path, capsys, method, 
     error = capsys.readouterr().err.strip().splitlines()[-1]
     assert f"argument {flag}: " in error and value in error
     assert not out.exists()  # checked before anything was built or written
+
+
+@pytest.mark.parametrize(("requested", "preset_name", "cpus", "ray", "chosen"), [
+    ("auto", "demo", 2, True, "ray"),    # a laptop with Ray: both cores
+    ("auto", None, 2, True, "ray"),      # no --preset: the demo
+    ("auto", "long", 16, True, "ray"),
+    ("auto", "smoke", 2, True, "local"),  # seconds long: Ray's start would dominate
+    ("auto", "demo", 1, True, "local"),   # one CPU: nothing to gain
+    ("auto", "demo", 2, False, "local"),  # Ray not installed
+    ("local", "demo", 2, True, "local"),
+    ("ray", "smoke", 1, True, "ray"),     # asked for: always honoured
+])
+def test_auto_backend_uses_ray_where_it_brings_cores(requested, preset_name, cpus, ray,
+                                                     chosen):
+    assert resolve_backend(requested, preset=preset_name, cpu_count=cpus,
+                           ray_installed=ray) == chosen
+
+
+def test_an_unknown_backend_is_named_with_the_choices():
+    with pytest.raises(ConfigError, match="backend 'gpu' is not one of auto, local, ray"):
+        resolve_backend("gpu", preset="demo")
+
+
+def test_the_recipe_says_which_backend_it_chose(tmp_path, capsys):
+    assert main("mmprl", [*SMOKE, "--out", str(tmp_path / "run"), "--map-updates", "2"],
+                domain="walker2d") == 0
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line.startswith("walker2d, preset smoke") and line.endswith("; backend local")
 
 
 # -- disk trouble -----------------------------------------------------------------------
