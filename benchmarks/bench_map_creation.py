@@ -14,10 +14,11 @@ Baselines, measured in the same invocation:
 * default: the straightforward TorchRL loop, one agent at a time (the test suite's
   reference TorchRL ``DDPGLoss`` agent, ``tests/reference_ddpg.py``; a ``Collector`` over one
   env; evaluation in one env);
-* ``--against REV``: the same rounds through the map-creation driver of commit ``REV``
-  (the code before the QD loop: ``MapCreation.run_round``), from a git worktree of it,
-  each side in its own process, alternating ``--repeats`` times; printed: every rate, the
-  medians and new / old.
+* ``--against REV``: the same rounds at commit ``REV``, from a git worktree of it: its
+  QD loop, or for a commit before the QD loop its map-creation driver
+  (``MapCreation.run_round``); each side in its own process, alternating ``--repeats``
+  times; printed: every rate, the medians and new / old. Each side runs its own
+  ``--preset``, so compare commits whose preset does the same work per round.
 
 Also printed: the ratio to the paper's rate (Walker2D 321,000 updates in 9 days =
 0.41/s; hexapod 61,000 in 2 weeks = 0.050/s).
@@ -125,22 +126,30 @@ def bench_one_at_a_time(domain: str, preset: str, iterations: int) -> float:
 
 
 def bench_old(rev: str, domain: str, preset: str, rounds: int) -> float:
-    """Map updates/s of commit ``rev``'s driver, in a subprocess inside its worktree."""
+    """Map updates/s of commit ``rev``, in a subprocess inside a worktree of it.
+
+    A commit with the QD loop (``mmprl_rl/qd``) is timed with its own :func:`bench_loop`;
+    an older one with its map-creation driver (``OLD_SNIPPET``).
+    """
     tree = Path(tempfile.gettempdir()) / f"mmprl_bench_{rev}"
     if not tree.exists():
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
                        check=True, capture_output=True)
+    if (tree / "mmprl_rl" / "qd").is_dir():
+        return bench_new_subprocess(domain, preset, rounds, root=tree)
     out = subprocess.run([sys.executable, "-c", OLD_SNIPPET, domain, preset, str(rounds),
                           str(SMALL_BUFFER)], cwd=tree, check=True, capture_output=True,
                          text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])["rate"]
 
 
-def bench_new_subprocess(domain: str, preset: str, rounds: int) -> float:
-    code = ("import sys; sys.path.insert(0, 'benchmarks'); import torch; "
-            "torch.set_num_threads(1); import bench_map_creation as b; "
+def bench_new_subprocess(domain: str, preset: str, rounds: int, *, root: Path = ROOT
+                         ) -> float:
+    """Map updates/s of the QD loop of the tree at ``root``, in a subprocess."""
+    code = ("import sys; sys.path.insert(0, '.'); sys.path.insert(0, 'benchmarks'); "
+            "import torch; torch.set_num_threads(1); import bench_map_creation as b; "
             f"print(b.bench_loop({domain!r}, {preset!r}, {rounds}))")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True,
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, check=True,
                          capture_output=True, text=True)
     return float(out.stdout.strip().splitlines()[-1])
 
