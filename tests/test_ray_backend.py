@@ -233,6 +233,33 @@ time.sleep(600)
 """
 
 
+NICENESS_DRIVER = """
+import os
+from mmprl_rl.emitters.ray_agents import RayBackend
+from mmprl_rl.presets import preset
+config = preset("mmprl", "walker2d", "smoke")
+config = config.replace(emitter=config.emitter.replace(num_agents=1, i_init=(2,)))
+with RayBackend(config, num_workers=1, ray_init_kwargs={
+        "num_cpus": 1, "log_to_driver": False, "object_store_memory": 128 * 2**20}) as b:
+    print(os.getpriority(os.PRIO_PROCESS, 0),
+          os.getpriority(os.PRIO_PROCESS, b.worker_pids()[0]), flush=True)
+"""
+
+
+@pytest.mark.slow
+def test_workers_of_a_ray_the_backend_starts_run_at_the_drivers_priority():
+    """Ray's default starts workers at nice 15, where any other busy program takes their
+    cores; the backend's own Ray gives them the driver's niceness (3 above this one's)."""
+    env = {k: v for k, v in os.environ.items() if k != "RAY_worker_niceness"}
+    expected = min(os.nice(0) + 3, 19)
+    out = subprocess.run([sys.executable, "-c", NICENESS_DRIVER], env=env,
+                         capture_output=True, text=True, timeout=120,
+                         preexec_fn=lambda: os.nice(3))
+    assert out.returncode == 0, out.stderr[-2000:]
+    driver, worker = map(int, out.stdout.split())
+    assert driver == expected and worker == driver
+
+
 def descendants(root):
     """Pids of the processes under ``root`` (Linux /proc), with their start times."""
     table = {}

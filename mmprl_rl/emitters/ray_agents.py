@@ -24,6 +24,10 @@ emitter calls :meth:`RayBackend.run_iteration` once a round, as with the local b
   on. The map, held by the loop, loses nothing; the restarted agents lose what they
   learnt since the checkpoint, so such a run is no longer bit-identical to an
   uninterrupted one.
+* When the backend starts Ray on this machine, its workers run at this process's
+  priority: Ray's default would start them at nice 15 (``worker_niceness``, meant to keep
+  a cluster node's services responsive), where any other busy program on a laptop, even
+  a niced one, takes their cores. ``RAY_worker_niceness`` set in the environment wins.
 * When the backend starts Ray itself, Ray's processes end with this one: Ray's own
   atexit and SIGTERM handlers shut it down, and a small watchdog process stops what a
   ``SIGKILL`` of this process would leave running (docs/map_creation.md).
@@ -55,7 +59,10 @@ from mmprl_rl.emitters.local_agents import agent_states
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates
 
-__all__ = ["RayBackend", "agent_groups"]
+__all__ = ["WORKER_NICENESS_ENV", "RayBackend", "agent_groups"]
+
+WORKER_NICENESS_ENV = "RAY_worker_niceness"
+"""The environment variable Ray reads the niceness of its worker processes from."""
 
 
 def _import_ray() -> Any:
@@ -211,6 +218,10 @@ class RayBackend:
         self._watchdog = None
         if self._owns_ray:
             kwargs = {"include_dashboard": False, **(ray_init_kwargs or {})}
+            if address is None:
+                # Ray reads its settings from RAY_<name>: its workers add this niceness
+                # to the one they inherit (default 15), unless the user chose one
+                os.environ.setdefault(WORKER_NICENESS_ENV, "0")
             # Ray's own atexit and SIGTERM handlers shut it down when this process ends;
             # the watchdog stops what a kill without them (SIGKILL) would leave behind
             self._watchdog = _start_watchdog(ray)
