@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 FIG7_SCENARIOS = {"hexapod": ["T25", "T3"], "walker2d": ["L3", "H20"]}
 
 
+PER_TRIAL_FIELDS = ("best_so_far", "trial_cells", "trial_distances")  # lists: JSON only
 SEED_LIMIT = 2**32  # run r's simulation seed, seed + r, seeds numpy's RandomState
 
 
@@ -184,7 +185,8 @@ def run(args, scenarios):
     rows = [r.to_dict() for recs in records.values() for r in recs]
     (out / "runs.json").write_text(json.dumps(rows, indent=1))
     with open(out / "runs.csv", "w", newline="") as handle:
-        fields = [k for k in rows[0] if k != "best_so_far"]
+        # the per-trial lists live in runs.json only
+        fields = [k for k in rows[0] if k not in PER_TRIAL_FIELDS]
         writer = csv.DictWriter(handle, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)

@@ -46,6 +46,13 @@ def test_first_trial_is_the_maps_best_and_records_are_consistent():
         assert 1 <= rec.trials <= 4
         assert rec.post_adaptation == max(rec.best_so_far) >= rec.initial
         assert rec.best_so_far[0] == rec.initial
+        # the trials in order: the map's best first, each distance the one M-BOA was told
+        assert len(rec.trial_cells) == len(rec.trial_distances) == rec.trials
+        assert rec.trial_cells[0] == best_cell and rec.trial_distances[0] == rec.initial
+        assert rec.best_cell in rec.trial_cells
+        assert list(np.maximum.accumulate(rec.trial_distances)) == rec.best_so_far
+        assert all(c in archive for c in rec.trial_cells)
+        assert rec.to_dict()["trial_cells"][0] == list(best_cell)
         assert 0 < rec.sim_time_s <= rec.trials * 40 * 0.008 + 1e-9
     # two runs, two initial-state noises: the initial policy's distances differ
     assert records[0].initial != records[1].initial

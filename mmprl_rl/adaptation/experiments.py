@@ -11,6 +11,9 @@ reports:
 - ``initial``: the distance of the map's best elite (the first trial: with no data M-BOA
   suggests the map's best), i.e. what the robot gets without adaptation;
 - ``wall_time_s``, ``sim_time_s``: wall time of the run and simulated robot time;
+- ``best_so_far``, ``trial_cells``, ``trial_distances``: per trial in order, the best
+  distance so far, the cell tried and its distance (paper Fig. 7; the map report draws
+  the tested cells from them);
 - ``diverged_trials``: trials whose simulation diverged (dm_control's ``PhysicsError``: a
   non-finite or huge state, or a non-finite action). Such a trial is scored as a failure:
   its distance so far, but never more than 0 (standing still), so that a simulation that
@@ -107,11 +110,14 @@ class RunRecord:
     sim_time_s: float
     best_so_far: list[float] = field(default_factory=list)
     diverged_trials: int = 0
+    trial_cells: list[tuple[int, ...]] = field(default_factory=list)
+    trial_distances: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable form."""
         data = asdict(self)
         data["best_cell"] = list(self.best_cell)
+        data["trial_cells"] = [list(cell) for cell in self.trial_cells]
         return data
 
 
@@ -182,7 +188,9 @@ def adapt_in_scenario(archive: GridArchive, scenario: str, *, runs: int, seed: i
             initial=result.history[0].performance, best_cell=tuple(result.best.id),
             wall_time_s=time.perf_counter() - start,
             sim_time_s=runner.sim_steps * float(env.control_timestep()),
-            best_so_far=result.best_so_far, diverged_trials=runner.diverged))
+            best_so_far=result.best_so_far, diverged_trials=runner.diverged,
+            trial_cells=[tuple(t.id) for t in result.history],
+            trial_distances=[t.performance for t in result.history]))
         if progress is not None:
             progress.update(1)
     return records
