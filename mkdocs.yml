@@ -11,6 +11,7 @@ nav:
       - Walker2D: walker2d.md
       - Hexapod: hexapod.md
   - The map (archive): archive.md
+  - The map report (browser): map_report.md
   - DDPG agents: agents.md
   - Map creation: map_creation.md
   - M-BOA adaptation: adaptation.md

@@ -1,0 +1,391 @@
+"""What the map report shows, as compact JSON-ready data (no browser, no rendering).
+
+The map is drawn as the nested 2-D grid of the quality-diversity literature (paper Fig. 2
+style; :mod:`mmprl_rl.map_plots`): each elite gets the ``(row, col)`` of
+:func:`~mmprl_rl.map_plots.nested_grid`'s image, so the HTML and the matplotlib heatmap
+agree cell for cell. Per-elite values are parallel arrays of numbers (one list per field,
+not one object per cell) so that a 15,625-cell map stays small and parses at once:
+
+- ``index``: flat (row-major) cell index; ``row``/``col``: its place in the nested image;
+- ``distance``: the stored performance (m, rounded to 0.1 mm);
+- ``raw``: the raw descriptors, ``ndim`` values per elite one after another (rounded to
+  about 1e-4 of the widest entry's range);
+- ``agent``, ``iteration``, ``map_update``: provenance
+  (:data:`~mmprl_rl.archive.PROVENANCE_FIELDS`); ``wall``: seconds after ``wall_base``
+  (the earliest elite's ``time.time()``).
+
+A run directory adds its ``metrics.csv`` (map creation, paper Fig. 3) and
+``reevaluation.csv`` (the best elites re-run on fresh episodes,
+:mod:`mmprl_rl.reevaluation`); an output directory of ``recipes/adapt_eval.py`` adds the
+adaptation runs (trials to stop and distances after adaptation, paper Figs. 4-5;
+best-so-far curves, Fig. 7).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mmprl_rl.map_plots import nested_grid
+
+__all__ = ["EMPTY_COLOUR", "FORMAT", "MapSource", "ReportError", "adaptation_data",
+           "colour_scale", "find_map", "map_data", "metrics_data", "nested_positions"]
+
+FORMAT = 1
+"""Version of the data the report's script reads (``data["format"]``)."""
+
+EMPTY_COLOUR = "#d9d9d9"
+"""Colour of an empty cell (no colour of the scale is this grey)."""
+
+METRIC_COLUMNS = ("map_updates", "env_steps", "wall_time", "num_elites", "coverage",
+                  "obj_max", "qd_score")
+REEVALUATION_COLUMNS = ("map_updates", "env_steps", "wall_time", "stored_best", "best_median",
+                        "mean_of_medians", "top", "episodes")
+
+
+class ReportError(ValueError):
+    """An input of the report is missing, malformed or inconsistent.
+
+    Attributes:
+        source: Which input: ``"map"``, ``"adapt"``, ``"out"``, ``"x-dims"`` or
+            ``"y-dims"`` (the recipe's flag).
+        path: The file or directory at fault (for the dimensions: the value given).
+    """
+
+    def __init__(self, message: str, *, source: str, path: str | Path) -> None:
+        super().__init__(message)
+        self.source = source
+        self.path = str(path)
+
+
+@dataclass(frozen=True)
+class MapSource:
+    """Where a map and its run's records are.
+
+    Attributes:
+        map_dir: The saved map (a directory with ``meta.json``).
+        run_dir: The run directory holding ``metrics.csv`` (None: the map alone).
+    """
+
+    map_dir: Path
+    run_dir: Path | None
+
+
+def _is_map(path: Path) -> bool:
+    from mmprl_rl.map_files import record_files
+
+    try:
+        record_files(path)
+    except (FileNotFoundError, ValueError):
+        return False
+    return True
+
+
+def find_map(path: str | Path) -> MapSource:
+    """Finds the map behind ``path``: a saved map, a run directory with ``map/``, or a run
+    directory whose map is only in its latest checkpoint (a run still going or stopped).
+
+    Raises:
+        ReportError: No map there (the message lists where it looked).
+    """
+    from mmprl_rl.checkpoint import latest_checkpoint
+
+    root = Path(path)
+    if not root.exists():
+        raise ReportError("no such file or directory", source="map", path=root)
+    if _is_map(root):
+        run = None
+        if (root.parent / "metrics.csv").is_file():
+            run = root.parent
+        elif root.parent.parent.name == "checkpoints" and (
+                root.parents[2] / "metrics.csv").is_file():
+            run = root.parents[2]
+        return MapSource(root, run)
+    if _is_map(root / "map"):
+        return MapSource(root / "map", root)
+    try:
+        checkpoint = latest_checkpoint(root / "checkpoints")
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ReportError(f"unreadable checkpoints/latest.json: {err}", source="map",
+                          path=root) from err
+    if checkpoint is not None and _is_map(checkpoint / "map"):
+        return MapSource(checkpoint / "map", root)
+    raise ReportError("no map there (looked for meta.json, map/meta.json and the map of "
+                      "checkpoints/latest.json)", source="map", path=root)
+
+
+def nested_positions(shape: Sequence[int], *, x_dims: Sequence[int] | None = None,
+                     y_dims: Sequence[int] | None = None) -> np.ndarray:
+    """``(row, col)`` of every flat cell index in :func:`~mmprl_rl.map_plots.nested_grid`'s
+    image: an int64 array ``(prod(shape), 2)`` (the vectorised
+    :func:`~mmprl_rl.map_plots.nested_position`)."""
+    shape = tuple(int(s) for s in shape)
+    image = nested_grid(np.arange(int(np.prod(shape))).reshape(shape), x_dims=x_dims,
+                        y_dims=y_dims)
+    rows, cols = np.indices(image.shape)
+    positions = np.empty((image.size, 2), dtype=np.int64)
+    positions[image.ravel(), 0] = rows.ravel()
+    positions[image.ravel(), 1] = cols.ravel()
+    return positions
+
+
+def _numbers(values: Any, decimals: int | None = None) -> list[Any]:
+    """A JSON-ready list: rounded floats, None for NaN or infinity."""
+    array = np.asarray(values, dtype=np.float64)
+    if decimals is not None:
+        array = np.round(array, decimals)
+    finite = np.isfinite(array)
+    out = array.tolist()
+    if not finite.all():
+        out = [v if ok else None for v, ok in zip(out, finite.tolist(), strict=True)]
+    return out
+
+
+def _ints(values: Any) -> list[int]:
+    return np.asarray(values, dtype=np.int64).tolist()
+
+
+def colour_scale(values: np.ndarray, *, cmap: str = "viridis") -> dict[str, Any]:
+    """The colour scale of the map: matplotlib's ``cmap`` as 256 hex colours and the
+    range of ``values`` (the heatmap's defaults, so both images agree)."""
+    import matplotlib
+
+    lut = matplotlib.colormaps[cmap](np.linspace(0.0, 1.0, 256))[:, :3]
+    rgb = np.round(lut * 255).astype(np.uint8)
+    values = np.asarray(values, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    vmin = float(values.min()) if values.size else 0.0
+    vmax = float(values.max()) if values.size else 1.0
+    return {"name": cmap, "lut": rgb.tobytes().hex(), "vmin": vmin, "vmax": vmax,
+            "empty": EMPTY_COLOUR}
+
+
+def map_data(columns: Mapping[str, np.ndarray], *, shape: Sequence[int],
+             labels: Sequence[str], low: Sequence[float], high: Sequence[float],
+             domain: str, map_updates: int, qd_offset: float = 0.0,
+             x_dims: Sequence[int] | None = None, y_dims: Sequence[int] | None = None,
+             path: str = "") -> dict[str, Any]:
+    """The map part of the report from an archive's columns.
+
+    Args:
+        columns: :meth:`GridArchive.as_columns` (``index``, ``performance``,
+            ``raw_descriptor``, ``agent_id``, ``iteration``, ``map_update``,
+            ``wall_time``), or arrays of the same names and shapes.
+        shape: The grid shape.
+        labels: Name of each descriptor entry (``b0, b1, ...`` when empty).
+        low: Lower bound of each entry.
+        high: Upper bound of each entry.
+        domain: The domain's name.
+        map_updates: The map's update count.
+        qd_offset: Offset of the QD score.
+        x_dims: Grid dimensions across (see :func:`~mmprl_rl.map_plots.nested_grid`).
+        y_dims: Grid dimensions up.
+        path: Where the map was read (shown in the report).
+
+    Returns:
+        ``{"map": ..., "elites": ..., "colour": ...}`` (the module docstring).
+
+    Raises:
+        ValueError: Inconsistent columns (cells outside the grid, two elites in one
+            cell, non-finite distances, wrong lengths).
+    """
+    shape = tuple(int(s) for s in shape)
+    ndim, num_cells = len(shape), int(np.prod(shape))
+    index = np.asarray(columns["index"], dtype=np.int64)
+    n = index.size
+    distance = np.asarray(columns["performance"], dtype=np.float64)
+    raw = np.asarray(columns["raw_descriptor"], dtype=np.float64).reshape(n, ndim)
+    for name in ("performance", "agent_id", "iteration", "map_update", "wall_time"):
+        if np.asarray(columns[name]).shape != (n,):
+            raise ValueError(f"column {name!r} has shape {np.asarray(columns[name]).shape}, "
+                             f"expected ({n},)")
+    if n and (index.min() < 0 or index.max() >= num_cells):
+        raise ValueError(f"cell indices outside the grid of {num_cells} cells")
+    if np.unique(index).size != n:
+        raise ValueError("two elites in one cell")
+    if not np.all(np.isfinite(distance)):
+        raise ValueError("non-finite distances")
+    labels = list(labels) or [f"b{i}" for i in range(ndim)]
+    if len(labels) != ndim:
+        raise ValueError(f"{ndim} grid dimensions need {ndim} labels, got {len(labels)}")
+    x = tuple(range(0, ndim, 2)) if x_dims is None else tuple(int(d) for d in x_dims)
+    y = tuple(range(1, ndim, 2)) if y_dims is None else tuple(int(d) for d in y_dims)
+    positions = nested_positions(shape, x_dims=x, y_dims=y)[index]
+    low_a, high_a = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    raw_decimals = max(0, 4 - math.ceil(math.log10(float(np.max(high_a - low_a)))))
+    wall = np.asarray(columns["wall_time"], dtype=np.float64)
+    wall_base = float(wall.min()) if n else 0.0
+    bin_values = [(low_a[d] + np.arange(shape[d]) / (shape[d] - 1) * (high_a[d] - low_a[d]))
+                  for d in range(ndim)]
+    best = int(index[int(np.argmax(distance))]) if n else None
+    return {
+        "map": {"path": path, "domain": domain, "shape": list(shape), "labels": labels,
+                "x_dims": list(x), "y_dims": list(y),
+                "rows": int(np.prod([shape[d] for d in y])),
+                "cols": int(np.prod([shape[d] for d in x])),
+                "low": low_a.tolist(), "high": high_a.tolist(),
+                "bin_values": [_numbers(v, raw_decimals + 2) for v in bin_values],
+                "num_cells": num_cells, "num_elites": n, "coverage": n / num_cells,
+                "best": float(distance.max()) if n else None, "best_index": best,
+                "qd_score": float((distance - qd_offset).sum()), "qd_offset": qd_offset,
+                "map_updates": int(map_updates)},
+        "elites": {"index": _ints(index), "row": _ints(positions[:, 0]),
+                   "col": _ints(positions[:, 1]), "distance": _numbers(distance, 4),
+                   "raw": _numbers(raw.ravel(), raw_decimals),
+                   "agent": _ints(columns["agent_id"]),
+                   "iteration": _ints(columns["iteration"]),
+                   "map_update": _ints(columns["map_update"]),
+                   "wall": _numbers(wall - wall_base, 1), "wall_base": wall_base},
+        "colour": colour_scale(distance),
+    }
+
+
+def _read_csv(path: Path, wanted: Sequence[str]) -> dict[str, list[Any]] | None:
+    from mmprl_rl.plotting import read_metrics
+
+    try:
+        columns = read_metrics(path)
+    except (OSError, ValueError, KeyError) as err:
+        raise ReportError(f"unreadable {path.name}: {err}", source="map", path=path) from err
+    return {name: _numbers(columns[name]) for name in wanted if name in columns}
+
+
+def metrics_data(run_dir: str | Path | None) -> dict[str, Any]:
+    """A run's ``metrics.csv`` and ``reevaluation.csv`` columns (paper Fig. 3).
+
+    Returns:
+        ``{"metrics": columns or None, "reevaluation": columns or None}``; columns are
+        ``{name: [values]}`` for the names of ``METRIC_COLUMNS`` /
+        ``REEVALUATION_COLUMNS`` the files have (None for an empty value).
+
+    Raises:
+        ReportError: A file that exists but cannot be read.
+    """
+    out: dict[str, Any] = {"metrics": None, "reevaluation": None}
+    if run_dir is None:
+        return out
+    run_dir = Path(run_dir)
+    for key, name, wanted in (("metrics", "metrics.csv", METRIC_COLUMNS),
+                              ("reevaluation", "reevaluation.csv", REEVALUATION_COLUMNS)):
+        if (run_dir / name).is_file():
+            out[key] = _read_csv(run_dir / name, wanted)
+    return out
+
+
+def _read_json(path: Path, *, required: bool) -> Any:
+    if not path.is_file():
+        if required:
+            raise ReportError(f"no {path.name}: not an output directory of "
+                              f"recipes/adapt_eval.py", source="adapt", path=path.parent)
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ReportError(f"unreadable {path.name}: {err}", source="adapt",
+                          path=path) from err
+
+
+def _cell_index(cell: Any, shape: tuple[int, ...], elites: set[int], *, where: Path) -> int:
+    try:
+        coords = tuple(int(c) for c in cell)
+        if len(coords) != len(shape) or not all(0 <= c < s for c, s in zip(coords, shape,
+                                                                            strict=True)):
+            raise ValueError
+    except (TypeError, ValueError):
+        raise ReportError(f"cell {cell!r} is not a cell of the map's grid {shape}",
+                          source="adapt", path=where) from None
+    index = int(np.ravel_multi_index(coords, shape))
+    if index not in elites:
+        raise ReportError(f"cell {list(coords)} is no elite of this map: the adaptation ran "
+                          f"on another map", source="adapt", path=where)
+    return index
+
+
+def adaptation_data(adapt_dir: str | Path, *, domain: str, shape: Sequence[int],
+                    elite_index: Sequence[int]) -> dict[str, Any]:
+    """The runs of ``recipes/adapt_eval.py`` (its ``runs.json``, ``summary.json``,
+    ``config.json`` and, with ``--fig7``, ``trial_curves.json``).
+
+    Per scenario (in the order it ran), per run: trials to stop, stop reason, distance
+    after adaptation and of the initial policy (paper Figs. 4-5), the best cell, the
+    best-so-far curve (Fig. 7) and, where ``runs.json`` records them (``trial_cells``,
+    ``trial_distances``), every tested cell in order. Without them the tested cells
+    known are the first trial (with no data M-BOA suggests the map's best) and the best
+    cell of each run.
+
+    Args:
+        adapt_dir: The ``--out`` directory of ``recipes/adapt_eval.py``.
+        domain: The map's domain (the runs must be of it).
+        shape: The map's grid shape.
+        elite_index: Flat cell index of every elite of the map.
+
+    Raises:
+        ReportError: A missing or unreadable file, another domain, or a cell that is not
+            an elite of the map.
+    """
+    root = Path(adapt_dir)
+    if not root.is_dir():
+        raise ReportError("no such directory", source="adapt", path=root)
+    rows = _read_json(root / "runs.json", required=True)
+    config = _read_json(root / "config.json", required=False) or {}
+    summary = _read_json(root / "summary.json", required=False) or {}
+    curves = _read_json(root / "trial_curves.json", required=False)
+    if config.get("domain", domain) != domain:
+        raise ReportError(f"the runs are of domain {config['domain']!r}, the map of "
+                          f"{domain!r}", source="adapt", path=root / "config.json")
+    if not isinstance(rows, list) or not rows:
+        raise ReportError("runs.json holds no runs", source="adapt", path=root / "runs.json")
+    shape = tuple(int(s) for s in shape)
+    elites = {int(i) for i in elite_index}
+    where = root / "runs.json"
+    scenarios: dict[str, dict[str, list[Any]]] = {}
+    try:
+        for row in rows:
+            runs = scenarios.setdefault(str(row["scenario"]), {
+                "run": [], "seed": [], "trials": [], "stop": [], "post": [], "initial": [],
+                "best_index": [], "best_so_far": [], "diverged": [], "wall_time_s": [],
+                "sim_time_s": [], "tested": [], "tested_distance": []})
+            runs["run"].append(int(row["run"]))
+            runs["seed"].append(int(row["seed"]))
+            runs["trials"].append(int(row["trials"]))
+            runs["stop"].append(str(row["stop_reason"]))
+            runs["post"].append(float(row["post_adaptation"]))
+            runs["initial"].append(float(row["initial"]))
+            runs["best_index"].append(_cell_index(row["best_cell"], shape, elites, where=where))
+            runs["best_so_far"].append(_numbers(row.get("best_so_far", []), 4))
+            runs["diverged"].append(int(row.get("diverged_trials", 0)))
+            runs["wall_time_s"].append(float(row.get("wall_time_s", math.nan)))
+            runs["sim_time_s"].append(float(row.get("sim_time_s", math.nan)))
+            tested = row.get("trial_cells")
+            runs["tested"].append(None if tested is None else
+                                  [_cell_index(c, shape, elites, where=where) for c in tested])
+            distances = row.get("trial_distances")
+            runs["tested_distance"].append(None if distances is None
+                                           else _numbers(distances, 4))
+    except ReportError:
+        raise
+    except (KeyError, TypeError, ValueError) as err:
+        raise ReportError(f"malformed run record: {err!r}", source="adapt",
+                          path=where) from err
+    for runs in scenarios.values():
+        for key in ("wall_time_s", "sim_time_s"):
+            runs[key] = _numbers(runs[key], 3)
+        for key in ("tested", "tested_distance"):
+            if all(v is None for v in runs[key]):
+                runs[key] = None
+    figure7 = None
+    if isinstance(curves, dict):
+        figure7 = {str(name): {str(rho): [_numbers(run, 4) for run in per_run]
+                               for rho, per_run in by_rho.items()}
+                   for name, by_rho in curves.items()}
+    kept = ("map", "preset", "runs", "mboa", "max_steps", "seed", "map_elites", "map_best")
+    return {"path": str(root), "scenarios": list(scenarios), "runs": scenarios,
+            "summary": {name: summary[name] for name in scenarios if name in summary},
+            "config": {key: config[key] for key in kept if key in config},
+            "curves": figure7}

@@ -1,0 +1,493 @@
+"""The map report (mmprl_rl.report, recipes/map_report.py): the data it extracts, its
+errors, and the page itself in a headless Chromium (skipped without playwright or a
+Chromium)."""
+
+import csv
+import json
+import re
+import shutil
+
+import numpy as np
+import pytest
+
+from mmprl_rl.map_plots import nested_grid, nested_position
+from mmprl_rl.report import (
+    EMPTY_COLOUR,
+    ClipRequest,
+    ReportError,
+    adaptation_data,
+    archive_data,
+    clip_plan,
+    find_map,
+    map_data,
+    metrics_data,
+    nested_positions,
+    report_html,
+    write_report,
+)
+from mmprl_rl.report.browser import find_chromium
+from tests.recipes import load_recipe
+from tests.test_adapt_eval import small_map
+
+METRICS = ("round", "iteration", "map_updates", "env_steps", "wall_time", "num_elites",
+           "coverage", "qd_score", "obj_max")
+
+
+def _with_provenance(n=12, seed=0):
+    """small_map's elites re-added with known provenance (agent, iteration, update)."""
+    import torch
+
+    from mmprl_rl.archive import GridArchive
+
+    archive = small_map("walker2d", n=n, seed=seed)
+    columns = archive.as_columns()
+    copy = GridArchive(archive.descriptor_space, network_config=archive.network_config,
+                       domain="walker2d")
+    stacked = torch.stack([archive.snapshot(tuple(c)) for c in columns["cell"]])
+    copy.add(stacked, columns["performance"], columns["raw_descriptor"],
+             agent_id=np.arange(n) % 3, iteration=10 * np.arange(n),
+             map_update=np.arange(1, n + 1), wall_time=1.8e9 + 60.0 * np.arange(n))
+    return copy
+
+
+def _write_metrics(run_dir, rows=4):
+    with open(run_dir / "metrics.csv", "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(METRICS)
+        for k in range(rows):
+            writer.writerow([k, k, 10 * (k + 1), 1000 * (k + 1), 5.0 * (k + 1), 3 * (k + 1),
+                             3 * (k + 1) / 15625, 1.5 * k, "" if k == 1 else 0.5 * k])
+    with open(run_dir / "reevaluation.csv", "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(("round", "map_updates", "env_steps", "wall_time", "num_elites",
+                         "stored_best", "best_median", "mean_of_medians", "mean_of_means",
+                         "top", "episodes", "seconds"))
+        writer.writerow([rows - 1, 10 * rows, 1000 * rows, 5.0 * rows, 3 * rows, 1.5, 1.2, 0.8,
+                         0.7, 5, 3, 1.0])
+
+
+# -- data extraction ------------------------------------------------------------------------
+
+@pytest.mark.parametrize(("shape", "x_dims", "y_dims"), [((5,) * 6, None, None),
+                                                          ((3, 4, 2), (2, 0), (1,)),
+                                                          ((2, 3), (1,), (0,))])
+def test_nested_positions_agree_with_map_plots(shape, x_dims, y_dims):
+    positions = nested_positions(shape, x_dims=x_dims, y_dims=y_dims)
+    image = nested_grid(np.arange(int(np.prod(shape))).reshape(shape), x_dims=x_dims,
+                        y_dims=y_dims)
+    assert positions.shape == (int(np.prod(shape)), 2)
+    for flat in range(0, int(np.prod(shape)), 7):
+        cell = np.unravel_index(flat, shape)
+        assert tuple(positions[flat]) == nested_position(cell, shape, x_dims=x_dims,
+                                                         y_dims=y_dims)
+        assert image[tuple(positions[flat])] == flat
+    with pytest.raises(ValueError, match="must split"):
+        nested_positions(shape, x_dims=(0,), y_dims=(0,))
+
+
+def test_map_data_holds_every_elite_with_its_values_and_place():
+    archive = _with_provenance()
+    data = archive_data(archive, path="somewhere")
+    columns = archive.as_columns()
+    m, e = data["map"], data["elites"]
+    assert m["num_elites"] == len(e["index"]) == len(archive) == 12
+    assert m["shape"] == [5] * 6 and m["rows"] == m["cols"] == 125
+    assert m["labels"] == list(archive.descriptor_space.labels)
+    assert e["index"] == columns["index"].tolist()
+    np.testing.assert_allclose(e["distance"], columns["performance"], atol=5e-5)
+    np.testing.assert_allclose(np.reshape(e["raw"], (12, 6)), columns["raw_descriptor"],
+                               atol=0.5)  # walker2d bounds span 1400: whole units
+    assert e["agent"] == (np.arange(12) % 3).tolist()
+    assert e["iteration"] == (10 * np.arange(12)).tolist()
+    assert e["map_update"] == list(range(1, 13))
+    np.testing.assert_allclose(e["wall"], 60.0 * np.arange(12))
+    assert e["wall_base"] == pytest.approx(1.8e9)
+    for k, cell in enumerate(columns["cell"]):
+        assert (e["row"][k], e["col"][k]) == nested_position(cell, archive.grid_shape)
+    assert m["best_index"] == int(np.ravel_multi_index(archive.stats.best_cell,
+                                                       archive.grid_shape))
+    assert m["best"] == pytest.approx(archive.stats.obj_max)
+    assert m["qd_score"] == pytest.approx(archive.stats.qd_score)
+    assert m["bin_values"][0] == [0.0, 175.0, 350.0, 525.0, 700.0]
+    colour = data["colour"]
+    assert (colour["vmin"], colour["vmax"]) == (pytest.approx(columns["performance"].min()),
+                                                pytest.approx(columns["performance"].max()))
+    assert len(bytes.fromhex(colour["lut"])) == 256 * 3 and colour["empty"] == EMPTY_COLOUR
+    assert EMPTY_COLOUR[1:] not in [colour["lut"][6 * k:6 * k + 6] for k in range(256)]
+
+
+def _columns(n=3):
+    return {"index": np.arange(n), "performance": np.linspace(0, 1, n),
+            "raw_descriptor": np.zeros((n, 2)), "agent_id": np.zeros(n, int),
+            "iteration": np.zeros(n, int), "map_update": np.ones(n, int),
+            "wall_time": np.zeros(n)}
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"index": np.array([0, 1, 1])}, "two elites in one cell"),
+    ({"index": np.array([0, 1, 9])}, "outside the grid"),
+    ({"performance": np.array([0.0, np.nan, 1.0])}, "non-finite distances"),
+    ({"agent_id": np.zeros(2, int)}, "column 'agent_id' has shape"),
+])
+def test_map_data_rejects_inconsistent_columns(change, message):
+    with pytest.raises(ValueError, match=message):
+        map_data({**_columns(), **change}, shape=(3, 3), labels=("a", "b"), low=(0, 0),
+                 high=(1, 1), domain="toy", map_updates=3)
+    with pytest.raises(ValueError, match="2 grid dimensions need 2 labels, got 1"):
+        map_data(_columns(), shape=(3, 3), labels=("a",), low=(0, 0), high=(1, 1),
+                 domain="toy", map_updates=3)
+
+
+def test_find_map_in_a_map_a_run_and_a_checkpoint(tmp_path):
+    archive = small_map("walker2d", n=3)
+    archive.save(tmp_path / "run" / "map")
+    _write_metrics(tmp_path / "run")
+    assert find_map(tmp_path / "run").map_dir == tmp_path / "run" / "map"
+    assert find_map(tmp_path / "run").run_dir == tmp_path / "run"
+    assert find_map(tmp_path / "run" / "map").run_dir == tmp_path / "run"
+    checkpoint = tmp_path / "live" / "checkpoints" / "round_00000007"
+    archive.save(checkpoint / "map")
+    (tmp_path / "live" / "checkpoints" / "latest.json").write_text(
+        json.dumps({"dir": "round_00000007", "round": 7}))
+    _write_metrics(tmp_path / "live")
+    found = find_map(tmp_path / "live")
+    assert (found.map_dir, found.run_dir) == (checkpoint / "map", tmp_path / "live")
+    assert find_map(checkpoint / "map").run_dir == tmp_path / "live"
+    alone = tmp_path / "alone"
+    archive.save(alone)
+    assert find_map(alone).run_dir is None
+    for bad, message in ((tmp_path / "nothing", "no such file"),
+                         (tmp_path / "live" / "checkpoints", "no map there")):
+        with pytest.raises(ReportError, match=message) as info:
+            find_map(bad)
+        assert (info.value.source, info.value.path) == ("map", str(bad))
+
+
+def test_metrics_data_reads_the_run_records(tmp_path):
+    assert metrics_data(None) == {"metrics": None, "reevaluation": None}
+    assert metrics_data(tmp_path) == {"metrics": None, "reevaluation": None}
+    _write_metrics(tmp_path)
+    data = metrics_data(tmp_path)
+    assert data["metrics"]["map_updates"] == [10, 20, 30, 40]
+    assert data["metrics"]["obj_max"] == [0.0, None, 1.0, 1.5]  # an empty value: None
+    assert "round" not in data["metrics"]
+    assert data["reevaluation"]["best_median"] == [1.2]
+    (tmp_path / "metrics.csv").write_text("")
+    with pytest.raises(ReportError, match="unreadable metrics.csv"):
+        metrics_data(tmp_path)
+
+
+def _adapt_dir(tmp_path, archive, *, domain="walker2d", rows=None):
+    root = tmp_path / "adapt"
+    root.mkdir(exist_ok=True)
+    cells = archive.as_columns()["cell"].tolist()
+    rows = rows if rows is not None else [
+        {"scenario": "L3", "run": r, "seed": r, "trials": 3, "stop_reason": "alpha",
+         "post_adaptation": 1.0 + r, "initial": 0.5, "best_cell": cells[r + 1],
+         "wall_time_s": 1.0, "sim_time_s": 2.0, "best_so_far": [0.5, 1.0, 1.0 + r],
+         "diverged_trials": 0, "trial_cells": [cells[0], cells[r + 1], cells[3]],
+         "trial_distances": [0.5, 1.0 + r, 0.2]} for r in range(2)]
+    (root / "runs.json").write_text(json.dumps(rows))
+    (root / "config.json").write_text(json.dumps({"domain": domain, "runs": 2}))
+    return root
+
+
+def test_adaptation_data_reads_the_runs_and_their_tested_cells(tmp_path):
+    archive = small_map("walker2d", n=6)
+    columns = archive.as_columns()
+    flat = columns["index"].tolist()
+    data = adaptation_data(_adapt_dir(tmp_path, archive), domain="walker2d",
+                           shape=archive.grid_shape, elite_index=flat)
+    assert data["scenarios"] == ["L3"] and data["config"] == {"runs": 2}
+    runs = data["runs"]["L3"]
+    assert runs["tested"] == [[flat[0], flat[1], flat[3]], [flat[0], flat[2], flat[3]]]
+    assert runs["best_index"] == [flat[1], flat[2]] and runs["post"] == [1.0, 2.0]
+    assert runs["best_so_far"][1] == [0.5, 1.0, 2.0]
+    plan = clip_plan(columns, top=2, adaptation=data)
+    best_two = columns["index"][np.argsort(-columns["performance"])[:2]].tolist()
+    assert plan[:2] == [ClipRequest(best_two[0], "N", "best"),
+                        ClipRequest(best_two[1], "N", "best")]
+    assert plan[2:] == [ClipRequest(flat[0], "L3", "adaptation", 0),
+                        ClipRequest(flat[1], "L3", "adaptation", 0)]  # first tried first
+    data["config"]["max_steps"] = 60  # the runs' episode cap goes with their clips
+    assert {r.max_steps for r in clip_plan(columns, top=2, adaptation=data)} == {None, 60}
+    assert clip_plan(columns, top=0, adaptation=data) == []
+
+
+def test_adaptation_data_refuses_foreign_or_broken_runs(tmp_path):
+    archive = small_map("walker2d", n=4)
+    flat = archive.as_columns()["index"].tolist()
+    args = {"domain": "walker2d", "shape": archive.grid_shape, "elite_index": flat}
+    with pytest.raises(ReportError, match="no runs.json: not an output directory"):
+        adaptation_data(tmp_path, **args)
+    root = _adapt_dir(tmp_path, archive, domain="hexapod")
+    with pytest.raises(ReportError, match="the runs are of domain 'hexapod'"):
+        adaptation_data(root, **args)
+    root = _adapt_dir(tmp_path, archive)
+    with pytest.raises(ReportError, match=r"is no elite of this map: the adaptation ran on "
+                                          r"another map") as info:
+        adaptation_data(root, **{**args, "elite_index": flat[1:]})
+    assert info.value.source == "adapt" and info.value.path == str(root / "runs.json")
+    _adapt_dir(tmp_path, archive, rows=[{"scenario": "L3"}])
+    with pytest.raises(ReportError, match="malformed run record: KeyError"):
+        adaptation_data(root, **args)
+    _adapt_dir(tmp_path, archive, rows=[])
+    with pytest.raises(ReportError, match="runs.json holds no runs"):
+        adaptation_data(root, **args)
+    (root / "runs.json").write_text("{")
+    with pytest.raises(ReportError, match="unreadable runs.json"):
+        adaptation_data(root, **args)
+
+
+def test_the_page_is_self_contained_and_escapes_what_it_embeds(tmp_path):
+    archive = small_map("walker2d", n=3)
+    data = archive_data(archive)
+    data["map"]["labels"][0] = "</script><b>x"
+    data.update(metrics=None, reevaluation=None, adaptation=None, title="a <title>",
+                extra=float("nan"))
+    text = report_html(data)
+    assert text.count("</script>") == text.count("<script")
+    assert not re.search(r"(src|href)\s*=\s*[\"']?(https?:)?//", text)
+    assert "<title>a &lt;title&gt;</title>" in text
+    payload = re.search(r'<script type="application/json" id="report-data">(.*?)</script>',
+                        text, re.S).group(1)
+    parsed = json.loads(payload)
+    assert parsed["map"]["labels"][0] == "</script><b>x" and parsed["extra"] is None
+    assert parsed["format"] == 1 and parsed["clips"] == []
+    out = write_report(data, tmp_path / "r.html")
+    with pytest.raises(ReportError, match="exists"):
+        write_report(data, out)
+    out.write_text("keep")
+    with pytest.raises(ReportError, match="exists"):
+        write_report(data, out)
+    assert out.read_text() == "keep"
+    write_report(data, out, overwrite=True)
+    assert out.read_text() == text
+
+
+# -- the recipe's errors --------------------------------------------------------------------
+
+def _refused(capsys, argv):
+    with pytest.raises(SystemExit) as info:
+        load_recipe("map_report").main(argv)
+    assert info.value.code == 2
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err and captured.out == ""
+    return captured.err.strip().splitlines()[-1].partition(": error: ")[2]
+
+
+def test_recipe_refuses_bad_arguments_with_one_line(tmp_path, capsys):
+    archive = small_map("walker2d", n=4)
+    archive.save(tmp_path / "map")
+    other = small_map("walker2d", n=4, seed=5)
+    out = tmp_path / "r.html"
+    base = ["--map", str(tmp_path / "map"), "--out", str(out), "--clips", "0"]
+    assert f"--map {str(tmp_path / 'no')!r}: no such file" in _refused(
+        capsys, ["--map", str(tmp_path / "no"), "--out", str(out)])
+    assert "--clips -1: must be an integer >= 0" in _refused(capsys, [*base, "--clips", "-1"])
+    assert "--adapt" in _refused(capsys, [*base, "--adapt", str(tmp_path / "none")])
+    assert "--x-dims '0,2': x_dims (0, 2) and y_dims (1, 3, 5) must split" in _refused(
+        capsys, [*base, "--x-dims", "0,2"])
+    assert "--x-dims" in _refused(capsys, [*base, "--x-dims", "a,b"])
+    (tmp_path / "empty").mkdir()
+    assert f"--map {str(tmp_path / 'empty')!r}: no map there" in _refused(
+        capsys, ["--map", str(tmp_path / "empty"), "--out", str(out)])
+    damaged = tmp_path / "damaged"
+    shutil.copytree(tmp_path / "map", damaged)
+    (damaged / "elites.npz").write_bytes((damaged / "elites.npz").read_bytes()[:-9])
+    line = _refused(capsys, ["--map", str(damaged), "--out", str(out)])
+    assert line.startswith(f"--map {str(damaged)!r}: ") and "elites.npz" in line
+    adapt = _adapt_dir(tmp_path, other)
+    assert "is no elite of this map" in _refused(capsys, [*base, "--adapt", str(adapt)])
+    assert not out.exists()
+    out.write_text("keep")
+    assert f"--out {str(out)!r}: exists (pass --overwrite" in _refused(capsys, base)
+    assert out.read_text() == "keep"
+    assert load_recipe("map_report").main([*base, "--overwrite"]) == 0
+    written = json.loads(capsys.readouterr().out)
+    assert written["elites"] == 4 and written["clips"] == 0 and out.read_text() != "keep"
+
+
+# -- the page in a headless Chromium --------------------------------------------------------
+
+def _browser_or_skip():
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        pytest.skip("playwright is not installed (pip install '.[report]')")
+    if find_chromium() is None:
+        pytest.skip("no Chromium executable (apt-get install chromium, or MMPRL_CHROMIUM)")
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    """A run directory (a 12-elite map with provenance, metrics, re-evaluation), a real
+    smoke adaptation run on it (recipes/adapt_eval.py), and the report with clips."""
+    _browser_or_skip()
+    root = tmp_path_factory.mktemp("report")
+    archive = _with_provenance()
+    archive.save(root / "run" / "map")
+    _write_metrics(root / "run")
+    assert load_recipe("adapt_eval").main([
+        "--domain", "walker2d", "--map", str(root / "run" / "map"), "--scenario", "N", "L3",
+        "--preset", "smoke", "--runs", "2", "--out", str(root / "adapt"),
+        "--no-progress"]) == 0
+    from mmprl_rl.report import make_report
+
+    written = make_report(root / "run", root / "report.html", adapt=root / "adapt", clips=2,
+                          clip_seconds=0.5)
+    text = (root / "report.html").read_text()
+    data = json.loads(re.search(r'id="report-data">(.*?)</script>', text, re.S).group(1))
+    return {"archive": archive, "root": root, "written": written, "clips": data["clips"],
+            "html": root / "report.html"}
+
+
+def _cell_centre(page, cell, shape):
+    box = page.locator("#grid").bounding_box()
+    rows = cols = 125
+    row, col = nested_position(cell, shape)
+    return (box["x"] + (col + 0.5) * box["width"] / cols,
+            box["y"] + (rows - 1 - row + 0.5) * box["height"] / rows)
+
+
+def test_the_report_in_headless_chromium(report, tmp_path):
+    from PIL import Image
+
+    from mmprl_rl.report.browser import open_report, save_screenshot
+
+    archive, written = report["archive"], report["written"]
+    assert written["elites"] == 12 and written["run"] == str(report["root"] / "run")
+    assert 2 <= written["clips"] <= 6
+    columns = archive.as_columns()
+    # the clip of M-BOA's first trial (the map's best) in a scenario replays the first
+    # run's first episode there: its scenario, seed and episode cap
+    runs = json.loads((report["root"] / "adapt" / "runs.json").read_text())
+    best = int(np.ravel_multi_index(archive.stats.best_cell, archive.grid_shape))
+    for name in ("N", "L3"):
+        first = next(r for r in runs if r["scenario"] == name)
+        clip = next(c for c in report["clips"] if (c["index"], c["scenario"], c["kind"]) ==
+                    (best, name, "adaptation"))
+        assert clip["seed"] == first["seed"] and clip["steps"] <= 60
+        assert clip["distance"] == pytest.approx(first["initial"], abs=1e-3)
+    with open_report(report["html"]) as loaded:
+        page = loaded.page
+        assert page.evaluate("window.report.countPainted()") == len(archive)
+        assert page.get_attribute("#grid", "data-elites") == str(len(archive))
+
+        # hover: the tooltip shows the cell under the mouse, as the archive has it
+        k = 5
+        cell, flat = tuple(columns["cell"][k]), int(columns["index"][k])
+        page.mouse.move(*_cell_centre(page, cell, archive.grid_shape))
+        tooltip = page.locator("#tooltip")
+        assert tooltip.is_visible() and tooltip.get_attribute("data-index") == str(flat)
+        text = tooltip.inner_text()
+        assert f"cell {tuple(int(c) for c in cell)}".replace(" ", "") in text.replace(" ", "")
+        assert f"stored distance: {columns['performance'][k]:.3f} m" in text
+        assert float(tooltip.get_attribute("data-distance")) == pytest.approx(
+            columns["performance"][k], abs=1e-4)
+        assert (f"agent {columns['agent_id'][k]} · iteration {columns['iteration'][k]} · "
+                f"map update {columns['map_update'][k]}") in text
+        raws = page.locator("#tooltip td[data-field=raw]").all_inner_texts()[:6]
+        np.testing.assert_allclose([float(v) for v in raws], columns["raw_descriptor"][k],
+                                   atol=0.5)
+
+        # click the best cell: its clip plays, with its fresh episode's distance
+        best = archive.stats.best_cell
+        page.mouse.click(*_cell_centre(page, best, archive.grid_shape))
+        details = page.locator("#details-body")
+        assert details.get_attribute("data-index") == str(
+            int(np.ravel_multi_index(best, archive.grid_shape)))
+        assert f"stored distance: {archive.stats.obj_max:.3f} m" in details.inner_text()
+        assert "fresh episode in N (the map's task)" in details.inner_text()
+        image = page.locator("#clip img")
+        image.wait_for()
+        assert page.evaluate("document.querySelector('#clip img').decode()"
+                             ".then(() => document.querySelector('#clip img').naturalWidth)"
+                             ) == 200
+        # a cell without a clip says so
+        clipped = set(page.evaluate("window.report.data.clips.map((c) => c.index)"))
+        plain = next(i for i in np.argsort(columns["performance"])
+                     if int(columns["index"][i]) not in clipped)
+        page.mouse.click(*_cell_centre(page, tuple(columns["cell"][plain]),
+                                       archive.grid_shape))
+        assert "No clip for this cell" in page.locator("#clip").inner_text()
+        # an empty cell
+        empty = next(c for c in range(15625) if c not in set(columns["index"].tolist()))
+        page.mouse.click(*_cell_centre(page, np.unravel_index(empty, archive.grid_shape),
+                                       archive.grid_shape))
+        assert "empty" in details.inner_text() and details.get_attribute("data-slot") == "-1"
+
+        # the run's metrics: four charts, on every x axis
+        assert page.get_attribute("#metrics-charts", "data-charts") == "4"
+        for axis in ("env_steps", "wall_time", "map_updates"):
+            page.select_option("#metrics-x", axis)
+        assert "best median 1.200 m" in page.inner_text("#reevaluation")
+
+        # adaptation: the table, the charts, and the tested cells drawn on the map
+        assert page.locator("#adapt-table tr[data-scenario]").count() == 2
+        assert int(page.get_attribute("#adapt-charts", "data-charts")) == 3
+        drawn = "(() => { const c = document.getElementById('overlay'); " \
+                "const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; " \
+                "let k = 0; for (let i = 3; i < d.length; i += 4) if (d[i]) k++; return k; })()"
+        before = page.evaluate(drawn)
+        page.select_option("#scenario", "L3")
+        assert page.evaluate(drawn) > before
+        runs = json.loads((report["root"] / "adapt" / "runs.json").read_text())
+        assert page.locator("#adapt-runs div[data-run]").count() == sum(
+            r["scenario"] == "L3" for r in runs)
+        page.select_option("#run", "0")
+        assert page.locator("#adapt-runs div[data-run]").count() == 1
+        # the real run's trials in the order M-BOA made them, after its best cell
+        run0 = next(r for r in runs if r["scenario"] == "L3" and r["run"] == 0)
+        links = page.locator("#adapt-runs div[data-run='0'] .cell-link")
+
+        def flat(cell):
+            return str(np.ravel_multi_index(tuple(cell), archive.grid_shape))
+
+        assert [links.nth(k).get_attribute("data-index") for k in range(links.count())] == [
+            flat(run0["best_cell"]), *map(flat, run0["trial_cells"])]
+        assert not loaded.errors, loaded.errors
+
+    png = save_screenshot(report["html"], tmp_path / "shot.png", scenario="L3")
+    with Image.open(png) as shot:
+        colours = shot.convert("RGB").getcolors(maxcolors=1 << 20)
+    assert colours is not None and len(colours) > 50  # not blank: map, charts, text
+
+
+def test_the_recipe_saves_a_screenshot(report, tmp_path, capsys):
+    shutil.copytree(report["root"] / "run", tmp_path / "run")
+    out, png = tmp_path / "r.html", tmp_path / "r.png"
+    assert load_recipe("map_report").main(["--map", str(tmp_path / "run"), "--out", str(out),
+                                           "--clips", "0", "--screenshot", str(png)]) == 0
+    assert json.loads(capsys.readouterr().out)["screenshot"] == str(png)
+    assert png.stat().st_size > 10_000
+    assert f"--screenshot {str(png)!r}: exists" in _refused(
+        capsys, ["--map", str(tmp_path / "run"), "--out", str(tmp_path / "s.html"),
+                 "--screenshot", str(png)])
+
+
+def test_the_page_draws_tested_cells_in_order_where_the_runs_record_them(tmp_path):
+    _browser_or_skip()
+    from mmprl_rl.report.browser import open_report
+
+    archive = small_map("walker2d", n=6)
+    flat = archive.as_columns()["index"].tolist()
+    data = archive_data(archive)
+    data.update(metrics=None, reevaluation=None, title="tested cells",
+                adaptation=adaptation_data(_adapt_dir(tmp_path, archive), domain="walker2d",
+                                           shape=archive.grid_shape, elite_index=flat))
+    path = write_report(data, tmp_path / "r.html")
+    with open_report(path) as loaded:
+        page = loaded.page
+        assert page.is_hidden("#metrics-section") and page.is_visible("#adapt-section")
+        page.select_option("#scenario", "L3")
+        page.select_option("#run", "1")
+        links = page.locator("#adapt-runs div[data-run='1'] .cell-link")
+        # the best cell, then the three tested cells in order with their distances
+        assert [links.nth(k).get_attribute("data-index") for k in range(4)] == [
+            str(flat[2]), str(flat[0]), str(flat[2]), str(flat[3])]
+        assert links.nth(2).inner_text().startswith("2: ") and "2.00 m" in links.nth(2).inner_text()
+        links.nth(3).click()
+        assert page.get_attribute("#details-body", "data-index") == str(flat[3])
+        assert "No clip for this cell" in page.inner_text("#clip")
+        assert not loaded.errors, loaded.errors
