@@ -35,10 +35,10 @@ from typing import IO, Any
 
 import torch
 
-__all__ = ["CheckpointError", "RunDirBusyError", "append_metrics_row", "atomic_torch_save",
-           "atomic_write_dir", "atomic_write_file", "atomic_write_json", "hold_run_dir",
-           "latest_checkpoint", "readable_dir", "remove_debris", "truncate_metrics",
-           "verify_file_record", "write_checkpoint_dir", "write_file_record"]
+__all__ = ["CheckpointError", "RunDirBusyError", "append_metrics_row", "append_metrics_rows",
+           "atomic_torch_save", "atomic_write_dir", "atomic_write_file", "atomic_write_json",
+           "hold_run_dir", "latest_checkpoint", "readable_dir", "remove_debris",
+           "truncate_metrics", "verify_file_record", "write_checkpoint_dir", "write_file_record"]
 
 _NEW = ".new-"  # .<name>.new-<token>: a directory being written
 _OLD = ".old-"  # .<name>.old-<token>: the previous copy, moved aside during the swap
@@ -197,14 +197,23 @@ def readable_dir(path: str | os.PathLike) -> Path | None:
 def append_metrics_row(path: str | os.PathLike, row: Mapping[str, Any],
                        fieldnames: Sequence[str]) -> None:
     """Appends one row to a metrics CSV, writing the header when the file is new."""
+    append_metrics_rows(path, [row], fieldnames)
+
+
+def append_metrics_rows(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]],
+                        fieldnames: Sequence[str]) -> None:
+    """Appends ``rows`` to a metrics CSV in one write, writing the header when the file is
+    new (a line cut short by a crash is dropped by :func:`truncate_metrics`)."""
     path = Path(path)
     new = not path.exists()
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=list(fieldnames))
+    if new:
+        writer.writeheader()
+    writer.writerows(rows)
     try:
         with open(path, "a", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=list(fieldnames))
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+            handle.write(text.getvalue())
     except OSError as err:
         disk = _disk_error(err, path)
         if disk is not None:

@@ -16,6 +16,7 @@ from mmprl_rl.emitters import MMPRLConfig, starts_from_map
 from mmprl_rl.networks import build_actor, build_critic, domain_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import Candidates, LoopConfig, QDLoop, RunConfig
+from mmprl_rl.qd.loop import REEVALUATION_CELL_FIELDS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -178,11 +179,35 @@ def test_reevaluation_records_fresh_episodes_and_leaves_the_map_alone(tmp_path):
     plain.run(progress=False)
     _archives_equal(run.archive, plain.archive)  # re-evaluating changes nothing
     assert not (tmp_path / "plain" / "reevaluation.csv").exists()
-    with open(tmp_path / "run" / "reevaluation.csv", newline="") as handle:
-        rows = list(csv.DictReader(handle))
+    assert not (tmp_path / "plain" / "reevaluation_cells.csv").exists()
+
+    def read(run_dir, name):
+        with open(tmp_path / run_dir / name, newline="") as handle:
+            return list(csv.DictReader(handle))
+
+    rows = read("run", "reevaluation.csv")
     assert [int(r["round"]) for r in rows] == [2, 4, 6]  # every 2 rounds; the end is one
     fresh = reevaluate(run.archive, top=3, episodes=2)
     assert float(rows[-1]["best_median"]) == pytest.approx(fresh.best_median)
+    # per elite: one row each of every re-evaluation, the last one's equal to `fresh`
+    cells = read("run", "reevaluation_cells.csv")
+    assert tuple(cells[0]) == REEVALUATION_CELL_FIELDS
+    assert [(r["round"], r["map_updates"]) for r in cells] == [
+        (r["round"], r["map_updates"]) for r in rows for _ in range(int(r["top"]))]
+    last = [r for r in cells if r["round"] == "6"]
+    assert [r["cell"] for r in last] == [" ".join(map(str, c)) for c in fresh.cells.tolist()]
+    for key, values in (("stored", fresh.stored), ("median", fresh.medians),
+                        ("mean", fresh.means)):
+        assert [float(r[key]) for r in last] == pytest.approx(values.tolist(), rel=1e-12)
+    assert {r["episodes"] for r in cells} == {"2"}
+    from mmprl_rl.report.data import cell_reevaluation_data
+
+    shown = cell_reevaluation_data(tmp_path / "run", run.archive.as_columns(),
+                                   shape=run.archive.grid_shape, map_updates=run.map_updates)
+    slot = {tuple(c): k for k, c in enumerate(run.archive.as_columns()["cell"].tolist())}
+    for cell, median in zip(fresh.cells.tolist(), fresh.medians, strict=True):
+        assert shown["reevaluated_median"][slot[tuple(cell)]] == pytest.approx(median, abs=1e-4)
+        assert shown["reevaluated_map_update"][slot[tuple(cell)]] == run.map_updates
     assert float(rows[-1]["stored_best"]) == pytest.approx(run.archive.stats.obj_max)
     assert run.summary()["reevaluated"]["best_median"] == pytest.approx(fresh.best_median)
     from mmprl_rl.plotting import plot_map_quality
@@ -198,9 +223,10 @@ def test_reevaluation_records_fresh_episodes_and_leaves_the_map_alone(tmp_path):
         if part.round == 3:
             part.checkpoint()
     part.emitter.close()
+    assert {r["round"] for r in read("part", "reevaluation_cells.csv")} == {"2", "4"}
     resumed = QDLoop.resume(tmp_path / "part", tensorboard=False)
     resumed.run(progress=False)
-    with open(tmp_path / "part" / "reevaluation.csv", newline="") as handle:
-        again = list(csv.DictReader(handle))
+    again = read("part", "reevaluation.csv")
     assert [int(r["round"]) for r in again] == [2, 4, 6]
     assert [r["best_median"] for r in again] == [r["best_median"] for r in rows]
+    assert read("part", "reevaluation_cells.csv") == cells  # round 4's rows once

@@ -26,6 +26,7 @@ from mmprl_rl.report import (
     write_report,
 )
 from mmprl_rl.report.browser import find_chromium
+from mmprl_rl.report.data import cell_reevaluation_data
 from tests.recipes import load_recipe
 from tests.test_adapt_eval import small_map
 
@@ -64,6 +65,20 @@ def _write_metrics(run_dir, rows=4):
                          "top", "episodes", "seconds"))
         writer.writerow([rows - 1, 10 * rows, 1000 * rows, 5.0 * rows, 3 * rows, 1.5, 1.2, 0.8,
                          0.7, 5, 3, 1.0])
+
+
+CELL_FIELDS = ("round", "map_updates", "cell", "stored", "median", "mean", "episodes")
+
+
+def _write_cells(run_dir, rows, *, tail=""):
+    """A ``reevaluation_cells.csv`` of ``rows`` (``(round, map_updates, cell, stored,
+    median, mean, episodes)``, ``cell`` a tuple) and ``tail`` (a line cut short)."""
+    with open(run_dir / "reevaluation_cells.csv", "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(CELL_FIELDS)
+        for row in rows:
+            writer.writerow([*row[:2], " ".join(map(str, row[2])), *row[3:]])
+        handle.write(tail)
 
 
 # -- data extraction ------------------------------------------------------------------------
@@ -175,6 +190,47 @@ def test_metrics_data_reads_the_run_records(tmp_path):
     (tmp_path / "metrics.csv").write_text("")
     with pytest.raises(ReportError, match="unreadable metrics.csv"):
         metrics_data(tmp_path)
+
+
+def test_cell_reevaluation_data_gives_each_elite_its_own_latest_reevaluation(tmp_path):
+    from mmprl_rl.qd.loop import REEVALUATION_CELL_FIELDS
+
+    assert CELL_FIELDS == REEVALUATION_CELL_FIELDS  # the loop's file, as the tests write it
+    shape = (3, 4)
+    cells = [(0, 1), (1, 2), (2, 3), (2, 0)]
+    columns = {"index": np.ravel_multi_index(np.transpose(cells), shape),
+               "performance": np.array([1.5, 2.0, 0.25, -0.5])}
+
+    def data():
+        return cell_reevaluation_data(tmp_path, columns, shape=shape, map_updates=40)
+
+    assert data() is None  # no file
+    assert cell_reevaluation_data(None, columns, shape=shape, map_updates=40) is None
+    _write_cells(tmp_path, [
+        (1, 10, (0, 1), 1.5, 1.0, 0.9, 5),
+        (3, 30, (0, 1), 1.5 * (1 + 1e-8), 1.25, 1.125, 4),  # the latest wins (rounded)
+        (2, 20, (0, 1), 1.5, 0.5, 0.5, 5),                  # an earlier one, later written
+        (5, 50, (0, 1), 1.5, 7.0, 7.0, 5),                  # of a later map than this one
+        (3, 30, (1, 2), 2.5, 2.25, 2.0, 5),                 # since replaced (2.0 now)
+        (3, 30, (1, 0), 1.0, 0.75, 0.75, 5),                # a cell without an elite now
+        (1, 10, (2, 0), -0.5, -0.25, -0.375, 3),
+    ], tail="4,40,2 3,0.25,0.2\n")                          # cut short: never finished
+    fresh = data()
+    assert fresh["reevaluated_median"] == [1.25, None, None, -0.25]
+    assert fresh["reevaluated_mean"] == [1.125, None, None, -0.375]
+    assert fresh["reevaluated_episodes"] == [4, -1, -1, 3]
+    assert fresh["reevaluated_map_update"] == [30, -1, -1, 10]
+    earlier = cell_reevaluation_data(tmp_path, columns, shape=shape, map_updates=25)
+    assert earlier["reevaluated_median"] == [0.5, None, None, -0.25]
+    assert cell_reevaluation_data(tmp_path, columns, shape=shape, map_updates=5) is None
+    _write_cells(tmp_path, [(1, 10, (0, 4), 1.5, 1.0, 1.0, 5)])
+    with pytest.raises(ReportError, match=r"line 2: cell '0 4' is not a cell of the map's "
+                                          r"grid \(3, 4\)") as info:
+        data()
+    assert info.value.path == str(tmp_path / "reevaluation_cells.csv")
+    _write_cells(tmp_path, [(1, 10, (0, 1), "x", 1.0, 1.0, 5)])
+    with pytest.raises(ReportError, match="unreadable reevaluation_cells.csv"):
+        data()
 
 
 def _adapt_dir(tmp_path, archive, *, domain="walker2d", rows=None):
@@ -328,6 +384,10 @@ def report(tmp_path_factory):
     archive = _with_provenance()
     archive.save(root / "run" / "map")
     _write_metrics(root / "run")
+    cells, stored = archive.as_columns()["cell"].tolist(), archive.as_columns()["performance"]
+    _write_cells(root / "run", [(1, 6, cells[5], stored[5], 9.0, 9.0, 5),
+                                (2, 12, cells[5], stored[5], 1.25, 1.125, 5),  # the latest
+                                (2, 12, cells[6], stored[6] + 0.5, 2.0, 2.0, 5)])  # replaced
     assert load_recipe("adapt_eval").main([
         "--domain", "walker2d", "--map", str(root / "run" / "map"), "--scenario", "N", "L3",
         "--preset", "smoke", "--runs", "2", "--out", str(root / "adapt"),
@@ -390,6 +450,13 @@ def test_the_report_in_headless_chromium(report, tmp_path):
         raws = page.locator("#tooltip td[data-field=raw]").all_inner_texts()[:6]
         np.testing.assert_allclose([float(v) for v in raws], columns["raw_descriptor"][k],
                                    atol=0.5)
+        # its latest re-evaluation (reevaluation_cells.csv); none for a replaced elite
+        assert page.inner_text("#tooltip [data-field=reevaluated]") == (
+            "re-evaluated: median 1.250 m, mean 1.125 m over 5 fresh episodes (map update 12)")
+        page.mouse.move(*_cell_centre(page, tuple(columns["cell"][6]), archive.grid_shape))
+        assert tooltip.get_attribute("data-index") == str(int(columns["index"][6]))
+        assert page.locator("#tooltip [data-field=distance]").count() == 1
+        assert page.locator("#tooltip [data-field=reevaluated]").count() == 0
 
         # click the best cell: its clip plays, with its fresh episode's distance
         best = archive.stats.best_cell
@@ -422,6 +489,8 @@ def test_the_report_in_headless_chromium(report, tmp_path):
         for axis in ("env_steps", "wall_time", "map_updates"):
             page.select_option("#metrics-x", axis)
         assert "best median 1.200 m" in page.inner_text("#reevaluation")
+        assert "the hover shows the elite's latest re-evaluation" in page.inner_text(
+            "#reevaluation")
 
         # adaptation: the table, the charts, and the tested cells drawn on the map
         assert page.locator("#adapt-table tr[data-scenario]").count() == 2

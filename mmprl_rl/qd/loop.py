@@ -41,6 +41,7 @@ from tqdm.auto import tqdm
 from mmprl_rl.archive import AddResult, AddStatus, GridArchive
 from mmprl_rl.checkpoint import (
     append_metrics_row,
+    append_metrics_rows,
     atomic_torch_save,
     atomic_write_file,
     atomic_write_json,
@@ -57,7 +58,8 @@ from mmprl_rl.envs import load_domain
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
 
-__all__ = ["METRIC_FIELDS", "QDLoop", "REEVALUATION_FIELDS", "RoundReport"]
+__all__ = ["METRIC_FIELDS", "QDLoop", "REEVALUATION_CELL_FIELDS", "REEVALUATION_FIELDS",
+           "RoundReport"]
 
 METRIC_FIELDS = ("round", "iteration", "map_updates", "env_steps", "wall_time", "num_elites",
                  "coverage", "qd_score", "obj_max", "obj_mean", "obj_std", "obj_p25",
@@ -72,6 +74,14 @@ REEVALUATION_FIELDS = ("round", "map_updates", "env_steps", "wall_time", "num_el
 """Columns of ``reevaluation.csv``: the map's ``top`` best elites re-run for ``episodes``
 fresh episodes each (:class:`~mmprl_rl.reevaluation.Reevaluation`); ``wall_time`` is the
 run's (re-evaluation excluded), ``seconds`` what the re-evaluation took."""
+
+REEVALUATION_CELL_FIELDS = ("round", "map_updates", "cell", "stored", "median", "mean",
+                            "episodes")
+"""Columns of ``reevaluation_cells.csv``: one row per elite of a ``reevaluation.csv`` row
+(same ``round`` and ``map_updates``), by stored distance descending; ``cell`` is its grid
+coordinates joined by spaces (``"0 3 1 4 2 0"``), ``stored`` its stored distance then,
+``median`` and ``mean`` over its ``episodes`` fresh episodes
+(:class:`~mmprl_rl.reevaluation.Reevaluation`)."""
 
 EmitterSource = Emitter | Callable[[RunConfig], Emitter] | None
 
@@ -196,6 +206,7 @@ class QDLoop:
         if self.round == 0:  # a fresh start: an attempt killed before its checkpoint
             (self.out_dir / "metrics.csv").unlink(missing_ok=True)
             (self.out_dir / "reevaluation.csv").unlink(missing_ok=True)
+            (self.out_dir / "reevaluation_cells.csv").unlink(missing_ok=True)
             shutil.rmtree(self.out_dir / "logs", ignore_errors=True)
         elif self._loggers is None:  # a resume: this loop's first logged step is above
             self._purge_step = self.map_updates + 1
@@ -203,6 +214,8 @@ class QDLoop:
                              fieldnames=METRIC_FIELDS)
             truncate_metrics(self.out_dir / "reevaluation.csv", last_round=self.round,
                              fieldnames=REEVALUATION_FIELDS)
+            truncate_metrics(self.out_dir / "reevaluation_cells.csv", last_round=self.round,
+                             fieldnames=REEVALUATION_CELL_FIELDS)
             self.last_reevaluation = _last_row_of_round(self.out_dir / "reevaluation.csv",
                                                         self.round)
             _truncate_csv_logs(self.out_dir / "logs" / "torchrl" / "scalars",
@@ -258,7 +271,8 @@ class QDLoop:
 
     def reevaluate(self) -> dict[str, float] | None:
         """Re-runs the map's best elites (``loop.reevaluate_top``, fresh episodes) and
-        appends the result to ``reevaluation.csv``; None when disabled or the map is empty.
+        appends the result to ``reevaluation.csv`` (one row, returned) and
+        ``reevaluation_cells.csv`` (a row per elite); None when disabled or the map is empty.
 
         Deterministic and outside the run's random streams (its own simulations on fixed
         task seeds), so it does not change the map that follows.
@@ -281,7 +295,16 @@ class QDLoop:
                "mean_of_means": summary["mean_of_means"], "top": summary["top"],
                "episodes": summary["episodes"],
                "seconds": round(time.perf_counter() - start, 3)}
+        cells = [{"round": self.round, "map_updates": self.map_updates,
+                  "cell": " ".join(str(int(c)) for c in cell), "stored": float(stored),
+                  "median": float(median), "mean": float(mean),
+                  "episodes": int(fresh.distances.shape[1])}
+                 for cell, stored, median, mean in zip(fresh.cells, fresh.stored, fresh.medians,
+                                                       fresh.means, strict=True)]
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        # the cells first: a round in reevaluation.csv (which a resume reads) has its cells
+        append_metrics_rows(self.out_dir / "reevaluation_cells.csv", cells,
+                            REEVALUATION_CELL_FIELDS)
         append_metrics_row(self.out_dir / "reevaluation.csv", row, REEVALUATION_FIELDS)
         for logger in self._get_loggers():
             for key in ("best_median", "mean_of_medians"):

@@ -11,6 +11,7 @@ from mmprl_rl.report.data import (
     MapSource,
     ReportError,
     adaptation_data,
+    cell_reevaluation_data,
     find_map,
     map_data,
     metrics_data,
@@ -47,7 +48,8 @@ def make_report(map_path: str | Path, out: str | Path, *, adapt: str | Path | No
 
     Args:
         map_path: A saved map, or a run directory (its ``map/`` or the map of its latest
-            checkpoint; its ``metrics.csv`` and ``reevaluation.csv`` are plotted).
+            checkpoint; its ``metrics.csv`` and ``reevaluation.csv`` are plotted, and
+            each elite's latest re-evaluation in ``reevaluation_cells.csv`` is in its hover).
         out: The HTML file.
         adapt: An output directory of ``recipes/adapt_eval.py`` (None: no adaptation
             part).
@@ -83,6 +85,9 @@ def make_report(map_path: str | Path, out: str | Path, *, adapt: str | Path | No
                                   path=",".join(str(d) for d in dims)) from None
         data = archive_data(archive, path=str(source.map_dir), x_dims=x_dims, y_dims=y_dims)
         data.update(metrics_data(source.run_dir))
+        data["elites"].update(cell_reevaluation_data(
+            source.run_dir, archive.as_columns(), shape=archive.grid_shape,
+            map_updates=archive.map_updates) or {})
         data["adaptation"] = None
         if adapt is not None:
             data["adaptation"] = adaptation_data(adapt, domain=archive.domain,

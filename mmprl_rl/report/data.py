@@ -12,17 +12,22 @@ not one object per cell) so that a 15,625-cell map stays small and parses at onc
   about 1e-4 of the widest entry's range);
 - ``agent``, ``iteration``, ``map_update``: provenance
   (:data:`~mmprl_rl.archive.PROVENANCE_FIELDS`); ``wall``: seconds after ``wall_base``
-  (the earliest elite's ``time.time()``).
+  (the earliest elite's ``time.time()``);
+- ``reevaluated_median``, ``reevaluated_mean``, ``reevaluated_episodes``,
+  ``reevaluated_map_update`` (only with a run's ``reevaluation_cells.csv``): the elite's
+  latest re-evaluation on fresh episodes (:func:`cell_reevaluation_data`; None / -1 for
+  an elite never re-evaluated).
 
 A run directory adds its ``metrics.csv`` (map creation, paper Fig. 3) and
 ``reevaluation.csv`` (the best elites re-run on fresh episodes,
-:mod:`mmprl_rl.reevaluation`); an output directory of ``recipes/adapt_eval.py`` adds the
-adaptation runs (trials to stop and distances after adaptation, paper Figs. 4-5;
-best-so-far curves, Fig. 7).
+:mod:`mmprl_rl.reevaluation`) with, per elite, ``reevaluation_cells.csv``; an output
+directory of ``recipes/adapt_eval.py`` adds the adaptation runs (trials to stop and
+distances after adaptation, paper Figs. 4-5; best-so-far curves, Fig. 7).
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -35,7 +40,8 @@ import numpy as np
 from mmprl_rl.map_plots import nested_grid
 
 __all__ = ["EMPTY_COLOUR", "FORMAT", "MapSource", "ReportError", "adaptation_data",
-           "colour_scale", "find_map", "map_data", "metrics_data", "nested_positions"]
+           "cell_reevaluation_data", "colour_scale", "find_map", "map_data", "metrics_data",
+           "nested_positions"]
 
 FORMAT = 1
 """Version of the data the report's script reads (``data["format"]``)."""
@@ -47,6 +53,8 @@ METRIC_COLUMNS = ("map_updates", "env_steps", "wall_time", "num_elites", "covera
                   "obj_max", "qd_score")
 REEVALUATION_COLUMNS = ("map_updates", "env_steps", "wall_time", "stored_best", "best_median",
                         "mean_of_medians", "top", "episodes")
+SAME_STORED = 1e-6
+"""Relative tolerance under which a re-evaluated elite's stored distance is the elite's."""
 
 
 class ReportError(ValueError):
@@ -276,6 +284,79 @@ def metrics_data(run_dir: str | Path | None) -> dict[str, Any]:
         if (run_dir / name).is_file():
             out[key] = _read_csv(run_dir / name, wanted)
     return out
+
+
+def cell_reevaluation_data(run_dir: str | Path | None, columns: Mapping[str, np.ndarray], *,
+                           shape: Sequence[int], map_updates: int
+                           ) -> dict[str, list[Any]] | None:
+    """Per elite of a map, its latest re-evaluation in the run's ``reevaluation_cells.csv``
+    (:data:`~mmprl_rl.qd.loop.REEVALUATION_CELL_FIELDS`, written by
+    :meth:`~mmprl_rl.qd.QDLoop.reevaluate`).
+
+    A row is the elite's when it is of the elite's cell, at most ``map_updates`` (not of a
+    later map than the one shown) and of the elite's stored distance (within
+    :data:`SAME_STORED` relative): another stored distance means that the cell's elite
+    was replaced since and the row is of another policy. Of the elite's rows the one of
+    the most map updates wins (the last in the file on a tie).
+
+    Args:
+        run_dir: The run directory (None: no run).
+        columns: The map's ``index`` (flat cells) and ``performance`` (stored distances),
+            as :meth:`GridArchive.as_columns` gives them.
+        shape: The grid shape.
+        map_updates: The map's update count.
+
+    Returns:
+        None without the file or with no row of the map's elites, else parallel lists in
+        the elites' order: ``reevaluated_median``, ``reevaluated_mean`` (m, rounded to 0.1
+        mm; None: never re-evaluated), ``reevaluated_episodes`` and
+        ``reevaluated_map_update`` (-1: never re-evaluated). A line cut short (a value
+        missing: a run killed while writing it) is left out.
+
+    Raises:
+        ReportError: A file that exists but cannot be read, or a cell outside the grid.
+    """
+    if run_dir is None or not (Path(run_dir) / "reevaluation_cells.csv").is_file():
+        return None
+    path = Path(run_dir) / "reevaluation_cells.csv"
+    shape = tuple(int(s) for s in shape)
+    index = np.asarray(columns["index"], dtype=np.int64)
+    stored = np.asarray(columns["performance"], dtype=np.float64)
+    slot_of = {int(flat): slot for slot, flat in enumerate(index.tolist())}
+    latest: dict[int, tuple[int, float, float, int]] = {}
+    try:
+        with open(path, newline="") as handle:
+            for line, row in enumerate(csv.DictReader(handle), start=2):
+                if None in row or any(v in (None, "") for v in row.values()):
+                    continue
+                cell = tuple(int(c) for c in row["cell"].split())
+                if len(cell) != len(shape) or not all(
+                        0 <= c < s for c, s in zip(cell, shape, strict=True)):
+                    raise ReportError(f"line {line}: cell {row['cell']!r} is not a cell of "
+                                      f"the map's grid {shape}", source="map", path=path)
+                slot = slot_of.get(int(np.ravel_multi_index(cell, shape)))
+                updates = int(row["map_updates"])
+                if slot is None or updates > map_updates:
+                    continue
+                was, now = float(row["stored"]), float(stored[slot])
+                if abs(was - now) > SAME_STORED * max(abs(was), abs(now)):
+                    continue
+                if slot not in latest or updates >= latest[slot][0]:
+                    latest[slot] = (updates, float(row["median"]), float(row["mean"]),
+                                    int(row["episodes"]))
+    except ReportError:
+        raise
+    except (OSError, ValueError, KeyError) as err:
+        raise ReportError(f"unreadable {path.name}: {err!r}", source="map", path=path) from err
+    if not latest:
+        return None
+    n = index.size
+    updates_of, episodes = np.full(n, -1, dtype=np.int64), np.full(n, -1, dtype=np.int64)
+    median, mean = np.full(n, np.nan), np.full(n, np.nan)
+    for slot, (updates, med, avg, count) in latest.items():
+        updates_of[slot], median[slot], mean[slot], episodes[slot] = updates, med, avg, count
+    return {"reevaluated_median": _numbers(median, 4), "reevaluated_mean": _numbers(mean, 4),
+            "reevaluated_episodes": _ints(episodes), "reevaluated_map_update": _ints(updates_of)}
 
 
 def _read_json(path: Path, *, required: bool) -> Any:

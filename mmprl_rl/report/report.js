@@ -248,6 +248,11 @@
     if (slot < 0) { box.dataset.distance = ""; box.appendChild(table); return; }
     box.dataset.distance = String(E.distance[slot]);
     box.appendChild(el("div", { "data-field": "distance" }, "stored distance: " + fmt(E.distance[slot], 3) + " m"));
+    if (E.reevaluated_episodes && E.reevaluated_episodes[slot] >= 0) {  // this elite's latest re-evaluation
+      box.appendChild(el("div", { "data-field": "reevaluated" }, "re-evaluated: median " + fmt(E.reevaluated_median[slot], 3) +
+        " m, mean " + fmt(E.reevaluated_mean[slot], 3) + " m over " + E.reevaluated_episodes[slot] +
+        " fresh episodes (map update " + E.reevaluated_map_update[slot] + ")"));
+    }
     for (const clip of clipsOf.get(index) || []) {
       box.appendChild(el("div", { "data-field": "fresh" }, "fresh episode in " + clip.scenario +
         (clip.kind === "best" ? " (the map's task)" : " (adaptation)") + ", seed " + clip.seed + ": " +
@@ -581,7 +586,9 @@
       p.textContent = "Re-evaluated (the run's reevaluation.csv, at map update " + fmt((f.map_updates || [])[k], 0) + "): the best " +
         fmt(f.top ? f.top[k] : null, 0) + " elites re-run for " + fmt(f.episodes ? f.episodes[k] : null, 0) +
         " fresh episodes each; best median " + fmt(f.best_median[k], 3) + " m against a stored best of " +
-        fmt(f.stored_best ? f.stored_best[k] : null, 3) + " m. Per cell, the hover shows the fresh episode of each clip.";
+        fmt(f.stored_best ? f.stored_best[k] : null, 3) + " m. Per cell, the hover shows " +
+        (E.reevaluated_episodes ? "the elite's latest re-evaluation (the run's reevaluation_cells.csv) and " : "") +
+        "the fresh episode of each clip.";
     }
   }
 
