@@ -16,7 +16,7 @@ from mmprl_rl.emitters import MMPRLConfig, starts_from_map
 from mmprl_rl.networks import build_actor, build_critic, domain_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import Candidates, LoopConfig, QDLoop, RunConfig
-from mmprl_rl.qd.loop import REEVALUATION_CELL_FIELDS
+from mmprl_rl.qd.loop import CANDIDATE_FIELDS, REEVALUATION_CELL_FIELDS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -161,6 +161,44 @@ def test_candidates_of_agent_groups_join_in_order_with_counts_summed():
     assert joined.train_stats == {"loss": 2.5, "physics_errors": 3.0}
     with pytest.raises(ValueError, match="at least one part"):
         Candidates.concatenate([])
+
+
+def test_candidates_csv_records_every_offer_and_resumes_once(tmp_path):
+    import csv
+
+    def read(run_dir):
+        with open(tmp_path / run_dir / "candidates.csv", newline="") as handle:
+            return list(csv.DictReader(handle))
+
+    config = preset("mmprl", "walker2d", "smoke")
+    run = QDLoop(config, out_dir=tmp_path / "run", tensorboard=False)
+    run.run(progress=False)
+    rows = read("run")
+    assert tuple(rows[0]) == CANDIDATE_FIELDS
+    assert [int(r["map_update"]) for r in rows] == list(range(1, run.map_updates + 1))
+    assert {int(r["round"]) for r in rows} == set(range(1, run.round + 1))
+    # no elite is ever removed: the NEW offers are the map's elites, and each elite is the
+    # last added offer of its cell, with its distance and its raw descriptor
+    assert sum(r["status"] == "2" for r in rows) == len(run.archive)
+    last_added = {r["cell"]: r for r in rows if r["status"] != "0"}
+    columns = run.archive.as_columns()
+    for cell, perf, raw in zip(columns["cell"].tolist(), columns["performance"],
+                               columns["raw_descriptor"], strict=True):
+        row = last_added[" ".join(map(str, cell))]
+        assert float(row["performance"]) == pytest.approx(perf, rel=1e-12)
+        assert [float(v) for v in row["raw_descriptor"].split()] == pytest.approx(
+            raw.tolist(), rel=1e-5)
+        assert tuple(run.archive.cell_of(raw)) == tuple(cell)
+    # killed after round 4, resumed from its round-3 checkpoint: round 4's rows once
+    part = QDLoop(config, out_dir=tmp_path / "part", tensorboard=False)
+    for _ in range(4):
+        part.step()
+        if part.round == 2:
+            part.checkpoint()
+    part.emitter.close()
+    assert max(int(r["round"]) for r in read("part")) == 4
+    QDLoop.resume(tmp_path / "part", tensorboard=False).run(progress=False)
+    assert read("part") == rows
 
 
 def test_reevaluation_records_fresh_episodes_and_leaves_the_map_alone(tmp_path):

@@ -8,15 +8,16 @@ differs. One round (:meth:`QDLoop.step`)::
     result = archive.add(candidates)       # the map update, in candidate order
     emitter.tell(candidates, result)
 
-The loop owns the run directory (``config.json``, ``metrics.csv``, ``logs/`` of TorchRL's
-CSV and TensorBoard loggers, ``checkpoints/``, ``map/``), the budget, the progress bar and
+The loop owns the run directory (``config.json``, ``metrics.csv``, ``candidates.csv`` (every
+candidate offered), ``logs/`` of TorchRL's CSV and TensorBoard loggers, ``checkpoints/``,
+``map/``), the budget, the progress bar and
 resume. A checkpoint holds the map, the loop's counters and the emitter's
 :meth:`~mmprl_rl.qd.Emitter.state_dict`; a resumed run continues bit-exactly when the
 emitter's state is complete (the DDPG emitters' replay buffers included).
 
 The run directory keeps one record of the run whatever happened to it: :meth:`QDLoop.run`
 holds it against a second writer (:func:`mmprl_rl.checkpoint.hold_run_dir`), clears the
-temporaries of killed writes, and drops from ``metrics.csv`` and ``logs/`` what was logged
+temporaries of killed writes, and drops from the CSV files and ``logs/`` what was logged
 after the checkpoint it starts from (all of it for a run started from round 0), so no
 round or step appears twice (docs/failures.md).
 """
@@ -58,8 +59,8 @@ from mmprl_rl.envs import load_domain
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
 
-__all__ = ["METRIC_FIELDS", "QDLoop", "REEVALUATION_CELL_FIELDS", "REEVALUATION_FIELDS",
-           "RoundReport"]
+__all__ = ["CANDIDATE_FIELDS", "METRIC_FIELDS", "QDLoop", "REEVALUATION_CELL_FIELDS",
+           "REEVALUATION_FIELDS", "RoundReport"]
 
 METRIC_FIELDS = ("round", "iteration", "map_updates", "env_steps", "wall_time", "num_elites",
                  "coverage", "qd_score", "obj_max", "obj_mean", "obj_std", "obj_p25",
@@ -82,6 +83,14 @@ REEVALUATION_CELL_FIELDS = ("round", "map_updates", "cell", "stored", "median", 
 coordinates joined by spaces (``"0 3 1 4 2 0"``), ``stored`` its stored distance then,
 ``median`` and ``mean`` over its ``episodes`` fresh episodes
 (:class:`~mmprl_rl.reevaluation.Reevaluation`)."""
+
+CANDIDATE_FIELDS = ("round", "map_update", "agent_id", "iteration", "performance",
+                    "episode_return", "status", "cell", "raw_descriptor")
+"""Columns of ``candidates.csv``: one row per candidate offered to the map, in the order
+offered; ``status`` is its :class:`~mmprl_rl.archive.AddStatus` (0 not added, 1 improved
+a cell, 2 filled a new one), ``cell`` its grid coordinates and ``raw_descriptor`` its
+unquantised descriptor, each joined by spaces. The evidence for descriptor bounds (what
+the candidates reach, not only the elites that survive) and per-agent learning curves."""
 
 EmitterSource = Emitter | Callable[[RunConfig], Emitter] | None
 
@@ -151,12 +160,30 @@ class QDLoop:
                                   iteration=candidates.iteration,
                                   map_update=self.map_updates + np.arange(1, n + 1))
         self.emitter.tell(candidates, result)
+        self._record_candidates(candidates, result)
         self.round += 1
         self.iteration = max(self.iteration, int(np.max(candidates.iteration, initial=0)))
         self.map_updates += n
         self.env_steps += int(candidates.env_steps)
         self.last_train_stats = dict(candidates.train_stats)
         return result
+
+    def _record_candidates(self, candidates: Candidates, result: AddResult) -> None:
+        """Appends this round's candidates to ``candidates.csv`` (:data:`CANDIDATE_FIELDS`)."""
+        cells = np.stack(np.unravel_index(np.asarray(result.cell, np.int64),
+                                          self.archive.grid_shape), axis=-1)
+        rows = [{"round": self.round + 1, "map_update": self.map_updates + i + 1,
+                 "agent_id": int(candidates.agent_id[i]),
+                 "iteration": int(candidates.iteration[i]),
+                 "performance": float(candidates.performance[i]),
+                 "episode_return": float(candidates.episode_return[i]),
+                 "status": int(result.status[i]),
+                 "cell": " ".join(str(int(c)) for c in cells[i]),
+                 "raw_descriptor": " ".join(f"{float(v):.6g}"
+                                            for v in candidates.raw_descriptor[i])}
+                for i in range(len(candidates))]
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        append_metrics_rows(self.out_dir / "candidates.csv", rows, CANDIDATE_FIELDS)
 
     def step(self) -> RoundReport:
         """One round: :meth:`ask`, then :meth:`tell`."""
@@ -207,6 +234,7 @@ class QDLoop:
             (self.out_dir / "metrics.csv").unlink(missing_ok=True)
             (self.out_dir / "reevaluation.csv").unlink(missing_ok=True)
             (self.out_dir / "reevaluation_cells.csv").unlink(missing_ok=True)
+            (self.out_dir / "candidates.csv").unlink(missing_ok=True)
             shutil.rmtree(self.out_dir / "logs", ignore_errors=True)
         elif self._loggers is None:  # a resume: this loop's first logged step is above
             self._purge_step = self.map_updates + 1
@@ -216,6 +244,8 @@ class QDLoop:
                              fieldnames=REEVALUATION_FIELDS)
             truncate_metrics(self.out_dir / "reevaluation_cells.csv", last_round=self.round,
                              fieldnames=REEVALUATION_CELL_FIELDS)
+            truncate_metrics(self.out_dir / "candidates.csv", last_round=self.round,
+                             fieldnames=CANDIDATE_FIELDS)
             self.last_reevaluation = _last_row_of_round(self.out_dir / "reevaluation.csv",
                                                         self.round)
             _truncate_csv_logs(self.out_dir / "logs" / "torchrl" / "scalars",
