@@ -44,15 +44,18 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                                    buffer_size=10_000)),
                 loop=_loop(12, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
             # About 30 minutes on both cores of a quiet 2-core machine (`make demo`, Ray
-            # backend: 3,600 map updates in 30.1 min, docs/results.md); the map's 20 best
-            # elites are re-run on 5 fresh episodes every 1,000 map updates.
+            # backend: 3,600 map updates in 23-30 min, docs/results.md); the map's 20 best
+            # elites are re-run on 5 fresh episodes every 1,000 map updates. Four agents
+            # learn alone for half of their 450 iterations, four for all of them: an agent
+            # needs that long to learn to walk, and starting from a random elite earlier
+            # cost two thirds of the re-evaluated best (docs/results.md, "I_init").
             "demo": RunConfig("walker2d", MMPRLConfig(
-                i_init=_split(8, 60, 120), ddpg=_FAST.replace(buffer_size=300_000)),
+                i_init=_split(8, 225, 450), ddpg=_FAST.replace(buffer_size=300_000)),
                 loop=_loop(3_600, log=5, checkpoint=25, reevaluate_every=125)),
             # About 2 hours on both cores: four demos' budget at the demo's measured rate,
             # I_init scaled with it.
             "long": RunConfig("walker2d", MMPRLConfig(
-                i_init=_split(8, 240, 480), ddpg=_FAST.replace(buffer_size=1_000_000)),
+                i_init=_split(8, 900, 1800), ddpg=_FAST.replace(buffer_size=1_000_000)),
                 loop=_loop(14_400, log=10, checkpoint=50, reevaluate_every=500)),
             "paper": RunConfig("walker2d", MMPRLConfig(save_replay=False),
                                loop=_loop(321_000, log=5, checkpoint=50)),
