@@ -19,13 +19,15 @@ under other bounds, so it is evidence, not a prediction of a new run.
 Usage::
 
     .venv/bin/python benchmarks/descriptor_bounds_from_candidates.py \\
-        --candidates runs/walker/candidates.csv [more.csv ...] [--domain walker2d]
+        --candidates runs/walker/candidates.csv [more.csv ...] [--domain walker2d] \\
+        [--json maps.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 from pathlib import Path
 
@@ -67,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--walking", type=float, default=2.0,
                         help="metres a candidate must move to count as walking (default 2)")
     parser.add_argument("--high-percentile", type=float, default=99.0)
+    parser.add_argument("--json", type=Path, help="also write the two maps' numbers here")
     args = parser.parse_args(argv)
     space: DescriptorSpace = load_domain(args.domain).DESCRIPTOR_SPACE
     perf, raw = read_candidates(args.candidates)
@@ -90,11 +93,14 @@ def main(argv: list[str] | None = None) -> int:
                                        bins=space.bins[0], labels=space.labels)
     offset = float(perf.min())
     print(f"\nthe same candidates' map (QD score offset {offset:.2f} m):")
-    for name, candidate_space in ((f"current v{space.version}", space),
-                                  (f"proposed high {high}", proposed)):
-        m = map_of(candidate_space, perf, raw, offset)
-        print(f"  {name}: {m['elites']} elites, best {m['best']:.2f} m, mean "
+    maps = {"current": map_of(space, perf, raw, offset),
+            "proposed": map_of(proposed, perf, raw, offset)}
+    for name, m in maps.items():
+        bounds = f"v{space.version}" if name == "current" else f"high {high}"
+        print(f"  {name} {bounds}: {m['elites']} elites, best {m['best']:.2f} m, mean "
               f"{m['mean']:.2f} m, QD score {m['qd_score']:.0f}")
+    if args.json:
+        args.json.write_text(json.dumps({**maps, "proposed_high": high, "offset": offset}))
     return 0
 
 

@@ -189,6 +189,16 @@ def test_candidates_csv_records_every_offer_and_resumes_once(tmp_path):
         assert [float(v) for v in row["raw_descriptor"].split()] == pytest.approx(
             raw.tolist(), rel=1e-5)
         assert tuple(run.archive.cell_of(raw)) == tuple(cell)
+    # the bounds benchmark replays these candidates into the same map under the same bounds
+    bounds = ROOT / "benchmarks" / "descriptor_bounds_from_candidates.py"
+    subprocess.run([sys.executable, str(bounds),
+                    "--candidates", str(tmp_path / "run" / "candidates.csv"),
+                    "--json", str(tmp_path / "replay.json")], capture_output=True, check=True)
+    replayed = json.loads((tmp_path / "replay.json").read_text())["current"]
+    stats = run.archive.stats
+    assert replayed["elites"] == stats.num_elites
+    assert (replayed["best"], replayed["mean"]) == pytest.approx((stats.obj_max, stats.obj_mean),
+                                                                 rel=1e-12)
     # killed after round 4, resumed from its round-3 checkpoint: round 4's rows once
     part = QDLoop(config, out_dir=tmp_path / "part", tensorboard=False)
     for _ in range(4):
