@@ -43,17 +43,19 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
                                    buffer_size=10_000)),
                 loop=_loop(12, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
-            # About 30 minutes on both cores of a quiet 2-core machine (`make demo`, Ray
-            # backend: 3,600 map updates in 23-30 min, docs/results.md); the map's 20 best
-            # elites are re-run on 5 fresh episodes every 1,000 map updates. Four agents
-            # learn alone for half of their 450 iterations, four for all of them: an agent
-            # needs that long to learn to walk, and starting from a random elite earlier
-            # cost two thirds of the re-evaluated best (docs/results.md, "I_init").
+            # The first 4,000 map updates of `long` (the same settings, so the same map):
+            # about 30 minutes on both cores of a quiet 2-core machine (`make demo`, Ray
+            # backend: 26-33 min, docs/results.md). No agent reaches its I_init in these 500
+            # iterations: a Walker2D agent needs about that long alone to learn to walk,
+            # and the earlier I_init of 60 / 120 iterations left the best at a third of
+            # the distance (docs/results.md, "I_init"). The map's 20 best elites are re-run
+            # on 5 fresh episodes every 1,000 map updates.
             "demo": RunConfig("walker2d", MMPRLConfig(
-                i_init=_split(8, 225, 450), ddpg=_FAST.replace(buffer_size=300_000)),
-                loop=_loop(3_600, log=5, checkpoint=25, reevaluate_every=125)),
-            # About 2 hours on both cores: four demos' budget at the demo's measured rate,
-            # I_init scaled with it.
+                i_init=_split(8, 900, 1800), ddpg=_FAST.replace(buffer_size=1_000_000)),
+                loop=_loop(4_000, log=5, checkpoint=50, reevaluate_every=125)),
+            # About 2 hours on both cores: 1,800 iterations an agent; half the agents start
+            # from the map after half of them, half never (the paper's shares of its run:
+            # a quarter and a half).
             "long": RunConfig("walker2d", MMPRLConfig(
                 i_init=_split(8, 900, 1800), ddpg=_FAST.replace(buffer_size=1_000_000)),
                 loop=_loop(14_400, log=10, checkpoint=50, reevaluate_every=500)),

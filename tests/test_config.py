@@ -40,6 +40,16 @@ def test_the_paper_preset_is_the_papers_algorithm_1():
     assert preset("mmprl", "hexapod", "paper").loop.total_map_updates == 61_000
 
 
+def test_the_walker2d_demo_is_the_first_part_of_the_long_run():
+    # docs/results.md reports the demo's map as the long run's at the demo's budget: the
+    # presets may differ only in the loop's budget and records
+    demo, long = (preset("mmprl", "walker2d", name) for name in ("demo", "long"))
+    assert demo.replace(loop=long.loop) == long
+    assert demo.loop.total_map_updates < long.loop.total_map_updates
+    iterations = demo.loop.total_map_updates // demo.emitter.num_agents
+    assert min(demo.emitter.i_init) > iterations  # no demo agent starts from the map
+
+
 def test_dotted_overrides_reach_nested_fields_and_keep_the_rest():
     config = preset("mmprl", "walker2d", "demo")
     changed = apply_overrides(config, ["emitter.ddpg.batch_size=128", "seed=3",
