@@ -160,7 +160,6 @@ class QDLoop:
                                   iteration=candidates.iteration,
                                   map_update=self.map_updates + np.arange(1, n + 1))
         self.emitter.tell(candidates, result)
-        self._record_candidates(candidates, result)
         self.round += 1
         self.iteration = max(self.iteration, int(np.max(candidates.iteration, initial=0)))
         self.map_updates += n
@@ -169,10 +168,11 @@ class QDLoop:
         return result
 
     def _record_candidates(self, candidates: Candidates, result: AddResult) -> None:
-        """Appends this round's candidates to ``candidates.csv`` (:data:`CANDIDATE_FIELDS`)."""
+        """Appends the round just told to ``candidates.csv`` (:data:`CANDIDATE_FIELDS`)."""
         cells = np.stack(np.unravel_index(np.asarray(result.cell, np.int64),
                                           self.archive.grid_shape), axis=-1)
-        rows = [{"round": self.round + 1, "map_update": self.map_updates + i + 1,
+        first = self.map_updates - len(candidates)  # called after tell() counted them
+        rows = [{"round": self.round, "map_update": first + i + 1,
                  "agent_id": int(candidates.agent_id[i]),
                  "iteration": int(candidates.iteration[i]),
                  "performance": float(candidates.performance[i]),
@@ -186,11 +186,12 @@ class QDLoop:
         append_metrics_rows(self.out_dir / "candidates.csv", rows, CANDIDATE_FIELDS)
 
     def step(self) -> RoundReport:
-        """One round: :meth:`ask`, then :meth:`tell`."""
+        """One round: :meth:`ask`, then :meth:`tell`, then its rows of ``candidates.csv``."""
         start = time.perf_counter()
         candidates = self.ask()
         result = self.tell(candidates)
         self.wall_time += time.perf_counter() - start
+        self._record_candidates(candidates, result)
         return RoundReport(round=self.round, iteration=self.iteration,
                            map_updates=self.map_updates, env_steps=self.env_steps,
                            num_elites=len(self.archive),
