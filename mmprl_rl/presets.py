@@ -35,6 +35,11 @@ def _loop(total: int, *, log: int, checkpoint: int, **reevaluation: int) -> Loop
 _SMOKE_REEVALUATION = {"reevaluate_top": 2, "reevaluate_episodes": 1}
 
 
+# The Walker2D demo and long run share their agents: the demo is the long run's start.
+_WALKER2D_AGENTS = MMPRLConfig(i_init=_split(8, 900, 1800),
+                               ddpg=_FAST.replace(buffer_size=1_000_000))
+
+
 PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
     "mmprl": {
         "walker2d": {
@@ -47,18 +52,16 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
             # about 30 minutes on both cores of a quiet 2-core machine (`make demo`, Ray
             # backend: 26-33 min, docs/results.md). No agent reaches its I_init in these 500
             # iterations: a Walker2D agent needs about that long alone to learn to walk,
-            # and the earlier I_init of 60 / 120 iterations left the best at a third of
+            # and the earlier I_init of 60 / 120 iterations left the best at a sixth of
             # the distance (docs/results.md, "I_init"). The map's 20 best elites are re-run
             # on 5 fresh episodes every 1,000 map updates.
-            "demo": RunConfig("walker2d", MMPRLConfig(
-                i_init=_split(8, 900, 1800), ddpg=_FAST.replace(buffer_size=1_000_000)),
-                loop=_loop(4_000, log=5, checkpoint=50, reevaluate_every=125)),
+            "demo": RunConfig("walker2d", _WALKER2D_AGENTS,
+                              loop=_loop(4_000, log=5, checkpoint=50, reevaluate_every=125)),
             # About 2 hours on both cores: 1,800 iterations an agent; half the agents start
             # from the map after half of them, half never (the paper's shares of its run:
             # a quarter and a half).
-            "long": RunConfig("walker2d", MMPRLConfig(
-                i_init=_split(8, 900, 1800), ddpg=_FAST.replace(buffer_size=1_000_000)),
-                loop=_loop(14_400, log=10, checkpoint=50, reevaluate_every=500)),
+            "long": RunConfig("walker2d", _WALKER2D_AGENTS,
+                              loop=_loop(14_400, log=10, checkpoint=50, reevaluate_every=500)),
             "paper": RunConfig("walker2d", MMPRLConfig(save_replay=False),
                                loop=_loop(321_000, log=5, checkpoint=50)),
         },
