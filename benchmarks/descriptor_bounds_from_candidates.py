@@ -11,9 +11,13 @@ under the domain's current bounds and under bounds read from the candidates:
   at least ``--walking`` metres, the map's best and mean elite and its QD score (distances
   offset by the candidates' minimum).
 
-The bounds it proposes are ``[0, p]`` per entry with ``p`` the ``--high-percentile`` of the
-walking candidates, rounded up to 100: a sum of absolute values is at least 0, and the
-walking policies are the ones a map is for. Replaying a run's candidates under other
+The bounds it proposes are ``[l, h]`` per entry with ``l`` the ``--low-percentile`` of the
+walking candidates rounded down and ``h`` their ``--high-percentile`` rounded up, both to a
+multiple of ``--round-to`` (``l`` is 0 when the low percentile is 0: a sum of absolute
+values is at least 0); the walking policies are the ones a map is for. ``--grid`` replays
+the candidates under every pair of ``--low-percentiles`` and ``--high-percentiles`` and
+prints the maps at each of ``--at`` map updates (how Walker2D's version-2 bounds were
+chosen, docs/walker2d.md). Replaying a run's candidates under other
 bounds is exact for those candidates; the run itself would have drawn other parents
 under other bounds, so it is evidence, not a prediction of a new run.
 
@@ -21,7 +25,11 @@ Usage::
 
     .venv/bin/python benchmarks/descriptor_bounds_from_candidates.py \\
         --candidates runs/walker/candidates.csv [more.csv ...] [--domain walker2d] \\
-        [--map-updates N] [--json maps.json]
+        [--map-updates N] [--low-percentile L] [--high-percentile H] [--round-to R] \\
+        [--json maps.json]
+    .venv/bin/python benchmarks/descriptor_bounds_from_candidates.py \\
+        --candidates runs/walker/candidates.csv --grid --low-percentiles 0 10 20 \\
+        --high-percentiles 50 70 90 --at 4000 12000 --round-to 50
 """
 
 from __future__ import annotations
@@ -43,7 +51,14 @@ def read_candidates(paths: list[Path], *, up_to: int | None = None
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Distances ``(n,)`` and raw descriptors ``(n, d)`` of the files' rows (of the first
     ``up_to`` map updates of each, when given)."""
-    perf, raw = [], []
+    perf, raw, _ = read_candidate_rows(paths, up_to=up_to)
+    return perf, raw
+
+
+def read_candidate_rows(paths: list[Path], *, up_to: int | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`read_candidates` and each row's map update ``(n,)``."""
+    perf, raw, update = [], [], []
     for path in paths:
         with open(path, newline="") as handle:
             for row in csv.DictReader(handle):
@@ -51,9 +66,25 @@ def read_candidates(paths: list[Path], *, up_to: int | None = None
                     break
                 perf.append(float(row["performance"]))
                 raw.append([float(v) for v in row["raw_descriptor"].split()])
+                update.append(int(row["map_update"]))
     if not perf:
         raise SystemExit(f"no candidates in {', '.join(map(str, paths))}")
-    return np.asarray(perf), np.asarray(raw)
+    return np.asarray(perf), np.asarray(raw), np.asarray(update)
+
+
+def bounds_from(raw: np.ndarray, *, low_percentile: float, high_percentile: float,
+                round_to: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Per-entry ``(low, high)``: the percentiles of ``raw`` (rows are candidates), the low
+    one rounded down and the high one rounded up to a multiple of ``round_to``; low is 0
+    when ``low_percentile`` is 0."""
+    high = np.ceil(np.percentile(raw, high_percentile, axis=0) / round_to) * round_to
+    low = (np.floor(np.percentile(raw, low_percentile, axis=0) / round_to) * round_to
+           if low_percentile > 0 else np.zeros(raw.shape[1]))
+    if np.any(high <= low):
+        raise SystemExit(f"percentiles {low_percentile:g} and {high_percentile:g} give "
+                         f"low {low.tolist()} not below high {high.tolist()}; choose them "
+                         f"further apart or a smaller --round-to")
+    return tuple(float(x) for x in low), tuple(float(x) for x in high)
 
 
 def map_of(space: DescriptorSpace, perf: np.ndarray, raw: np.ndarray, offset: float, *,
@@ -69,25 +100,78 @@ def map_of(space: DescriptorSpace, perf: np.ndarray, raw: np.ndarray, offset: fl
             "qd_score": float(np.sum(elites - offset))}
 
 
+def grid(space: DescriptorSpace, perf: np.ndarray, raw: np.ndarray, update: np.ndarray, *,
+         walking: float, lows: list[float], highs: list[float], at: list[int],
+         round_to: float) -> list[dict]:
+    """The maps under every pair of percentiles (bounds from all the walking candidates, or
+    all the candidates when none walks), at each of ``at`` map updates: one dict per pair
+    and checkpoint."""
+    walk = raw[perf >= walking] if np.any(perf >= walking) else raw
+    offset = float(perf.min())
+    rows = []
+    for low_q in lows:
+        for high_q in highs:
+            if high_q <= low_q:
+                continue
+            low, high = bounds_from(walk, low_percentile=low_q, high_percentile=high_q,
+                                    round_to=round_to)
+            bounds = DescriptorSpace.uniform(space.name, version=space.version + 1, low=low,
+                                             high=high, bins=space.bins[0], labels=space.labels)
+            for n in at:
+                keep = update <= n
+                rows.append({"low_percentile": low_q, "high_percentile": high_q,
+                             "low": list(low), "high": list(high), "map_updates": n,
+                             **map_of(bounds, perf[keep], raw[keep], offset, walking=walking)})
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--candidates", type=Path, nargs="+", required=True)
     parser.add_argument("--domain", default="walker2d")
     parser.add_argument("--walking", type=float, default=2.0,
                         help="metres a candidate must move to count as walking (default 2)")
+    parser.add_argument("--low-percentile", type=float, default=0.0)
     parser.add_argument("--high-percentile", type=float, default=99.0)
+    parser.add_argument("--round-to", type=float, default=100.0,
+                        help="round the proposed bounds to a multiple of this (default 100)")
     parser.add_argument("--map-updates", type=int, help="only each run's first N map updates")
-    parser.add_argument("--json", type=Path, help="also write the two maps' numbers here")
+    parser.add_argument("--grid", action="store_true",
+                        help="replay under every pair of --low-percentiles and "
+                             "--high-percentiles, at each of --at map updates")
+    parser.add_argument("--low-percentiles", type=float, nargs="+", default=[0, 10, 20])
+    parser.add_argument("--high-percentiles", type=float, nargs="+", default=[50, 70, 90])
+    parser.add_argument("--at", type=int, nargs="+", help="map updates for --grid (default: "
+                        "all the candidates)")
+    parser.add_argument("--json", type=Path, help="also write the maps' numbers here")
     args = parser.parse_args(argv)
+    if not 0 <= args.low_percentile < args.high_percentile <= 100:
+        parser.error(f"need 0 <= --low-percentile < --high-percentile <= 100, got "
+                     f"{args.low_percentile:g} and {args.high_percentile:g}")
+    if args.round_to <= 0:
+        parser.error(f"--round-to must be positive, got {args.round_to:g}")
     space: DescriptorSpace = load_domain(args.domain).DESCRIPTOR_SPACE
-    perf, raw = read_candidates(args.candidates, up_to=args.map_updates)
+    perf, raw, update = read_candidate_rows(args.candidates, up_to=args.map_updates)
     walking = perf >= args.walking
     labels = space.labels or tuple(f"b{i}" for i in range(space.ndim))
     print(f"{len(perf)} candidates, {int(walking.sum())} moved >= {args.walking:g} m; "
           f"bounds {space.name} v{space.version}: low {list(space.low)}, high {list(space.high)}")
+    if args.grid:
+        at = args.at or [int(update.max())]
+        rows = grid(space, perf, raw, update, walking=args.walking, lows=args.low_percentiles,
+                    highs=args.high_percentiles, at=at, round_to=args.round_to)
+        print(f"{'low q':>5s} {'high q':>6s} {'map updates':>11s} {'elites':>7s} "
+              f"{'walking':>8s} {'mean':>6s}  bounds (low; high)")
+        for row in rows:
+            print(f"{row['low_percentile']:5g} {row['high_percentile']:6g} "
+                  f"{row['map_updates']:11d} {row['elites']:7d} {row['walking_elites']:8d} "
+                  f"{row['mean']:6.2f}  {[int(x) for x in row['low']]}; "
+                  f"{[int(x) for x in row['high']]}")
+        if args.json:
+            args.json.write_text(json.dumps(rows))
+        return 0
     print(f"{'entry':8s} {'p50 all':>8s} {'p99 all':>8s} {'p50 walk':>9s} {'p99 walk':>9s} "
           f"{'max':>8s} {'clipped':>8s}")
-    high = []
     for k, label in enumerate(labels):
         column = raw[:, k]
         walk = column[walking] if walking.any() else column
@@ -95,21 +179,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{label:8s} {np.percentile(column, 50):8.0f} {np.percentile(column, 99):8.0f} "
               f"{np.percentile(walk, 50):9.0f} {np.percentile(walk, 99):9.0f} "
               f"{column.max():8.0f} {clipped:8.1%}")
-        high.append(float(np.ceil(np.percentile(walk, args.high_percentile) / 100) * 100))
-    proposed = DescriptorSpace.uniform(space.name, version=space.version + 1,
-                                       low=(0.0,) * space.ndim, high=tuple(high),
-                                       bins=space.bins[0], labels=space.labels)
+    low, high = bounds_from(raw[walking] if walking.any() else raw,
+                            low_percentile=args.low_percentile,
+                            high_percentile=args.high_percentile, round_to=args.round_to)
+    proposed = DescriptorSpace.uniform(space.name, version=space.version + 1, low=low,
+                                       high=high, bins=space.bins[0], labels=space.labels)
     offset = float(perf.min())
     print(f"\nthe same candidates' map (QD score offset {offset:.2f} m):")
     maps = {"current": map_of(space, perf, raw, offset, walking=args.walking),
             "proposed": map_of(proposed, perf, raw, offset, walking=args.walking)}
     for name, m in maps.items():
-        bounds = f"v{space.version}" if name == "current" else f"high {high}"
+        bounds = (f"v{space.version}" if name == "current"
+                  else f"low {list(low)}, high {list(high)}")
         print(f"  {name} {bounds}: {m['elites']} elites ({m['walking_elites']} of at least "
               f"{args.walking:g} m), best {m['best']:.2f} m, mean "
               f"{m['mean']:.2f} m, QD score {m['qd_score']:.0f}")
     if args.json:
-        args.json.write_text(json.dumps({**maps, "proposed_high": high, "offset": offset}))
+        args.json.write_text(json.dumps({**maps, "proposed_low": list(low),
+                                         "proposed_high": list(high), "offset": offset}))
     return 0
 
 
