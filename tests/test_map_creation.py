@@ -199,6 +199,19 @@ def test_candidates_csv_records_every_offer_and_resumes_once(tmp_path):
     assert replayed["elites"] == stats.num_elites
     assert (replayed["best"], replayed["mean"]) == pytest.approx((stats.obj_max, stats.obj_mean),
                                                                  rel=1e-12)
+    # its grid of percentile pairs holds the same proposal (low 0, high the p99 to 100)
+    last = max(int(r["map_update"]) for r in rows)
+    subprocess.run([sys.executable, str(bounds),
+                    "--candidates", str(tmp_path / "run" / "candidates.csv"), "--grid",
+                    "--low-percentiles", "0", "--high-percentiles", "99", "--at", str(last - 1),
+                    str(last), "--json", str(tmp_path / "grid.json")],
+                   capture_output=True, check=True)
+    grid = json.loads((tmp_path / "grid.json").read_text())
+    proposal = json.loads((tmp_path / "replay.json").read_text())
+    assert [g["map_updates"] for g in grid] == [last - 1, last]
+    assert grid[1]["high"] == proposal["proposed_high"] and grid[1]["low"] == [0.0] * 6
+    assert {k: grid[1][k] for k in proposal["proposed"]} == proposal["proposed"]
+    assert grid[0]["elites"] <= grid[1]["elites"]
     # killed after round 4, resumed from its round-3 checkpoint: round 4's rows once
     part = QDLoop(config, out_dir=tmp_path / "part", tensorboard=False)
     for _ in range(4):
@@ -209,6 +222,24 @@ def test_candidates_csv_records_every_offer_and_resumes_once(tmp_path):
     assert max(int(r["round"]) for r in read("part")) == 4
     QDLoop.resume(tmp_path / "part", tensorboard=False).run(progress=False)
     assert read("part") == rows
+
+
+def test_bounds_from_candidates_round_the_percentiles_outwards():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "descriptor_bounds", ROOT / "benchmarks" / "descriptor_bounds_from_candidates.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    raw = np.stack([np.arange(1.0, 1001.0), 2.0 * np.arange(1.0, 1001.0)], axis=1)
+    # p10 = 100.9 and 201.8 round down to 100 and 200; p50 = 500.5 and 1001 up to 550, 1050
+    assert module.bounds_from(raw, low_percentile=10, high_percentile=50, round_to=50) == (
+        (100.0, 200.0), (550.0, 1050.0))
+    assert module.bounds_from(raw, low_percentile=0, high_percentile=50, round_to=100)[0] == (
+        0.0, 0.0)
+    with pytest.raises(SystemExit, match=r"low \[100.0, 100.0\] not below high"):
+        module.bounds_from(np.full((10, 2), 100.0), low_percentile=10, high_percentile=90,
+                           round_to=50)
 
 
 def test_reevaluation_records_fresh_episodes_and_leaves_the_map_alone(tmp_path):

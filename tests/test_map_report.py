@@ -123,7 +123,9 @@ def test_map_data_holds_every_elite_with_its_values_and_place():
                                                        archive.grid_shape))
     assert m["best"] == pytest.approx(archive.stats.obj_max)
     assert m["qd_score"] == pytest.approx(archive.stats.qd_score)
-    assert m["bin_values"][0] == [0.0, 175.0, 350.0, 525.0, 700.0]
+    space = archive.descriptor_space  # each entry's 5 evenly spaced values, low to high
+    for k in (0, 2):
+        assert m["bin_values"][k] == pytest.approx(np.linspace(space.low[k], space.high[k], 5))
     colour = data["colour"]
     assert (colour["vmin"], colour["vmax"]) == (pytest.approx(columns["performance"].min()),
                                                 pytest.approx(columns["performance"].max()))

@@ -15,6 +15,7 @@ from domains.common.scenarios import MjcfEdit, Scenario  # noqa: E402
 from domains.walker2d import (  # noqa: E402
     ACTUATORS,
     DESCRIPTOR_SPACE,
+    DESCRIPTOR_SPACE_V1,
     EPISODE_STEPS,
     N_SUB_STEPS,
     SCENARIOS,
@@ -424,6 +425,31 @@ def test_descriptor_space_quantisation():
     np.testing.assert_array_equal(space.index(raws), np.repeat(expected[:, None], 6, axis=1))
     # a standing walker's sums stay in the lowest cells; the sums grow with episode length
     assert np.all(space.index(raw_descriptor(np.zeros((EPISODE_STEPS, 6)))) == 0)
+
+
+def test_maps_made_under_the_version_1_bounds_load_with_their_own_cells(tmp_path):
+    """The domain's space is version 2 (from trained policies); a map saved under version 1
+    keeps its bounds, so its elites stay in the cells they were filed in."""
+    import torch
+    from tensordict import TensorDict
+
+    from mmprl_rl.archive import GridArchive
+    from mmprl_rl.networks import build_actor, build_critic, domain_network
+
+    assert (DESCRIPTOR_SPACE.version, DESCRIPTOR_SPACE_V1.version) == (2, 1)
+    assert DESCRIPTOR_SPACE.name == DESCRIPTOR_SPACE_V1.name
+    cfg = domain_network("walker2d")
+    old = GridArchive(DESCRIPTOR_SPACE_V1, network_config=cfg, domain="walker2d")
+    raw = np.array([[300.0, 200.0, 250.0, 600.0, 500.0, 450.0]])  # a walker's sums
+    snap = TensorDict({"actor": TensorDict.from_module(build_actor(cfg)),
+                       "critic": TensorDict.from_module(build_critic(cfg))})
+    old.add(torch.stack([snap]), np.array([3.0]), raw)
+    old.save(tmp_path / "map")
+    loaded = GridArchive.load(tmp_path / "map", expected_domain="walker2d")
+    assert loaded.descriptor_space == DESCRIPTOR_SPACE_V1
+    assert loaded.cell_of(raw[0]) == (2, 2, 2, 2, 2, 2)  # v1: nearest of 0, 175, 350, ...
+    assert tuple(DESCRIPTOR_SPACE.index(raw[0])) == (4, 2, 3, 4, 4, 4)  # v2 spreads lower
+    assert len(loaded) == 1 and loaded.stats.obj_max == pytest.approx(3.0)
 
 
 def test_full_torque_into_the_joint_limits_stops_at_them():

@@ -40,6 +40,7 @@ __all__ = [
     "DEFAULT_SET",
     "DESCRIPTOR_LABELS",
     "DESCRIPTOR_SPACE",
+    "DESCRIPTOR_SPACE_V1",
     "EPISODE_STEPS",
     "NETWORK",
     "N_SUB_STEPS",
@@ -264,15 +265,26 @@ def raw_descriptor(behavior: np.ndarray) -> np.ndarray:
     return np.concatenate([np.abs(left - right).sum(axis=0), np.abs(left + right).sum(axis=0)])
 
 
-# Version 1 bounds, chosen by measurement (docs/walker2d.md, made by
-# benchmarks/walker2d_descriptor_bounds.py): low = 0, the value of a walker that keeps both
-# legs alike or falls at once; high = the largest sum of the 161 scripted PD gaits that
-# walked all 1000 steps, rounded up to the next 100. Sums grow with episode length, so
-# early falls land in the low cells. To be revisited with trained policies (bump version).
-DESCRIPTOR_SPACE = DescriptorSpace.uniform(
+# Version 1 bounds, chosen by measurement before any policy was trained (docs/walker2d.md,
+# made by benchmarks/walker2d_descriptor_bounds.py): low = 0, the value of a walker that
+# keeps both legs alike or falls at once; high = the largest sum of the 161 scripted PD
+# gaits that walked all 1000 steps, rounded up to the next 100. Kept so that maps made with
+# them can be named; a saved map carries its own bounds and loads with them.
+DESCRIPTOR_SPACE_V1 = DescriptorSpace.uniform(
     "walker2d_joint_sums", version=1,
     low=(0.0,) * 6, high=(700.0, 500.0, 600.0, 1400.0, 1300.0, 900.0), bins=5,
     labels=DESCRIPTOR_LABELS,
+)
+"""The first bounds, from scripted gaits (docs/walker2d.md, "How the bounds were chosen")."""
+
+# Version 2 bounds, chosen from what trained policies reach: the 6,480 candidates that
+# moved at least 2 m among the 12,024 of a 12,000-map-update `long` run (seed 0), low = their
+# 10th percentile rounded down to 50, high = their 50th rounded up to 50
+# (benchmarks/descriptor_bounds_from_candidates.py; docs/walker2d.md, "Version 2").
+DESCRIPTOR_SPACE = DescriptorSpace.uniform(
+    "walker2d_joint_sums", version=2,
+    low=(0.0, 0.0, 100.0, 0.0, 50.0, 200.0), high=(150.0, 350.0, 300.0, 150.0, 400.0, 400.0),
+    bins=5, labels=DESCRIPTOR_LABELS,
 )
 """Bounds and 5-value quantisation of :func:`raw_descriptor` (see docs/walker2d.md)."""
 
