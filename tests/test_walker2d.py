@@ -448,7 +448,7 @@ def test_maps_made_under_the_version_1_bounds_load_with_their_own_cells(tmp_path
     loaded = GridArchive.load(tmp_path / "map", expected_domain="walker2d")
     assert loaded.descriptor_space == DESCRIPTOR_SPACE_V1
     assert loaded.cell_of(raw[0]) == (2, 2, 2, 2, 2, 2)  # v1: nearest of 0, 175, 350, ...
-    assert tuple(DESCRIPTOR_SPACE.index(raw[0])) == (4, 2, 3, 4, 4, 4)  # v2 spreads lower
+    assert tuple(DESCRIPTOR_SPACE.index(raw[0])) == (3, 1, 1, 4, 2, 2)  # v2: other cells
     assert len(loaded) == 1 and loaded.stats.obj_max == pytest.approx(3.0)
 
 

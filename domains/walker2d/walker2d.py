@@ -277,13 +277,15 @@ DESCRIPTOR_SPACE_V1 = DescriptorSpace.uniform(
 )
 """The first bounds, from scripted gaits (docs/walker2d.md, "How the bounds were chosen")."""
 
-# Version 2 bounds, chosen from what trained policies reach: the 6,480 candidates that
-# moved at least 2 m among the 12,024 of a 12,000-map-update `long` run (seed 0), low = their
-# 10th percentile rounded down to 50, high = their 50th rounded up to 50
+# Version 2 bounds, chosen from what trained policies reach: the 6,463 candidates that
+# moved at least 2 m among the 12,000 map updates of a version-1 `long` run (seed 0),
+# low = their 10th percentile rounded down to 50, high = their 90th rounded up to 50: of
+# the percentile pairs tried, the one with the most elites of at least 5 m at the end
+# that keeps at least version 1's elites of 10 m and more throughout
 # (benchmarks/descriptor_bounds_from_candidates.py; docs/walker2d.md, "Version 2").
 DESCRIPTOR_SPACE = DescriptorSpace.uniform(
     "walker2d_joint_sums", version=2,
-    low=(0.0, 0.0, 100.0, 0.0, 50.0, 200.0), high=(150.0, 350.0, 300.0, 150.0, 400.0, 400.0),
+    low=(0.0, 0.0, 100.0, 0.0, 50.0, 200.0), high=(450.0, 950.0, 800.0, 550.0, 1050.0, 750.0),
     bins=5, labels=DESCRIPTOR_LABELS,
 )
 """Bounds and 5-value quantisation of :func:`raw_descriptor` (see docs/walker2d.md)."""
