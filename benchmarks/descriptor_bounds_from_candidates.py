@@ -87,28 +87,54 @@ def bounds_from(raw: np.ndarray, *, low_percentile: float, high_percentile: floa
     return tuple(float(x) for x in low), tuple(float(x) for x in high)
 
 
+FAST = (5.0, 10.0)
+"""Distances (m) at which the maps' elites are also counted: a map for adaptation needs
+many different *good* walkers, which bounds that are too narrow merge into the top cells."""
+
+
 def map_of(space: DescriptorSpace, perf: np.ndarray, raw: np.ndarray, offset: float, *,
            walking: float) -> dict[str, float]:
     """The map these candidates make under ``space``: elites, those that move at least
-    ``walking`` metres, best, mean, QD score."""
+    ``walking`` metres and at least each of :data:`FAST`, best, mean, the mean of the 20
+    best (what the loop re-evaluates), QD score."""
     flat = np.ravel_multi_index(tuple(space.index(raw).T), tuple(space.bins))
     best = np.full(int(np.prod(space.bins)), -np.inf)
     np.maximum.at(best, flat, perf)
     elites = best[np.isfinite(best)]
     return {"elites": len(elites), "walking_elites": int(np.sum(elites >= walking)),
+            **{f"elites_{m:g}m": int(np.sum(elites >= m)) for m in FAST},
             "best": float(elites.max()), "mean": float(elites.mean()),
+            "top20_mean": float(np.sort(elites)[-20:].mean()),
             "qd_score": float(np.sum(elites - offset))}
+
+
+def named_spaces(domain: object) -> dict[str, DescriptorSpace]:
+    """The domain's descriptor space and the earlier versions it still names
+    (``DESCRIPTOR_SPACE_V<n>``), by label (``v2``, ``v1``)."""
+    spaces = {f"v{domain.DESCRIPTOR_SPACE.version}": domain.DESCRIPTOR_SPACE}
+    for name in sorted(dir(domain), reverse=True):
+        if name.startswith("DESCRIPTOR_SPACE_V"):
+            space = getattr(domain, name)
+            spaces.setdefault(f"v{space.version}", space)
+    return spaces
 
 
 def grid(space: DescriptorSpace, perf: np.ndarray, raw: np.ndarray, update: np.ndarray, *,
          walking: float, lows: list[float], highs: list[float], at: list[int],
-         round_to: float) -> list[dict]:
-    """The maps under every pair of percentiles (bounds from all the walking candidates, or
-    all the candidates when none walks), at each of ``at`` map updates: one dict per pair
-    and checkpoint."""
+         round_to: float, named: dict[str, DescriptorSpace] | None = None) -> list[dict]:
+    """The maps under the ``named`` spaces and under every pair of percentiles (bounds from
+    all the walking candidates, or all the candidates when none walks), at each of ``at``
+    map updates: one dict per space or pair and checkpoint (a named space's percentiles are
+    ``None``)."""
     walk = raw[perf >= walking] if np.any(perf >= walking) else raw
     offset = float(perf.min())
     rows = []
+    for label, bounds in (named or {}).items():
+        for n in at:
+            keep = update <= n
+            rows.append({"space": label, "low_percentile": None, "high_percentile": None,
+                         "low": list(bounds.low), "high": list(bounds.high), "map_updates": n,
+                         **map_of(bounds, perf[keep], raw[keep], offset, walking=walking)})
     for low_q in lows:
         for high_q in highs:
             if high_q <= low_q:
@@ -119,7 +145,7 @@ def grid(space: DescriptorSpace, perf: np.ndarray, raw: np.ndarray, update: np.n
                                              high=high, bins=space.bins[0], labels=space.labels)
             for n in at:
                 keep = update <= n
-                rows.append({"low_percentile": low_q, "high_percentile": high_q,
+                rows.append({"space": None, "low_percentile": low_q, "high_percentile": high_q,
                              "low": list(low), "high": list(high), "map_updates": n,
                              **map_of(bounds, perf[keep], raw[keep], offset, walking=walking)})
     return rows
@@ -150,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
                      f"{args.low_percentile:g} and {args.high_percentile:g}")
     if args.round_to <= 0:
         parser.error(f"--round-to must be positive, got {args.round_to:g}")
-    space: DescriptorSpace = load_domain(args.domain).DESCRIPTOR_SPACE
+    domain = load_domain(args.domain)
+    space: DescriptorSpace = domain.DESCRIPTOR_SPACE
     perf, raw, update = read_candidate_rows(args.candidates, up_to=args.map_updates)
     walking = perf >= args.walking
     labels = space.labels or tuple(f"b{i}" for i in range(space.ndim))
@@ -159,13 +186,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.grid:
         at = args.at or [int(update.max())]
         rows = grid(space, perf, raw, update, walking=args.walking, lows=args.low_percentiles,
-                    highs=args.high_percentiles, at=at, round_to=args.round_to)
-        print(f"{'low q':>5s} {'high q':>6s} {'map updates':>11s} {'elites':>7s} "
-              f"{'walking':>8s} {'mean':>6s}  bounds (low; high)")
+                    highs=args.high_percentiles, at=at, round_to=args.round_to,
+                    named=named_spaces(domain))
+        fast = "".join(f" {f'>={m:g} m':>7s}" for m in FAST)
+        print(f"{'bounds':>12s} {'map updates':>11s} {'elites':>7s} "
+              f"{f'>={args.walking:g} m':>7s}{fast} {'top 20':>6s} {'QD':>6s}  low; high")
         for row in rows:
-            print(f"{row['low_percentile']:5g} {row['high_percentile']:6g} "
-                  f"{row['map_updates']:11d} {row['elites']:7d} {row['walking_elites']:8d} "
-                  f"{row['mean']:6.2f}  {[int(x) for x in row['low']]}; "
+            name = row["space"] or f"p{row['low_percentile']:g}-p{row['high_percentile']:g}"
+            counts = "".join(f" {row[f'elites_{m:g}m']:7d}" for m in FAST)
+            print(f"{name:>12s} {row['map_updates']:11d} {row['elites']:7d} "
+                  f"{row['walking_elites']:7d}{counts} {row['top20_mean']:6.2f} "
+                  f"{row['qd_score']:6.0f}  {[int(x) for x in row['low']]}; "
                   f"{[int(x) for x in row['high']]}")
         if args.json:
             args.json.write_text(json.dumps(rows))

@@ -206,12 +206,18 @@ def test_candidates_csv_records_every_offer_and_resumes_once(tmp_path):
                     "--low-percentiles", "0", "--high-percentiles", "99", "--at", str(last - 1),
                     str(last), "--json", str(tmp_path / "grid.json")],
                    capture_output=True, check=True)
-    grid = json.loads((tmp_path / "grid.json").read_text())
+    rows_by = {}
+    for g in json.loads((tmp_path / "grid.json").read_text()):
+        rows_by.setdefault(g["space"], []).append(g)
     proposal = json.loads((tmp_path / "replay.json").read_text())
-    assert [g["map_updates"] for g in grid] == [last - 1, last]
-    assert grid[1]["high"] == proposal["proposed_high"] and grid[1]["low"] == [0.0] * 6
-    assert {k: grid[1][k] for k in proposal["proposed"]} == proposal["proposed"]
-    assert grid[0]["elites"] <= grid[1]["elites"]
+    assert set(rows_by) == {"v2", "v1", None}  # the domain's bounds, their forerunner, the pair
+    pair, current = rows_by[None], rows_by["v2"]
+    assert [g["map_updates"] for g in pair] == [last - 1, last]
+    assert pair[1]["high"] == proposal["proposed_high"] and pair[1]["low"] == [0.0] * 6
+    assert {k: pair[1][k] for k in proposal["proposed"]} == proposal["proposed"]
+    assert {k: current[1][k] for k in proposal["current"]} == proposal["current"]
+    assert pair[0]["elites"] <= pair[1]["elites"]
+    assert pair[1]["elites"] >= pair[1]["elites_5m"] >= pair[1]["elites_10m"]
     # killed after round 4, resumed from its round-3 checkpoint: round 4's rows once
     part = QDLoop(config, out_dir=tmp_path / "part", tensorboard=False)
     for _ in range(4):
