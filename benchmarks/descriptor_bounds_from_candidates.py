@@ -48,16 +48,9 @@ from mmprl_rl.envs import load_domain  # noqa: E402
 
 
 def read_candidates(paths: list[Path], *, up_to: int | None = None
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Distances ``(n,)`` and raw descriptors ``(n, d)`` of the files' rows (of the first
-    ``up_to`` map updates of each, when given)."""
-    perf, raw, _ = read_candidate_rows(paths, up_to=up_to)
-    return perf, raw
-
-
-def read_candidate_rows(paths: list[Path], *, up_to: int | None = None
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`read_candidates` and each row's map update ``(n,)``."""
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distances ``(n,)``, raw descriptors ``(n, d)`` and map updates ``(n,)`` of the files'
+    rows (of the first ``up_to`` map updates of each, when given)."""
     perf, raw, update = [], [], []
     for path in paths:
         with open(path, newline="") as handle:
@@ -70,6 +63,13 @@ def read_candidate_rows(paths: list[Path], *, up_to: int | None = None
     if not perf:
         raise SystemExit(f"no candidates in {', '.join(map(str, paths))}")
     return np.asarray(perf), np.asarray(raw), np.asarray(update)
+
+
+def walking_rows(perf: np.ndarray, raw: np.ndarray, walking: float) -> np.ndarray:
+    """The raw descriptors of the candidates that moved at least ``walking`` metres, or of
+    all of them when none did (what the proposed bounds are read from)."""
+    moved = perf >= walking
+    return raw[moved] if moved.any() else raw
 
 
 def bounds_from(raw: np.ndarray, *, low_percentile: float, high_percentile: float,
@@ -126,28 +126,24 @@ def grid(space: DescriptorSpace, perf: np.ndarray, raw: np.ndarray, update: np.n
     all the walking candidates, or all the candidates when none walks), at each of ``at``
     map updates: one dict per space or pair and checkpoint (a named space's percentiles are
     ``None``)."""
-    walk = raw[perf >= walking] if np.any(perf >= walking) else raw
+    walk = walking_rows(perf, raw, walking)
     offset = float(perf.min())
-    rows = []
-    for label, bounds in (named or {}).items():
-        for n in at:
-            keep = update <= n
-            rows.append({"space": label, "low_percentile": None, "high_percentile": None,
-                         "low": list(bounds.low), "high": list(bounds.high), "map_updates": n,
-                         **map_of(bounds, perf[keep], raw[keep], offset, walking=walking)})
+    spaces = [(label, None, None, bounds) for label, bounds in (named or {}).items()]
     for low_q in lows:
         for high_q in highs:
-            if high_q <= low_q:
-                continue
-            low, high = bounds_from(walk, low_percentile=low_q, high_percentile=high_q,
-                                    round_to=round_to)
-            bounds = DescriptorSpace.uniform(space.name, version=space.version + 1, low=low,
-                                             high=high, bins=space.bins[0], labels=space.labels)
-            for n in at:
-                keep = update <= n
-                rows.append({"space": None, "low_percentile": low_q, "high_percentile": high_q,
-                             "low": list(low), "high": list(high), "map_updates": n,
-                             **map_of(bounds, perf[keep], raw[keep], offset, walking=walking)})
+            if high_q > low_q:
+                low, high = bounds_from(walk, low_percentile=low_q, high_percentile=high_q,
+                                        round_to=round_to)
+                spaces.append((None, low_q, high_q, DescriptorSpace.uniform(
+                    space.name, version=space.version + 1, low=low, high=high,
+                    bins=space.bins[0], labels=space.labels)))
+    rows = []
+    for label, low_q, high_q, bounds in spaces:
+        for n in at:
+            keep = update <= n
+            rows.append({"space": label, "low_percentile": low_q, "high_percentile": high_q,
+                         "low": list(bounds.low), "high": list(bounds.high), "map_updates": n,
+                         **map_of(bounds, perf[keep], raw[keep], offset, walking=walking)})
     return rows
 
 
@@ -178,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--round-to must be positive, got {args.round_to:g}")
     domain = load_domain(args.domain)
     space: DescriptorSpace = domain.DESCRIPTOR_SPACE
-    perf, raw, update = read_candidate_rows(args.candidates, up_to=args.map_updates)
+    perf, raw, update = read_candidates(args.candidates, up_to=args.map_updates)
     walking = perf >= args.walking
     labels = space.labels or tuple(f"b{i}" for i in range(space.ndim))
     print(f"{len(perf)} candidates, {int(walking.sum())} moved >= {args.walking:g} m; "
@@ -203,15 +199,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"{'entry':8s} {'p50 all':>8s} {'p99 all':>8s} {'p50 walk':>9s} {'p99 walk':>9s} "
           f"{'max':>8s} {'clipped':>8s}")
+    walkers = walking_rows(perf, raw, args.walking)
     for k, label in enumerate(labels):
-        column = raw[:, k]
-        walk = column[walking] if walking.any() else column
+        column, walk = raw[:, k], walkers[:, k]
         clipped = float(np.mean(column > space.high[k]))
         print(f"{label:8s} {np.percentile(column, 50):8.0f} {np.percentile(column, 99):8.0f} "
               f"{np.percentile(walk, 50):9.0f} {np.percentile(walk, 99):9.0f} "
               f"{column.max():8.0f} {clipped:8.1%}")
-    low, high = bounds_from(raw[walking] if walking.any() else raw,
-                            low_percentile=args.low_percentile,
+    low, high = bounds_from(walkers, low_percentile=args.low_percentile,
                             high_percentile=args.high_percentile, round_to=args.round_to)
     proposed = DescriptorSpace.uniform(space.name, version=space.version + 1, low=low,
                                        high=high, bins=space.bins[0], labels=space.labels)
