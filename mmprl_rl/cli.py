@@ -265,6 +265,10 @@ def describe(config: RunConfig, network: Any, *, preset: str,
                      f"{getattr(emitter, 'steps_per_iteration', 1000)} steps)")
     if hasattr(emitter, "i_init"):
         parts.append(f"I_init {sorted(set(emitter.i_init))}, FREQ {emitter.freq}")
+    iso_line = getattr(emitter, "iso_line", None)
+    if iso_line is not None and iso_line.offspring > 0:
+        parts.append(f"{iso_line.offspring} iso+line children a round (iso "
+                     f"{iso_line.iso_sigma:g}, line {iso_line.line_sigma:g})")
     parts.append(f"actor {list(network.actor_hidden)}, critic "
                  f"{network.critic_obs_units}+{network.critic_action_units} -> "
                  f"{list(network.critic_hidden)}")

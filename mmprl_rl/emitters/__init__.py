@@ -2,6 +2,8 @@
 
 - :class:`MMPRLEmitter` (``kind: mmprl``): the paper's DDPG agents with Algorithm 1's
   switching rule (Sec. III-C);
+  with, optionally, iso+line children of its elites each round
+  (:class:`IsoLineConfig`, PGA-ME's genetic half);
 - :class:`GaussianEmitter` (``kind: gaussian``): MAP-Elites' random and Gaussian variation,
   the map-creation baseline (Sec. IV-E-1);
 - :class:`StandaloneDDPGEmitter` (``kind: ddpg``): DDPG agents that never read the map and
@@ -13,6 +15,7 @@ The DDPG agents run on an :class:`AgentBackend`: :class:`LocalBackend` (this pro
 
 from mmprl_rl.emitters.backend import AgentBackend
 from mmprl_rl.emitters.gaussian import GaussianConfig, GaussianEmitter
+from mmprl_rl.emitters.iso_line import IsoLineConfig, IsoLineOffspring, iso_line_parameters
 from mmprl_rl.emitters.local_agents import LocalBackend
 from mmprl_rl.emitters.mmprl import (
     DDPGAgentsConfig,
@@ -27,10 +30,13 @@ __all__ = [
     "DDPGAgentsConfig",
     "GaussianConfig",
     "GaussianEmitter",
+    "IsoLineConfig",
+    "IsoLineOffspring",
     "LocalBackend",
     "MMPRLConfig",
     "MMPRLEmitter",
     "StandaloneDDPGConfig",
     "StandaloneDDPGEmitter",
+    "iso_line_parameters",
     "starts_from_map",
 ]

@@ -8,12 +8,16 @@ order (:class:`~mmprl_rl.qd.QDLoop`), so the same seed gives the same map.
 
 The emitter owns the switching rule and the elite draw (its own generator); the agents
 run on a backend (:mod:`mmprl_rl.emitters.backend`): in this process, or in groups on a
-Ray cluster, with the same result.
+Ray cluster, with the same result. With ``iso_line.offspring > 0`` a round also adds
+iso+line children of the map's elites (:mod:`mmprl_rl.emitters.iso_line`, PGA-ME's genetic
+half), evaluated in this process while the agents run; they enter the map after the
+agents' candidates.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -23,6 +27,7 @@ from tensordict import TensorDictBase
 
 from mmprl_rl.agents import DDPG_PRESETS, DDPGConfig
 from mmprl_rl.emitters.backend import AgentBackend
+from mmprl_rl.emitters.iso_line import IsoLineConfig, IsoLineOffspring
 from mmprl_rl.networks import run_network
 from mmprl_rl.qd.config import EmitterConfig, RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
@@ -95,11 +100,16 @@ class MMPRLConfig(DDPGAgentsConfig):
         freq: FREQ of Algorithm 1: after I_init, an agent starts from a random elite on
             iterations with ``iteration % freq == 0``. The paper does not state its
             value (docs/design.md).
+        iso_line: Iso+line children of the map's elites added to every round (default
+            none: the paper's Algorithm 1; :mod:`mmprl_rl.emitters.iso_line`). Each child
+            is one more map update a round, so a budget of ``R`` rounds is
+            ``R * (num_agents + iso_line.offspring)`` map updates.
     """
 
     kind: ClassVar[str] = "mmprl"
     i_init: tuple[int, ...] = (10_000,) * 4 + (20_000,) * 4
     freq: int = 5
+    iso_line: IsoLineConfig = field(default_factory=IsoLineConfig)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -140,6 +150,11 @@ class MMPRLEmitter(Emitter):
         self.backend = make_backend(run, backend=backend)
         self.generator = torch.Generator().manual_seed(int(run.seed) + 7919)
         self.iteration = 0
+        self.offspring: IsoLineOffspring | None = None
+        self._pool: ThreadPoolExecutor | None = None
+        if self.config.iso_line.offspring > 0:
+            self.offspring = IsoLineOffspring(run, self.config.iso_line)
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mmprl-agents")
 
     def select_starts(self, archive: GridArchive, iteration: int) -> dict[int, TensorDictBase]:
         """The agents that start from the map this iteration, each with its elite."""
@@ -154,24 +169,54 @@ class MMPRLEmitter(Emitter):
         return {a: sampled.snapshots[j] for j, a in enumerate(agents)}
 
     def ask(self, archive: GridArchive, *, max_candidates: int = 0) -> Candidates:
-        """One iteration of every agent (Algorithm 1 counts iterations from 1)."""
+        """One iteration of every agent (Algorithm 1 counts iterations from 1), then the
+        round's iso+line children, if any.
+
+        The agents run in a second thread while this one evaluates the children (a Ray
+        backend's workers and this process then share the cores); both read the map as
+        it stood before the round, so the candidates do not depend on the timing.
+        """
         iteration = self.iteration + 1
-        candidates = self.backend.run_iteration(self.select_starts(archive, iteration))
+        starts = self.select_starts(archive, iteration)
+        children = self.offspring.propose(archive) if self.offspring is not None else None
+        if children is None:
+            candidates = self.backend.run_iteration(starts)
+        else:
+            assert self._pool is not None and self.offspring is not None
+            agents = self._pool.submit(self.backend.run_iteration, starts)
+            offspring = self.offspring.evaluate(children, iteration=iteration)
+            candidates = Candidates.concatenate([agents.result(), offspring])
         self.iteration = iteration
         candidates.iteration = np.full(len(candidates), iteration, dtype=np.int64)
         return candidates
 
     def state_dict(self) -> dict[str, Any]:
         """The agents (with their replay buffers if ``save_replay``) and the generator."""
-        return {"iteration": self.iteration, "generator": self.generator.get_state(),
-                "backend": self.backend.state_dict(include_replay=self.config.save_replay)}
+        state = {"iteration": self.iteration, "generator": self.generator.get_state(),
+                 "backend": self.backend.state_dict(include_replay=self.config.save_replay)}
+        if self.offspring is not None:
+            state["iso_line"] = self.offspring.state_dict()
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restores :meth:`state_dict`."""
+        """Restores :meth:`state_dict`.
+
+        Raises:
+            ValueError: If the state has iso+line children and this emitter has none, or
+                the other way round.
+        """
+        if ("iso_line" in state) != (self.offspring is not None):
+            raise ValueError(f"checkpoint {'has' if 'iso_line' in state else 'lacks'} "
+                             f"iso+line offspring, this run's iso_line.offspring is "
+                             f"{self.config.iso_line.offspring}")
         self.iteration = int(state["iteration"])
         self.generator.set_state(state["generator"])
         self.backend.load_state_dict(state["backend"])
+        if self.offspring is not None:
+            self.offspring.load_state_dict(state["iso_line"])
 
     def close(self) -> None:
-        """Closes the backend."""
+        """Closes the backend (and the agents' thread)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
         self.backend.close()

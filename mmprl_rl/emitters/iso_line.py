@@ -1,0 +1,166 @@
+"""Iso+line variation of elites: cheap offspring beside the DDPG agents.
+
+MMPRL (paper Sec. III-C) makes every candidate with DDPG: 1000 training steps, a block of
+updates and an evaluation episode. PGA-ME (Nilsson & Cully 2021) pairs such
+policy-gradient offspring with genetic ones in every batch, made by the iso+line operator
+of Vassiliades & Mouret (2018): a child of two elites ``x`` and ``y`` of the map is
+
+    child = x + iso_sigma * N(0, I) + line_sigma * N(0, 1) * (y - x)
+
+with one ``N(0, I)`` draw per parameter and one ``N(0, 1)`` line draw per child, shared by
+all its parameters (the operator of QDax's ``isoline_variation``, whose PGA-ME defaults
+0.005 / 0.05 are the defaults here). A child costs one evaluation episode, no training,
+and lands near its parents in the map: on a map of walkers that fills neighbouring cells
+(docs/results.md, "Iso+line offspring").
+
+The map stores an actor AND a critic per elite (Algorithm 1); a child carries the critic
+of its first parent ``x``, the critic an agent that later starts from the child's cell
+will resume with.
+
+:class:`IsoLineOffspring` owns the operator's generator and its evaluation simulations;
+:class:`~mmprl_rl.emitters.MMPRLEmitter` runs it beside its agents when
+``MMPRLConfig.iso_line.offspring > 0`` (0, the paper's Algorithm 1, by default).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from mmprl_rl.config import Config
+from mmprl_rl.emitters.gaussian import parameter_keys
+from mmprl_rl.envs import BatchedDomainEnv, load_domain
+from mmprl_rl.evaluation import evaluate_actors
+from mmprl_rl.networks import build_actor, run_network
+from mmprl_rl.qd.emitter import Candidates
+
+if TYPE_CHECKING:
+    from mmprl_rl.archive import GridArchive
+    from mmprl_rl.qd.config import RunConfig
+
+__all__ = ["IsoLineConfig", "IsoLineOffspring", "iso_line_parameters"]
+
+
+@dataclass(frozen=True)
+class IsoLineConfig(Config):
+    """How many iso+line children a round adds, and the operator's two scales.
+
+    Attributes:
+        offspring: Children per round, each one evaluation episode and one map update
+            (0: none, the paper's Algorithm 1).
+        iso_sigma: Standard deviation of the per-parameter Gaussian (QDax's PGA-ME: 0.005).
+        line_sigma: Standard deviation of the step along ``y - x`` (QDax's PGA-ME: 0.05).
+    """
+
+    offspring: int = 0
+    iso_sigma: float = 0.005
+    line_sigma: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.offspring < 0:
+            raise ValueError(f"iso_line.offspring must be >= 0, got {self.offspring}")
+        for name in ("iso_sigma", "line_sigma"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"iso_line.{name} must be finite and >= 0, got {value}")
+
+
+def iso_line_parameters(first: TensorDictBase, second: TensorDictBase,
+                        keys: list[tuple[str, ...]], *, iso_sigma: float, line_sigma: float,
+                        generator: torch.Generator) -> TensorDict:
+    """Iso+line children of stacked parents (module docstring), parents unchanged.
+
+    Args:
+        first: Stacked parameters ``x`` of batch ``[n]`` (``TensorDict.from_module``
+            layout); entries not in ``keys`` (buffers) are copied from it.
+        second: The second parents ``y``, same layout and batch.
+        keys: The parameter entries to vary (:func:`~mmprl_rl.emitters.gaussian.parameter_keys`).
+        iso_sigma: Standard deviation of the isotropic Gaussian, per parameter.
+        line_sigma: Standard deviation of the line step, one draw per child.
+        generator: Source of randomness.
+
+    Raises:
+        ValueError: If the parents' batch sizes differ.
+    """
+    if first.batch_size != second.batch_size:
+        raise ValueError(f"iso_line_parameters: parents of batch {list(first.batch_size)} "
+                         f"and {list(second.batch_size)}")
+    n = first.batch_size[0]
+    child = first.detach().clone()
+    line = torch.randn(n, generator=generator, dtype=torch.float32) * line_sigma
+    for key in keys:
+        x, y = first.get(key).detach(), second.get(key).detach()
+        step = line.to(x.dtype).reshape((n,) + (1,) * (x.dim() - 1))
+        iso = torch.randn(x.shape, generator=generator, dtype=x.dtype) * iso_sigma
+        child.set(key, x + iso + step * (y - x))
+    return child
+
+
+class IsoLineOffspring:
+    """Makes and evaluates a round's iso+line children of the map's elites.
+
+    Parents are drawn uniformly from the map as it stood before the round (two
+    independent draws per child), from this object's own generator, and each child runs
+    one noise-free episode in its own simulation, seeded apart from the agents'
+    simulations: the children depend on the seed and the map only, not on the backend.
+
+    Args:
+        run: The run's configuration (its domain, scenario, task and networks).
+        config: How many children and the operator's scales.
+    """
+
+    def __init__(self, run: RunConfig, config: IsoLineConfig) -> None:
+        if config.offspring < 1:
+            raise ValueError(f"IsoLineOffspring needs iso_line.offspring >= 1, got "
+                             f"{config.offspring}")
+        self.config = config
+        self.domain = load_domain(run.domain)
+        self.actor_template = build_actor(run_network(run))
+        self._keys = parameter_keys(self.actor_template)
+        # children 0 and 1 of the seed sequence seed the agents' simulations
+        env_seed = int(np.random.SeedSequence(run.seed).spawn(3)[2].generate_state(1)[0])
+        self.envs = BatchedDomainEnv(run.domain, config.offspring, scenario=run.scenario,
+                                     seed=env_seed, **run.task_kwargs).envs
+        self.generator = torch.Generator().manual_seed(int(run.seed) + 104_729)
+
+    def propose(self, archive: GridArchive) -> TensorDict | None:
+        """The round's children (batch ``[offspring]``, ``actor`` and ``critic``), or None
+        while the map is empty."""
+        if archive.empty:
+            return None
+        cfg = self.config
+        first = archive.sample(cfg.offspring, generator=self.generator).snapshots
+        second = archive.sample(cfg.offspring, generator=self.generator).snapshots
+        actors = iso_line_parameters(first["actor"], second["actor"], self._keys,
+                                     iso_sigma=cfg.iso_sigma, line_sigma=cfg.line_sigma,
+                                     generator=self.generator)
+        return TensorDict({"actor": actors, "critic": first["critic"].detach().clone()},
+                          batch_size=[cfg.offspring])
+
+    def evaluate(self, children: TensorDict, *, iteration: int) -> Candidates:
+        """One episode per child; the candidates carry ``agent_id`` -1."""
+        result = evaluate_actors(self.actor_template, children["actor"], self.envs,
+                                 self.domain)
+        n = len(result.performance)
+        return Candidates(snapshots=children, performance=result.performance,
+                          raw_descriptor=result.raw_descriptor,
+                          episode_return=result.episode_return,
+                          env_steps=int(result.steps.sum()),
+                          agent_id=np.full(n, -1, dtype=np.int64),
+                          iteration=np.full(n, iteration, dtype=np.int64), from_map=n,
+                          train_stats={"physics_errors": float(result.physics_errors)})
+
+    def state_dict(self) -> dict[str, Any]:
+        """The generator and every simulation's RNG."""
+        return {"generator": self.generator.get_state(),
+                "env_rng": [env.task.random.get_state() for env in self.envs]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores :meth:`state_dict`."""
+        self.generator.set_state(state["generator"])
+        for env, rng in zip(self.envs, state["env_rng"], strict=True):
+            env.task.random.set_state(rng)

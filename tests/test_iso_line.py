@@ -1,0 +1,153 @@
+"""Iso+line offspring beside MMPRL's agents: the operator, the rounds, determinism, resume."""
+
+import csv
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from mmprl_rl.emitters import IsoLineConfig, MMPRLConfig, iso_line_parameters
+from mmprl_rl.emitters.gaussian import parameter_keys
+from mmprl_rl.networks import build_actor, domain_network
+from mmprl_rl.presets import preset
+from mmprl_rl.qd import LoopConfig, QDLoop, RunConfig
+from tests.test_map_creation import RecordingBackend, _archives_equal
+
+
+def _parents(n: int, seed: int) -> TensorDict:
+    torch.manual_seed(seed)
+    return torch.stack([TensorDict.from_module(build_actor(domain_network("walker2d")))
+                        .detach().clone() for _ in range(n)])
+
+
+def _flat(params: TensorDict, keys) -> torch.Tensor:
+    return torch.cat([params.get(k).reshape(params.batch_size[0], -1) for k in keys], dim=1)
+
+
+def test_iso_line_children_step_along_the_line_and_add_isotropic_noise():
+    keys = parameter_keys(build_actor(domain_network("walker2d")))
+    x, y = _parents(400, 0), _parents(400, 1)
+    x_before = x.clone()
+    gen = torch.Generator().manual_seed(0)
+    # line only: child - x = l * (y - x) with one l per child, shared by every parameter
+    child = iso_line_parameters(x, y, keys, iso_sigma=0.0, line_sigma=0.05, generator=gen)
+    step, gap = _flat(child, keys) - _flat(x, keys), _flat(y, keys) - _flat(x, keys)
+    line = (step * gap).sum(1) / (gap * gap).sum(1)  # least squares, per child
+    torch.testing.assert_close(step, line[:, None] * gap, rtol=0, atol=1e-6)
+    assert line.unique().numel() == 400
+    assert abs(float(line.std()) - 0.05) < 0.006  # s.e. of the std over 400: 0.0018
+    # iso only: i.i.d. N(0, iso^2) per parameter
+    child = iso_line_parameters(x, y, keys, iso_sigma=0.01, line_sigma=0.0, generator=gen)
+    diff = _flat(child, keys) - _flat(x, keys)
+    assert float((diff != 0).float().mean()) > 0.999  # float32 may absorb a tiny draw
+    assert abs(float(diff.std()) - 0.01) < 2e-4 and abs(float(diff.mean())) < 2e-4
+    # buffers come from the first parent; the parents are left as they were
+    assert torch.equal(child["module", "action_scale"], x["module", "action_scale"])
+    assert (x == x_before).all()
+    with pytest.raises(ValueError, match=r"parents of batch \[400\] and \[3\]"):
+        iso_line_parameters(x, y[:3], keys, iso_sigma=0.1, line_sigma=0.1, generator=gen)
+
+
+def test_bad_iso_line_settings_name_the_value():
+    with pytest.raises(ValueError, match="iso_line.offspring must be >= 0, got -1"):
+        IsoLineConfig(offspring=-1)
+    with pytest.raises(ValueError, match="iso_line.line_sigma must be finite and >= 0, got nan"):
+        IsoLineConfig(line_sigma=float("nan"))
+
+
+def test_rounds_add_children_of_elites_after_the_agents_with_their_first_parents_critic(
+        tmp_path):
+    # no line step: a child is its first parent plus a little noise
+    emitter = MMPRLConfig(num_agents=2, i_init=(100, 100),
+                          iso_line=IsoLineConfig(offspring=3, iso_sigma=0.1, line_sigma=0.0))
+    config = RunConfig("walker2d", emitter, loop=LoopConfig(
+        total_map_updates=17, checkpoint_every=0, log_every=1, reevaluate_top=0))
+    backend = RecordingBackend(2)
+    elite_critics: list[set[float]] = []
+
+    def record_map(report):
+        elite_critics.append({e.snapshot["critic"]["module", "obs_branch", "weight"][0, 0]
+                              .item() for e in run.archive})
+
+    run = QDLoop(config, out_dir=tmp_path, tensorboard=False,
+                 emitter=lambda cfg: cfg.emitter.build(cfg, backend=backend))
+    offspring = run.emitter.offspring
+    children: list[TensorDict] = []
+    propose = offspring.propose
+    offspring.propose = lambda archive: _keep(children, propose(archive))
+    run.run(progress=False, callback=record_map)
+    # round 1 has no map to draw from; then 2 agents and 3 children a round: 2 + 3 x 5
+    assert run.map_updates == 17
+    with open(tmp_path / "candidates.csv") as f:
+        rows = list(csv.DictReader(f))
+    by_round = [[int(r["agent_id"]) for r in rows if int(r["round"]) == k] for k in range(1, 5)]
+    assert by_round == [[0, 1]] + [[0, 1, -1, -1, -1]] * 3
+    switched = [int(line.split(",")[-1]) for line in
+                (tmp_path / "metrics.csv").read_text().splitlines()[1:]]
+    assert switched == [0, 3, 3, 3]  # the children descend from the map, no agent switched
+    # each child carries the critic of an elite of the map before its round, the one
+    # whose actor it varies (the tags match), and an actor that is no elite's: the
+    # tagged weight moved by the noise
+    assert len(children) == 3
+    for k, batch in enumerate(children):
+        for child in batch:
+            critic_tag = child["critic"]["module", "obs_branch", "weight"][0, 0].item()
+            assert critic_tag in elite_critics[k]
+            actor_tag = child["actor"]["module", "body", "0", "weight"][0, 0].item()
+            assert actor_tag != critic_tag and round(actor_tag) == critic_tag
+
+
+def _keep(store: list, value):
+    if value is not None:
+        store.append(value.clone())
+    return value
+
+
+def _with_children(config: RunConfig, offspring: int) -> RunConfig:
+    return config.replace(emitter=config.emitter.replace(
+        iso_line=IsoLineConfig(offspring=offspring)))
+
+
+def test_same_seed_same_map_and_resume_equals_uninterrupted_with_children(tmp_path):
+    base = _with_children(preset("mmprl", "walker2d", "smoke"), 3)
+    config = base.replace(loop=base.loop.replace(total_map_updates=20, checkpoint_every=2))
+    whole = QDLoop(config, out_dir=tmp_path / "whole", tensorboard=False)
+    whole.run(progress=False)
+    twin = QDLoop(config, out_dir=tmp_path / "twin", tensorboard=False)
+    twin.run(progress=False)
+    _archives_equal(whole.archive, twin.archive)
+    part = QDLoop(config, out_dir=tmp_path / "part", tensorboard=False)
+    for _ in range(2):
+        part.step()
+    part.checkpoint()
+    part.step()  # lost with the "kill"
+    part.emitter.close()
+    del part
+    resumed = QDLoop.resume(tmp_path / "part", tensorboard=False)
+    resumed.run(progress=False)
+    _archives_equal(whole.archive, resumed.archive)
+    assert resumed.env_steps == whole.env_steps
+    # every round after the first offered 2 agents' candidates and 3 children, once each:
+    # 2 + 4 x 5 map updates (the last round passes the budget of 20)
+    with open(tmp_path / "part" / "candidates.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert resumed.map_updates == 22
+    assert [int(r["map_update"]) for r in rows] == list(range(1, 23))
+    assert sum(int(r["agent_id"]) == -1 for r in rows) == 3 * 4
+
+
+def test_a_checkpoint_with_children_does_not_resume_without_them(tmp_path):
+    config = _with_children(preset("mmprl", "walker2d", "smoke"), 2)
+    with_children = config.emitter.build(config)
+    without = preset("mmprl", "walker2d", "smoke")
+    plain = without.emitter.build(without)
+    try:
+        with pytest.raises(ValueError, match="checkpoint has iso\\+line offspring, this "
+                                             "run's iso_line.offspring is 0"):
+            plain.load_state_dict(with_children.state_dict())
+        with pytest.raises(ValueError, match="checkpoint lacks iso\\+line offspring, this "
+                                             "run's iso_line.offspring is 2"):
+            with_children.load_state_dict(plain.state_dict())
+    finally:
+        with_children.close()
+        plain.close()
