@@ -82,11 +82,14 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 ddpg=_FAST.replace(buffer_size=200_000, batch_size=64, updates_per_block=100)),
                 loop=_loop(2_000, log=2, checkpoint=10, reevaluate_every=100),
                 task_kwargs={**_STAIRS, "reward": "gym_ant"}),
-            # About 2 hours on both cores: three demos' budget.
+            # About 2 hours on both cores: 1,250 iterations an agent, the first 6,000 map
+            # updates three demos' budget; the map passes 2,000 elites at 9,800
+            # (docs/results.md, "Hexapod long"). I_init stays at 180 / 360 iterations, where
+            # the 6,000-update version of this preset put it.
             "long": RunConfig("hexapod", MMPRLConfig(
                 i_init=_split(8, 180, 360),
                 ddpg=_FAST.replace(buffer_size=500_000, batch_size=64, updates_per_block=100)),
-                loop=_loop(6_000, log=5, checkpoint=25, reevaluate_every=250),
+                loop=_loop(10_000, log=5, checkpoint=25, reevaluate_every=250),
                 task_kwargs={**_STAIRS, "reward": "gym_ant"}),
             "paper": RunConfig("hexapod", MMPRLConfig(save_replay=False),
                                loop=_loop(61_000, log=5, checkpoint=50), task_kwargs=_STAIRS),
