@@ -1,6 +1,9 @@
 """Iso+line offspring beside MMPRL's agents: the operator, the rounds, determinism, resume."""
 
 import csv
+import importlib.util
+import re
+from pathlib import Path
 
 import pytest
 import torch
@@ -151,3 +154,31 @@ def test_a_checkpoint_with_children_does_not_resume_without_them(tmp_path):
     finally:
         with_children.close()
         plain.close()
+
+
+def _offspring_screen():
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "offspring_screen.py"
+    spec = importlib.util.spec_from_file_location("offspring_screen", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_offspring_screen_counts_each_childs_cell_once_and_leaves_the_map(tmp_path, capsys):
+    run = QDLoop(preset("mmprl", "walker2d", "smoke"), out_dir=tmp_path, tensorboard=False)
+    run.run(progress=False)
+    run.emitter.close()
+    before = (tmp_path / "map").stat().st_mtime_ns, sorted(p.name for p in
+                                                           (tmp_path / "map").rglob("*"))
+    screen = _offspring_screen()
+    assert screen.main(["--map", str(tmp_path / "map"), "--children", "5", "--batch",
+                        "2"]) == 0
+    line = capsys.readouterr().out
+    match = re.search(r"(\d+) children, new cells (\d+) .*improved (\d+)", line)
+    assert match and int(match[1]) == 5
+    assert int(match[2]) + int(match[3]) <= 5 and "iso+line (iso 0.005, line 0.05)" in line
+    assert before == ((tmp_path / "map").stat().st_mtime_ns,
+                      sorted(p.name for p in (tmp_path / "map").rglob("*")))
+    with pytest.raises(SystemExit):
+        screen.main(["--map", str(tmp_path / "map"), "--children", "0"])
+    assert "--children and --batch must be >= 1, got 0 and 16" in capsys.readouterr().err

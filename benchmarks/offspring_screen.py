@@ -1,0 +1,103 @@
+"""How many new cells would genetic children of a map's elites add? A screen, no training.
+
+    python benchmarks/offspring_screen.py --map runs/walker_long_v2_s0/map --children 320
+    python benchmarks/offspring_screen.py --map MAP --operator gaussian --std 0.01
+
+Draws parents uniformly from the saved map, makes children with the iso+line operator
+(:func:`mmprl_rl.emitters.iso_line_parameters`, the default scales of
+:class:`~mmprl_rl.emitters.IsoLineConfig`) or MAP-Elites' Gaussian mutation
+(:func:`mmprl_rl.emitters.gaussian.mutate_parameters`), runs one noise-free episode each
+and offers them, in order, to a copy of the map's cells (the map on disk is not changed).
+Prints the children's new cells and improved cells per child, their median distance and
+the share that walks at least 5 m, and the seconds the evaluations took: compare the
+new cells per child with the rate at which a run's own candidates still found new cells
+(its ``metrics.csv``) to judge whether children are worth their episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--map", required=True, help="a saved map directory")
+    parser.add_argument("--children", type=int, default=320, help="children to evaluate")
+    parser.add_argument("--operator", choices=("isoline", "gaussian"), default="isoline")
+    parser.add_argument("--iso-sigma", type=float, default=None)
+    parser.add_argument("--line-sigma", type=float, default=None)
+    parser.add_argument("--std", type=float, default=0.01, help="Gaussian mutation's std")
+    parser.add_argument("--batch", type=int, default=16, help="children run in lockstep")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args(argv)
+    if args.children < 1 or args.batch < 1:
+        parser.error(f"--children and --batch must be >= 1, got {args.children} and "
+                     f"{args.batch}")
+
+    import numpy as np
+    import torch
+
+    from mmprl_rl.archive import GridArchive
+    from mmprl_rl.emitters import IsoLineConfig, iso_line_parameters
+    from mmprl_rl.emitters.gaussian import mutate_parameters, parameter_keys
+    from mmprl_rl.envs import BatchedDomainEnv, load_domain
+    from mmprl_rl.evaluation import evaluate_actors
+    from mmprl_rl.networks import build_actor
+
+    torch.set_num_threads(1)
+    archive = GridArchive.load(args.map)
+    domain = load_domain(archive.domain)
+    actor = build_actor(archive.network_config)
+    keys = parameter_keys(actor)
+    defaults = IsoLineConfig()
+    iso = defaults.iso_sigma if args.iso_sigma is None else args.iso_sigma
+    line = defaults.line_sigma if args.line_sigma is None else args.line_sigma
+    generator = torch.Generator().manual_seed(args.seed)
+    envs = BatchedDomainEnv(archive.domain, args.batch, seed=args.seed + 1000).envs
+    best = {tuple(e.cell): e.performance for e in archive}
+    new = improved = 0
+    distances: list[float] = []
+    seconds = 0.0
+    while len(distances) < args.children:
+        n = min(args.batch, args.children - len(distances))
+        first = archive.sample(n, generator=generator).snapshots["actor"]
+        if args.operator == "isoline":
+            second = archive.sample(n, generator=generator).snapshots["actor"]
+            children = iso_line_parameters(first, second, keys, iso_sigma=iso,
+                                           line_sigma=line, generator=generator)
+        else:
+            children = mutate_parameters(first, keys, std=args.std, generator=generator)
+        t0 = time.perf_counter()
+        result = evaluate_actors(actor, children, envs[:n], domain)
+        seconds += time.perf_counter() - t0
+        for distance, descriptor in zip(result.performance, result.raw_descriptor,
+                                        strict=True):
+            cell = archive.cell_of(descriptor)
+            distances.append(float(distance))
+            if cell not in best:
+                new += 1
+            elif distance > best[cell]:
+                improved += 1
+            else:
+                continue
+            best[cell] = float(distance)
+    walked = np.asarray(distances)
+    what = (f"iso+line (iso {iso:g}, line {line:g})" if args.operator == "isoline"
+            else f"gaussian (std {args.std:g})")
+    k = len(distances)
+    print(f"{what} on {args.map} ({len(archive)} elites): {k} children, new cells "
+          f"{new} ({new / k:.3f} a child), improved {improved} ({improved / k:.3f}); median "
+          f"child {np.median(walked):.2f} m, {np.mean(walked >= 5):.0%} walk >= 5 m; "
+          f"evaluation {seconds:.1f} s ({seconds / k:.3f} s a child)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
