@@ -268,7 +268,8 @@ def describe(config: RunConfig, network: Any, *, preset: str,
     iso_line = getattr(emitter, "iso_line", None)
     if iso_line is not None and iso_line.offspring > 0:
         parts.append(f"{iso_line.offspring} iso+line children a round (iso "
-                     f"{iso_line.iso_sigma:g}, line {iso_line.line_sigma:g})")
+                     f"{iso_line.iso_sigma:g}, line {iso_line.line_sigma:g}, median of "
+                     f"{iso_line.episodes} episodes)")
     parts.append(f"actor {list(network.actor_hidden)}, critic "
                  f"{network.critic_obs_units}+{network.critic_action_units} -> "
                  f"{list(network.critic_hidden)}")

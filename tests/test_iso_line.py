@@ -5,13 +5,21 @@ import importlib.util
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
 
-from mmprl_rl.emitters import IsoLineConfig, MMPRLConfig, iso_line_parameters
+from mmprl_rl.emitters import (
+    IsoLineConfig,
+    IsoLineOffspring,
+    MMPRLConfig,
+    iso_line_parameters,
+    median_episode,
+)
 from mmprl_rl.emitters.gaussian import parameter_keys
-from mmprl_rl.networks import build_actor, domain_network
+from mmprl_rl.evaluation import EvaluationResult
+from mmprl_rl.networks import build_actor, build_critic, domain_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import LoopConfig, QDLoop, RunConfig
 from tests.test_map_creation import RecordingBackend, _archives_equal
@@ -56,6 +64,8 @@ def test_bad_iso_line_settings_name_the_value():
         IsoLineConfig(offspring=-1)
     with pytest.raises(ValueError, match="iso_line.line_sigma must be finite and >= 0, got nan"):
         IsoLineConfig(line_sigma=float("nan"))
+    with pytest.raises(ValueError, match="iso_line.episodes must be >= 1, got 0"):
+        IsoLineConfig(episodes=0)
 
 
 def test_rounds_add_children_of_elites_after_the_agents_with_their_first_parents_critic(
@@ -182,3 +192,42 @@ def test_offspring_screen_counts_each_childs_cell_once_and_leaves_the_map(tmp_pa
     with pytest.raises(SystemExit):
         screen.main(["--map", str(tmp_path / "map"), "--children", "0"])
     assert "--children and --batch must be >= 1, got 0 and 16" in capsys.readouterr().err
+
+
+def test_median_episode_is_rank_ceil_k_over_2_by_distance():
+    assert median_episode(np.array([[3.0, 1.0, 2.0]])).tolist() == [2]
+    assert median_episode(np.array([[4.0, 1.0, 3.0, 2.0]])).tolist() == [3]  # lower middle
+    assert median_episode(np.array([[1.0, 1.0, 1.0], [5.0, -1.0, 0.0]])).tolist() == [1, 2]
+    assert median_episode(np.array([[7.0]])).tolist() == [0]
+    with pytest.raises(ValueError, match=r"needs an \(n, K\) array, got shape \(3,\)"):
+        median_episode(np.array([1.0, 2.0, 3.0]))
+
+
+def test_a_child_of_k_episodes_is_offered_as_its_median_episode(monkeypatch):
+    config = preset("mmprl", "walker2d", "smoke")
+    offspring = IsoLineOffspring(config, IsoLineConfig(offspring=2, episodes=3))
+    assert len(offspring.envs) == 6
+    seen = {}
+
+    def fake_evaluate(template, params, envs, domain):
+        seen["rows"] = params.batch_size[0]
+        seen["envs"] = len(envs)
+        # child 0's episodes walk 5, 1, 3 m; child 1's 2, 9, 4 m
+        return EvaluationResult(
+            performance=np.array([5.0, 1.0, 3.0, 2.0, 9.0, 4.0]),
+            raw_descriptor=np.arange(36, dtype=float).reshape(6, 6),
+            episode_return=np.array([50.0, 10.0, 30.0, 20.0, 90.0, 40.0]),
+            steps=np.array([1000, 10, 500, 100, 1000, 800]),
+            terminated=np.zeros(6, dtype=bool))
+
+    monkeypatch.setattr("mmprl_rl.emitters.iso_line.evaluate_actors", fake_evaluate)
+    parents = _parents(2, 0)
+    children = TensorDict({"actor": parents, "critic": TensorDict.from_module(
+        build_critic(domain_network("walker2d"))).detach().expand(2).clone()}, [2])
+    out = offspring.evaluate(children, iteration=7)
+    assert seen == {"rows": 6, "envs": 6}  # each child repeated for its 3 episodes
+    assert out.performance.tolist() == [3.0, 4.0]
+    np.testing.assert_array_equal(out.raw_descriptor, np.arange(36.0).reshape(6, 6)[[2, 5]])
+    assert out.episode_return.tolist() == [30.0, 40.0]
+    assert out.env_steps == 3410 and out.iteration.tolist() == [7, 7]
+    assert out.agent_id.tolist() == [-1, -1] and len(out.snapshots) == 2

@@ -13,6 +13,14 @@ all its parameters (the operator of QDax's ``isoline_variation``, whose PGA-ME d
 and lands near its parents in the map: on a map of walkers that fills neighbouring cells
 (docs/results.md, "Iso+line offspring").
 
+A child's single episode is a noisy measure of it: a child is close to its parent, so one
+lucky episode lets it evict a parent that walks further on average, and lucky children
+crowd the top of the map (docs/results.md, "Iso+line children": with one episode a child
+the demo's re-evaluated best fell from 18.5 to 13.2 m). With ``episodes = K > 1`` each
+child runs ``K`` episodes and is offered as its median one (the episode of rank
+``ceil(K / 2)`` by distance, with its own distance and descriptor), a noise-aware rule
+in the spirit of MAP-Elites with re-sampling (Justesen et al. 2019; Flageat et al. 2023).
+
 The map stores an actor AND a critic per elite (Algorithm 1); a child carries the critic
 of its first parent ``x``, the critic an agent that later starts from the child's cell
 will resume with.
@@ -42,7 +50,7 @@ if TYPE_CHECKING:
     from mmprl_rl.archive import GridArchive
     from mmprl_rl.qd.config import RunConfig
 
-__all__ = ["IsoLineConfig", "IsoLineOffspring", "iso_line_parameters"]
+__all__ = ["IsoLineConfig", "IsoLineOffspring", "iso_line_parameters", "median_episode"]
 
 
 @dataclass(frozen=True)
@@ -54,15 +62,20 @@ class IsoLineConfig(Config):
             (0: none, the paper's Algorithm 1).
         iso_sigma: Standard deviation of the per-parameter Gaussian (QDax's PGA-ME: 0.005).
         line_sigma: Standard deviation of the step along ``y - x`` (QDax's PGA-ME: 0.05).
+        episodes: Episodes per child; the child is offered as its median one
+            (:func:`median_episode`).
     """
 
     offspring: int = 0
     iso_sigma: float = 0.005
     line_sigma: float = 0.05
+    episodes: int = 1
 
     def __post_init__(self) -> None:
         if self.offspring < 0:
             raise ValueError(f"iso_line.offspring must be >= 0, got {self.offspring}")
+        if self.episodes < 1:
+            raise ValueError(f"iso_line.episodes must be >= 1, got {self.episodes}")
         for name in ("iso_sigma", "line_sigma"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
@@ -100,13 +113,26 @@ def iso_line_parameters(first: TensorDictBase, second: TensorDictBase,
     return child
 
 
+def median_episode(performance: np.ndarray) -> np.ndarray:
+    """Per row of ``(n, K)`` episode distances, the column of the median episode: rank
+    ``ceil(K / 2)`` by distance (for even ``K`` the lower of the two middle ones; ties
+    keep the earlier episode)."""
+    performance = np.asarray(performance)
+    if performance.ndim != 2 or performance.shape[1] < 1:
+        raise ValueError(f"median_episode needs an (n, K) array, got shape "
+                         f"{performance.shape}")
+    order = np.argsort(performance, axis=1, kind="stable")
+    return order[:, (performance.shape[1] - 1) // 2]
+
+
 class IsoLineOffspring:
     """Makes and evaluates a round's iso+line children of the map's elites.
 
     Parents are drawn uniformly from the map as it stood before the round (two
     independent draws per child), from this object's own generator, and each child runs
-    one noise-free episode in its own simulation, seeded apart from the agents'
-    simulations: the children depend on the seed and the map only, not on the backend.
+    ``episodes`` noise-free episodes in simulations of its own, seeded apart from the
+    agents' simulations: the children depend on the seed and the map only, not on the
+    backend.
 
     Args:
         run: The run's configuration (its domain, scenario, task and networks).
@@ -123,7 +149,8 @@ class IsoLineOffspring:
         self._keys = parameter_keys(self.actor_template)
         # children 0 and 1 of the seed sequence seed the agents' simulations
         env_seed = int(np.random.SeedSequence(run.seed).spawn(3)[2].generate_state(1)[0])
-        self.envs = BatchedDomainEnv(run.domain, config.offspring, scenario=run.scenario,
+        self.envs = BatchedDomainEnv(run.domain, config.offspring * config.episodes,
+                                     scenario=run.scenario,
                                      seed=env_seed, **run.task_kwargs).envs
         self.generator = torch.Generator().manual_seed(int(run.seed) + 104_729)
 
@@ -142,13 +169,16 @@ class IsoLineOffspring:
                           batch_size=[cfg.offspring])
 
     def evaluate(self, children: TensorDict, *, iteration: int) -> Candidates:
-        """One episode per child; the candidates carry ``agent_id`` -1."""
-        result = evaluate_actors(self.actor_template, children["actor"], self.envs,
-                                 self.domain)
-        n = len(result.performance)
-        return Candidates(snapshots=children, performance=result.performance,
-                          raw_descriptor=result.raw_descriptor,
-                          episode_return=result.episode_return,
+        """``episodes`` episodes per child, each offered as its median one
+        (:func:`median_episode`); the candidates carry ``agent_id`` -1."""
+        n, k = children.batch_size[0], self.config.episodes
+        result = evaluate_actors(self.actor_template,
+                                 children["actor"].repeat_interleave(k, dim=0),
+                                 self.envs[:n * k], self.domain)
+        rows = np.arange(n) * k + median_episode(result.performance.reshape(n, k))
+        return Candidates(snapshots=children, performance=result.performance[rows],
+                          raw_descriptor=result.raw_descriptor[rows],
+                          episode_return=result.episode_return[rows],
                           env_steps=int(result.steps.sum()),
                           agent_id=np.full(n, -1, dtype=np.int64),
                           iteration=np.full(n, iteration, dtype=np.int64), from_map=n,
