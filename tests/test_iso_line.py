@@ -231,3 +231,28 @@ def test_a_child_of_k_episodes_is_offered_as_its_median_episode(monkeypatch):
     assert out.episode_return.tolist() == [30.0, 40.0]
     assert out.env_steps == 3410 and out.iteration.tolist() == [7, 7]
     assert out.agent_id.tolist() == [-1, -1] and len(out.snapshots) == 2
+
+
+def test_candidate_origins_replays_offers_as_the_map_does(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location(
+        "candidate_origins", Path(__file__).resolve().parents[1] / "benchmarks"
+        / "candidate_origins.py")
+    origins = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(origins)
+    offers = [  # (agent, distance, cell)
+        (0, 1.0, "0 0"), (-1, 2.0, "0 0"), (1, 2.0, "0 0"),  # an equal one is not better
+        (-1, 5.0, "1 0"), (1, 6.0, "1 0"), (0, 0.5, "1 1"), (-1, 9.0, "1 1")]
+    path = tmp_path / "candidates.csv"
+    path.write_text("round,map_update,agent_id,performance,cell\n" + "".join(
+        f"1,{i + 1},{a},{d},{c}\n" for i, (a, d, c) in enumerate(offers)))
+    owner, counts = origins.replay(path)
+    assert owner == {"0 0": ("children", 2.0), "1 0": ("agents", 6.0),
+                     "1 1": ("children", 9.0)}
+    assert counts == {"agents: new cells": 2, "children: new cells": 1,
+                      "children: replaced agents' elites": 2,
+                      "agents: replaced children's elites": 1}
+    assert origins.replay(path, until=3)[0] == {"0 0": ("children", 2.0)}
+    assert origins.main(["--candidates", str(path), "--top", "2", "--cell", "1 0"]) == 0
+    out = capsys.readouterr().out
+    assert "the 2 best by stored distance: agents 1, children 1; the last at 6.00 m" in out
+    assert "cell 1 0: agents, 6.00 m" in out
