@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from mmprl_rl.agents import DDPG_PRESETS
 from mmprl_rl.config import ConfigError, lookup
-from mmprl_rl.emitters import GaussianConfig, MMPRLConfig, StandaloneDDPGConfig
+from mmprl_rl.emitters import GaussianConfig, IsoLineConfig, MMPRLConfig, StandaloneDDPGConfig
 from mmprl_rl.qd import LoopConfig, RunConfig
 
 __all__ = ["PRESETS", "preset"]
@@ -35,7 +35,8 @@ def _loop(total: int, *, log: int, checkpoint: int, **reevaluation: int) -> Loop
 _SMOKE_REEVALUATION = {"reevaluate_top": 2, "reevaluate_episodes": 1}
 
 
-# The Walker2D demo and long run share their agents: the demo is the long run's start.
+# The Walker2D demo and long run share their agents: the demo's agents are the long run's
+# first 500 iterations.
 _WALKER2D_AGENTS = MMPRLConfig(i_init=_split(8, 900, 1800),
                                ddpg=_FAST.replace(buffer_size=1_000_000))
 
@@ -48,18 +49,23 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
                                    buffer_size=10_000)),
                 loop=_loop(12, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
-            # The first 4,000 map updates of `long` (the same settings, so the same map):
-            # about 30 minutes on both cores of a quiet 2-core machine (`make demo`, Ray
-            # backend: 26-33 min, docs/results.md). No agent reaches its I_init in these 500
-            # iterations: a Walker2D agent needs about that long alone to learn to walk,
-            # and the earlier I_init of 60 / 120 iterations left the best at a sixth of
-            # the distance (docs/results.md, "I_init"). The map's 20 best elites are re-run
-            # on 5 fresh episodes every 1,000 map updates.
-            "demo": RunConfig("walker2d", _WALKER2D_AGENTS,
-                              loop=_loop(4_000, log=5, checkpoint=50, reevaluate_every=125)),
+            # The agents of `long` for 500 iterations, and 8 iso+line children of the map's
+            # elites a round, each the median of 3 episodes: 8,000 map updates, about 32
+            # minutes on both cores of a quiet 2-core machine (`make demo`, Ray backend).
+            # The children give 1.55 times the elites of the agents alone (702 against
+            # 453) with the same re-evaluated best (docs/results.md, "Iso+line children").
+            # No agent reaches its I_init in these 500 iterations: a Walker2D agent needs
+            # about that long alone to learn to walk, and the earlier I_init of 60 / 120
+            # iterations left the best at a sixth of the distance (docs/results.md,
+            # "I_init"). The map's 20 best elites are re-run on 5 fresh episodes every 125
+            # rounds.
+            "demo": RunConfig("walker2d", _WALKER2D_AGENTS.replace(
+                iso_line=IsoLineConfig(offspring=8, episodes=3)),
+                loop=_loop(8_000, log=5, checkpoint=50, reevaluate_every=125)),
             # About 2 hours on both cores: 1,800 iterations an agent; half the agents start
             # from the map after half of them, half never (the paper's shares of its run:
-            # a quarter and a half).
+            # a quarter and a half). No iso+line children: `long` with them is not
+            # measured yet.
             "long": RunConfig("walker2d", _WALKER2D_AGENTS,
                               loop=_loop(14_400, log=10, checkpoint=50, reevaluate_every=500)),
             "paper": RunConfig("walker2d", MMPRLConfig(save_replay=False),

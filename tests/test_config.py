@@ -40,13 +40,17 @@ def test_the_paper_preset_is_the_papers_algorithm_1():
     assert preset("mmprl", "hexapod", "paper").loop.total_map_updates == 61_000
 
 
-def test_the_walker2d_demo_is_the_first_part_of_the_long_run():
-    # docs/results.md reports the demo's map as the long run's at the demo's budget: the
-    # presets may differ only in the loop's budget and records
+def test_the_walker2d_demos_agents_are_the_long_runs_first_iterations():
+    # docs/results.md compares the demo's map with the long run's at the demo's rounds:
+    # the presets may differ only in the loop's budget and records and in the demo's
+    # iso+line children (the agents never read the map in the demo, so they are the same)
     demo, long = (preset("mmprl", "walker2d", name) for name in ("demo", "long"))
-    assert demo.replace(loop=long.loop) == long
-    assert demo.loop.total_map_updates < long.loop.total_map_updates
-    iterations = demo.loop.total_map_updates // demo.emitter.num_agents
+    assert long.emitter.iso_line.offspring == 0
+    assert demo.replace(loop=long.loop, emitter=demo.emitter.replace(
+        iso_line=long.emitter.iso_line)) == long
+    per_round = demo.emitter.num_agents + demo.emitter.iso_line.offspring
+    iterations = demo.loop.total_map_updates // per_round
+    assert iterations == 500 < long.loop.total_map_updates // long.emitter.num_agents
     assert min(demo.emitter.i_init) > iterations  # no demo agent starts from the map
 
 
