@@ -22,7 +22,11 @@ from mmprl_rl.evaluation import EvaluationResult
 from mmprl_rl.networks import build_actor, build_critic, domain_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import LoopConfig, QDLoop, RunConfig
-from tests.test_map_creation import RecordingBackend, _archives_equal
+from tests.test_map_creation import (
+    RecordingBackend,
+    _archives_equal,
+    whole_twin_and_resumed,
+)
 
 
 def _parents(n: int, seed: int) -> TensorDict:
@@ -124,19 +128,7 @@ def _with_children(config: RunConfig, offspring: int) -> RunConfig:
 def test_same_seed_same_map_and_resume_equals_uninterrupted_with_children(tmp_path):
     base = _with_children(preset("mmprl", "walker2d", "smoke"), 3)
     config = base.replace(loop=base.loop.replace(total_map_updates=20, checkpoint_every=2))
-    whole = QDLoop(config, out_dir=tmp_path / "whole", tensorboard=False)
-    whole.run(progress=False)
-    twin = QDLoop(config, out_dir=tmp_path / "twin", tensorboard=False)
-    twin.run(progress=False)
-    _archives_equal(whole.archive, twin.archive)
-    part = QDLoop(config, out_dir=tmp_path / "part", tensorboard=False)
-    for _ in range(2):
-        part.step()
-    part.checkpoint()
-    part.step()  # lost with the "kill"
-    part.emitter.close()
-    del part
-    resumed = QDLoop.resume(tmp_path / "part", tensorboard=False)
+    whole, resumed = whole_twin_and_resumed(config, tmp_path, checkpoint_after=2, lost=1)
     resumed.run(progress=False)
     _archives_equal(whole.archive, resumed.archive)
     assert resumed.env_steps == whole.env_steps

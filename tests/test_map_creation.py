@@ -100,24 +100,31 @@ def _archives_equal(a: GridArchive, b: GridArchive) -> None:
         assert (ea.snapshot == eb.snapshot).all()
 
 
-def test_same_seed_same_map_and_resume_equals_uninterrupted(tmp_path):
-    base = preset("mmprl", "walker2d", "smoke")
-    config = base.replace(loop=base.loop.replace(total_map_updates=12, checkpoint_every=3))
+def whole_twin_and_resumed(config: RunConfig, tmp_path: Path, *, checkpoint_after: int,
+                           lost: int) -> tuple[QDLoop, QDLoop]:
+    """A whole run, checked equal to its twin (same seed, same map), and a copy stopped
+    ``lost`` rounds after its round-``checkpoint_after`` checkpoint, then resumed in a new
+    loop (not run yet)."""
     whole = QDLoop(config, out_dir=tmp_path / "whole", tensorboard=False)
     whole.run(progress=False)
     twin = QDLoop(config, out_dir=tmp_path / "twin", tensorboard=False)
     twin.run(progress=False)
     _archives_equal(whole.archive, twin.archive)
-    # a run stopped after its round-3 checkpoint, then resumed in a new loop
     part = QDLoop(config, out_dir=tmp_path / "part", tensorboard=False)
-    for _ in range(3):
+    for _ in range(checkpoint_after):
         part.step()
     part.checkpoint()
-    for _ in range(2):  # work after the checkpoint is lost by the "kill"
+    for _ in range(lost):  # work after the checkpoint is lost by the "kill"
         part.step()
     part.emitter.close()
     del part
-    resumed = QDLoop.resume(tmp_path / "part", tensorboard=False)
+    return whole, QDLoop.resume(tmp_path / "part", tensorboard=False)
+
+
+def test_same_seed_same_map_and_resume_equals_uninterrupted(tmp_path):
+    base = preset("mmprl", "walker2d", "smoke")
+    config = base.replace(loop=base.loop.replace(total_map_updates=12, checkpoint_every=3))
+    whole, resumed = whole_twin_and_resumed(config, tmp_path, checkpoint_after=3, lost=2)
     assert resumed.round == 3 and resumed.emitter.iteration == 3
     resumed.run(progress=False)
     _archives_equal(whole.archive, resumed.archive)
