@@ -39,6 +39,7 @@ __all__ = [
     "make_dm_env",
     "make_env",
     "register_domain",
+    "simulation_seed",
 ]
 
 DOMAINS: dict[str, str] = {"walker2d": "domains.walker2d", "hexapod": "domains.hexapod"}
@@ -118,6 +119,26 @@ def make_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = 
     if seed is not None:
         base.set_seed(seed)
     return TransformedEnv(base, DoubleToFloat())
+
+
+SIMULATION_STREAMS = ("training", "evaluation", "iso_line")
+"""The families of a map-creation run's simulations, each seeded by its own child of the
+run's seed (:func:`simulation_seed`): the agents' training and evaluation simulations and
+the iso+line children's."""
+
+
+def simulation_seed(run_seed: int, stream: str) -> int:
+    """The base seed of one family of a run's simulations (:data:`SIMULATION_STREAMS`):
+    child ``SIMULATION_STREAMS.index(stream)`` of ``numpy.random.SeedSequence(run_seed)``,
+    so no two families share seeds.
+
+    Raises:
+        ValueError: For a stream not in :data:`SIMULATION_STREAMS`.
+    """
+    if stream not in SIMULATION_STREAMS:
+        raise ValueError(f"unknown simulation stream {stream!r}; known: "
+                         f"{', '.join(SIMULATION_STREAMS)}")
+    return _spawn_seeds(run_seed, 1, first=SIMULATION_STREAMS.index(stream))[0]
 
 
 def _spawn_seeds(seed: int | None, n: int, first: int = 0) -> list[int | None]:

@@ -200,3 +200,16 @@ def test_batched_env_reseeds_each_task_in_place_and_refuses_shared_random_states
     with pytest.raises(ValueError, match="share a RandomState"):
         BatchedDomainEnv("walker2d", 2, seed=3,
                          env_factory=lambda i: walker2d.load(random=shared))
+
+
+def test_each_family_of_a_runs_simulations_has_its_own_seed():
+    # child i of SeedSequence(run seed), the values every saved run was made with
+    from mmprl_rl.envs import SIMULATION_STREAMS, simulation_seed
+
+    children = [int(c.generate_state(1)[0]) for c in np.random.SeedSequence(7).spawn(3)]
+    assert [simulation_seed(7, s) for s in ("training", "evaluation", "iso_line")] == children
+    assert set(SIMULATION_STREAMS) == {"training", "evaluation", "iso_line"}
+    assert len(set(children)) == 3
+    with pytest.raises(ValueError, match="unknown simulation stream 'train'; known: "
+                                         "training, evaluation, iso_line"):
+        simulation_seed(7, "train")

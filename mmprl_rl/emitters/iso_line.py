@@ -41,7 +41,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from mmprl_rl.config import Config
 from mmprl_rl.emitters.gaussian import parameter_keys
-from mmprl_rl.envs import BatchedDomainEnv, load_domain
+from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
 from mmprl_rl.evaluation import evaluate_actors
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.emitter import Candidates
@@ -147,11 +147,10 @@ class IsoLineOffspring:
         self.domain = load_domain(run.domain)
         self.actor_template = build_actor(run_network(run))
         self._keys = parameter_keys(self.actor_template)
-        # children 0 and 1 of the seed sequence seed the agents' simulations
-        env_seed = int(np.random.SeedSequence(run.seed).spawn(3)[2].generate_state(1)[0])
         self.envs = BatchedDomainEnv(run.domain, config.offspring * config.episodes,
                                      scenario=run.scenario,
-                                     seed=env_seed, **run.task_kwargs).envs
+                                     seed=simulation_seed(run.seed, "iso_line"),
+                                     **run.task_kwargs).envs
         self.generator = torch.Generator().manual_seed(int(run.seed) + 104_729)
 
     def propose(self, archive: GridArchive) -> TensorDict | None:

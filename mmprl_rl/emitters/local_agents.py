@@ -33,7 +33,7 @@ from torchrl.collectors import Collector
 
 from mmprl_rl.agents import DDPGEnsemble
 from mmprl_rl.agents.ensemble import join_state_dicts, split_state_dict
-from mmprl_rl.envs import BatchedDomainEnv, load_domain
+from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
 from mmprl_rl.evaluation import evaluate_actors
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.config import RunConfig
@@ -74,14 +74,12 @@ class LocalBackend:
         self.network_config = run_network(config)
         self.ensemble = DDPGEnsemble(spec.ddpg, self.network_config, n,
                                      seeds=[config.seed + a for a in agents])
-        seeds = np.random.SeedSequence(config.seed).spawn(2)
-        train_seed, eval_seed = (int(s.generate_state(1)[0]) for s in seeds)
         self.train_env = BatchedDomainEnv(config.domain, n, scenario=config.scenario,
-                                          seed=train_seed, seed_index=agents[0],
-                                          **config.task_kwargs)
+                                          seed=simulation_seed(config.seed, "training"),
+                                          seed_index=agents[0], **config.task_kwargs)
         self.eval_env = BatchedDomainEnv(config.domain, n, scenario=config.scenario,
-                                         seed=eval_seed, seed_index=agents[0],
-                                         **config.task_kwargs)
+                                         seed=simulation_seed(config.seed, "evaluation"),
+                                         seed_index=agents[0], **config.task_kwargs)
         self.collector = Collector(
             self.train_env, self.ensemble.exploration_policy,
             frames_per_batch=n * spec.steps_per_iteration, total_frames=-1,
