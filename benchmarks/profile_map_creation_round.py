@@ -22,7 +22,7 @@ def main(domain: str, cprofile: bool = False) -> None:
     import torch
 
     from mmprl_rl.emitters import LocalBackend
-    from mmprl_rl.evaluation import evaluate_actors
+    from mmprl_rl.evaluation import evaluate_median_episodes
     from mmprl_rl.presets import preset
 
     torch.set_num_threads(1)
@@ -35,8 +35,9 @@ def main(domain: str, cprofile: bool = False) -> None:
         if backend.ensemble.ready():
             backend.ensemble.train_block()
         t2 = time.perf_counter()
-        result = evaluate_actors(backend._actor_template, backend.ensemble.actor_params,
-                                 backend.eval_env.envs, backend.domain)
+        _, result = evaluate_median_episodes(
+            backend._actor_template, backend.ensemble.actor_params, backend.eval_env.envs,
+            backend.domain, episodes=backend.episodes)
         t3 = time.perf_counter()
         print(f"{domain}: collect {t1 - t0:.2f} s ({batch.numel() / (t1 - t0):.0f} frames/s)"
               f"  updates {t2 - t1:.2f} s  evaluation {t3 - t2:.2f} s "

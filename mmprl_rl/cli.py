@@ -262,7 +262,9 @@ def describe(config: RunConfig, network: Any, *, preset: str,
         parts.append(f"{getattr(emitter, 'num_agents', 1)} {ddpg.algorithm.upper()} agents "
                      f"(lr {ddpg.lr_actor:g}/{ddpg.lr_critic:g}, batch {ddpg.batch_size}, "
                      f"{ddpg.updates_per_block} updates per "
-                     f"{getattr(emitter, 'steps_per_iteration', 1000)} steps)")
+                     f"{getattr(emitter, 'steps_per_iteration', 1000)} steps"
+                     + (f", candidates the median of {emitter.candidate_episodes} episodes"
+                        if getattr(emitter, "candidate_episodes", 1) > 1 else "") + ")")
     if hasattr(emitter, "i_init"):
         parts.append(f"I_init {sorted(set(emitter.i_init))}, FREQ {emitter.freq}")
     iso_line = getattr(emitter, "iso_line", None)

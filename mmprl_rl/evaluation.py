@@ -16,6 +16,12 @@ state: its distance and behaviour record are those up to that state, and it is f
 MuJoCo's own checks of every physics step: a non-finite or huge state (BADQPOS, BADQVEL,
 BADQACC) or a non-finite action (BADCTRL, which a non-finite actor or observation gives),
 so the guard costs nothing on a step that does not diverge.
+
+One episode is a noisy measure of a policy: the map keeps the best episode each cell was
+offered, so lucky episodes crowd its top. :func:`evaluate_median_episodes` runs each actor
+for ``K`` episodes and keeps its median one (:func:`median_episode`), the noise-aware rule
+of the iso+line children and of the agents' candidates
+(``DDPGAgentsConfig.candidate_episodes``).
 """
 
 from __future__ import annotations
@@ -32,7 +38,8 @@ from tensordict import TensorDictBase
 from torch import nn
 from torch.func import functional_call
 
-__all__ = ["EvaluationResult", "StackedActor", "evaluate_actors"]
+__all__ = ["EvaluationResult", "StackedActor", "evaluate_actors",
+           "evaluate_median_episodes", "median_episode"]
 
 
 @dataclass(frozen=True)
@@ -177,3 +184,61 @@ def evaluate_actors(
     return EvaluationResult(performance=x_last - x0, raw_descriptor=raw,
                             episode_return=returns, steps=steps, terminated=terminated,
                             diverged=diverged)
+
+
+def median_episode(performance: np.ndarray) -> np.ndarray:
+    """Per row of ``(n, K)`` episode distances, the column of the median episode: rank
+    ``ceil(K / 2)`` by distance (for even ``K`` the lower of the two middle ones; ties
+    keep the earlier episode)."""
+    performance = np.asarray(performance)
+    if performance.ndim != 2 or performance.shape[1] < 1:
+        raise ValueError(f"median_episode needs an (n, K) array, got shape "
+                         f"{performance.shape}")
+    order = np.argsort(performance, axis=1, kind="stable")
+    return order[:, (performance.shape[1] - 1) // 2]
+
+
+def evaluate_median_episodes(
+    actor_template: nn.Module,
+    actor_params: TensorDictBase,
+    envs: Sequence[control.Environment],
+    domain: ModuleType,
+    *,
+    episodes: int,
+) -> tuple[EvaluationResult, EvaluationResult]:
+    """Runs each of ``k`` actors for ``episodes`` episodes and keeps its median one.
+
+    The ``k * episodes`` episodes run in lockstep (one :func:`evaluate_actors` call);
+    actor ``i``'s are in ``envs[i * episodes:(i + 1) * episodes]``. The median episode is
+    the one of rank ``ceil(episodes / 2)`` by distance (:func:`median_episode`), offered
+    with its own distance, descriptor and return, so what the map stores is one real
+    episode of the policy.
+
+    Args:
+        actor_template: As for :func:`evaluate_actors`.
+        actor_params: Stacked actor parameters, batch ``[k]``.
+        envs: ``k * episodes`` environments of the domain.
+        domain: The domain module.
+        episodes: Episodes per actor (1: :func:`evaluate_actors` itself).
+
+    Returns:
+        ``(median, every)``: the median episode's result per actor (batch ``k``), and the
+        result of every episode (batch ``k * episodes``, for its steps and divergences).
+
+    Raises:
+        ValueError: If ``episodes < 1`` or ``envs`` is not ``k * episodes`` long.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    k = actor_params.batch_size[0]
+    if len(envs) != k * episodes:
+        raise ValueError(f"need {episodes} envs per actor: {k} actors, {len(envs)} envs")
+    every = evaluate_actors(actor_template, actor_params.repeat_interleave(episodes, dim=0),
+                            envs, domain)
+    rows = np.arange(k) * episodes + median_episode(every.performance.reshape(k, episodes))
+    median = EvaluationResult(
+        performance=every.performance[rows], raw_descriptor=every.raw_descriptor[rows],
+        episode_return=every.episode_return[rows], steps=every.steps[rows],
+        terminated=every.terminated[rows],
+        diverged=None if every.diverged is None else every.diverged[rows])
+    return median, every

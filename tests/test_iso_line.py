@@ -15,7 +15,6 @@ from mmprl_rl.emitters import (
     IsoLineOffspring,
     MMPRLConfig,
     iso_line_parameters,
-    median_episode,
 )
 from mmprl_rl.emitters.gaussian import parameter_keys
 from mmprl_rl.evaluation import EvaluationResult
@@ -186,15 +185,6 @@ def test_offspring_screen_counts_each_childs_cell_once_and_leaves_the_map(tmp_pa
     assert "--children and --batch must be >= 1, got 0 and 16" in capsys.readouterr().err
 
 
-def test_median_episode_is_rank_ceil_k_over_2_by_distance():
-    assert median_episode(np.array([[3.0, 1.0, 2.0]])).tolist() == [2]
-    assert median_episode(np.array([[4.0, 1.0, 3.0, 2.0]])).tolist() == [3]  # lower middle
-    assert median_episode(np.array([[1.0, 1.0, 1.0], [5.0, -1.0, 0.0]])).tolist() == [1, 2]
-    assert median_episode(np.array([[7.0]])).tolist() == [0]
-    with pytest.raises(ValueError, match=r"needs an \(n, K\) array, got shape \(3,\)"):
-        median_episode(np.array([1.0, 2.0, 3.0]))
-
-
 def test_a_child_of_k_episodes_is_offered_as_its_median_episode(monkeypatch):
     config = preset("mmprl", "walker2d", "smoke")
     offspring = IsoLineOffspring(config, IsoLineConfig(offspring=2, episodes=3))
@@ -212,7 +202,7 @@ def test_a_child_of_k_episodes_is_offered_as_its_median_episode(monkeypatch):
             steps=np.array([1000, 10, 500, 100, 1000, 800]),
             terminated=np.zeros(6, dtype=bool))
 
-    monkeypatch.setattr("mmprl_rl.emitters.iso_line.evaluate_actors", fake_evaluate)
+    monkeypatch.setattr("mmprl_rl.evaluation.evaluate_actors", fake_evaluate)
     parents = _parents(2, 0)
     children = TensorDict({"actor": parents, "critic": TensorDict.from_module(
         build_critic(domain_network("walker2d"))).detach().expand(2).clone()}, [2])

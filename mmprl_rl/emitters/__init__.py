@@ -15,12 +15,7 @@ The DDPG agents run on an :class:`AgentBackend`: :class:`LocalBackend` (this pro
 
 from mmprl_rl.emitters.backend import AgentBackend
 from mmprl_rl.emitters.gaussian import GaussianConfig, GaussianEmitter
-from mmprl_rl.emitters.iso_line import (
-    IsoLineConfig,
-    IsoLineOffspring,
-    iso_line_parameters,
-    median_episode,
-)
+from mmprl_rl.emitters.iso_line import IsoLineConfig, IsoLineOffspring, iso_line_parameters
 from mmprl_rl.emitters.local_agents import LocalBackend
 from mmprl_rl.emitters.mmprl import (
     DDPGAgentsConfig,
@@ -43,6 +38,5 @@ __all__ = [
     "StandaloneDDPGConfig",
     "StandaloneDDPGEmitter",
     "iso_line_parameters",
-    "median_episode",
     "starts_from_map",
 ]

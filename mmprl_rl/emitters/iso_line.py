@@ -42,7 +42,7 @@ from tensordict import TensorDict, TensorDictBase
 from mmprl_rl.config import Config
 from mmprl_rl.emitters.gaussian import parameter_keys
 from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
-from mmprl_rl.evaluation import evaluate_actors
+from mmprl_rl.evaluation import evaluate_median_episodes
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.emitter import Candidates
 
@@ -50,7 +50,7 @@ if TYPE_CHECKING:
     from mmprl_rl.archive import GridArchive
     from mmprl_rl.qd.config import RunConfig
 
-__all__ = ["IsoLineConfig", "IsoLineOffspring", "iso_line_parameters", "median_episode"]
+__all__ = ["IsoLineConfig", "IsoLineOffspring", "iso_line_parameters"]
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ class IsoLineConfig(Config):
         iso_sigma: Standard deviation of the per-parameter Gaussian (QDax's PGA-ME: 0.005).
         line_sigma: Standard deviation of the step along ``y - x`` (QDax's PGA-ME: 0.05).
         episodes: Episodes per child; the child is offered as its median one
-            (:func:`median_episode`).
+            (:func:`~mmprl_rl.evaluation.median_episode`).
     """
 
     offspring: int = 0
@@ -113,18 +113,6 @@ def iso_line_parameters(first: TensorDictBase, second: TensorDictBase,
     return child
 
 
-def median_episode(performance: np.ndarray) -> np.ndarray:
-    """Per row of ``(n, K)`` episode distances, the column of the median episode: rank
-    ``ceil(K / 2)`` by distance (for even ``K`` the lower of the two middle ones; ties
-    keep the earlier episode)."""
-    performance = np.asarray(performance)
-    if performance.ndim != 2 or performance.shape[1] < 1:
-        raise ValueError(f"median_episode needs an (n, K) array, got shape "
-                         f"{performance.shape}")
-    order = np.argsort(performance, axis=1, kind="stable")
-    return order[:, (performance.shape[1] - 1) // 2]
-
-
 class IsoLineOffspring:
     """Makes and evaluates a round's iso+line children of the map's elites.
 
@@ -169,19 +157,18 @@ class IsoLineOffspring:
 
     def evaluate(self, children: TensorDict, *, iteration: int) -> Candidates:
         """``episodes`` episodes per child, each offered as its median one
-        (:func:`median_episode`); the candidates carry ``agent_id`` -1."""
+        (:func:`~mmprl_rl.evaluation.evaluate_median_episodes`); the candidates carry
+        ``agent_id`` -1."""
         n, k = children.batch_size[0], self.config.episodes
-        result = evaluate_actors(self.actor_template,
-                                 children["actor"].repeat_interleave(k, dim=0),
-                                 self.envs[:n * k], self.domain)
-        rows = np.arange(n) * k + median_episode(result.performance.reshape(n, k))
-        return Candidates(snapshots=children, performance=result.performance[rows],
-                          raw_descriptor=result.raw_descriptor[rows],
-                          episode_return=result.episode_return[rows],
-                          env_steps=int(result.steps.sum()),
+        median, every = evaluate_median_episodes(self.actor_template, children["actor"],
+                                                 self.envs[:n * k], self.domain, episodes=k)
+        return Candidates(snapshots=children, performance=median.performance,
+                          raw_descriptor=median.raw_descriptor,
+                          episode_return=median.episode_return,
+                          env_steps=int(every.steps.sum()),
                           agent_id=np.full(n, -1, dtype=np.int64),
                           iteration=np.full(n, iteration, dtype=np.int64), from_map=n,
-                          train_stats={"physics_errors": float(result.physics_errors)})
+                          train_stats={"physics_errors": float(every.physics_errors)})
 
     def state_dict(self) -> dict[str, Any]:
         """The generator and every simulation's RNG."""

@@ -14,7 +14,9 @@ One iteration of every agent (docs/design.md):
    schedule, newest-episode sampler) sees the boundary; bootstrapping is unaffected
    (DDPG cuts it on ``terminated`` only);
 3. one block of DDPG updates for all agents at once;
-4. each new actor mu' runs one noise-free episode in its own evaluation simulation.
+4. each new actor mu' runs one noise-free episode in its own evaluation simulation, or
+   ``candidate_episodes = K`` episodes in K simulations of its own and is offered as its
+   median one (:func:`~mmprl_rl.evaluation.evaluate_median_episodes`).
 
 Checkpoints hold one self-contained state per agent (:func:`split_agents`): its slice of
 the ensemble, its replay buffer, noise and generators, and its simulations' RNG states.
@@ -34,7 +36,7 @@ from torchrl.collectors import Collector
 from mmprl_rl.agents import DDPGEnsemble
 from mmprl_rl.agents.ensemble import join_state_dicts, split_state_dict
 from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
-from mmprl_rl.evaluation import evaluate_actors
+from mmprl_rl.evaluation import evaluate_median_episodes
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates
@@ -77,9 +79,11 @@ class LocalBackend:
         self.train_env = BatchedDomainEnv(config.domain, n, scenario=config.scenario,
                                           seed=simulation_seed(config.seed, "training"),
                                           seed_index=agents[0], **config.task_kwargs)
-        self.eval_env = BatchedDomainEnv(config.domain, n, scenario=config.scenario,
+        # agent a's candidate runs its K episodes in evaluation simulations a*K .. a*K+K-1
+        self.episodes = k = spec.candidate_episodes
+        self.eval_env = BatchedDomainEnv(config.domain, n * k, scenario=config.scenario,
                                          seed=simulation_seed(config.seed, "evaluation"),
-                                         seed_index=agents[0], **config.task_kwargs)
+                                         seed_index=agents[0] * k, **config.task_kwargs)
         self.collector = Collector(
             self.train_env, self.ensemble.exploration_policy,
             frames_per_batch=n * spec.steps_per_iteration, total_frames=-1,
@@ -108,13 +112,14 @@ class LocalBackend:
             stats = self.ensemble.train_block()
             train_stats = {k: float(torch.as_tensor(v, dtype=torch.float64).mean())
                            for k, v in stats.items()}
-        result = evaluate_actors(self._actor_template, self.ensemble.actor_params,
-                                 self.eval_env.envs, self.domain)
+        result, every = evaluate_median_episodes(
+            self._actor_template, self.ensemble.actor_params, self.eval_env.envs,
+            self.domain, episodes=self.episodes)
         # diverged simulations ended as falls (mmprl_rl.evaluation, BatchedDomainEnv)
-        train_stats["physics_errors"] = float(result.physics_errors
+        train_stats["physics_errors"] = float(every.physics_errors
                                               + self.train_env.take_physics_errors())
         snapshots = torch.stack([self.ensemble.snapshot(i) for i in range(self.num_agents)])
-        env_steps = int(batch.numel()) + int(result.steps.sum())
+        env_steps = int(batch.numel()) + int(every.steps.sum())
         return Candidates(snapshots=snapshots, performance=result.performance,
                           raw_descriptor=result.raw_descriptor,
                           episode_return=result.episode_return, env_steps=env_steps,
@@ -129,7 +134,7 @@ class LocalBackend:
                 "agent_states": split_agents(
                     self.ensemble.state_dict(include_replay=include_replay), self.agents,
                     train_rng=[env.task.random.get_state() for env in self.train_env.envs],
-                    eval_rng=[env.task.random.get_state() for env in self.eval_env.envs])}
+                    eval_rng=self._eval_rng_states())}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restores this backend's agents from a state of any backend and grouping.
@@ -140,7 +145,8 @@ class LocalBackend:
 
         Raises:
             ValueError: If ``state`` lacks some of this backend's agents, holds other
-                networks or was seeded otherwise.
+                networks, was seeded otherwise or evaluated another number of episodes
+                per candidate.
         """
         by_agent = agent_states(state)
         missing = [a for a in self.agents if a not in by_agent]
@@ -155,12 +161,31 @@ class LocalBackend:
             if int(agent["seed"]) != seed:
                 raise ValueError(f"checkpoint seeds agent {a} with {agent['seed']}, this run "
                                  f"with {seed}")
+        for a, agent in zip(self.agents, mine, strict=True):
+            rngs = agent["eval_rng"]
+            held = len(rngs) if isinstance(rngs, list) else 1
+            if held != self.episodes:
+                raise ValueError(f"checkpoint evaluates agent {a}'s candidates on {held} "
+                                 f"episodes, this run on {self.episodes} "
+                                 f"(candidate_episodes)")
         self.ensemble.load_state_dict(
             join_state_dicts(self.ensemble.state_dict(include_replay=False), mine))
         for env, agent in zip(self.train_env.envs, mine, strict=True):
             env.task.random.set_state(agent["train_rng"])
-        for env, agent in zip(self.eval_env.envs, mine, strict=True):
-            env.task.random.set_state(agent["eval_rng"])
+        for i, agent in enumerate(mine):
+            rngs = agent["eval_rng"]
+            own = self.eval_env.envs[i * self.episodes:(i + 1) * self.episodes]
+            for env, rng in zip(own, rngs if self.episodes > 1 else [rngs], strict=True):
+                env.task.random.set_state(rng)
+
+    def _eval_rng_states(self) -> list[Any]:
+        """Per agent, its evaluation simulation's RNG state (one episode per candidate,
+        the older layout) or the list of its ``candidate_episodes`` simulations' states."""
+        states = [env.task.random.get_state() for env in self.eval_env.envs]
+        if self.episodes == 1:
+            return states
+        k = self.episodes
+        return [states[i * k:(i + 1) * k] for i in range(self.num_agents)]
 
     def close(self) -> None:
         """Shuts the collector down."""

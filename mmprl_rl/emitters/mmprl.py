@@ -63,12 +63,17 @@ class DDPGAgentsConfig(EmitterConfig):
             run is bit-identical to an uninterrupted one; without them (the ``paper``
             preset: 8 buffers of 2,000,000 transitions) the agents resume with empty
             buffers and the run continues, but not identically.
+        candidate_episodes: Noise-free episodes each agent's candidate runs after its
+            iteration; it is offered to the map as its median one
+            (:func:`~mmprl_rl.evaluation.evaluate_median_episodes`). Paper: 1, the
+            single ``simu(mu')`` of Algorithm 1.
     """
 
     num_agents: int = 8
     steps_per_iteration: int = 1000
     ddpg: DDPGConfig = field(default_factory=lambda: DDPG_PRESETS["paper"])
     save_replay: bool = True
+    candidate_episodes: int = 1
 
     def __post_init__(self) -> None:
         if self.num_agents < 1:
@@ -76,6 +81,9 @@ class DDPGAgentsConfig(EmitterConfig):
         if self.steps_per_iteration < 1:
             raise ValueError(f"steps_per_iteration must be >= 1, got "
                              f"{self.steps_per_iteration}")
+        if self.candidate_episodes < 1:
+            raise ValueError(f"candidate_episodes must be >= 1, got "
+                             f"{self.candidate_episodes}")
 
 
 def make_backend(run: RunConfig, *, backend: AgentBackend | BackendFactory | None = None
