@@ -36,9 +36,12 @@ _SMOKE_REEVALUATION = {"reevaluate_top": 2, "reevaluate_episodes": 1}
 
 
 # The Walker2D demo and long run share their agents: the demo's agents are the long run's
-# first 500 iterations.
+# first 500 iterations ...
 _WALKER2D_AGENTS = MMPRLConfig(i_init=_split(8, 900, 1800),
                                ddpg=_FAST.replace(buffer_size=1_000_000))
+# ... and the same iso+line children: 8 a round, each the median of 3 episodes.
+_WALKER2D_DEMO_EMITTER = _WALKER2D_AGENTS.replace(iso_line=IsoLineConfig(offspring=8,
+                                                                         episodes=3))
 
 
 PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
@@ -59,15 +62,15 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
             # iterations left the best at a sixth of the distance (docs/results.md,
             # "I_init"). The map's 20 best elites are re-run on 5 fresh episodes every 125
             # rounds.
-            "demo": RunConfig("walker2d", _WALKER2D_AGENTS.replace(
-                iso_line=IsoLineConfig(offspring=8, episodes=3)),
+            "demo": RunConfig("walker2d", _WALKER2D_DEMO_EMITTER,
                 loop=_loop(8_000, log=5, checkpoint=50, reevaluate_every=125)),
-            # About 2 hours on both cores: 1,800 iterations an agent; half the agents start
-            # from the map after half of them, half never (the paper's shares of its run:
-            # a quarter and a half). No iso+line children: `long` with them is not
-            # measured yet.
-            "long": RunConfig("walker2d", _WALKER2D_AGENTS,
-                              loop=_loop(14_400, log=10, checkpoint=50, reevaluate_every=500)),
+            # About 2 hours on both cores: 1,800 iterations an agent and the demo's
+            # children, 28,800 map updates; half the agents start from the map after half
+            # of them, half never (the paper's shares of its run: a quarter and a half).
+            # With the children its map holds 1,861 elites against 1,282 without
+            # (docs/results.md, "Walker2D long with iso+line children").
+            "long": RunConfig("walker2d", _WALKER2D_DEMO_EMITTER,
+                              loop=_loop(28_800, log=10, checkpoint=50, reevaluate_every=500)),
             "paper": RunConfig("walker2d", MMPRLConfig(save_replay=False),
                                loop=_loop(321_000, log=5, checkpoint=50)),
         },

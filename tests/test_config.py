@@ -42,15 +42,14 @@ def test_the_paper_preset_is_the_papers_algorithm_1():
 
 def test_the_walker2d_demos_agents_are_the_long_runs_first_iterations():
     # docs/results.md compares the demo's map with the long run's at the demo's rounds:
-    # the presets may differ only in the loop's budget and records and in the demo's
-    # iso+line children (the agents never read the map in the demo, so they are the same)
+    # the presets may differ only in the loop's budget and records (the agents never read
+    # the map in the demo, so its map is the long run's at round 500)
     demo, long = (preset("mmprl", "walker2d", name) for name in ("demo", "long"))
-    assert long.emitter.iso_line.offspring == 0
-    assert demo.replace(loop=long.loop, emitter=demo.emitter.replace(
-        iso_line=long.emitter.iso_line)) == long
+    assert demo.emitter.iso_line.offspring == 8 and demo.emitter.iso_line.episodes == 3
+    assert demo.replace(loop=long.loop) == long
     per_round = demo.emitter.num_agents + demo.emitter.iso_line.offspring
     iterations = demo.loop.total_map_updates // per_round
-    assert iterations == 500 < long.loop.total_map_updates // long.emitter.num_agents
+    assert iterations == 500 < long.loop.total_map_updates // per_round == 1800
     assert min(demo.emitter.i_init) > iterations  # no demo agent starts from the map
 
 
