@@ -270,8 +270,10 @@ def describe(config: RunConfig, network: Any, *, preset: str,
     iso_line = getattr(emitter, "iso_line", None)
     if iso_line is not None and iso_line.offspring > 0:
         parts.append(f"{iso_line.offspring} iso+line children a round (iso "
-                     f"{iso_line.iso_sigma:g}, line {iso_line.line_sigma:g}, median of "
-                     f"{iso_line.episodes} episodes)")
+                     f"{iso_line.iso_sigma:g}, line {iso_line.line_sigma:g}, "
+                     + ("1 screening episode, the would-be elites the median of "
+                        f"{iso_line.episodes} fresh ones)" if iso_line.confirm else
+                        f"median of {iso_line.episodes} episodes)"))
     parts.append(f"actor {list(network.actor_hidden)}, critic "
                  f"{network.critic_obs_units}+{network.critic_action_units} -> "
                  f"{list(network.critic_hidden)}")

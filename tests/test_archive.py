@@ -111,6 +111,32 @@ def test_add_single_enters_only_empty_or_strictly_better():
     assert len(archive) == 1 and archive.map_updates == 4
 
 
+def test_would_add_is_add_status_against_the_map_as_it_stands_and_changes_nothing():
+    archive = make_archive()
+    empty = archive.would_add([0.0], [centre(SPACE2, (0, 0))])
+    assert empty.tolist() == [True] and len(archive) == 0
+    archive.add_single(random_snapshots(1, 0)[0], 1.0, centre(SPACE2, (1, 2)))
+    before = archive.as_columns()
+    # empty cell, worse, equal, better; two for the same empty cell both say True
+    perf = [-5.0, 0.5, 1.0, 1.25, 0.0, 0.0]
+    desc = [centre(SPACE2, c) for c in [(0, 0), (1, 2), (1, 2), (1, 2), (3, 3), (3, 3)]]
+    assert archive.would_add(perf, desc).tolist() == [True, False, False, True, True, True]
+    assert archive.map_updates == 1
+    for key, value in archive.as_columns().items():
+        np.testing.assert_array_equal(value, before[key])
+    # the same answer as offering each alone
+    for p, d, expect in zip(perf[:4], desc[:4], [True, False, False, True], strict=True):
+        trial = make_archive()
+        trial.add_single(random_snapshots(1, 0)[0], 1.0, centre(SPACE2, (1, 2)))
+        assert (trial.add_single(random_snapshots(1, 1)[0], p, d).status
+                != AddStatus.NOT_ADDED) == expect
+    assert archive.would_add([], np.zeros((0, 2))).shape == (0,)
+    with pytest.raises(ValueError, match="performance must be finite"):
+        archive.would_add([np.nan], [centre(SPACE2, (0, 0))])
+    with pytest.raises(ValueError, match=r"descriptor must have shape \(1, 2\)"):
+        archive.would_add([1.0], [[0.5, 0.5, 0.5]])
+
+
 def test_replacement_overwrites_its_slot_in_place(tmp_path):
     archive = make_archive(storage="memmap", path=tmp_path / "work", chunk_size=4)
     desc = centre(SPACE2, (3, 0))

@@ -10,6 +10,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from mmprl_rl.archive import GridArchive
+from mmprl_rl.cli import describe
 from mmprl_rl.emitters import (
     IsoLineConfig,
     IsoLineOffspring,
@@ -17,8 +19,15 @@ from mmprl_rl.emitters import (
     iso_line_parameters,
 )
 from mmprl_rl.emitters.gaussian import parameter_keys
+from mmprl_rl.envs import load_domain
 from mmprl_rl.evaluation import EvaluationResult
-from mmprl_rl.networks import build_actor, build_critic, domain_network
+from mmprl_rl.networks import (
+    build_actor,
+    build_critic,
+    domain_network,
+    run_network,
+    snapshot_template,
+)
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import LoopConfig, QDLoop, RunConfig
 from tests.test_map_creation import (
@@ -213,6 +222,76 @@ def test_a_child_of_k_episodes_is_offered_as_its_median_episode(monkeypatch):
     assert out.episode_return.tolist() == [30.0, 40.0]
     assert out.env_steps == 3410 and out.iteration.tolist() == [7, 7]
     assert out.agent_id.tolist() == [-1, -1] and len(out.snapshots) == 2
+
+
+def test_confirm_runs_fresh_episodes_only_for_children_whose_screen_would_enter(
+        monkeypatch):
+    config = preset("mmprl", "walker2d", "smoke")
+    offspring = IsoLineOffspring(config, IsoLineConfig(offspring=3, episodes=3, confirm=True))
+    assert len(offspring.envs) == 3 + 3 * 3  # 3 screens, then 3 simulations a child
+    space = load_domain("walker2d").DESCRIPTOR_SPACE
+    archive = GridArchive(space, network_config=run_network(config), domain="walker2d")
+    full, empty = space.value(np.full(6, 2)), space.value(np.full(6, 4))
+    archive.add_single(snapshot_template(run_network(config)), 5.0, full)
+    env_index = {id(env): i for i, env in enumerate(offspring.envs)}
+    calls = []
+    # the screen: child 0 beats the elite (6 > 5), child 1 does not (4), child 2 finds an
+    # empty cell (-1); then the fresh episodes of children 0 and 2
+    replies = [np.array([6.0, 4.0, -1.0]), np.array([1.0, 7.0, 2.0, 0.5, 0.1, 0.3])]
+    cells = [np.stack([full, full, empty]), np.stack([full] * 3 + [empty] * 3)]
+
+    def fake_evaluate(template, params, envs, domain):
+        calls.append((params.batch_size[0], [env_index[id(e)] for e in envs]))
+        perf, desc = replies[len(calls) - 1], cells[len(calls) - 1]
+        return EvaluationResult(performance=perf, raw_descriptor=desc,
+                                episode_return=10 * perf, steps=np.full(len(perf), 100),
+                                terminated=np.zeros(len(perf), dtype=bool))
+
+    monkeypatch.setattr("mmprl_rl.evaluation.evaluate_actors", fake_evaluate)
+    parents = _parents(3, 0)
+    children = TensorDict({"actor": parents, "critic": TensorDict.from_module(
+        build_critic(domain_network("walker2d"))).detach().expand(3).clone()}, [3])
+    with pytest.raises(ValueError, match="iso_line.confirm needs the map"):
+        offspring.evaluate(children, iteration=1)
+    out = offspring.evaluate(children, iteration=7, archive=archive)
+    assert calls == [(3, [0, 1, 2]), (6, [3, 4, 5, 9, 10, 11])]
+    # the confirmed are offered as the median of their fresh episodes (the screen left
+    # out), the other as its screening episode
+    assert out.performance.tolist() == [2.0, 4.0, 0.3]
+    assert out.episode_return.tolist() == [20.0, 40.0, 3.0]
+    np.testing.assert_array_equal(out.raw_descriptor, np.stack([full, full, empty]))
+    assert out.env_steps == 900 and out.train_stats["children_confirmed"] == 2.0
+    assert len(archive) == 1 and archive.map_updates == 1  # the screen only reads the map
+
+
+def test_confirmed_children_same_seed_same_map_resume_and_refuse_other_layouts(tmp_path):
+    base = preset("mmprl", "walker2d", "smoke")
+    config = base.replace(
+        emitter=base.emitter.replace(iso_line=IsoLineConfig(offspring=3, episodes=2,
+                                                            confirm=True)),
+        loop=base.loop.replace(total_map_updates=20, checkpoint_every=2))
+    whole, resumed = whole_twin_and_resumed(config, tmp_path, checkpoint_after=2, lost=1)
+    resumed.run(progress=False)
+    _archives_equal(whole.archive, resumed.archive)
+    assert resumed.env_steps == whole.env_steps
+    confirming = config.emitter.build(config)
+    plain = _with_children(base, 3)
+    plain_emitter = plain.emitter.build(plain)
+    try:
+        with pytest.raises(ValueError, match="checkpoint evaluates its children in 3 "
+                                             "simulations, this run in 9 .*confirm true"):
+            confirming.load_state_dict(plain_emitter.state_dict())
+    finally:
+        confirming.close()
+        plain_emitter.close()
+    with pytest.raises(ValueError, match="iso_line.confirm must be true or false, got 'yes'"):
+        IsoLineConfig(offspring=1, confirm="yes")
+    network = run_network(config)
+    assert ("3 iso+line children a round (iso 0.005, line 0.05, 1 screening episode, the "
+            "would-be elites the median of 2 fresh ones)"
+            in describe(config, network, preset="smoke"))
+    assert ("(iso 0.005, line 0.05, median of 1 episodes)"
+            in describe(plain, network, preset="smoke"))
 
 
 def test_candidate_origins_replays_offers_as_the_map_does(tmp_path, capsys):

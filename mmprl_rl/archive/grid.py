@@ -483,6 +483,37 @@ class GridArchive:
         value = np.where(np.isneginf(prev_best), perf - self._qd_offset, perf - prev_best)
         return status.astype(np.int32), value, kept
 
+    def would_add(self, performance: np.ndarray | Sequence[float],
+                  descriptor: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
+        """Whether each candidate, offered alone to the map as it stands, would enter it:
+        its cell is empty or its performance strictly higher than the elite's. Reads
+        only; unlike :meth:`add`, the candidates are not judged against each other.
+
+        Args:
+            performance: ``(b,)`` finite performances.
+            descriptor: ``(b, ndim)`` finite raw descriptors.
+
+        Returns:
+            A ``(b,)`` bool array.
+
+        Raises:
+            ValueError: A malformed or non-finite argument.
+        """
+        perf = np.asarray(performance, dtype=np.float64)
+        if perf.ndim != 1 or not np.all(np.isfinite(perf)):
+            raise ValueError(f"performance must be finite of shape (batch,), got {perf!r}")
+        desc = np.asarray(descriptor, dtype=np.float64)
+        if desc.shape != (perf.shape[0], self._space.ndim):
+            raise ValueError(f"descriptor must have shape ({perf.shape[0]}, "
+                             f"{self._space.ndim}), got {desc.shape}")
+        if perf.shape[0] == 0:
+            return np.zeros(0, dtype=bool)
+        coords = self._space.index(desc)
+        slots = self._cell_slot[np.ravel_multi_index(tuple(coords.T), self._grid_shape)]
+        best = np.where(slots >= 0, self._fields["performance"][np.maximum(slots, 0)],
+                        -np.inf)
+        return perf > best
+
     def add_single(self, snapshot: TensorDictBase, performance: float,
                    descriptor: np.ndarray | Sequence[float], *, agent_id: int = -1,
                    iteration: int = -1, map_update: int | None = None,

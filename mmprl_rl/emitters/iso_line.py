@@ -21,6 +21,18 @@ child runs ``K`` episodes and is offered as its median one (the episode of rank
 ``ceil(K / 2)`` by distance, with its own distance and descriptor), a noise-aware rule
 in the spirit of MAP-Elites with re-sampling (Justesen et al. 2019; Flageat et al. 2023).
 
+Most children do not enter the map (about 85 % on a long Walker2D map), so their ``K``
+episodes are mostly spent on children the map rejects. With ``confirm`` each child first
+runs one screening episode; only the children whose screening episode would enter the
+map as it stood before the round (:meth:`~mmprl_rl.archive.GridArchive.would_add`) run
+``K`` *fresh* episodes and are offered as their median one. The screening episode is
+left out of that median: it was chosen for being good, and with it the median of three
+would be the better of two fresh episodes. A child that fails the screen is offered as
+its screening episode, which cannot enter (the round's other candidates only raise the
+cells). For an entry rate ``p`` a child costs ``1 + p * K`` episodes instead of ``K``:
+the same protection of the map's top for about half the episodes at ``K = 3``, spent on
+more children (docs/map_creation.md, "Confirming the children that would enter").
+
 The map stores an actor AND a critic per elite (Algorithm 1); a child carries the critic
 of its first parent ``x``, the critic an agent that later starts from the child's cell
 will resume with.
@@ -42,7 +54,7 @@ from tensordict import TensorDict, TensorDictBase
 from mmprl_rl.config import Config
 from mmprl_rl.emitters.gaussian import parameter_keys
 from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
-from mmprl_rl.evaluation import evaluate_median_episodes
+from mmprl_rl.evaluation import EvaluationResult, evaluate_median_episodes
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.emitter import Candidates
 
@@ -63,19 +75,25 @@ class IsoLineConfig(Config):
         iso_sigma: Standard deviation of the per-parameter Gaussian (QDax's PGA-ME: 0.005).
         line_sigma: Standard deviation of the step along ``y - x`` (QDax's PGA-ME: 0.05).
         episodes: Episodes per child; the child is offered as its median one
-            (:func:`~mmprl_rl.evaluation.median_episode`).
+            (:func:`~mmprl_rl.evaluation.median_episode`). With ``confirm``, the fresh
+            episodes of a child that passed the screen.
+        confirm: Screen every child with one episode first and run ``episodes`` fresh
+            ones only for the children that would enter the map (module docstring).
     """
 
     offspring: int = 0
     iso_sigma: float = 0.005
     line_sigma: float = 0.05
     episodes: int = 1
+    confirm: bool = False
 
     def __post_init__(self) -> None:
         if self.offspring < 0:
             raise ValueError(f"iso_line.offspring must be >= 0, got {self.offspring}")
         if self.episodes < 1:
             raise ValueError(f"iso_line.episodes must be >= 1, got {self.episodes}")
+        if not isinstance(self.confirm, bool):
+            raise ValueError(f"iso_line.confirm must be true or false, got {self.confirm!r}")
         for name in ("iso_sigma", "line_sigma"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
@@ -120,7 +138,8 @@ class IsoLineOffspring:
     independent draws per child), from this object's own generator, and each child runs
     ``episodes`` noise-free episodes in simulations of its own, seeded apart from the
     agents' simulations: the children depend on the seed and the map only, not on the
-    backend.
+    backend. With ``confirm``, child ``i`` screens in simulation ``i`` and confirms in
+    simulations ``offspring + i * episodes ..``, whichever children are confirmed.
 
     Args:
         run: The run's configuration (its domain, scenario, task and networks).
@@ -135,7 +154,8 @@ class IsoLineOffspring:
         self.domain = load_domain(run.domain)
         self.actor_template = build_actor(run_network(run))
         self._keys = parameter_keys(self.actor_template)
-        self.envs = BatchedDomainEnv(run.domain, config.offspring * config.episodes,
+        screens = config.offspring if config.confirm else 0
+        self.envs = BatchedDomainEnv(run.domain, screens + config.offspring * config.episodes,
                                      scenario=run.scenario,
                                      seed=simulation_seed(run.seed, "iso_line"),
                                      **run.task_kwargs).envs
@@ -155,20 +175,60 @@ class IsoLineOffspring:
         return TensorDict({"actor": actors, "critic": first["critic"].detach().clone()},
                           batch_size=[cfg.offspring])
 
-    def evaluate(self, children: TensorDict, *, iteration: int) -> Candidates:
+    def evaluate(self, children: TensorDict, *, iteration: int,
+                 archive: GridArchive | None = None) -> Candidates:
         """``episodes`` episodes per child, each offered as its median one
         (:func:`~mmprl_rl.evaluation.evaluate_median_episodes`); the candidates carry
-        ``agent_id`` -1."""
+        ``agent_id`` -1.
+
+        With ``confirm``, only the children whose screening episode would enter
+        ``archive`` (the map as it stood before the round) run the ``episodes``; the
+        count is the round's ``children_confirmed`` statistic.
+
+        Raises:
+            ValueError: If ``confirm`` is set and no ``archive`` is given.
+        """
         n, k = children.batch_size[0], self.config.episodes
-        median, every = evaluate_median_episodes(self.actor_template, children["actor"],
-                                                 self.envs[:n * k], self.domain, episodes=k)
-        return Candidates(snapshots=children, performance=median.performance,
-                          raw_descriptor=median.raw_descriptor,
-                          episode_return=median.episode_return,
-                          env_steps=int(every.steps.sum()),
+        if not self.config.confirm:
+            median, every = evaluate_median_episodes(self.actor_template, children["actor"],
+                                                     self.envs[:n * k], self.domain,
+                                                     episodes=k)
+            return self._candidates(children, median, steps=int(every.steps.sum()),
+                                    physics_errors=every.physics_errors, iteration=iteration)
+        if archive is None:
+            raise ValueError("iso_line.confirm needs the map to screen the children against")
+        screen, _ = evaluate_median_episodes(self.actor_template, children["actor"],
+                                             self.envs[:n], self.domain, episodes=1)
+        steps, errors = int(screen.steps.sum()), screen.physics_errors
+        confirmed = np.flatnonzero(archive.would_add(screen.performance,
+                                                     screen.raw_descriptor))
+        result = {name: getattr(screen, name).copy()
+                  for name in ("performance", "raw_descriptor", "episode_return")}
+        if confirmed.size:
+            first = self.config.offspring  # the confirmation simulations follow the screens
+            envs = [self.envs[first + i * k + j] for i in confirmed for j in range(k)]
+            median, every = evaluate_median_episodes(
+                self.actor_template, children["actor"][torch.as_tensor(confirmed)], envs,
+                self.domain, episodes=k)
+            for name, values in result.items():
+                values[confirmed] = getattr(median, name)
+            steps, errors = steps + int(every.steps.sum()), errors + every.physics_errors
+        out = self._candidates(children, EvaluationResult(**result, steps=screen.steps,
+                                                          terminated=screen.terminated),
+                               steps=steps, physics_errors=errors, iteration=iteration)
+        out.train_stats["children_confirmed"] = float(confirmed.size)
+        return out
+
+    @staticmethod
+    def _candidates(children: TensorDict, result: EvaluationResult, *, steps: int,
+                    physics_errors: int, iteration: int) -> Candidates:
+        n = children.batch_size[0]
+        return Candidates(snapshots=children, performance=result.performance,
+                          raw_descriptor=result.raw_descriptor,
+                          episode_return=result.episode_return, env_steps=steps,
                           agent_id=np.full(n, -1, dtype=np.int64),
                           iteration=np.full(n, iteration, dtype=np.int64), from_map=n,
-                          train_stats={"physics_errors": float(every.physics_errors)})
+                          train_stats={"physics_errors": float(physics_errors)})
 
     def state_dict(self) -> dict[str, Any]:
         """The generator and every simulation's RNG."""
@@ -176,7 +236,18 @@ class IsoLineOffspring:
                 "env_rng": [env.task.random.get_state() for env in self.envs]}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restores :meth:`state_dict`."""
+        """Restores :meth:`state_dict`.
+
+        Raises:
+            ValueError: If the checkpoint's children ran in another number of simulations
+                (another ``offspring``, ``episodes`` or ``confirm``).
+        """
+        if len(state["env_rng"]) != len(self.envs):
+            cfg = self.config
+            raise ValueError(f"checkpoint evaluates its children in {len(state['env_rng'])} "
+                             f"simulations, this run in {len(self.envs)} (iso_line.offspring "
+                             f"{cfg.offspring}, episodes {cfg.episodes}, confirm "
+                             f"{str(cfg.confirm).lower()})")
         self.generator.set_state(state["generator"])
         for env, rng in zip(self.envs, state["env_rng"], strict=True):
             env.task.random.set_state(rng)

@@ -192,7 +192,8 @@ class MMPRLEmitter(Emitter):
         else:
             assert self._pool is not None and self.offspring is not None
             agents = self._pool.submit(self.backend.run_iteration, starts)
-            offspring = self.offspring.evaluate(children, iteration=iteration)
+            offspring = self.offspring.evaluate(children, iteration=iteration,
+                                                archive=archive)
             candidates = Candidates.concatenate([agents.result(), offspring])
         self.iteration = iteration
         candidates.iteration = np.full(len(candidates), iteration, dtype=np.int64)

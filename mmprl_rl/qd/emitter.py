@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 
 __all__ = ["COUNT_STATS", "Candidates", "Emitter"]
 
-COUNT_STATS = frozenset({"physics_errors", "agents_restored"})
+COUNT_STATS = frozenset({"physics_errors", "agents_restored", "children_confirmed"})
 """Training statistics that are counts: summed, not averaged, across producers."""
 
 
