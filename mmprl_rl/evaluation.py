@@ -38,6 +38,9 @@ from tensordict import TensorDictBase
 from torch import nn
 from torch.func import functional_call
 
+from mmprl_rl.agents.batched import BatchedActor, to_compute_layout
+from mmprl_rl.networks import ActorNet
+
 __all__ = ["EvaluationResult", "StackedActor", "evaluate_actors",
            "evaluate_median_episodes", "median_episode"]
 
@@ -73,28 +76,50 @@ class EvaluationResult:
 class StackedActor:
     """Runs ``k`` actors of one architecture as one batched call.
 
+    The project's own actor (:class:`~mmprl_rl.networks.ActorNet`, exactly that class)
+    runs as one ``baddbmm`` a layer on the stacked weights
+    (:class:`~mmprl_rl.agents.batched.BatchedActor`, the agents' training forward); any
+    other architecture, e.g. a user's, runs through ``torch.vmap(functional_call)``. For
+    the Walker2D actor and 24 simulations the first is about 4 times faster a step
+    (``benchmarks/bench_stacked_actor.py``); ``torch.vmap`` was a quarter of the driver's
+    time in a long run with iso+line children (docs/results.md, "Where a round's time
+    goes"). Both give the same actions up to float32 rounding.
+
     Args:
-        template: An actor module of the architecture (its own parameters are not used).
+        template: An actor module of the architecture (its own parameters are not used;
+            its buffers, e.g. the action scale, are).
         params: Stacked parameters, a TensorDict of batch ``[k]`` as
             ``TensorDict.stack([TensorDict.from_module(a) for a in actors])`` gives.
+        batched: Use the ``baddbmm`` path when the template is an ``ActorNet`` (False:
+            always ``torch.vmap``).
     """
 
-    def __init__(self, template: nn.Module, params: TensorDictBase) -> None:
+    def __init__(self, template: nn.Module, params: TensorDictBase, *,
+                 batched: bool = True) -> None:
         self.template = template
         self.params = params.detach()
         self.k = params.batch_size[0]
         flat = dict(self.params.flatten_keys(".").items())
         buffers = {name: b for name, b in template.named_buffers()}
+        self._flat = flat
+        self._batched: BatchedActor | None = None
+        if batched and type(template) is ActorNet:
+            self._batched = BatchedActor.of(template)
+            weights = {name: value for name, value in flat.items() if name not in buffers}
+            self._flat = to_compute_layout(
+                {**weights, **{name: b.expand(self.k) for name, b in buffers.items()}})
+            return
 
         def one(p: dict[str, torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
             return functional_call(template, ({**p, **buffers},), (obs,))
 
-        self._flat = flat
         self._forward = torch.vmap(one, in_dims=(0, 0))
 
     @torch.no_grad()
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
         """Maps observations ``(k, obs_dim)`` to actions ``(k, act_dim)``."""
+        if self._batched is not None:
+            return self._batched(self._flat, observation.unsqueeze(1)).squeeze(1)
         return self._forward(self._flat, observation)
 
 

@@ -19,8 +19,8 @@ from mmprl_rl.envs import (
     make_env,
     register_domain,
 )
-from mmprl_rl.evaluation import evaluate_actors
-from mmprl_rl.networks import build_actor, domain_network
+from mmprl_rl.evaluation import StackedActor, evaluate_actors
+from mmprl_rl.networks import ActorNet, build_actor, domain_network
 
 
 def test_make_env_passes_check_env_specs_and_is_float32():
@@ -99,6 +99,27 @@ def test_lockstep_evaluation_equals_one_actor_at_a_time():
         assert result.episode_return[i] == pytest.approx(total, rel=1e-5)
         np.testing.assert_allclose(result.raw_descriptor[i],
                                    walker2d.raw_descriptor(np.stack(behavior)), rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["walker2d", "hexapod"])
+def test_stacked_actor_equals_each_actor_alone_and_keeps_other_architectures_on_vmap(name):
+    cfg = domain_network(name)
+    torch.manual_seed(0)
+    actors = [build_actor(cfg).module for _ in range(5)]
+    params = TensorDict.stack([TensorDict.from_module(a) for a in actors])
+    obs = torch.randn(5, cfg.obs_dim)
+    alone = torch.stack([a(obs[i]) for i, a in enumerate(actors)]).detach()
+    fast, vmapped = StackedActor(actors[0], params), StackedActor(actors[0], params,
+                                                                  batched=False)
+    torch.testing.assert_close(fast(obs), alone, rtol=0, atol=1e-6)
+    torch.testing.assert_close(vmapped(obs), alone, rtol=0, atol=1e-6)
+
+    class Doubled(ActorNet):  # another forward: must not take the ActorNet fast path
+        def forward(self, observation):
+            return 2 * super().forward(observation)
+
+    torch.testing.assert_close(StackedActor(Doubled(cfg), params)(obs), 2 * alone,
+                               rtol=0, atol=2e-6)
 
 
 # --- the domain contract -----------------------------------------------------------------

@@ -121,6 +121,14 @@ class BatchedActor:
             template = ActorNet(network_config)
         self.program = _compile_sequential(template.body, "body")
 
+    @classmethod
+    def of(cls, actor: ActorNet) -> BatchedActor:
+        """The batched form of an existing actor's architecture (its parameters are not
+        used)."""
+        batched = cls.__new__(cls)
+        batched.program = _compile_sequential(actor.body, "body")
+        return batched
+
     def __call__(self, params: Params, obs: torch.Tensor) -> torch.Tensor:
         # ActorNet.forward: body(obs) * action_scale + action_bias (per-agent scalars)
         out = _run(self.program, params, obs)
