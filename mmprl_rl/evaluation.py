@@ -80,7 +80,7 @@ class StackedActor:
     runs as one ``baddbmm`` a layer on the stacked weights
     (:class:`~mmprl_rl.agents.batched.BatchedActor`, the agents' training forward); any
     other architecture, e.g. a user's, runs through ``torch.vmap(functional_call)``. For
-    the Walker2D actor and 24 simulations the first is about 4 times faster a step
+    the Walker2D actor and 24 simulations the first was 6.7 times faster a step
     (``benchmarks/bench_stacked_actor.py``); ``torch.vmap`` was a quarter of the driver's
     time in a long run with iso+line children (docs/results.md, "Where a round's time
     goes"). Both give the same actions up to float32 rounding.

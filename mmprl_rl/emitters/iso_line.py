@@ -29,9 +29,13 @@ map as it stood before the round (:meth:`~mmprl_rl.archive.GridArchive.would_add
 left out of that median: it was chosen for being good, and with it the median of three
 would be the better of two fresh episodes. A child that fails the screen is offered as
 its screening episode, which cannot enter (the round's other candidates only raise the
-cells). For an entry rate ``p`` a child costs ``1 + p * K`` episodes instead of ``K``:
-the same protection of the map's top for about half the episodes at ``K = 3``, spent on
-more children (docs/map_creation.md, "Confirming the children that would enter").
+cells). For a screen pass rate ``p`` a child costs ``1 + p * K`` episodes instead of
+``K``. Measured, it does not pay: whether a child enters is mostly the luck of its
+episode, so the screen turns away about half of the children whose median would have
+entered. In the Walker2D demo's 500 rounds, 16 confirmed children a round entered at
+0.11 a child (8 children of 3 episodes: 0.23) and gave 723 elites against 700 for 32 %
+more run time (docs/results.md, "Confirmed children"). It stays an option, off by
+default.
 
 The map stores an actor AND a critic per elite (Algorithm 1); a child carries the critic
 of its first parent ``x``, the critic an agent that later starts from the child's cell
