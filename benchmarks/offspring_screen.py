@@ -7,7 +7,8 @@ Draws parents uniformly from the saved map, makes children with the iso+line ope
 (:func:`mmprl_rl.emitters.iso_line_parameters`, the default scales of
 :class:`~mmprl_rl.emitters.IsoLineConfig`) or MAP-Elites' Gaussian mutation
 (:func:`mmprl_rl.emitters.gaussian.mutate_parameters`), runs one noise-free episode each
-and offers them, in order, to a copy of the map's cells (the map on disk is not changed).
+in the map's own scenario and task (its ``config.json``: e.g. the hexapod's stairs), and
+offers them, in order, to a copy of the map's cells (the map on disk is not changed).
 Prints the children's new cells and improved cells per child, their median distance and
 the share that walks at least 5 m, and the seconds the evaluations took: compare the
 new cells per child with the rate at which a run's own candidates still found new cells
@@ -60,7 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     iso = defaults.iso_sigma if args.iso_sigma is None else args.iso_sigma
     line = defaults.line_sigma if args.line_sigma is None else args.line_sigma
     generator = torch.Generator().manual_seed(args.seed)
-    envs = BatchedDomainEnv(archive.domain, args.batch, seed=args.seed + 1000).envs
+    task = archive.config  # the map's own scenario and task (e.g. the hexapod's stairs)
+    envs = BatchedDomainEnv(archive.domain, args.batch, scenario=task.get("scenario", "N"),
+                            seed=args.seed + 1000, **task.get("task_kwargs", {})).envs
     best = {tuple(e.cell): e.performance for e in archive}
     new = improved = 0
     distances: list[float] = []
@@ -92,7 +95,9 @@ def main(argv: list[str] | None = None) -> int:
     what = (f"iso+line (iso {iso:g}, line {line:g})" if args.operator == "isoline"
             else f"gaussian (std {args.std:g})")
     k = len(distances)
-    print(f"{what} on {args.map} ({len(archive)} elites): {k} children, new cells "
+    print(f"{what} on {args.map} ({len(archive)} elites; scenario "
+          f"{task.get('scenario', 'N')}, task {task.get('task_kwargs', {})}): {k} children, "
+          f"new cells "
           f"{new} ({new / k:.3f} a child), improved {improved} ({improved / k:.3f}); median "
           f"child {np.median(walked):.2f} m, {np.mean(walked >= 5):.0%} walk >= 5 m; "
           f"evaluation {seconds:.1f} s ({seconds / k:.3f} s a child)")

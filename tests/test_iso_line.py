@@ -187,6 +187,7 @@ def test_offspring_screen_counts_each_childs_cell_once_and_leaves_the_map(tmp_pa
     match = re.search(r"(\d+) children, new cells (\d+) .*improved (\d+)", line)
     assert match and int(match[1]) == 5
     assert int(match[2]) + int(match[3]) <= 5 and "iso+line (iso 0.005, line 0.05)" in line
+    assert "scenario N, task {}" in line  # the map's own task (the smoke preset's)
     assert before == ((tmp_path / "map").stat().st_mtime_ns,
                       sorted(p.name for p in (tmp_path / "map").rglob("*")))
     with pytest.raises(SystemExit):
