@@ -452,11 +452,7 @@ class GridArchive:
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Statuses/values/kept as if the candidates were offered one by one in order."""
         b = cells.shape[0]
-        old_slot = self._cell_slot[cells]
-        occupied = old_slot >= 0
-        # Best performance in the cell before each candidate; -inf = cell empty then.
-        prev_best = np.where(occupied, self._fields["performance"][np.maximum(old_slot, 0)],
-                             -np.inf)
+        prev_best = self._cell_best(cells)  # before each candidate; -inf: empty then
         order = np.lexsort((np.arange(b), cells))
         sorted_cells = cells[order]
         starts = np.flatnonzero(np.r_[True, sorted_cells[1:] != sorted_cells[:-1]])
@@ -482,6 +478,12 @@ class GridArchive:
                                           AddStatus.IMPROVE_EXISTING), AddStatus.NOT_ADDED)
         value = np.where(np.isneginf(prev_best), perf - self._qd_offset, perf - prev_best)
         return status.astype(np.int32), value, kept
+
+    def _cell_best(self, cells: np.ndarray) -> np.ndarray:
+        """The elite's performance in each flat cell, -inf where the cell is empty."""
+        slots = self._cell_slot[cells]
+        return np.where(slots >= 0, self._fields["performance"][np.maximum(slots, 0)],
+                        -np.inf)
 
     def would_add(self, performance: np.ndarray | Sequence[float],
                   descriptor: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
@@ -509,10 +511,7 @@ class GridArchive:
         if perf.shape[0] == 0:
             return np.zeros(0, dtype=bool)
         coords = self._space.index(desc)
-        slots = self._cell_slot[np.ravel_multi_index(tuple(coords.T), self._grid_shape)]
-        best = np.where(slots >= 0, self._fields["performance"][np.maximum(slots, 0)],
-                        -np.inf)
-        return perf > best
+        return perf > self._cell_best(np.ravel_multi_index(tuple(coords.T), self._grid_shape))
 
     def add_single(self, snapshot: TensorDictBase, performance: float,
                    descriptor: np.ndarray | Sequence[float], *, agent_id: int = -1,

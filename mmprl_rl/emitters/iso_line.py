@@ -58,7 +58,7 @@ from tensordict import TensorDict, TensorDictBase
 from mmprl_rl.config import Config
 from mmprl_rl.emitters.gaussian import parameter_keys
 from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
-from mmprl_rl.evaluation import EvaluationResult, evaluate_median_episodes
+from mmprl_rl.evaluation import evaluate_median_episodes
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.emitter import Candidates
 
@@ -67,6 +67,9 @@ if TYPE_CHECKING:
     from mmprl_rl.qd.config import RunConfig
 
 __all__ = ["IsoLineConfig", "IsoLineOffspring", "iso_line_parameters"]
+
+# The fields of the episode a child is offered as (the rest are counted, not offered).
+_OFFERED = ("performance", "raw_descriptor", "episode_return")
 
 
 @dataclass(frozen=True)
@@ -197,7 +200,8 @@ class IsoLineOffspring:
             median, every = evaluate_median_episodes(self.actor_template, children["actor"],
                                                      self.envs[:n * k], self.domain,
                                                      episodes=k)
-            return self._candidates(children, median, steps=int(every.steps.sum()),
+            return self._candidates(children, {name: getattr(median, name) for name in
+                                               _OFFERED}, steps=int(every.steps.sum()),
                                     physics_errors=every.physics_errors, iteration=iteration)
         if archive is None:
             raise ValueError("iso_line.confirm needs the map to screen the children against")
@@ -206,8 +210,7 @@ class IsoLineOffspring:
         steps, errors = int(screen.steps.sum()), screen.physics_errors
         confirmed = np.flatnonzero(archive.would_add(screen.performance,
                                                      screen.raw_descriptor))
-        result = {name: getattr(screen, name).copy()
-                  for name in ("performance", "raw_descriptor", "episode_return")}
+        result = {name: getattr(screen, name).copy() for name in _OFFERED}
         if confirmed.size:
             first = self.config.offspring  # the confirmation simulations follow the screens
             envs = [self.envs[first + i * k + j] for i in confirmed for j in range(k)]
@@ -217,19 +220,16 @@ class IsoLineOffspring:
             for name, values in result.items():
                 values[confirmed] = getattr(median, name)
             steps, errors = steps + int(every.steps.sum()), errors + every.physics_errors
-        out = self._candidates(children, EvaluationResult(**result, steps=screen.steps,
-                                                          terminated=screen.terminated),
-                               steps=steps, physics_errors=errors, iteration=iteration)
+        out = self._candidates(children, result, steps=steps, physics_errors=errors,
+                               iteration=iteration)
         out.train_stats["children_confirmed"] = float(confirmed.size)
         return out
 
     @staticmethod
-    def _candidates(children: TensorDict, result: EvaluationResult, *, steps: int,
+    def _candidates(children: TensorDict, offered: dict[str, np.ndarray], *, steps: int,
                     physics_errors: int, iteration: int) -> Candidates:
         n = children.batch_size[0]
-        return Candidates(snapshots=children, performance=result.performance,
-                          raw_descriptor=result.raw_descriptor,
-                          episode_return=result.episode_return, env_steps=steps,
+        return Candidates(snapshots=children, **offered, env_steps=steps,
                           agent_id=np.full(n, -1, dtype=np.int64),
                           iteration=np.full(n, iteration, dtype=np.int64), from_map=n,
                           train_stats={"physics_errors": float(physics_errors)})
