@@ -274,6 +274,11 @@ def describe(config: RunConfig, network: Any, *, preset: str,
                      + ("1 screening episode, the would-be elites the median of "
                         f"{iso_line.episodes} fresh ones)" if iso_line.confirm else
                         f"median of {iso_line.episodes} episodes)"))
+    remeasure = getattr(emitter, "remeasure", None)
+    if remeasure is not None and remeasure.top > 0:
+        parts.append(f"the top {remeasure.top} elites re-measured once, up to "
+                     f"{remeasure.per_round} a round, as the median of {remeasure.episodes} "
+                     f"fresh episodes")
     parts.append(f"actor {list(network.actor_hidden)}, critic "
                  f"{network.critic_obs_units}+{network.critic_action_units} -> "
                  f"{list(network.critic_hidden)}")

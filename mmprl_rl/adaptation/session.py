@@ -291,7 +291,7 @@ class AdaptationSession:
             FileNotFoundError: No map at ``map_dir``.
             mmprl_rl.archive.ArchiveFormatError: ``map_dir`` holds no readable map.
         """
-        from mmprl_rl.archive.grid import elite_fields
+        from mmprl_rl.archive.grid import OPTIONAL_FIELDS, elite_fields
         from mmprl_rl.archive.io import read_map
 
         config = MBOAConfig.from_preset(preset, **overrides)
@@ -299,7 +299,8 @@ class AdaptationSession:
         directory = readable_dir(map_dir)
         if directory is None:
             raise FileNotFoundError(f"no map at {str(map_dir)!r}: the path does not exist")
-        saved = read_map(directory, fields=elite_fields, verify=True)
+        saved = read_map(directory, fields=elite_fields, verify=True,
+                         optional=OPTIONAL_FIELDS)
         meta = saved.meta
         if meta["num_elites"] == 0:
             raise SessionError(f"map {str(map_dir)!r} has no elites: nothing to adapt with")

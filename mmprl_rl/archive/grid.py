@@ -44,8 +44,8 @@ SNAPSHOT_PARTS = ("actor", "critic")
 
 _KNOWN_PARTS = (SNAPSHOT_PARTS, ("actor",))  # the paper's map, and one without critics
 
-__all__ = ["PROVENANCE_FIELDS", "SNAPSHOT_PARTS", "AddResult", "AddStatus", "Elite",
-           "EmptyArchiveError", "GridArchive", "Sample", "SingleAddResult", "elite_fields"]
+__all__ = ["OPTIONAL_FIELDS", "PROVENANCE_FIELDS", "SNAPSHOT_PARTS", "AddResult", "AddStatus",
+           "Elite", "EmptyArchiveError", "GridArchive", "Sample", "SingleAddResult", "elite_fields"]
 
 Cell = int | Sequence[int] | np.ndarray
 
@@ -119,6 +119,8 @@ class Elite:
             quantisation).
         agent_id, iteration, map_update, wall_time: Its provenance
             (:data:`PROVENANCE_FIELDS`).
+        remeasured_episodes: Fresh episodes whose median replaced the performance it
+            entered with (:meth:`GridArchive.remeasure`); 0: the performance as offered.
         snapshot: ``{"actor": ..., "critic": ...}`` (None when not requested).
     """
 
@@ -130,6 +132,7 @@ class Elite:
     iteration: int
     map_update: int
     wall_time: float
+    remeasured_episodes: int = 0
     snapshot: TensorDict | None = None
 
 
@@ -146,9 +149,15 @@ offered (1-based) and ``time.time()`` then (or the values given to :meth:`GridAr
 
 def elite_fields(ndim: int) -> FieldDesc:
     """The archive's field table: flat cell index, performance, raw descriptor (``ndim``
-    values, before quantisation), then :data:`PROVENANCE_FIELDS`."""
+    values, before quantisation), :data:`PROVENANCE_FIELDS`, then
+    ``remeasured_episodes`` (:meth:`GridArchive.remeasure`)."""
     return {"cell": ((), np.dtype(np.int64)), "performance": ((), np.dtype(np.float64)),
-            "raw_descriptor": ((ndim,), np.dtype(np.float64)), **PROVENANCE_FIELDS}
+            "raw_descriptor": ((ndim,), np.dtype(np.float64)), **PROVENANCE_FIELDS,
+            "remeasured_episodes": ((), np.dtype(np.int64))}
+
+
+OPTIONAL_FIELDS: dict[str, Any] = {"remeasured_episodes": 0}
+"""Fields a map saved before they existed lacks, with the value its elites then take."""
 
 
 def _package_version(name: str) -> str:
@@ -420,7 +429,8 @@ class GridArchive:
             return AddResult(status=np.zeros(0, np.int32), value=np.zeros(0), cell=empty,
                              kept=np.zeros(0, bool))
         cells = np.ravel_multi_index(tuple(coords.T), self._grid_shape).astype(np.int64)
-        values.update(cell=cells, performance=perf, raw_descriptor=desc)
+        values.update(cell=cells, performance=perf, raw_descriptor=desc,
+                      remeasured_episodes=np.zeros(b, dtype=np.int64))
 
         status, value, kept = self._sequential_outcome(cells, perf)
         winners = np.flatnonzero(kept)
@@ -513,6 +523,49 @@ class GridArchive:
         coords = self._space.index(desc)
         return perf > self._cell_best(np.ravel_multi_index(tuple(coords.T), self._grid_shape))
 
+    def remeasure(self, cells: np.ndarray | Sequence[Sequence[int]],
+                  performance: np.ndarray | Sequence[float], *, episodes: int) -> None:
+        """Replaces the stored performance of elites by a fresh measure of them.
+
+        A cell keeps the best episode it was offered, so the elites at the top of a map
+        are mostly lucky single episodes. An emitter that re-runs an elite (e.g.
+        :class:`~mmprl_rl.emitters.remeasure.TopRemeasurement`) stores the median of the
+        fresh episodes here; later candidates must beat that. The elite, its cell, raw
+        descriptor and provenance stay; its ``remeasured_episodes`` becomes ``episodes``.
+
+        Args:
+            cells: ``(m, ndim)`` grid coordinates of occupied cells, each at most once.
+            performance: ``(m,)`` finite performances, the fresh measure of each.
+            episodes: How many fresh episodes each measure is the median of (>= 1).
+
+        Raises:
+            ValueError: A malformed argument, an empty or repeated cell (nothing is
+                changed then).
+        """
+        coords = np.asarray(cells, dtype=np.int64)
+        perf = np.asarray(performance, dtype=np.float64)
+        if coords.ndim != 2 or coords.shape[1] != len(self._grid_shape):
+            raise ValueError(f"cells must have shape (m, {len(self._grid_shape)}), got "
+                             f"{coords.shape}")
+        if perf.shape != (coords.shape[0],) or not np.all(np.isfinite(perf)):
+            raise ValueError(f"performance must be {coords.shape[0]} finite values, got "
+                             f"{perf!r}")
+        if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer) \
+                or episodes < 1:
+            raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+        if coords.size and (np.any(coords < 0) or np.any(coords >= self._grid_shape)):
+            raise ValueError(f"cells outside the grid {self._grid_shape}: {coords.tolist()}")
+        flat = np.ravel_multi_index(tuple(coords.T), self._grid_shape).astype(np.int64)
+        slots = self._cell_slot[flat]
+        if np.any(slots < 0):
+            raise ValueError(f"cannot remeasure empty cells {coords[slots < 0].tolist()}")
+        if np.unique(flat).size != flat.size:
+            raise ValueError(f"cells must be distinct, got {coords.tolist()}")
+        self._fields["performance"][slots] = perf
+        self._fields["remeasured_episodes"][slots] = int(episodes)
+        self._version += 1
+        self._stats = None
+
     def add_single(self, snapshot: TensorDictBase, performance: float,
                    descriptor: np.ndarray | Sequence[float], *, agent_id: int = -1,
                    iteration: int = -1, map_update: int | None = None,
@@ -563,6 +616,7 @@ class GridArchive:
                      performance=float(fields["performance"][slot]),
                      raw_descriptor=fields["raw_descriptor"][slot].copy(),
                      **{name: fields[name][slot].item() for name in PROVENANCE_FIELDS},
+                     remeasured_episodes=int(fields["remeasured_episodes"][slot]),
                      snapshot=self._storage.read_one(slot) if with_snapshot else None)
 
     def __getitem__(self, cell: Cell) -> Elite:
@@ -616,7 +670,7 @@ class GridArchive:
     def as_columns(self) -> dict[str, np.ndarray]:
         """Copies of the per-elite arrays in slot order: ``cell`` (grid coordinates,
         ``(n, ndim)``), ``index`` (flat cell), ``performance``, ``raw_descriptor``
-        (``(n, ndim)``) and the :data:`PROVENANCE_FIELDS`."""
+        (``(n, ndim)``), the :data:`PROVENANCE_FIELDS` and ``remeasured_episodes``."""
         view = self._fields.view()
         columns = {"cell": self._coords(view["cell"]), "index": view["cell"].copy()}
         columns.update({name: array.copy() for name, array in view.items() if name != "cell"})
@@ -697,6 +751,8 @@ class GridArchive:
             actors = self._storage.read(slots).select("actor")
             copy.add(actors, fields["performance"][slots], fields["raw_descriptor"][slots],
                      **{name: fields[name][slots] for name in PROVENANCE_FIELDS})
+        copy._fields["remeasured_episodes"][: len(self)] = \
+            fields["remeasured_episodes"][: len(self)]
         copy._map_updates = self._map_updates
         copy._stats = None
         return copy
@@ -770,7 +826,8 @@ class GridArchive:
         directory = readable_dir(path)  # the previous copy, if a save was killed mid-swap
         if directory is None:
             raise FileNotFoundError(f"no archive at {str(path)!r}: the path does not exist")
-        saved = archive_io.read_map(directory, fields=elite_fields, verify=verify)
+        saved = archive_io.read_map(directory, fields=elite_fields, verify=verify,
+                                    optional=OPTIONAL_FIELDS)
         meta = saved.meta
         if expected_domain is not None and meta["domain"] != expected_domain:
             raise ArchiveFormatError(f"archive {str(path)!r} is for domain "

@@ -182,15 +182,17 @@ def _map_directory(root: Path) -> tuple[Path, int]:
     return root, FORMAT_VERSION
 
 
-def read_map(path: Path, *, fields: Callable[[int], FieldDesc], verify: bool = True
-             ) -> SavedMap:
+def read_map(path: Path, *, fields: Callable[[int], FieldDesc], verify: bool = True,
+             optional: Mapping[str, Any] | None = None) -> SavedMap:
     """Reads and validates the map saved in the directory ``path``.
 
     Checks: ``meta.json`` (magic, format version, required entries), the presence and
     byte size of every recorded file (catches truncation), the CRC-32 of every file
     recorded at save (with ``verify=False`` only of the small files, not of the snapshot
     files), and the per-elite arrays against the field table ``fields(ndim)`` of the
-    saved grid's ``ndim``. Reads nothing else and writes nothing.
+    saved grid's ``ndim``. Reads nothing else and writes nothing. A field named in
+    ``optional`` that the file lacks (a map saved before the field existed) is filled with
+    the value given there.
 
     Raises:
         ArchiveFormatError: anything is wrong.
@@ -206,7 +208,7 @@ def read_map(path: Path, *, fields: Callable[[int], FieldDesc], verify: bool = T
                                      f"a valid {key!r} entry")
     _check_files(directory, meta["files"], verify=verify)
     arrays = _read_arrays(directory / ARRAYS_FILE, meta["num_elites"],
-                          fields(len(meta["grid_shape"])))
+                          fields(len(meta["grid_shape"])), optional or {})
     chunk_dirs, chunk_rows = [], []
     for item in meta["chunks"]:
         if not (isinstance(item, dict) and isinstance(item.get("dir"), str)
@@ -244,13 +246,16 @@ def _check_files(directory: Path, files: Mapping[str, Any], *, verify: bool) -> 
                                      f"check (corrupted or modified since it was saved)")
 
 
-def _read_arrays(path: Path, n: int, fields: FieldDesc) -> dict[str, np.ndarray]:
+def _read_arrays(path: Path, n: int, fields: FieldDesc, optional: Mapping[str, Any]
+                 ) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in fields if key in data.files}
     except Exception as err:  # zipfile / numpy raise many types on damaged files
         raise ArchiveFormatError(f"cannot read {str(path)!r}: {err}") from err
     for key, (shape, dtype) in fields.items():
+        if key not in arrays and key in optional:
+            arrays[key] = np.full((n, *shape), optional[key], dtype=dtype)
         if key not in arrays:
             raise ArchiveFormatError(f"{str(path)!r} lacks the array {key!r}")
         if arrays[key].dtype != dtype or arrays[key].shape != (n, *shape):

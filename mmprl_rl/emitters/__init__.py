@@ -3,7 +3,8 @@
 - :class:`MMPRLEmitter` (``kind: mmprl``): the paper's DDPG agents with Algorithm 1's
   switching rule (Sec. III-C);
   with, optionally, iso+line children of its elites each round
-  (:class:`IsoLineConfig`, PGA-ME's genetic half);
+  (:class:`IsoLineConfig`, PGA-ME's genetic half), and the top of the map re-measured
+  (:class:`RemeasureConfig`);
 - :class:`GaussianEmitter` (``kind: gaussian``): MAP-Elites' random and Gaussian variation,
   the map-creation baseline (Sec. IV-E-1);
 - :class:`StandaloneDDPGEmitter` (``kind: ddpg``): DDPG agents that never read the map and
@@ -23,6 +24,7 @@ from mmprl_rl.emitters.mmprl import (
     MMPRLEmitter,
     starts_from_map,
 )
+from mmprl_rl.emitters.remeasure import RemeasureConfig, TopRemeasurement
 from mmprl_rl.emitters.standalone_ddpg import StandaloneDDPGConfig, StandaloneDDPGEmitter
 
 __all__ = [
@@ -35,8 +37,10 @@ __all__ = [
     "LocalBackend",
     "MMPRLConfig",
     "MMPRLEmitter",
+    "RemeasureConfig",
     "StandaloneDDPGConfig",
     "StandaloneDDPGEmitter",
+    "TopRemeasurement",
     "iso_line_parameters",
     "starts_from_map",
 ]

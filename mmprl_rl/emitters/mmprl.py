@@ -11,7 +11,9 @@ run on a backend (:mod:`mmprl_rl.emitters.backend`): in this process, or in grou
 Ray cluster, with the same result. With ``iso_line.offspring > 0`` a round also adds
 iso+line children of the map's elites (:mod:`mmprl_rl.emitters.iso_line`, PGA-ME's genetic
 half), evaluated in this process while the agents run; they enter the map after the
-agents' candidates.
+agents' candidates. With ``remeasure.top > 0`` this process also re-runs the map's top
+elites that entered on one lucky episode (:mod:`mmprl_rl.emitters.remeasure`), and the
+loop stores their fresh medians before the round's candidates enter.
 """
 
 from __future__ import annotations
@@ -28,9 +30,10 @@ from tensordict import TensorDictBase
 from mmprl_rl.agents import DDPG_PRESETS, DDPGConfig
 from mmprl_rl.emitters.backend import AgentBackend
 from mmprl_rl.emitters.iso_line import IsoLineConfig, IsoLineOffspring
+from mmprl_rl.emitters.remeasure import RemeasureConfig, TopRemeasurement
 from mmprl_rl.networks import run_network
 from mmprl_rl.qd.config import EmitterConfig, RunConfig
-from mmprl_rl.qd.emitter import Candidates, Emitter
+from mmprl_rl.qd.emitter import COUNT_STATS, Candidates, Emitter
 
 if TYPE_CHECKING:
     from mmprl_rl.archive import GridArchive
@@ -112,12 +115,17 @@ class MMPRLConfig(DDPGAgentsConfig):
             none: the paper's Algorithm 1; :mod:`mmprl_rl.emitters.iso_line`). Each child
             is one more map update a round, so a budget of ``R`` rounds is
             ``R * (num_agents + iso_line.offspring)`` map updates.
+        remeasure: Which of the map's top elites are re-run each round, their fresh
+            median replacing the lucky episode they entered with (default none: the
+            paper's Algorithm 1; :mod:`mmprl_rl.emitters.remeasure`). A re-measure is not
+            a map update.
     """
 
     kind: ClassVar[str] = "mmprl"
     i_init: tuple[int, ...] = (10_000,) * 4 + (20_000,) * 4
     freq: int = 5
     iso_line: IsoLineConfig = field(default_factory=IsoLineConfig)
+    remeasure: RemeasureConfig = field(default_factory=RemeasureConfig)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -159,9 +167,13 @@ class MMPRLEmitter(Emitter):
         self.generator = torch.Generator().manual_seed(int(run.seed) + 7919)
         self.iteration = 0
         self.offspring: IsoLineOffspring | None = None
+        self.remeasure: TopRemeasurement | None = None
         self._pool: ThreadPoolExecutor | None = None
         if self.config.iso_line.offspring > 0:
             self.offspring = IsoLineOffspring(run, self.config.iso_line)
+        if self.config.remeasure.top > 0:
+            self.remeasure = TopRemeasurement(run, self.config.remeasure)
+        if self.offspring is not None or self.remeasure is not None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mmprl-agents")
 
     def select_starts(self, archive: GridArchive, iteration: int) -> dict[int, TensorDictBase]:
@@ -178,23 +190,33 @@ class MMPRLEmitter(Emitter):
 
     def ask(self, archive: GridArchive, *, max_candidates: int = 0) -> Candidates:
         """One iteration of every agent (Algorithm 1 counts iterations from 1), then the
-        round's iso+line children, if any.
+        round's iso+line children, if any, and the re-measured top elites, if any.
 
-        The agents run in a second thread while this one evaluates the children (a Ray
-        backend's workers and this process then share the cores); both read the map as
-        it stood before the round, so the candidates do not depend on the timing.
+        The agents run in a second thread while this one evaluates the children and
+        re-measures (a Ray backend's workers and this process then share the cores); all
+        read the map as it stood before the round, so the candidates do not depend on
+        the timing.
         """
         iteration = self.iteration + 1
         starts = self.select_starts(archive, iteration)
         children = self.offspring.propose(archive) if self.offspring is not None else None
-        if children is None:
+        if self._pool is None:
             candidates = self.backend.run_iteration(starts)
         else:
-            assert self._pool is not None and self.offspring is not None
             agents = self._pool.submit(self.backend.run_iteration, starts)
-            offspring = self.offspring.evaluate(children, iteration=iteration,
-                                                archive=archive)
-            candidates = Candidates.concatenate([agents.result(), offspring])
+            parts = []
+            if children is not None:
+                assert self.offspring is not None
+                parts.append(self.offspring.evaluate(children, iteration=iteration,
+                                                     archive=archive))
+            measured = self.remeasure.measure(archive) if self.remeasure is not None else None
+            candidates = Candidates.concatenate([agents.result(), *parts])
+            if measured is not None:
+                candidates.remeasured, stats, steps = measured
+                for key, value in stats.items():
+                    earlier = candidates.train_stats.get(key, 0.0) if key in COUNT_STATS else 0.0
+                    candidates.train_stats[key] = earlier + value
+                candidates.env_steps += steps
         self.iteration = iteration
         candidates.iteration = np.full(len(candidates), iteration, dtype=np.int64)
         return candidates
@@ -205,24 +227,32 @@ class MMPRLEmitter(Emitter):
                  "backend": self.backend.state_dict(include_replay=self.config.save_replay)}
         if self.offspring is not None:
             state["iso_line"] = self.offspring.state_dict()
+        if self.remeasure is not None:
+            state["remeasure"] = self.remeasure.state_dict()
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores :meth:`state_dict`.
 
         Raises:
-            ValueError: If the state has iso+line children and this emitter has none, or
-                the other way round.
+            ValueError: If the state has iso+line children or re-measures and this
+                emitter has none, or the other way round.
         """
         if ("iso_line" in state) != (self.offspring is not None):
             raise ValueError(f"checkpoint {'has' if 'iso_line' in state else 'lacks'} "
                              f"iso+line offspring, this run's iso_line.offspring is "
                              f"{self.config.iso_line.offspring}")
+        if ("remeasure" in state) != (self.remeasure is not None):
+            verb = "re-measures" if "remeasure" in state else "does not re-measure"
+            raise ValueError(f"checkpoint {verb} its top elites, this run's remeasure.top is "
+                             f"{self.config.remeasure.top}")
         self.iteration = int(state["iteration"])
         self.generator.set_state(state["generator"])
         self.backend.load_state_dict(state["backend"])
         if self.offspring is not None:
             self.offspring.load_state_dict(state["iso_line"])
+        if self.remeasure is not None:
+            self.remeasure.load_state_dict(state["remeasure"])
 
     def close(self) -> None:
         """Closes the backend (and the agents' thread)."""

@@ -26,10 +26,31 @@ if TYPE_CHECKING:
     from mmprl_rl.archive import AddResult, GridArchive
     from mmprl_rl.networks import NetworkConfig
 
-__all__ = ["COUNT_STATS", "Candidates", "Emitter"]
+__all__ = ["COUNT_STATS", "Candidates", "Emitter", "Remeasured"]
 
-COUNT_STATS = frozenset({"physics_errors", "agents_restored", "children_confirmed"})
+COUNT_STATS = frozenset({"physics_errors", "agents_restored", "children_confirmed",
+                         "elites_remeasured"})
 """Training statistics that are counts: summed, not averaged, across producers."""
+
+
+@dataclass(frozen=True)
+class Remeasured:
+    """Elites of the map as it stood before the round, measured again by fresh episodes;
+    the loop stores the measures before it offers the round's candidates
+    (:meth:`~mmprl_rl.archive.GridArchive.remeasure`).
+
+    Attributes:
+        cells: ``(m, ndim)`` grid coordinates of the elites.
+        performance: ``(m,)`` the median distance of each elite's fresh episodes.
+        episodes: How many fresh episodes each median is of.
+    """
+
+    cells: np.ndarray
+    performance: np.ndarray
+    episodes: int
+
+    def __len__(self) -> int:
+        return int(len(self.performance))
 
 
 @dataclass
@@ -47,6 +68,7 @@ class Candidates:
         from_map: How many of the candidates descend from an elite drawn from the map
             this round (MMPRL: agents that switched; MAP-Elites: mutated policies).
         train_stats: Mean losses etc. of the round's training, per name.
+        remeasured: Elites of the map measured again this round, if any.
     """
 
     snapshots: TensorDictBase
@@ -58,6 +80,7 @@ class Candidates:
     iteration: np.ndarray
     from_map: int = 0
     train_stats: dict[str, float] = field(default_factory=dict)
+    remeasured: Remeasured | None = None
 
     def __len__(self) -> int:
         return int(len(self.performance))
@@ -68,13 +91,16 @@ class Candidates:
 
         ``env_steps``, ``from_map`` and the counts in :data:`COUNT_STATS` add up; every
         other training statistic is the mean over the parts that report it, weighted by
-        their number of candidates.
+        their number of candidates. At most one part may carry ``remeasured`` elites.
 
         Raises:
-            ValueError: If ``parts`` is empty.
+            ValueError: If ``parts`` is empty, or several carry remeasured elites.
         """
         if not parts:
             raise ValueError("Candidates.concatenate needs at least one part")
+        remeasured = [p.remeasured for p in parts if p.remeasured is not None]
+        if len(remeasured) > 1:
+            raise ValueError("Candidates.concatenate: only one part may remeasure elites")
         sizes = [len(p) for p in parts]
         stats: dict[str, float] = {}
         for key in sorted({k for p in parts for k in p.train_stats}):
@@ -91,7 +117,8 @@ class Candidates:
                    env_steps=sum(int(p.env_steps) for p in parts),
                    agent_id=np.concatenate([p.agent_id for p in parts]),
                    iteration=np.concatenate([p.iteration for p in parts]),
-                   from_map=sum(int(p.from_map) for p in parts), train_stats=stats)
+                   from_map=sum(int(p.from_map) for p in parts), train_stats=stats,
+                   remeasured=remeasured[0] if remeasured else None)
 
 
 class Emitter(abc.ABC):

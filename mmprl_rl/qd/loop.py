@@ -153,8 +153,12 @@ class QDLoop:
         return self.emitter.ask(self.archive, max_candidates=remaining)
 
     def tell(self, candidates: Candidates) -> AddResult:
-        """Offers ``candidates`` to the map in their order and counts the round."""
+        """Stores the round's remeasured elites, if any, then offers ``candidates`` to
+        the map in their order and counts the round."""
         n = len(candidates)
+        if candidates.remeasured is not None and len(candidates.remeasured):
+            again = candidates.remeasured
+            self.archive.remeasure(again.cells, again.performance, episodes=again.episodes)
         result = self.archive.add(candidates.snapshots, candidates.performance,
                                   candidates.raw_descriptor, agent_id=candidates.agent_id,
                                   iteration=candidates.iteration,

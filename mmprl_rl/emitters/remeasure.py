@@ -1,0 +1,148 @@
+"""Re-measuring the top of the map: the elites that a single lucky episode put there.
+
+A cell keeps the best episode it was offered (Algorithm 1's ``p' > p``), and an episode
+is a noisy measure of a policy: a walker that usually falls after 3 m sometimes walks
+20 m. The top of a map is therefore mostly such lucky episodes (docs/results.md: with 16
+one-episode children a round, the Walker2D demo's 20 best elites by stored distance were
+13 lucky children, and the walker that re-runs at 18.5 m had dropped out of them). That
+misleads three readers of the map: the re-evaluated statistics (the 20 best by stored
+distance), the later candidates (which must beat a lucky number to enter), and M-BOA,
+whose prior mean is the map (on the Walker2D long map its first trial, the stored best,
+walked 0.5 m).
+
+Each round :class:`TopRemeasurement` takes, among the map's ``top`` elites by stored
+performance, the ones whose performance is still the one they entered with
+(``remeasured_episodes == 0``), at most ``per_round`` of them from the best down, and
+re-runs each for ``episodes`` fresh noise-free episodes. Their median replaces the
+stored performance (:meth:`~mmprl_rl.archive.GridArchive.remeasure`); the entry episode
+is left out of it, since it was selected for being good. The elite keeps its cell,
+descriptor and snapshot; only the number changes, so an elite is never lost, and a lucky
+one sinks to where it walks. This is re-evaluation of the incumbents, the noise-aware
+rule of MAP-Elites with re-sampling (Justesen et al. 2019) and the "archive
+re-evaluation" of Flageat et al. (2023), spent only where it matters: at the top.
+
+The elites are measured in the driver, beside the round's iso+line children and while
+the agents run, in simulations of their own seeded apart from every other; they read the
+map as it stood before the round, and the loop stores the measures before it offers the
+round's candidates. So the map depends on the seed only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from mmprl_rl.config import Config
+from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
+from mmprl_rl.evaluation import evaluate_median_episodes
+from mmprl_rl.networks import build_actor, run_network
+from mmprl_rl.qd.emitter import Remeasured
+
+if TYPE_CHECKING:
+    from mmprl_rl.archive import GridArchive
+    from mmprl_rl.qd.config import RunConfig
+
+__all__ = ["RemeasureConfig", "TopRemeasurement", "pending_top_elites"]
+
+
+@dataclass(frozen=True)
+class RemeasureConfig(Config):
+    """Which elites are re-measured each round, and with how many episodes.
+
+    Attributes:
+        top: The map's ``top`` best elites by stored performance are watched (0: none,
+            the paper's Algorithm 1).
+        per_round: At most this many of them are re-measured a round, the best first.
+        episodes: Fresh episodes per elite; their median (rank ``ceil(episodes / 2)``)
+            becomes its stored performance.
+    """
+
+    top: int = 0
+    per_round: int = 4
+    episodes: int = 3
+
+    def __post_init__(self) -> None:
+        for name, least in (("top", 0), ("per_round", 1), ("episodes", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(f"remeasure.{name} must be an integer >= {least}, got "
+                                 f"{value!r}")
+
+
+def pending_top_elites(archive: GridArchive, *, top: int, limit: int) -> np.ndarray:
+    """Grid coordinates ``(m, ndim)`` of the elites among the ``top`` best by stored
+    performance that were never re-measured, best first, at most ``limit`` of them
+    (ties: the earlier inserted first)."""
+    columns = archive.as_columns()
+    order = np.argsort(-columns["performance"], kind="stable")[:top]
+    pending = order[columns["remeasured_episodes"][order] == 0][:limit]
+    return columns["cell"][pending]
+
+
+class TopRemeasurement:
+    """Re-measures the map's top elites that entered on their own episode (module
+    docstring).
+
+    Args:
+        run: The run's configuration (its domain, scenario, task and networks).
+        config: Which elites and how many episodes.
+    """
+
+    def __init__(self, run: RunConfig, config: RemeasureConfig) -> None:
+        if config.top < 1:
+            raise ValueError(f"TopRemeasurement needs remeasure.top >= 1, got {config.top}")
+        self.config = config
+        self.domain = load_domain(run.domain)
+        self.actor_template = build_actor(run_network(run))
+        self.envs = BatchedDomainEnv(run.domain, config.per_round * config.episodes,
+                                     scenario=run.scenario,
+                                     seed=simulation_seed(run.seed, "remeasure"),
+                                     **run.task_kwargs).envs
+
+    def measure(self, archive: GridArchive) -> tuple[Remeasured, dict[str, float], int]:
+        """Re-runs the round's pending top elites of ``archive`` (read only).
+
+        Returns:
+            ``(remeasured, stats, env_steps)``: the measures; the round's
+            ``elites_remeasured`` count and, when there were any, ``remeasure_drop``, the
+            mean of stored minus re-measured performance (m), and the episodes'
+            ``physics_errors``; the steps the episodes took.
+        """
+        cfg = self.config
+        cells = pending_top_elites(archive, top=cfg.top, limit=cfg.per_round)
+        stats = {"elites_remeasured": float(len(cells))}
+        if not len(cells):
+            return (Remeasured(cells=cells, performance=np.zeros(0), episodes=cfg.episodes),
+                    stats, 0)
+        actors = torch.stack([archive.snapshot(tuple(cell))["actor"] for cell in cells])
+        median, every = evaluate_median_episodes(self.actor_template, actors,
+                                                 self.envs[:len(cells) * cfg.episodes],
+                                                 self.domain, episodes=cfg.episodes)
+        stored = np.array([archive.elite(tuple(cell), with_snapshot=False).performance
+                           for cell in cells])
+        stats["remeasure_drop"] = float(np.mean(stored - median.performance))
+        stats["physics_errors"] = float(every.physics_errors)
+        return (Remeasured(cells=cells, performance=median.performance.copy(),
+                           episodes=cfg.episodes), stats, int(every.steps.sum()))
+
+    def state_dict(self) -> dict[str, Any]:
+        """Every simulation's RNG."""
+        return {"env_rng": [env.task.random.get_state() for env in self.envs]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores :meth:`state_dict`.
+
+        Raises:
+            ValueError: If the checkpoint re-measured in another number of simulations
+                (another ``per_round`` or ``episodes``).
+        """
+        if len(state["env_rng"]) != len(self.envs):
+            cfg = self.config
+            raise ValueError(f"checkpoint re-measures its elites in {len(state['env_rng'])} "
+                             f"simulations, this run in {len(self.envs)} (remeasure."
+                             f"per_round {cfg.per_round}, episodes {cfg.episodes})")
+        for env, rng in zip(self.envs, state["env_rng"], strict=True):
+            env.task.random.set_state(rng)
