@@ -212,7 +212,7 @@ def test_remeasure_settings_are_checked_and_described():
         TopRemeasurement(preset("mmprl", "walker2d", "smoke"), RemeasureConfig())
     config = _remeasuring(preset("mmprl", "walker2d", "smoke"), top=50)
     text = describe(config, run_network(config), preset="smoke")
-    assert ("the top 50 elites re-measured once, up to 4 a round, as the median of 3 "
+    assert ("the top 50 elites re-measured once, up to 2 a round, as the median of 3 "
             "fresh episodes") in text
     assert "re-measured" not in describe(preset("mmprl", "walker2d", "smoke"),
                                          run_network(config), preset="smoke")

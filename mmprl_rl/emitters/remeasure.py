@@ -61,7 +61,7 @@ class RemeasureConfig(Config):
     """
 
     top: int = 0
-    per_round: int = 4
+    per_round: int = 2
     episodes: int = 3
 
     def __post_init__(self) -> None:
