@@ -1,6 +1,8 @@
 """Re-measuring the top of the map: the archive's remeasure, which elites, the rounds,
 determinism and resume."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -9,12 +11,13 @@ from tensordict import TensorDict
 from mmprl_rl.archive import AddStatus, GridArchive
 from mmprl_rl.cli import describe
 from mmprl_rl.emitters import MMPRLConfig, RemeasureConfig, TopRemeasurement
-from mmprl_rl.emitters.remeasure import pending_top_elites
+from mmprl_rl.emitters.remeasure import pending_top_elites, remeasure_top
 from mmprl_rl.envs import load_domain
 from mmprl_rl.evaluation import EvaluationResult
 from mmprl_rl.networks import build_actor, build_critic, run_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import Candidates, Emitter, QDLoop, Remeasured
+from tests.recipes import load_recipe
 from tests.test_archive import (
     SPACE2,
     TINY,
@@ -217,3 +220,56 @@ def test_remeasure_settings_are_checked_and_described():
     assert "re-measured" not in describe(preset("mmprl", "walker2d", "smoke"),
                                          run_network(config), preset="smoke")
     assert MMPRLConfig().remeasure.top == 0  # the paper's Algorithm 1 re-measures nothing
+
+
+def test_remeasure_top_measures_until_the_whole_top_is_measured(monkeypatch):
+    config = preset("mmprl", "walker2d", "smoke")
+    archive, _ = _walker_archive([1.0, 20.0, 3.0, 15.0, 2.0])
+    # every fresh episode of elite k walks k m (its tag)
+
+    def fake_evaluate(template, params, envs, domain):
+        tags = params["module", "body", "0", "weight"][:, 0, 0].numpy().astype(float)
+        n = len(tags)
+        return EvaluationResult(performance=tags, raw_descriptor=np.zeros((n, 6)),
+                                episode_return=np.zeros(n), steps=np.ones(n, np.int64),
+                                terminated=np.zeros(n, dtype=bool))
+
+    monkeypatch.setattr("mmprl_rl.evaluation.evaluate_actors", fake_evaluate)
+    cells, stored, after = remeasure_top(archive, config,
+                                         RemeasureConfig(top=2, per_round=1, episodes=3))
+    # the 20 m elite (tag 1) sinks to 1 m, which lets the 3 m one (tag 2) into the top 2;
+    # the 15 m one (tag 3) stays there at 3 m; tag 2 then measures 2 m, level with the
+    # unmeasured 2 m of tag 4, and the earlier inserted (tag 2) keeps the place: done
+    assert [c[0] for c in cells.tolist()] == [1, 3, 2]
+    assert stored.tolist() == [20.0, 15.0, 3.0] and after.tolist() == [1.0, 3.0, 2.0]
+    assert pending_top_elites(archive, top=2, limit=9).shape == (0, 6)
+    assert archive.best(with_snapshot=False).performance == 3.0
+
+
+def test_remeasure_map_recipe_writes_a_corrected_copy_and_refuses_bad_input(tmp_path,
+                                                                             capsys):
+    base = preset("mmprl", "walker2d", "smoke")
+    run = tmp_path / "run"
+    QDLoop(base, out_dir=run, tensorboard=False).run(progress=False)
+    recipe = load_recipe("remeasure_map")
+    before = GridArchive.load(run / "map")
+    assert recipe.main(["--map", str(run), "--top", "2", "--episodes", "1",
+                        "--no-reevaluate", "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    lines, _, rest = out.partition("\n{")
+    summary = json.loads("{" + rest)
+    assert summary["remeasured"] == len(lines.splitlines()) >= min(2, len(before))
+    assert summary["reevaluated_before"] is None and summary["elites"] == len(before)
+    corrected = GridArchive.load(tmp_path / "out" / "map")
+    columns = corrected.as_columns()
+    top = np.argsort(-columns["performance"], kind="stable")[:2]
+    assert np.all(columns["remeasured_episodes"][top] == 1)
+    assert_same_archive(GridArchive.load(run / "map"), before)  # the input is unchanged
+    for argv, message in (
+            (["--top", "0"], "--top must be >= 1, got 0"),
+            ([], f"--out {str(tmp_path / 'out')!r} exists"),
+    ):
+        with pytest.raises(SystemExit) as info:
+            recipe.main(["--map", str(run), "--out", str(tmp_path / "out"), *argv])
+        assert info.value.code == 2
+        assert message in capsys.readouterr().err

@@ -24,7 +24,7 @@ from mmprl_rl.emitters.mmprl import (
     MMPRLEmitter,
     starts_from_map,
 )
-from mmprl_rl.emitters.remeasure import RemeasureConfig, TopRemeasurement
+from mmprl_rl.emitters.remeasure import RemeasureConfig, TopRemeasurement, remeasure_top
 from mmprl_rl.emitters.standalone_ddpg import StandaloneDDPGConfig, StandaloneDDPGEmitter
 
 __all__ = [
@@ -42,5 +42,6 @@ __all__ = [
     "StandaloneDDPGEmitter",
     "TopRemeasurement",
     "iso_line_parameters",
+    "remeasure_top",
     "starts_from_map",
 ]

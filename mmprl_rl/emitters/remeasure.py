@@ -45,7 +45,7 @@ if TYPE_CHECKING:
     from mmprl_rl.archive import GridArchive
     from mmprl_rl.qd.config import RunConfig
 
-__all__ = ["RemeasureConfig", "TopRemeasurement", "pending_top_elites"]
+__all__ = ["RemeasureConfig", "TopRemeasurement", "pending_top_elites", "remeasure_top"]
 
 
 @dataclass(frozen=True)
@@ -146,3 +146,35 @@ class TopRemeasurement:
                              f"per_round {cfg.per_round}, episodes {cfg.episodes})")
         for env, rng in zip(self.envs, state["env_rng"], strict=True):
             env.task.random.set_state(rng)
+
+
+def remeasure_top(archive: GridArchive, run: RunConfig, config: RemeasureConfig
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Re-measures a finished map's top in place until every one of its ``config.top``
+    best elites is measured (a lucky elite that sinks lets the next one in), at most
+    ``config.per_round`` at a time (``recipes/remeasure_map.py``).
+
+    Args:
+        archive: The map; changed in place (:meth:`~mmprl_rl.archive.GridArchive.remeasure`).
+        run: The run that made it (its domain, scenario, task, networks and seed).
+        config: Which elites and how many episodes each (``top >= 1``).
+
+    Returns:
+        ``(cells, stored, remeasured)``: every elite measured, in the order measured, its
+        stored performance before and its median after.
+    """
+    measurer = TopRemeasurement(run, config)
+    cells, stored, after = [], [], []
+    while True:
+        measured, _, _ = measurer.measure(archive)
+        if not len(measured):
+            break
+        stored += [archive.elite(tuple(c), with_snapshot=False).performance
+                   for c in measured.cells]
+        archive.remeasure(measured.cells, measured.performance, episodes=measured.episodes)
+        cells.append(measured.cells)
+        after.append(measured.performance)
+    ndim = len(archive.grid_shape)
+    return (np.concatenate(cells) if cells else np.zeros((0, ndim), np.int64),
+            np.asarray(stored, dtype=np.float64),
+            np.concatenate(after) if after else np.zeros(0))

@@ -1,0 +1,116 @@
+"""Re-measure the top of a finished map, writing a corrected copy (docs/map_creation.md).
+
+    python recipes/remeasure_map.py --map runs/mmprl_walker2d_long/map --top 50 \
+        --out runs/walker2d_long_remeasured
+
+A cell keeps the best episode it was offered, so a map's stored top is mostly lucky
+episodes, and M-BOA, whose prior mean is the map, tries them first. This runs each of the
+map's ``--top`` best elites that was never re-measured for ``--episodes`` fresh
+noise-free episodes in the map's own scenario and task, replaces its stored distance by
+their median (an elite that sinks lets the next one into the top), and saves the result
+to ``--out`` (the map there is ``OUT/map``; the input map is not changed). Prints one line
+per re-measured elite and a JSON summary with the map's re-evaluated statistics before
+and after (:func:`mmprl_rl.reevaluation.reevaluate`: the 20 best by stored distance, 5
+episodes each on task seeds no run uses; ``--no-reevaluate`` skips them). A bad argument
+(a missing or damaged map, an existing ``--out``, a value below 1) ends it with one line,
+exit status 2.
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--map", type=Path, required=True,
+                        help="a saved map (or the run directory with map/)")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="a new directory for the corrected map (OUT/map)")
+    parser.add_argument("--top", type=int, default=50, help="elites watched (default 50)")
+    parser.add_argument("--episodes", type=int, default=3,
+                        help="fresh episodes per elite, their median stored (default 3)")
+    parser.add_argument("--batch", type=int, default=8, help="elites run in lockstep")
+    parser.add_argument("--no-reevaluate", dest="reevaluate", action="store_false",
+                        help="skip the re-evaluated statistics before and after")
+    args = parser.parse_args(argv)
+    for name in ("top", "episodes", "batch"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.out.exists():
+        parser.error(f"--out {str(args.out)!r} exists: choose a new directory")
+    args.parser = parser
+    return args
+
+
+def main(argv=None) -> int:
+    """Re-measures and saves; an expected error ends it with one line, exit status 2."""
+    from mmprl_rl.cli import library_errors_as_one_line
+
+    args = parse_args(argv)
+    with library_errors_as_one_line(args.parser):
+        return _remeasure(args)
+
+
+def _remeasure(args) -> int:
+    import numpy as np
+    import torch
+
+    from mmprl_rl.archive import GridArchive
+    from mmprl_rl.emitters import RemeasureConfig, remeasure_top
+    from mmprl_rl.reevaluation import reevaluate
+
+    torch.set_num_threads(1)
+    path = args.map / "map" if (args.map / "map").is_dir() else args.map
+    archive = GridArchive.load(path)
+    run = _run_of(archive)
+    before = np.sort(archive.as_columns()["performance"])[::-1][:20]
+    fresh_before = reevaluate(archive).summary() if args.reevaluate else None
+    start = time.perf_counter()
+    cells, stored, after = remeasure_top(
+        archive, run, RemeasureConfig(top=args.top, per_round=args.batch,
+                                      episodes=args.episodes))
+    seconds = time.perf_counter() - start
+    for cell, old, new in zip(cells, stored, after, strict=True):
+        print(f"cell {' '.join(map(str, cell))}: stored {old:.2f}, re-measured {new:.2f}")
+    now = np.sort(archive.as_columns()["performance"])[::-1][:20]
+    fresh_after = reevaluate(archive).summary() if args.reevaluate else None
+    archive.save(args.out / "map")
+    print(json.dumps({"map": str(args.out / "map"), "elites": len(archive),
+                      "remeasured": int(len(cells)), "episodes": args.episodes,
+                      "stored_best_before": float(before[0]) if len(before) else None,
+                      "stored_best_after": float(now[0]) if len(now) else None,
+                      "mean_of_20_best_before": float(before.mean()) if len(before) else None,
+                      "mean_of_20_best_after": float(now.mean()) if len(now) else None,
+                      "seconds": round(seconds, 1), "reevaluated_before": fresh_before,
+                      "reevaluated_after": fresh_after}, indent=2))
+    return 0
+
+
+def _run_of(archive):
+    """The run that made ``archive`` (its ``config``), or the intact robot's defaults for
+    a map saved without one.
+
+    Raises:
+        ValueError: If the map's networks are not the ones its run configuration builds.
+    """
+    from mmprl_rl.emitters import MMPRLConfig
+    from mmprl_rl.networks import run_network
+    from mmprl_rl.qd import RunConfig
+
+    if archive.config.get("domain") == archive.domain and "emitter" in archive.config:
+        run = RunConfig.from_dict(archive.config)
+    else:
+        run = RunConfig(archive.domain, MMPRLConfig())
+    if run_network(run) != archive.network_config:
+        raise ValueError(f"the map's networks {archive.network_config} are not those of its "
+                         f"run configuration {run_network(run)}")
+    return run
+
+
+if __name__ == "__main__":
+    sys.exit(main())
