@@ -1,6 +1,7 @@
 """Re-measuring the top of the map: the archive's remeasure, which elites, the rounds,
 determinism and resume."""
 
+import csv
 import json
 
 import numpy as np
@@ -169,6 +170,10 @@ def test_the_loop_stores_the_remeasures_before_it_offers_the_round(tmp_path, mon
     loop.step()
     elite = loop.archive.elite((1, 1))
     assert elite.performance == 4.0 and elite.remeasured_episodes == 0
+    with open(tmp_path / "remeasured.csv") as f:
+        assert list(csv.DictReader(f)) == [{"round": "1", "map_updates": "0", "cell": "1 1",
+                                            "stored": "20.0", "remeasured": "3.0",
+                                            "episodes": "3"}]
     with pytest.raises(ValueError, match="only one part may remeasure"):
         Candidates.concatenate([loop.emitter.ask(None, max_candidates=1)] * 2)
 
@@ -186,6 +191,11 @@ def test_same_seed_same_map_and_resume_with_remeasures_and_refusals(tmp_path):
     resumed.run(progress=False)
     _archives_equal(whole.archive, resumed.archive)
     assert resumed.env_steps == whole.env_steps
+    records = []
+    for run in ("whole", "part"):  # the resumed run logs the lost rounds' rows once
+        with open(tmp_path / run / "remeasured.csv") as f:
+            records.append(list(csv.DictReader(f)))
+    assert records[0] == records[1] and len(records[0]) >= 3
     columns = whole.archive.as_columns()
     top = np.argsort(-columns["performance"], kind="stable")[:3]
     assert np.all(columns["remeasured_episodes"][top] == 2)  # the top of the map measured

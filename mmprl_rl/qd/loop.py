@@ -9,7 +9,7 @@ differs. One round (:meth:`QDLoop.step`)::
     emitter.tell(candidates, result)
 
 The loop owns the run directory (``config.json``, ``metrics.csv``, ``candidates.csv`` (every
-candidate offered), ``logs/`` of TorchRL's CSV and TensorBoard loggers, ``checkpoints/``,
+candidate offered), ``remeasured.csv`` (every re-measured elite), ``logs/`` of TorchRL's CSV and TensorBoard loggers, ``checkpoints/``,
 ``map/``), the budget, the progress bar and
 resume. A checkpoint holds the map, the loop's counters and the emitter's
 :meth:`~mmprl_rl.qd.Emitter.state_dict`; a resumed run continues bit-exactly when the
@@ -57,9 +57,10 @@ from mmprl_rl.checkpoint import (
 from mmprl_rl.config import ConfigError
 from mmprl_rl.envs import load_domain
 from mmprl_rl.qd.config import RunConfig
-from mmprl_rl.qd.emitter import Candidates, Emitter
+from mmprl_rl.qd.emitter import Candidates, Emitter, Remeasured
 
 __all__ = ["CANDIDATE_FIELDS", "METRIC_FIELDS", "QDLoop", "REEVALUATION_CELL_FIELDS",
+           "REMEASURE_FIELDS",
            "REEVALUATION_FIELDS", "RoundReport"]
 
 METRIC_FIELDS = ("round", "iteration", "map_updates", "env_steps", "wall_time", "num_elites",
@@ -91,6 +92,12 @@ offered; ``status`` is its :class:`~mmprl_rl.archive.AddStatus` (0 not added, 1 
 a cell, 2 filled a new one), ``cell`` its grid coordinates and ``raw_descriptor`` its
 unquantised descriptor, each joined by spaces. The evidence for descriptor bounds (what
 the candidates reach, not only the elites that survive) and per-agent learning curves."""
+
+REMEASURE_FIELDS = ("round", "map_updates", "cell", "stored", "remeasured", "episodes")
+"""Columns of ``remeasured.csv``: one row per elite re-measured in a round (the round's
+number, the map updates before its candidates), its grid coordinates joined by spaces, the
+stored distance it had and the median of its ``episodes`` fresh episodes that replaced
+it (:mod:`mmprl_rl.emitters.remeasure`)."""
 
 EmitterSource = Emitter | Callable[[RunConfig], Emitter] | None
 
@@ -157,8 +164,7 @@ class QDLoop:
         the map in their order and counts the round."""
         n = len(candidates)
         if candidates.remeasured is not None and len(candidates.remeasured):
-            again = candidates.remeasured
-            self.archive.remeasure(again.cells, again.performance, episodes=again.episodes)
+            self._remeasure(candidates.remeasured)
         result = self.archive.add(candidates.snapshots, candidates.performance,
                                   candidates.raw_descriptor, agent_id=candidates.agent_id,
                                   iteration=candidates.iteration,
@@ -170,6 +176,19 @@ class QDLoop:
         self.env_steps += int(candidates.env_steps)
         self.last_train_stats = dict(candidates.train_stats)
         return result
+
+    def _remeasure(self, again: Remeasured) -> None:
+        """Stores re-measured elites in the map and appends them to ``remeasured.csv``."""
+        cells = np.asarray(again.cells, dtype=np.int64)
+        stored = [self.archive.elite(tuple(int(c) for c in cell), with_snapshot=False)
+                  .performance for cell in cells]
+        self.archive.remeasure(cells, again.performance, episodes=again.episodes)
+        rows = [{"round": self.round + 1, "map_updates": self.map_updates,
+                 "cell": " ".join(str(int(c)) for c in cell), "stored": float(old),
+                 "remeasured": float(new), "episodes": int(again.episodes)}
+                for cell, old, new in zip(cells, stored, again.performance, strict=True)]
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        append_metrics_rows(self.out_dir / "remeasured.csv", rows, REMEASURE_FIELDS)
 
     def _record_candidates(self, candidates: Candidates, result: AddResult) -> None:
         """Appends the round just told to ``candidates.csv`` (:data:`CANDIDATE_FIELDS`)."""
@@ -240,6 +259,7 @@ class QDLoop:
             (self.out_dir / "reevaluation.csv").unlink(missing_ok=True)
             (self.out_dir / "reevaluation_cells.csv").unlink(missing_ok=True)
             (self.out_dir / "candidates.csv").unlink(missing_ok=True)
+            (self.out_dir / "remeasured.csv").unlink(missing_ok=True)
             shutil.rmtree(self.out_dir / "logs", ignore_errors=True)
         elif self._loggers is None:  # a resume: this loop's first logged step is above
             self._purge_step = self.map_updates + 1
@@ -251,6 +271,8 @@ class QDLoop:
                              fieldnames=REEVALUATION_CELL_FIELDS)
             truncate_metrics(self.out_dir / "candidates.csv", last_round=self.round,
                              fieldnames=CANDIDATE_FIELDS)
+            truncate_metrics(self.out_dir / "remeasured.csv", last_round=self.round,
+                             fieldnames=REMEASURE_FIELDS)
             self.last_reevaluation = _last_row_of_round(self.out_dir / "reevaluation.csv",
                                                         self.round)
             _truncate_csv_logs(self.out_dir / "logs" / "torchrl" / "scalars",
