@@ -42,7 +42,7 @@ from mmprl_rl.agents.batched import BatchedActor, to_compute_layout
 from mmprl_rl.networks import ActorNet
 
 __all__ = ["EvaluationResult", "StackedActor", "evaluate_actors",
-           "evaluate_median_episodes", "median_episode"]
+           "MedianJob", "evaluate_median_episodes", "evaluate_median_jobs", "median_episode"]
 
 
 @dataclass(frozen=True)
@@ -253,17 +253,73 @@ def evaluate_median_episodes(
     Raises:
         ValueError: If ``episodes < 1`` or ``envs`` is not ``k * episodes`` long.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    k = actor_params.batch_size[0]
-    if len(envs) != k * episodes:
-        raise ValueError(f"need {episodes} envs per actor: {k} actors, {len(envs)} envs")
-    every = evaluate_actors(actor_template, actor_params.repeat_interleave(episodes, dim=0),
-                            envs, domain)
-    rows = np.arange(k) * episodes + median_episode(every.performance.reshape(k, episodes))
-    median = EvaluationResult(
-        performance=every.performance[rows], raw_descriptor=every.raw_descriptor[rows],
-        episode_return=every.episode_return[rows], steps=every.steps[rows],
-        terminated=every.terminated[rows],
-        diverged=None if every.diverged is None else every.diverged[rows])
-    return median, every
+    return evaluate_median_jobs(actor_template, [MedianJob(actor_params, envs, episodes)],
+                                domain)[0]
+
+
+@dataclass(frozen=True)
+class MedianJob:
+    """Actors to run for ``episodes`` episodes each, each offered as its median one.
+
+    Attributes:
+        actor_params: Stacked actor parameters, batch ``[k]``.
+        envs: ``k * episodes`` environments; actor ``i``'s are
+            ``envs[i * episodes:(i + 1) * episodes]``.
+        episodes: Episodes per actor.
+    """
+
+    actor_params: TensorDictBase
+    envs: Sequence[control.Environment]
+    episodes: int
+
+
+def _rows(result: EvaluationResult, rows: np.ndarray | slice) -> EvaluationResult:
+    return EvaluationResult(
+        performance=result.performance[rows], raw_descriptor=result.raw_descriptor[rows],
+        episode_return=result.episode_return[rows], steps=result.steps[rows],
+        terminated=result.terminated[rows],
+        diverged=None if result.diverged is None else result.diverged[rows])
+
+
+def evaluate_median_jobs(actor_template: nn.Module, jobs: Sequence[MedianJob],
+                         domain: ModuleType) -> list[tuple[EvaluationResult, EvaluationResult]]:
+    """Several :func:`evaluate_median_episodes` in one lockstep run.
+
+    A lockstep run lasts as long as its longest episode, and each of its steps costs one
+    batched forward pass whatever the number of simulations, so a small job run apart
+    costs nearly a whole pass more (a map-creation round's 16 children and 3 episodes of
+    a re-measured elite: docs/results.md, "Re-measuring the top of the map"). Each
+    episode depends only on its actor and its simulation, so the results are those of
+    the jobs run one by one.
+
+    Args:
+        actor_template: As for :func:`evaluate_actors`.
+        jobs: The jobs, all with actors of ``actor_template``'s architecture.
+        domain: The domain module.
+
+    Returns:
+        ``(median, every)`` per job, as :func:`evaluate_median_episodes` returns them.
+
+    Raises:
+        ValueError: If a job has ``episodes < 1`` or not ``k * episodes`` envs.
+    """
+    for job in jobs:
+        if job.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {job.episodes}")
+        k = job.actor_params.batch_size[0]
+        if len(job.envs) != k * job.episodes:
+            raise ValueError(f"need {job.episodes} envs per actor: {k} actors, "
+                             f"{len(job.envs)} envs")
+    params = torch.cat([job.actor_params.repeat_interleave(job.episodes, dim=0)
+                        for job in jobs])
+    every = evaluate_actors(actor_template, params, [env for job in jobs for env in job.envs],
+                            domain)
+    out, start = [], 0
+    for job in jobs:
+        k, n = job.actor_params.batch_size[0], len(job.envs)
+        own = _rows(every, slice(start, start + n))
+        rows = np.arange(k) * job.episodes + median_episode(
+            own.performance.reshape(k, job.episodes))
+        out.append((_rows(own, rows), own))
+        start += n
+    return out

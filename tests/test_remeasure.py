@@ -283,3 +283,57 @@ def test_remeasure_map_recipe_writes_a_corrected_copy_and_refuses_bad_input(tmp_
             recipe.main(["--map", str(run), "--out", str(tmp_path / "out"), *argv])
         assert info.value.code == 2
         assert message in capsys.readouterr().err
+
+
+def test_jobs_in_one_lockstep_run_equal_the_jobs_run_alone():
+    from mmprl_rl.envs import BatchedDomainEnv
+    from mmprl_rl.evaluation import MedianJob, evaluate_median_jobs
+
+    network = run_network(preset("mmprl", "walker2d", "smoke"))
+    torch.manual_seed(3)
+    actors = torch.stack([TensorDict.from_module(build_actor(network)).detach().clone()
+                          for _ in range(5)])
+    domain, template = load_domain("walker2d"), build_actor(network)
+
+    def jobs():  # 3 actors of 1 episode and 2 of 3, in simulations seeded alike each time
+        envs = BatchedDomainEnv("walker2d", 9, seed=11).envs
+        return [MedianJob(actors[:3], envs[:3], 1), MedianJob(actors[3:], envs[3:], 3)]
+
+    together = evaluate_median_jobs(template, jobs(), domain)
+    alone = [evaluate_median_jobs(template, [job], domain)[0] for job in jobs()]
+    for (median, every), (median_alone, every_alone) in zip(together, alone, strict=True):
+        for name in ("performance", "raw_descriptor", "episode_return", "steps"):
+            np.testing.assert_array_equal(getattr(median, name), getattr(median_alone, name))
+            np.testing.assert_array_equal(getattr(every, name), getattr(every_alone, name))
+    assert [len(every.performance) for _, every in together] == [3, 6]
+    with pytest.raises(ValueError, match="need 3 envs per actor: 2 actors, 5 envs"):
+        evaluate_median_jobs(template, [MedianJob(actors[3:], jobs()[1].envs[:5], 3)],
+                             domain)
+
+
+def test_children_and_remeasures_share_one_lockstep_run_a_round(monkeypatch):
+    from mmprl_rl import evaluation
+
+    base = preset("mmprl", "walker2d", "smoke")
+    config = _remeasuring(base.replace(emitter=base.emitter.replace(
+        iso_line=base.emitter.iso_line.replace(offspring=3))), top=3, per_round=2,
+        episodes=2)
+    calls = []
+    real = evaluation.evaluate_actors
+
+    def counting(template, params, envs, domain, **kwargs):
+        calls.append(len(envs))
+        return real(template, params, envs, domain, **kwargs)
+
+    emitter = config.emitter.build(config)
+    try:
+        archive, _ = _walker_archive([1.0, 5.0, 3.0])
+        monkeypatch.setattr(evaluation, "evaluate_actors", counting)
+        candidates = emitter._driver_work(archive, emitter.offspring.propose(archive), 1)
+        parts, (remeasured, stats, steps) = candidates
+        # one run: 3 children of 1 episode and 2 re-measured elites of 2 episodes
+        assert calls == [3 + 2 * 2]
+        assert len(parts[0]) == 3 and remeasured.cells.shape == (2, 6)
+        assert stats["elites_remeasured"] == 2.0 and steps > 0
+    finally:
+        emitter.close()

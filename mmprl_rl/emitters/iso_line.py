@@ -58,7 +58,12 @@ from tensordict import TensorDict, TensorDictBase
 from mmprl_rl.config import Config
 from mmprl_rl.emitters.gaussian import parameter_keys
 from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
-from mmprl_rl.evaluation import evaluate_median_episodes
+from mmprl_rl.evaluation import (
+    EvaluationResult,
+    MedianJob,
+    evaluate_median_episodes,
+    evaluate_median_jobs,
+)
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.emitter import Candidates
 
@@ -197,12 +202,9 @@ class IsoLineOffspring:
         """
         n, k = children.batch_size[0], self.config.episodes
         if not self.config.confirm:
-            median, every = evaluate_median_episodes(self.actor_template, children["actor"],
-                                                     self.envs[:n * k], self.domain,
-                                                     episodes=k)
-            return self._candidates(children, {name: getattr(median, name) for name in
-                                               _OFFERED}, steps=int(every.steps.sum()),
-                                    physics_errors=every.physics_errors, iteration=iteration)
+            median, every = evaluate_median_jobs(self.actor_template, [self.job(children)],
+                                                 self.domain)[0]
+            return self.offer(children, median, every, iteration=iteration)
         if archive is None:
             raise ValueError("iso_line.confirm needs the map to screen the children against")
         screen, _ = evaluate_median_episodes(self.actor_template, children["actor"],
@@ -224,6 +226,22 @@ class IsoLineOffspring:
                                iteration=iteration)
         out.train_stats["children_confirmed"] = float(confirmed.size)
         return out
+
+    def job(self, children: TensorDict) -> MedianJob:
+        """The children's episodes as one job of a lockstep run (without ``confirm``:
+        :meth:`evaluate` runs it alone, :class:`~mmprl_rl.emitters.MMPRLEmitter` beside
+        the re-measured elites' episodes)."""
+        if self.config.confirm:
+            raise ValueError("confirmed children run in two steps, not as one job")
+        n, k = children.batch_size[0], self.config.episodes
+        return MedianJob(children["actor"], self.envs[:n * k], k)
+
+    def offer(self, children: TensorDict, median: EvaluationResult, every: EvaluationResult,
+              *, iteration: int) -> Candidates:
+        """The candidates of :meth:`job`'s result: each child as its median episode."""
+        return self._candidates(children, {name: getattr(median, name) for name in _OFFERED},
+                                steps=int(every.steps.sum()),
+                                physics_errors=every.physics_errors, iteration=iteration)
 
     @staticmethod
     def _candidates(children: TensorDict, offered: dict[str, np.ndarray], *, steps: int,

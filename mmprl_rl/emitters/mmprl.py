@@ -31,6 +31,7 @@ from mmprl_rl.agents import DDPG_PRESETS, DDPGConfig
 from mmprl_rl.emitters.backend import AgentBackend
 from mmprl_rl.emitters.iso_line import IsoLineConfig, IsoLineOffspring
 from mmprl_rl.emitters.remeasure import RemeasureConfig, TopRemeasurement
+from mmprl_rl.evaluation import evaluate_median_jobs
 from mmprl_rl.networks import run_network
 from mmprl_rl.qd.config import EmitterConfig, RunConfig
 from mmprl_rl.qd.emitter import COUNT_STATS, Candidates, Emitter
@@ -204,12 +205,7 @@ class MMPRLEmitter(Emitter):
             candidates = self.backend.run_iteration(starts)
         else:
             agents = self._pool.submit(self.backend.run_iteration, starts)
-            parts = []
-            if children is not None:
-                assert self.offspring is not None
-                parts.append(self.offspring.evaluate(children, iteration=iteration,
-                                                     archive=archive))
-            measured = self.remeasure.measure(archive) if self.remeasure is not None else None
+            parts, measured = self._driver_work(archive, children, iteration)
             candidates = Candidates.concatenate([agents.result(), *parts])
             if measured is not None:
                 candidates.remeasured, stats, steps = measured
@@ -220,6 +216,25 @@ class MMPRLEmitter(Emitter):
         self.iteration = iteration
         candidates.iteration = np.full(len(candidates), iteration, dtype=np.int64)
         return candidates
+
+    def _driver_work(self, archive: GridArchive, children: TensorDictBase | None,
+                     iteration: int) -> tuple[list[Candidates], Any]:
+        """The children's candidates and the re-measures, evaluated in this process; the
+        children's and the re-measured elites' episodes run in one lockstep run
+        (:func:`~mmprl_rl.evaluation.evaluate_median_jobs`) unless the children are
+        confirmed in two steps."""
+        offspring, remeasure = self.offspring, self.remeasure
+        if children is None or remeasure is None or self.config.iso_line.confirm:
+            assert offspring is not None or remeasure is not None
+            parts = ([] if children is None or offspring is None else
+                     [offspring.evaluate(children, iteration=iteration, archive=archive)])
+            return parts, remeasure.measure(archive) if remeasure is not None else None
+        assert offspring is not None
+        cells, job = remeasure.job(archive)
+        jobs = [offspring.job(children)] + ([job] if job is not None else [])
+        results = evaluate_median_jobs(offspring.actor_template, jobs, offspring.domain)
+        parts = [offspring.offer(children, *results[0], iteration=iteration)]
+        return parts, remeasure.result(archive, cells, results[1] if job is not None else None)
 
     def state_dict(self) -> dict[str, Any]:
         """The agents (with their replay buffers if ``save_replay``) and the generator."""

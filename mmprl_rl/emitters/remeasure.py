@@ -37,7 +37,7 @@ import torch
 
 from mmprl_rl.config import Config
 from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
-from mmprl_rl.evaluation import evaluate_median_episodes
+from mmprl_rl.evaluation import EvaluationResult, MedianJob, evaluate_median_jobs
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.emitter import Remeasured
 
@@ -111,22 +111,39 @@ class TopRemeasurement:
             mean of stored minus re-measured performance (m), and the episodes'
             ``physics_errors``; the steps the episodes took.
         """
+        cells, job = self.job(archive)
+        if job is None:
+            return self.result(archive, cells, None)
+        return self.result(archive, cells,
+                           evaluate_median_jobs(self.actor_template, [job], self.domain)[0])
+
+    def job(self, archive: GridArchive) -> tuple[np.ndarray, MedianJob | None]:
+        """The round's pending top elites (:func:`pending_top_elites`) and their episodes
+        as one job of a lockstep run (None when there are none)."""
         cfg = self.config
         cells = pending_top_elites(archive, top=cfg.top, limit=cfg.per_round)
-        stats = {"elites_remeasured": float(len(cells))}
         if not len(cells):
-            return (Remeasured(cells=cells, performance=np.zeros(0), episodes=cfg.episodes),
-                    stats, 0)
+            return cells, None
         actors = torch.stack([archive.snapshot(tuple(cell))["actor"] for cell in cells])
-        median, every = evaluate_median_episodes(self.actor_template, actors,
-                                                 self.envs[:len(cells) * cfg.episodes],
-                                                 self.domain, episodes=cfg.episodes)
+        return cells, MedianJob(actors, self.envs[:len(cells) * cfg.episodes], cfg.episodes)
+
+    def result(self, archive: GridArchive, cells: np.ndarray,
+               evaluated: tuple[EvaluationResult, EvaluationResult] | None
+               ) -> tuple[Remeasured, dict[str, float], int]:
+        """:meth:`measure`'s return for ``cells`` from :meth:`job`'s ``(median, every)``
+        (None when there was no job)."""
+        episodes = self.config.episodes
+        stats = {"elites_remeasured": float(len(cells))}
+        if evaluated is None:
+            return (Remeasured(cells=cells, performance=np.zeros(0), episodes=episodes),
+                    stats, 0)
+        median, every = evaluated
         stored = np.array([archive.elite(tuple(cell), with_snapshot=False).performance
                            for cell in cells])
         stats["remeasure_drop"] = float(np.mean(stored - median.performance))
         stats["physics_errors"] = float(every.physics_errors)
         return (Remeasured(cells=cells, performance=median.performance.copy(),
-                           episodes=cfg.episodes), stats, int(every.steps.sum()))
+                           episodes=episodes), stats, int(every.steps.sum()))
 
     def state_dict(self) -> dict[str, Any]:
         """Every simulation's RNG."""

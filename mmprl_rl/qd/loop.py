@@ -9,8 +9,8 @@ differs. One round (:meth:`QDLoop.step`)::
     emitter.tell(candidates, result)
 
 The loop owns the run directory (``config.json``, ``metrics.csv``, ``candidates.csv`` (every
-candidate offered), ``remeasured.csv`` (every re-measured elite), ``logs/`` of TorchRL's CSV and TensorBoard loggers, ``checkpoints/``,
-``map/``), the budget, the progress bar and
+candidate offered), ``remeasured.csv`` (every re-measured elite), ``logs/`` of TorchRL's
+CSV and TensorBoard loggers, ``checkpoints/``, ``map/``), the budget, the progress bar and
 resume. A checkpoint holds the map, the loop's counters and the emitter's
 :meth:`~mmprl_rl.qd.Emitter.state_dict`; a resumed run continues bit-exactly when the
 emitter's state is complete (the DDPG emitters' replay buffers included).
