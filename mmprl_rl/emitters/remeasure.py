@@ -25,6 +25,14 @@ The elites are measured in the driver, beside the round's iso+line children and 
 the agents run, in simulations of their own seeded apart from every other; they read the
 map as it stood before the round, and the loop stores the measures before it offers the
 round's candidates. So the map depends on the seed only.
+
+Measured, it does not pay during a run: a re-measured elite holds its median, the next
+candidate for its cell is a single episode, and a lucky one evicts it. In the Walker2D
+demo with 16 one-episode children a round, 171 of 860 re-measured elites gave their cell
+to a candidate that re-measured lower, and the re-evaluated best was 13.3 m against 18.6
+m without (docs/results.md, "Re-measuring the top of the map"). It stays an option, off
+in every preset. On a finished map no candidate follows: there :func:`remeasure_top`
+(``recipes/remeasure_map.py``) only corrects.
 """
 
 from __future__ import annotations
