@@ -39,8 +39,10 @@ _SMOKE_REEVALUATION = {"reevaluate_top": 2, "reevaluate_episodes": 1}
 # first 500 iterations ...
 _WALKER2D_AGENTS = MMPRLConfig(i_init=_split(8, 900, 1800),
                                ddpg=_FAST.replace(buffer_size=1_000_000))
-# ... and the same iso+line children: 8 a round, each the median of 3 episodes.
-_WALKER2D_DEMO_EMITTER = _WALKER2D_AGENTS.replace(iso_line=IsoLineConfig(offspring=8,
+# The demo adds 16 iso+line children a round, one episode each; the long run 8, each the
+# median of 3 episodes (what its 2-hour run measured).
+_WALKER2D_DEMO_EMITTER = _WALKER2D_AGENTS.replace(iso_line=IsoLineConfig(offspring=16))
+_WALKER2D_LONG_EMITTER = _WALKER2D_AGENTS.replace(iso_line=IsoLineConfig(offspring=8,
                                                                          episodes=3))
 
 
@@ -52,24 +54,26 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
                                    buffer_size=10_000)),
                 loop=_loop(12, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
-            # The agents of `long` for 500 iterations, and 8 iso+line children of the map's
-            # elites a round, each the median of 3 episodes: 8,000 map updates, about 32
-            # minutes on both cores of a quiet 2-core machine (`make demo`, Ray backend).
-            # The children give 1.55 times the elites of the agents alone (702 against
-            # 453) with the same re-evaluated best (docs/results.md, "Iso+line children").
+            # The agents of `long` for 500 iterations, and 16 iso+line children of the
+            # map's elites a round, one episode each: 12,000 map updates, about 29 minutes
+            # of run time on both cores of a quiet 2-core machine (`make demo`, Ray
+            # backend). Seeds 0 and 1 give 931 and 1,075 elites and re-evaluated bests of
+            # 18.6 and 16.1 m; 8 children of 3 episodes gave 737 and 844, 10.8 and 18.0 m
+            # (docs/results.md, "One-episode children, two seeds").
             # No agent reaches its I_init in these 500 iterations: a Walker2D agent needs
             # about that long alone to learn to walk, and the earlier I_init of 60 / 120
             # iterations left the best at a sixth of the distance (docs/results.md,
             # "I_init"). The map's 20 best elites are re-run on 5 fresh episodes every 125
             # rounds.
             "demo": RunConfig("walker2d", _WALKER2D_DEMO_EMITTER,
-                loop=_loop(8_000, log=5, checkpoint=50, reevaluate_every=125)),
-            # About 2 hours on both cores: 1,800 iterations an agent and the demo's
-            # children, 28,800 map updates; half the agents start from the map after half
-            # of them, half never (the paper's shares of its run: a quarter and a half).
+                loop=_loop(12_000, log=5, checkpoint=50, reevaluate_every=125)),
+            # About 2 hours on both cores: 1,800 iterations an agent and 8 children a round
+            # of 3 episodes each (the demo's before it took 16 of one), 28,800 map
+            # updates; half the agents start from the map after half of them, half never
+            # (the paper's shares of its run: a quarter and a half).
             # With the children its map holds 1,861 elites against 1,282 without
             # (docs/results.md, "Walker2D long with iso+line children").
-            "long": RunConfig("walker2d", _WALKER2D_DEMO_EMITTER,
+            "long": RunConfig("walker2d", _WALKER2D_LONG_EMITTER,
                               loop=_loop(28_800, log=10, checkpoint=50, reevaluate_every=500)),
             "paper": RunConfig("walker2d", MMPRLConfig(save_replay=False),
                                loop=_loop(321_000, log=5, checkpoint=50)),
