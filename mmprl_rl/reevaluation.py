@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from mmprl_rl.archive.stats import best_first
+
 __all__ = ["REEVALUATION_SEED", "Reevaluation", "reevaluate"]
 
 REEVALUATION_SEED = 1_000_000
@@ -115,7 +117,7 @@ def reevaluate(archive: Any, *, top: int = 20, episodes: int = 5,
     if task_kwargs is None:
         task_kwargs = dict((archive.config or {}).get("task_kwargs") or {})
     columns = archive.as_columns()
-    order = np.argsort(-columns["performance"], kind="stable")[:top]
+    order = best_first(columns["performance"])[:top]
     cells = columns["cell"][order]
     actors = torch.stack([archive.snapshot(tuple(int(c) for c in cell))["actor"]
                           for cell in cells]).repeat_interleave(episodes, dim=0)

@@ -18,7 +18,7 @@ from mmprl_rl.archive.grid import (
     SingleAddResult,
 )
 from mmprl_rl.archive.io import FORMAT_VERSION, ArchiveFormatError
-from mmprl_rl.archive.stats import ArchiveStats, qd_score_pyribs, qd_score_qdax
+from mmprl_rl.archive.stats import ArchiveStats, best_first, qd_score_pyribs, qd_score_qdax
 from mmprl_rl.archive.storage import SnapshotLayout
 
 __all__ = [
@@ -34,6 +34,7 @@ __all__ = [
     "Sample",
     "SingleAddResult",
     "SnapshotLayout",
+    "best_first",
     "qd_score_pyribs",
     "qd_score_qdax",
 ]

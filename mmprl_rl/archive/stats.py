@@ -14,7 +14,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ArchiveStats", "compute_stats", "qd_score_pyribs", "qd_score_qdax"]
+__all__ = ["ArchiveStats", "best_first", "compute_stats", "qd_score_pyribs", "qd_score_qdax"]
+
+
+def best_first(performance: np.ndarray) -> np.ndarray:
+    """Indices of ``performance`` from the best down, ties the earlier first: the order of
+    "the map's N best elites" (``[:N]`` of it, on ``GridArchive.as_columns()``'s slot
+    order) for the re-evaluation and the re-measures alike."""
+    return np.argsort(-np.asarray(performance, dtype=np.float64), kind="stable")
 
 
 @dataclass(frozen=True)

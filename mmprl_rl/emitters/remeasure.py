@@ -16,10 +16,11 @@ performance, the ones whose performance is still the one they entered with
 re-runs each for ``episodes`` fresh noise-free episodes. Their median replaces the
 stored performance (:meth:`~mmprl_rl.archive.GridArchive.remeasure`); the entry episode
 is left out of it, since it was selected for being good. The elite keeps its cell,
-descriptor and snapshot; only the number changes, so an elite is never lost, and a lucky
-one sinks to where it walks. This is re-evaluation of the incumbents, the noise-aware
-rule of MAP-Elites with re-sampling (Justesen et al. 2019) and the "archive
-re-evaluation" of Flageat et al. (2023), spent only where it matters: at the top.
+descriptor and snapshot; only the number changes, and a lucky one sinks to where it
+walks (but a lower number is an easier bar for the next candidate: below). This is
+re-evaluation of the incumbents, the noise-aware rule of MAP-Elites with re-sampling
+(Justesen et al. 2019) and the "archive re-evaluation" of Flageat et al. (2023), spent
+only where it matters: at the top.
 
 The elites are measured in the driver, beside the round's iso+line children and while
 the agents run, in simulations of their own seeded apart from every other; they read the
@@ -43,6 +44,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from mmprl_rl.archive.stats import best_first
 from mmprl_rl.config import Config
 from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
 from mmprl_rl.evaluation import EvaluationResult, MedianJob, evaluate_median_jobs
@@ -85,7 +87,7 @@ def pending_top_elites(archive: GridArchive, *, top: int, limit: int) -> np.ndar
     performance that were never re-measured, best first, at most ``limit`` of them
     (ties: the earlier inserted first)."""
     columns = archive.as_columns()
-    order = np.argsort(-columns["performance"], kind="stable")[:top]
+    order = best_first(columns["performance"])[:top]
     pending = order[columns["remeasured_episodes"][order] == 0][:limit]
     return columns["cell"][pending]
 
