@@ -40,6 +40,7 @@ def _archive_of(performances: dict[tuple[int, int], float]) -> GridArchive:
 def test_remeasure_replaces_the_stored_performance_and_keeps_the_elite(tmp_path):
     archive = _archive_of({(0, 0): 20.0, (1, 1): 5.0, (2, 2): 1.0})
     before = archive.elite((0, 0))
+    assert archive.stats.obj_max == 20.0  # cached before the re-measure
     archive.remeasure([[0, 0], [2, 2]], [3.0, 1.5], episodes=3)
     after = archive.elite((0, 0))
     assert after.performance == 3.0 and after.remeasured_episodes == 3
