@@ -1,7 +1,8 @@
 """MMPRL map creation for the hexapod (paper Algorithm 1, Sec. IV).
 
 The 18-DoF hexapod on random stairs (paper Sec. IV-B); the paper's map took 61,000 map
-updates (2 weeks), the demo preset 800.
+updates (2 weeks); the demo preset runs about 35 minutes on 2 cores and `long` about 2
+hours (their budgets: `mmprl_rl.presets`).
 
     python recipes/mmprl_hexapod.py                    # demo preset (default)
     python recipes/mmprl_hexapod.py --preset smoke     # seconds

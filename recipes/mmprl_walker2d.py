@@ -1,7 +1,8 @@
 """MMPRL map creation for the walker2d (paper Algorithm 1, Sec. IV).
 
 The Gymnasium-faithful Walker2D on flat ground (paper Sec. IV-A); the paper's map took
-321,000 map updates (9 days), the demo preset 4,000 (about 30 min on 2 cores).
+321,000 map updates (9 days); the demo preset runs about 30 minutes on 2 cores and `long`
+about 2 hours (their budgets: `mmprl_rl.presets`).
 
     python recipes/mmprl_walker2d.py                    # demo preset (default)
     python recipes/mmprl_walker2d.py --preset smoke     # seconds
