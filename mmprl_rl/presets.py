@@ -35,15 +35,11 @@ def _loop(total: int, *, log: int, checkpoint: int, **reevaluation: int) -> Loop
 _SMOKE_REEVALUATION = {"reevaluate_top": 2, "reevaluate_episodes": 1}
 
 
-# The Walker2D demo and long run share their agents: the demo's agents are the long run's
-# first 500 iterations ...
+# The Walker2D demo is the long run's first 500 rounds: the same agents and the same 16
+# iso+line children a round, one episode each.
 _WALKER2D_AGENTS = MMPRLConfig(i_init=_split(8, 900, 1800),
                                ddpg=_FAST.replace(buffer_size=1_000_000))
-# The demo adds 16 iso+line children a round, one episode each; the long run 8, each the
-# median of 3 episodes (what its 2-hour run measured).
-_WALKER2D_DEMO_EMITTER = _WALKER2D_AGENTS.replace(iso_line=IsoLineConfig(offspring=16))
-_WALKER2D_LONG_EMITTER = _WALKER2D_AGENTS.replace(iso_line=IsoLineConfig(offspring=8,
-                                                                         episodes=3))
+_WALKER2D_EMITTER = _WALKER2D_AGENTS.replace(iso_line=IsoLineConfig(offspring=16))
 
 
 PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
@@ -65,16 +61,18 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
             # iterations left the best at a sixth of the distance (docs/results.md,
             # "I_init"). The map's 20 best elites are re-run on 5 fresh episodes every 125
             # rounds.
-            "demo": RunConfig("walker2d", _WALKER2D_DEMO_EMITTER,
+            "demo": RunConfig("walker2d", _WALKER2D_EMITTER,
                 loop=_loop(12_000, log=5, checkpoint=50, reevaluate_every=125)),
-            # About 2 hours on both cores: 1,800 iterations an agent and 8 children a round
-            # of 3 episodes each (the demo's before it took 16 of one), 28,800 map
-            # updates; half the agents start from the map after half of them, half never
-            # (the paper's shares of its run: a quarter and a half).
-            # With the children its map holds 1,861 elites against 1,282 without
-            # (docs/results.md, "Walker2D long with iso+line children").
-            "long": RunConfig("walker2d", _WALKER2D_LONG_EMITTER,
-                              loop=_loop(28_800, log=10, checkpoint=50, reevaluate_every=500)),
+            # 1,800 rounds of the demo's agents and children (24 map updates a round,
+            # 43,200), about 1 h 50 min on the demo's machine (estimated: its round took
+            # 0.88 of a round with 8 children of 3 episodes, whose run took 123 min). Half
+            # the agents start from the map after half of the rounds, half never (the
+            # paper's shares of its run: a quarter and a half). At round 1,000 (seed 0)
+            # it held 1,491 elites, re-evaluated at 22.0 / 11.6 m (best / mean), against
+            # 1,335 and 24.8 / 9.1 m with 8 children of 3 episodes, whose 1,800 rounds
+            # made 1,861 elites (docs/results.md, "Walker2D long with the demo's children").
+            "long": RunConfig("walker2d", _WALKER2D_EMITTER,
+                              loop=_loop(43_200, log=10, checkpoint=50, reevaluate_every=500)),
             "paper": RunConfig("walker2d", MMPRLConfig(save_replay=False),
                                loop=_loop(321_000, log=5, checkpoint=50)),
         },

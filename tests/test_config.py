@@ -40,15 +40,13 @@ def test_the_paper_preset_is_the_papers_algorithm_1():
     assert preset("mmprl", "hexapod", "paper").loop.total_map_updates == 61_000
 
 
-def test_the_walker2d_demos_agents_are_the_long_runs_first_iterations():
-    # docs/results.md compares the demo's agents with the long run's at the demo's rounds:
-    # the presets may differ only in the children and the loop's budget and records (the
-    # agents never read the map in the demo, so its agents are the long run's first 500)
+def test_the_walker2d_demo_is_the_long_runs_first_rounds():
+    # docs/results.md compares the demo with the long run at the demo's rounds: the
+    # presets may differ only in the loop's budget and records (the agents never read the
+    # map in the demo, so the demo's map is the long run's at round 500)
     demo, long = (preset("mmprl", "walker2d", name) for name in ("demo", "long"))
     assert demo.emitter.iso_line.offspring == 16 and demo.emitter.iso_line.episodes == 1
-    assert long.emitter.iso_line.offspring == 8 and long.emitter.iso_line.episodes == 3
-    assert demo.replace(loop=long.loop,
-                        emitter=demo.emitter.replace(iso_line=long.emitter.iso_line)) == long
+    assert demo.replace(loop=long.loop) == long
     iterations = demo.loop.total_map_updates // (demo.emitter.num_agents
                                                  + demo.emitter.iso_line.offspring)
     long_iterations = long.loop.total_map_updates // (long.emitter.num_agents
