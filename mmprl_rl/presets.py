@@ -67,10 +67,11 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
             # 43,200), about 1 h 50 min on the demo's machine (estimated: its round took
             # 0.88 of a round with 8 children of 3 episodes, whose run took 123 min). Half
             # the agents start from the map after half of the rounds, half never (the
-            # paper's shares of its run: a quarter and a half). At round 1,000 (seed 0)
-            # it held 1,491 elites, re-evaluated at 22.0 / 11.6 m (best / mean), against
-            # 1,335 and 24.8 / 9.1 m with 8 children of 3 episodes, whose 1,800 rounds
-            # made 1,861 elites (docs/results.md, "Walker2D long with the demo's children").
+            # paper's shares of its run: a quarter and a half). At round 1,201 (seed 0)
+            # it held 1,632 elites, re-evaluated at 27.6 / 12.2 m (best / mean); with 8
+            # children of 3 episodes the map held 1,698 at round 1,500 and its best
+            # re-ran at 24.8 m at every round, and its 1,800 rounds made 1,861 elites
+            # (docs/results.md, "Walker2D long with the demo's children").
             "long": RunConfig("walker2d", _WALKER2D_EMITTER,
                               loop=_loop(43_200, log=10, checkpoint=50, reevaluate_every=500)),
             "paper": RunConfig("walker2d", MMPRLConfig(save_replay=False),
