@@ -47,11 +47,9 @@ def test_the_walker2d_demo_is_the_long_runs_first_rounds():
     demo, long = (preset("mmprl", "walker2d", name) for name in ("demo", "long"))
     assert demo.emitter.iso_line.offspring == 16 and demo.emitter.iso_line.episodes == 1
     assert demo.replace(loop=long.loop) == long
-    iterations = demo.loop.total_map_updates // (demo.emitter.num_agents
-                                                 + demo.emitter.iso_line.offspring)
-    long_iterations = long.loop.total_map_updates // (long.emitter.num_agents
-                                                      + long.emitter.iso_line.offspring)
-    assert iterations == 500 < long_iterations == 1800
+    per_round = demo.emitter.num_agents + demo.emitter.iso_line.offspring
+    iterations = demo.loop.total_map_updates // per_round
+    assert iterations == 500 < long.loop.total_map_updates // per_round == 1800
     assert min(demo.emitter.i_init) > iterations  # no demo agent starts from the map
 
 
