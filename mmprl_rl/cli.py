@@ -279,6 +279,9 @@ def describe(config: RunConfig, network: Any, *, preset: str,
         parts.append(f"the top {remeasure.top} elites re-measured once, up to "
                      f"{remeasure.per_round} a round, as the median of {remeasure.episodes} "
                      f"fresh episodes")
+        if remeasure.challengers:
+            parts.append(f"up to {remeasure.challengers} challengers of measured elites "
+                         f"measured a round with {remeasure.episodes} fresh episodes")
     parts.append(f"actor {list(network.actor_hidden)}, critic "
                  f"{network.critic_obs_units}+{network.critic_action_units} -> "
                  f"{list(network.critic_hidden)}")

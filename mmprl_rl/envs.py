@@ -121,10 +121,10 @@ def make_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = 
     return TransformedEnv(base, DoubleToFloat())
 
 
-SIMULATION_STREAMS = ("training", "evaluation", "iso_line", "remeasure")
+SIMULATION_STREAMS = ("training", "evaluation", "iso_line", "remeasure", "challengers")
 """The families of a map-creation run's simulations, each seeded by its own child of the
 run's seed (:func:`simulation_seed`): the agents' training and evaluation simulations,
-the iso+line children's and the re-measured top elites'."""
+the iso+line children's, the re-measured top elites' and the challengers'."""
 
 
 def simulation_seed(run_seed: int, stream: str) -> int:

@@ -227,11 +227,13 @@ def test_each_family_of_a_runs_simulations_has_its_own_seed():
     # child i of SeedSequence(run seed), the values every saved run was made with
     from mmprl_rl.envs import SIMULATION_STREAMS, simulation_seed
 
-    children = [int(c.generate_state(1)[0]) for c in np.random.SeedSequence(7).spawn(4)]
-    streams = ("training", "evaluation", "iso_line", "remeasure")  # a new one goes last
+    children = [int(c.generate_state(1)[0]) for c in np.random.SeedSequence(7).spawn(5)]
+    streams = ("training", "evaluation", "iso_line", "remeasure",
+               "challengers")  # a new one goes last
     assert [simulation_seed(7, s) for s in streams] == children
     assert SIMULATION_STREAMS == streams
-    assert len(set(children)) == 4
+    assert len(set(children)) == 5
     with pytest.raises(ValueError, match="unknown simulation stream 'train'; known: "
-                                         "training, evaluation, iso_line, remeasure"):
+                                         "training, evaluation, iso_line, remeasure, "
+                                         "challengers"):
         simulation_seed(7, "train")

@@ -331,7 +331,8 @@ def test_children_and_remeasures_share_one_lockstep_run_a_round(monkeypatch):
         archive, _ = _walker_archive([1.0, 5.0, 3.0])
         monkeypatch.setattr(evaluation, "evaluate_actors", counting)
         candidates = emitter._driver_work(archive, emitter.offspring.propose(archive), 1)
-        parts, (remeasured, stats, steps) = candidates
+        parts, (remeasured, stats, steps), challenged = candidates
+        assert challenged is None  # remeasure.challengers is 0
         # one run: 3 children of 1 episode and 2 re-measured elites of 2 episodes
         assert calls == [3 + 2 * 2]
         assert len(parts[0]) == 3 and remeasured.cells.shape == (2, 6)

@@ -365,7 +365,8 @@ class GridArchive:
             descriptor: np.ndarray | Sequence[Sequence[float]], *,
             agent_id: int | np.ndarray = -1, iteration: int | np.ndarray = -1,
             map_update: int | np.ndarray | None = None,
-            wall_time: float | np.ndarray | None = None) -> AddResult:
+            wall_time: float | np.ndarray | None = None,
+            remeasured_episodes: int | np.ndarray = 0) -> AddResult:
         """Offers a batch of candidates to the map (Algorithm 1's map update).
 
         A candidate enters its cell when the cell is empty or when its performance is
@@ -393,6 +394,10 @@ class GridArchive:
             map_update: Map-update count per candidate (default: this archive's
                 counter, 1-based, in batch order).
             wall_time: ``time.time()`` stamp per candidate (default: now).
+            remeasured_episodes: Per candidate, a scalar or ``(b,)``: how many fresh
+                episodes its performance is the median of (default 0: its one entry
+                episode), as :meth:`remeasure` would set it
+                (:mod:`mmprl_rl.emitters.challengers`).
 
         Returns:
             The per-candidate :class:`AddResult`.
@@ -401,11 +406,13 @@ class GridArchive:
             ValueError / TypeError: a malformed argument (nothing is changed then).
         """
         return self._add(snapshots, performance, descriptor, agent_id=agent_id,
-                         iteration=iteration, map_update=map_update, wall_time=wall_time)
+                         iteration=iteration, map_update=map_update, wall_time=wall_time,
+                         remeasured_episodes=remeasured_episodes)
 
     def _add(self, snapshots: TensorDictBase | None, performance: Any, descriptor: Any, *,
              agent_id: Any, iteration: Any, map_update: Any, wall_time: Any,
-             leaves: list[torch.Tensor] | None = None, unbatched: bool = False) -> AddResult:
+             remeasured_episodes: Any = 0, leaves: list[torch.Tensor] | None = None,
+             unbatched: bool = False) -> AddResult:
         perf = np.asarray(performance, dtype=np.float64)
         if perf.ndim != 1:
             raise ValueError(f"performance must have shape (batch,), got {perf.shape}")
@@ -423,6 +430,9 @@ class GridArchive:
                  "wall_time": time.time() if wall_time is None else wall_time}
         values = {name: _batch_field(given[name], b, name, dtype)
                   for name, (_, dtype) in PROVENANCE_FIELDS.items()}
+        measured = _batch_field(remeasured_episodes, b, "remeasured_episodes", np.dtype(np.int64))
+        if np.any(measured < 0):
+            raise ValueError(f"remeasured_episodes must be >= 0, got {measured[measured < 0]}")
         coords = self._space.index(desc)  # validates finiteness and shape
         if b == 0:
             empty = np.zeros(0, np.int64)
@@ -430,7 +440,7 @@ class GridArchive:
                              kept=np.zeros(0, bool))
         cells = np.ravel_multi_index(tuple(coords.T), self._grid_shape).astype(np.int64)
         values.update(cell=cells, performance=perf, raw_descriptor=desc,
-                      remeasured_episodes=np.zeros(b, dtype=np.int64))
+                      remeasured_episodes=measured)
 
         status, value, kept = self._sequential_outcome(cells, perf)
         winners = np.flatnonzero(kept)

@@ -3,8 +3,9 @@
 - :class:`MMPRLEmitter` (``kind: mmprl``): the paper's DDPG agents with Algorithm 1's
   switching rule (Sec. III-C);
   with, optionally, iso+line children of its elites each round
-  (:class:`IsoLineConfig`, PGA-ME's genetic half), and the top of the map re-measured
-  (:class:`RemeasureConfig`);
+  (:class:`IsoLineConfig`, PGA-ME's genetic half), the top of the map re-measured
+  (:class:`RemeasureConfig`), and challengers of measured elites measured before they
+  may evict them (:class:`Challengers`);
 - :class:`GaussianEmitter` (``kind: gaussian``): MAP-Elites' random and Gaussian variation,
   the map-creation baseline (Sec. IV-E-1);
 - :class:`StandaloneDDPGEmitter` (``kind: ddpg``): DDPG agents that never read the map and
@@ -15,6 +16,7 @@ The DDPG agents run on an :class:`AgentBackend`: :class:`LocalBackend` (this pro
 """
 
 from mmprl_rl.emitters.backend import AgentBackend
+from mmprl_rl.emitters.challengers import Challengers
 from mmprl_rl.emitters.gaussian import GaussianConfig, GaussianEmitter
 from mmprl_rl.emitters.iso_line import IsoLineConfig, IsoLineOffspring, iso_line_parameters
 from mmprl_rl.emitters.local_agents import LocalBackend
@@ -29,6 +31,7 @@ from mmprl_rl.emitters.standalone_ddpg import StandaloneDDPGConfig, StandaloneDD
 
 __all__ = [
     "AgentBackend",
+    "Challengers",
     "DDPGAgentsConfig",
     "GaussianConfig",
     "GaussianEmitter",

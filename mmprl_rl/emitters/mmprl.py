@@ -13,7 +13,9 @@ iso+line children of the map's elites (:mod:`mmprl_rl.emitters.iso_line`, PGA-ME
 half), evaluated in this process while the agents run; they enter the map after the
 agents' candidates. With ``remeasure.top > 0`` this process also re-runs the map's top
 elites that entered on one lucky episode (:mod:`mmprl_rl.emitters.remeasure`), and the
-loop stores their fresh medians before the round's candidates enter.
+loop stores their fresh medians before the round's candidates enter; with
+``remeasure.challengers > 0`` a one-episode candidate that would evict a measured elite
+is held and measured the next round before it may (:mod:`mmprl_rl.emitters.challengers`).
 """
 
 from __future__ import annotations
@@ -29,9 +31,10 @@ from tensordict import TensorDictBase
 
 from mmprl_rl.agents import DDPG_PRESETS, DDPGConfig
 from mmprl_rl.emitters.backend import AgentBackend
+from mmprl_rl.emitters.challengers import Challengers
 from mmprl_rl.emitters.iso_line import IsoLineConfig, IsoLineOffspring
 from mmprl_rl.emitters.remeasure import RemeasureConfig, TopRemeasurement
-from mmprl_rl.evaluation import evaluate_median_jobs
+from mmprl_rl.evaluation import MedianJob, evaluate_median_jobs
 from mmprl_rl.networks import run_network
 from mmprl_rl.qd.config import EmitterConfig, RunConfig
 from mmprl_rl.qd.emitter import COUNT_STATS, Candidates, Emitter
@@ -118,8 +121,10 @@ class MMPRLConfig(DDPGAgentsConfig):
             ``R * (num_agents + iso_line.offspring)`` map updates.
         remeasure: Which of the map's top elites are re-run each round, their fresh
             median replacing the lucky episode they entered with (default none: the
-            paper's Algorithm 1; :mod:`mmprl_rl.emitters.remeasure`). A re-measure is not
-            a map update.
+            paper's Algorithm 1; :mod:`mmprl_rl.emitters.remeasure`), and how many
+            challengers of measured elites are measured a round
+            (:mod:`mmprl_rl.emitters.challengers`). A re-measure is not a map update; a
+            challenger is one when it is offered, after its measure.
     """
 
     kind: ClassVar[str] = "mmprl"
@@ -169,11 +174,14 @@ class MMPRLEmitter(Emitter):
         self.iteration = 0
         self.offspring: IsoLineOffspring | None = None
         self.remeasure: TopRemeasurement | None = None
+        self.challengers: Challengers | None = None
         self._pool: ThreadPoolExecutor | None = None
         if self.config.iso_line.offspring > 0:
             self.offspring = IsoLineOffspring(run, self.config.iso_line)
         if self.config.remeasure.top > 0:
             self.remeasure = TopRemeasurement(run, self.config.remeasure)
+        if self.config.remeasure.challengers > 0:
+            self.challengers = Challengers(run, self.config.remeasure)
         if self.offspring is not None or self.remeasure is not None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mmprl-agents")
 
@@ -205,36 +213,69 @@ class MMPRLEmitter(Emitter):
             candidates = self.backend.run_iteration(starts)
         else:
             agents = self._pool.submit(self.backend.run_iteration, starts)
-            parts, measured = self._driver_work(archive, children, iteration)
+            parts, measured, challenged = self._driver_work(archive, children, iteration)
             candidates = Candidates.concatenate([agents.result(), *parts])
+            stats: dict[str, float] = {}
             if measured is not None:
-                candidates.remeasured, stats, steps = measured
-                for key, value in stats.items():
-                    earlier = candidates.train_stats.get(key, 0.0) if key in COUNT_STATS else 0.0
-                    candidates.train_stats[key] = earlier + value
+                candidates.remeasured, remeasure_stats, steps = measured
+                stats.update(remeasure_stats)
                 candidates.env_steps += steps
+            if self.challengers is not None:
+                # Held out first, so the measured challengers are offered last.
+                candidates, hold_stats = self.challengers.hold(candidates, archive)
+                offered, offer_stats = challenged
+                stats.update(hold_stats | offer_stats)
+                if offered is not None:
+                    remeasured = candidates.remeasured
+                    candidates = Candidates.concatenate([candidates, offered])
+                    candidates.remeasured = remeasured
+            for key, value in stats.items():
+                earlier = candidates.train_stats.get(key, 0.0) if key in COUNT_STATS else 0.0
+                candidates.train_stats[key] = earlier + value
         self.iteration = iteration
         candidates.iteration = np.full(len(candidates), iteration, dtype=np.int64)
         return candidates
 
     def _driver_work(self, archive: GridArchive, children: TensorDictBase | None,
-                     iteration: int) -> tuple[list[Candidates], Any]:
-        """The children's candidates and the re-measures, evaluated in this process; the
-        children's and the re-measured elites' episodes run in one lockstep run
-        (:func:`~mmprl_rl.evaluation.evaluate_median_jobs`) unless the children are
-        confirmed in two steps."""
-        offspring, remeasure = self.offspring, self.remeasure
-        if children is None or remeasure is None or self.config.iso_line.confirm:
-            assert offspring is not None or remeasure is not None
-            parts = ([] if children is None or offspring is None else
-                     [offspring.evaluate(children, iteration=iteration, archive=archive)])
-            return parts, remeasure.measure(archive) if remeasure is not None else None
-        assert offspring is not None
-        cells, job = remeasure.job(archive)
-        jobs = [offspring.job(children)] + ([job] if job is not None else [])
-        results = evaluate_median_jobs(offspring.actor_template, jobs, offspring.domain)
-        parts = [offspring.offer(children, *results[0], iteration=iteration)]
-        return parts, remeasure.result(archive, cells, results[1] if job is not None else None)
+                     iteration: int) -> tuple[list[Candidates], Any, Any]:
+        """The children's candidates, the re-measures and the measured challengers,
+        evaluated in this process; their episodes run in one lockstep run
+        (:func:`~mmprl_rl.evaluation.evaluate_median_jobs`), except the children's when
+        they are confirmed in two steps.
+
+        Returns:
+            ``(parts, measured, challenged)``: the children's candidates (a list of at
+            most one), :meth:`TopRemeasurement.result`'s triple (None without
+            re-measures) and :meth:`Challengers.offer`'s pair (None without challengers).
+        """
+        offspring, remeasure, challengers = self.offspring, self.remeasure, self.challengers
+        parts: list[Candidates] = []
+        if children is not None and offspring is not None and self.config.iso_line.confirm:
+            parts.append(offspring.evaluate(children, iteration=iteration, archive=archive))
+            children = None
+        jobs: list[MedianJob] = []
+        if children is not None and offspring is not None:
+            jobs.append(offspring.job(children))
+        cells, measure_job = (remeasure.job(archive) if remeasure is not None
+                              else (None, None))
+        challenge_job = challengers.job() if challengers is not None else None
+        jobs += [job for job in (measure_job, challenge_job) if job is not None]
+        template = offspring.actor_template if offspring is not None else None
+        if template is None:
+            template = (remeasure or challengers).actor_template
+        domain = (offspring or remeasure or challengers).domain
+        results = iter(evaluate_median_jobs(template, jobs, domain) if jobs else [])
+        if children is not None and offspring is not None:
+            parts.append(offspring.offer(children, *next(results), iteration=iteration))
+        measured = None
+        if remeasure is not None:
+            measured = remeasure.result(archive, cells,
+                                        next(results) if measure_job is not None else None)
+        challenged = None
+        if challengers is not None:
+            challenged = challengers.offer(next(results) if challenge_job is not None
+                                           else None)
+        return parts, measured, challenged
 
     def state_dict(self) -> dict[str, Any]:
         """The agents (with their replay buffers if ``save_replay``) and the generator."""
@@ -244,6 +285,8 @@ class MMPRLEmitter(Emitter):
             state["iso_line"] = self.offspring.state_dict()
         if self.remeasure is not None:
             state["remeasure"] = self.remeasure.state_dict()
+        if self.challengers is not None:
+            state["challengers"] = self.challengers.state_dict()
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -261,6 +304,10 @@ class MMPRLEmitter(Emitter):
             verb = "re-measures" if "remeasure" in state else "does not re-measure"
             raise ValueError(f"checkpoint {verb} its top elites, this run's remeasure.top is "
                              f"{self.config.remeasure.top}")
+        if ("challengers" in state) != (self.challengers is not None):
+            verb = "holds" if "challengers" in state else "does not hold"
+            raise ValueError(f"checkpoint {verb} challengers, this run's "
+                             f"remeasure.challengers is {self.config.remeasure.challengers}")
         self.iteration = int(state["iteration"])
         self.generator.set_state(state["generator"])
         self.backend.load_state_dict(state["backend"])
@@ -268,6 +315,8 @@ class MMPRLEmitter(Emitter):
             self.offspring.load_state_dict(state["iso_line"])
         if self.remeasure is not None:
             self.remeasure.load_state_dict(state["remeasure"])
+        if self.challengers is not None:
+            self.challengers.load_state_dict(state["challengers"])
 
     def close(self) -> None:
         """Closes the backend (and the agents' thread)."""

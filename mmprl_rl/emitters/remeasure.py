@@ -31,8 +31,10 @@ Measured, it does not pay during a run: a re-measured elite holds its median, th
 candidate for its cell is a single episode, and a lucky one evicts it. In the Walker2D
 demo with 16 one-episode children a round, 171 of 860 re-measured elites gave their cell
 to a candidate that re-measured lower, and the re-evaluated best was 13.3 m against 18.6
-m without (docs/results.md, "Re-measuring the top of the map"). It stays an option, off
-in every preset. On a finished map no candidate follows: there :func:`remeasure_top`
+m without (docs/results.md, "Re-measuring the top of the map"). With
+``challengers > 0`` a candidate must measure itself before it may evict a measured elite
+(:mod:`mmprl_rl.emitters.challengers`). Both stay options, off in every preset.
+On a finished map no candidate follows: there :func:`remeasure_top`
 (``recipes/remeasure_map.py``) only corrects.
 """
 
@@ -67,19 +69,28 @@ class RemeasureConfig(Config):
             the paper's Algorithm 1).
         per_round: At most this many of them are re-measured a round, the best first.
         episodes: Fresh episodes per elite; their median (rank ``ceil(episodes / 2)``)
-            becomes its stored performance.
+            becomes its stored performance. Also the episodes of each challenger.
+        challengers: At most this many one-episode candidates that would evict a
+            measured elite are held a round and measured the next, before they may
+            (0: none, a lucky episode evicts a measured elite;
+            :mod:`mmprl_rl.emitters.challengers`).
     """
 
     top: int = 0
     per_round: int = 2
     episodes: int = 3
+    challengers: int = 0
 
     def __post_init__(self) -> None:
-        for name, least in (("top", 0), ("per_round", 1), ("episodes", 1)):
+        for name, least in (("top", 0), ("per_round", 1), ("episodes", 1),
+                            ("challengers", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
                 raise ValueError(f"remeasure.{name} must be an integer >= {least}, got "
                                  f"{value!r}")
+        if self.challengers and not self.top:
+            raise ValueError(f"remeasure.challengers {self.challengers} needs remeasure.top "
+                             f">= 1 (no elite is measured otherwise), got top 0")
 
 
 def pending_top_elites(archive: GridArchive, *, top: int, limit: int) -> np.ndarray:

@@ -29,7 +29,8 @@ if TYPE_CHECKING:
 __all__ = ["COUNT_STATS", "Candidates", "Emitter", "Remeasured"]
 
 COUNT_STATS = frozenset({"physics_errors", "agents_restored", "children_confirmed",
-                         "elites_remeasured"})
+                         "elites_remeasured", "challengers_held", "challengers_measured",
+                         "challengers_dropped"})
 """Training statistics that are counts: summed, not averaged, across producers."""
 
 
@@ -69,6 +70,9 @@ class Candidates:
             this round (MMPRL: agents that switched; MAP-Elites: mutated policies).
         train_stats: Mean losses etc. of the round's training, per name.
         remeasured: Elites of the map measured again this round, if any.
+        measured_episodes: Per candidate, how many fresh episodes its performance is the
+            median of, stored with it as the elite's ``remeasured_episodes`` (None: every
+            candidate is its one entry episode, 0; :mod:`mmprl_rl.emitters.challengers`).
     """
 
     snapshots: TensorDictBase
@@ -81,6 +85,7 @@ class Candidates:
     from_map: int = 0
     train_stats: dict[str, float] = field(default_factory=dict)
     remeasured: Remeasured | None = None
+    measured_episodes: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(len(self.performance))
@@ -102,6 +107,11 @@ class Candidates:
         if len(remeasured) > 1:
             raise ValueError("Candidates.concatenate: only one part may remeasure elites")
         sizes = [len(p) for p in parts]
+        measured = None
+        if any(p.measured_episodes is not None for p in parts):
+            measured = np.concatenate([np.zeros(n, np.int64) if p.measured_episodes is None
+                                       else np.asarray(p.measured_episodes, np.int64)
+                                       for p, n in zip(parts, sizes, strict=True)])
         stats: dict[str, float] = {}
         for key in sorted({k for p in parts for k in p.train_stats}):
             weighted = [(p.train_stats[key], n) for p, n in zip(parts, sizes, strict=True)
@@ -118,7 +128,8 @@ class Candidates:
                    agent_id=np.concatenate([p.agent_id for p in parts]),
                    iteration=np.concatenate([p.iteration for p in parts]),
                    from_map=sum(int(p.from_map) for p in parts), train_stats=stats,
-                   remeasured=remeasured[0] if remeasured else None)
+                   remeasured=remeasured[0] if remeasured else None,
+                   measured_episodes=measured)
 
 
 class Emitter(abc.ABC):

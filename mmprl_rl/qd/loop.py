@@ -168,7 +168,9 @@ class QDLoop:
         result = self.archive.add(candidates.snapshots, candidates.performance,
                                   candidates.raw_descriptor, agent_id=candidates.agent_id,
                                   iteration=candidates.iteration,
-                                  map_update=self.map_updates + np.arange(1, n + 1))
+                                  map_update=self.map_updates + np.arange(1, n + 1),
+                                  remeasured_episodes=(0 if candidates.measured_episodes is None
+                                                       else candidates.measured_episodes))
         self.emitter.tell(candidates, result)
         self.round += 1
         self.iteration = max(self.iteration, int(np.max(candidates.iteration, initial=0)))
