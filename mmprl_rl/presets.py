@@ -64,13 +64,11 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
             "demo": RunConfig("walker2d", _WALKER2D_EMITTER,
                 loop=_loop(12_000, log=5, checkpoint=50, reevaluate_every=125)),
             # 1,800 rounds of the demo's agents and children (24 map updates a round,
-            # 43,200), about 1 h 50 min on the demo's machine (estimated: its round took
-            # 0.88 of a round with 8 children of 3 episodes, whose run took 123 min). Half
-            # the agents start from the map after half of the rounds, half never (the
-            # paper's shares of its run: a quarter and a half). At round 1,201 (seed 0)
-            # it held 1,632 elites, re-evaluated at 27.6 / 12.2 m (best / mean); with 8
-            # children of 3 episodes the map held 1,698 at round 1,500 and its best
-            # re-ran at 24.8 m at every round, and its 1,800 rounds made 1,861 elites
+            # 43,200): 171 min on a machine where the demo took 48, so about 1 h 50 min
+            # on the demo's (27 min) machine. Half the agents start from the map after
+            # half of the rounds, half never (the paper's shares of its run: a quarter
+            # and a half). Seed 0 made 1,985 elites, re-evaluated at 25.2 / 11.5 m (best
+            # / mean); with 8 children of 3 episodes, 1,861 elites and 24.8 / 11.3 m
             # (docs/results.md, "Walker2D long with the demo's children").
             "long": RunConfig("walker2d", _WALKER2D_EMITTER,
                               loop=_loop(43_200, log=10, checkpoint=50, reevaluate_every=500)),
