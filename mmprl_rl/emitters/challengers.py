@@ -23,7 +23,13 @@ as it is, median against median, and it is not held again.
 A challenger counts as a map update when it is offered, after its measure, so a round
 offers ``agents + children - held + measured`` candidates. The rule is a form of the
 re-sampling of MAP-Elites with re-sampling (Justesen et al. 2019) spent only where a
-measured elite is at stake. Off (``C = 0``) in every preset.
+measured elite is at stake.
+
+Measured, it does not pay in the 2-core Walker2D demo: with the top 50 re-measured and
+at most 4 challengers, a round cost 1.45 times as much (the measures nearly double the
+children's episodes in the driver), and at equal run time the map held 718 elites with a
+re-evaluated best of 15.2 m against 901 and 20.3 m without (docs/results.md,
+"Challengers of measured elites"). Off (``C = 0``) in every preset.
 """
 
 from __future__ import annotations
