@@ -18,7 +18,7 @@ from mmprl_rl.presets import preset
 from mmprl_rl.qd import Candidates, Remeasured
 from tests.test_archive import SPACE2, centre, make_archive, random_snapshots
 from tests.test_map_creation import _archives_equal, whole_twin_and_resumed
-from tests.test_remeasure import _walker_archive
+from tests.test_remeasure import _walker_archive, count_evaluations
 
 SMOKE = preset("mmprl", "walker2d", "smoke")
 
@@ -224,22 +224,13 @@ def test_the_loop_stores_a_candidates_measured_episodes(tmp_path):
 
 
 def test_challengers_share_the_rounds_lockstep_run(monkeypatch):
-    from mmprl_rl import evaluation
-
     config = _challenging(SMOKE, top=3, per_round=2, episodes=2, challengers=2)
-    calls = []
-    real = evaluation.evaluate_actors
-
-    def counting(template, params, envs, domain, **kwargs):
-        calls.append(len(envs))
-        return real(template, params, envs, domain, **kwargs)
-
     emitter = config.emitter.build(config)
     try:
         archive, _ = _walker_archive([1.0, 5.0, 3.0])
         archive.remeasure([_cell(1)], [2.0], episodes=2)
         emitter.challengers.hold(_candidates(archive, [1], [4.0]), archive)
-        monkeypatch.setattr(evaluation, "evaluate_actors", counting)
+        calls = count_evaluations(monkeypatch)
         parts, measured, (offered, stats) = emitter._driver_work(
             archive, emitter.offspring.propose(archive), 1)
         # one run: 4 children of 1 episode, 2 re-measured elites and 1 challenger of 2

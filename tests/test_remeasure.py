@@ -312,24 +312,31 @@ def test_jobs_in_one_lockstep_run_equal_the_jobs_run_alone():
                              domain)
 
 
-def test_children_and_remeasures_share_one_lockstep_run_a_round(monkeypatch):
+def count_evaluations(monkeypatch) -> list[int]:
+    """From now on, the number of simulations of each lockstep run (``evaluate_actors``
+    call), appended to the returned list; the runs themselves are real."""
     from mmprl_rl import evaluation
 
-    base = preset("mmprl", "walker2d", "smoke")
-    config = _remeasuring(base.replace(emitter=base.emitter.replace(
-        iso_line=base.emitter.iso_line.replace(offspring=3))), top=3, per_round=2,
-        episodes=2)
-    calls = []
+    calls: list[int] = []
     real = evaluation.evaluate_actors
 
     def counting(template, params, envs, domain, **kwargs):
         calls.append(len(envs))
         return real(template, params, envs, domain, **kwargs)
 
+    monkeypatch.setattr(evaluation, "evaluate_actors", counting)
+    return calls
+
+
+def test_children_and_remeasures_share_one_lockstep_run_a_round(monkeypatch):
+    base = preset("mmprl", "walker2d", "smoke")
+    config = _remeasuring(base.replace(emitter=base.emitter.replace(
+        iso_line=base.emitter.iso_line.replace(offspring=3))), top=3, per_round=2,
+        episodes=2)
     emitter = config.emitter.build(config)
     try:
         archive, _ = _walker_archive([1.0, 5.0, 3.0])
-        monkeypatch.setattr(evaluation, "evaluate_actors", counting)
+        calls = count_evaluations(monkeypatch)
         candidates = emitter._driver_work(archive, emitter.offspring.propose(archive), 1)
         parts, (remeasured, stats, steps), challenged = candidates
         assert challenged is None  # remeasure.challengers is 0

@@ -225,10 +225,8 @@ class MMPRLEmitter(Emitter):
                 candidates, hold_stats = self.challengers.hold(candidates, archive)
                 offered, offer_stats = challenged
                 stats.update(hold_stats | offer_stats)
-                if offered is not None:
-                    remeasured = candidates.remeasured
+                if offered is not None:  # concatenate keeps the round's re-measures
                     candidates = Candidates.concatenate([candidates, offered])
-                    candidates.remeasured = remeasured
             for key, value in stats.items():
                 earlier = candidates.train_stats.get(key, 0.0) if key in COUNT_STATS else 0.0
                 candidates.train_stats[key] = earlier + value
@@ -260,11 +258,10 @@ class MMPRLEmitter(Emitter):
                               else (None, None))
         challenge_job = challengers.job() if challengers is not None else None
         jobs += [job for job in (measure_job, challenge_job) if job is not None]
-        template = offspring.actor_template if offspring is not None else None
-        if template is None:
-            template = (remeasure or challengers).actor_template
-        domain = (offspring or remeasure or challengers).domain
-        results = iter(evaluate_median_jobs(template, jobs, domain) if jobs else [])
+        runner = offspring if offspring is not None else remeasure  # challengers need it
+        assert runner is not None
+        results = iter(evaluate_median_jobs(runner.actor_template, jobs, runner.domain)
+                       if jobs else [])
         if children is not None and offspring is not None:
             parts.append(offspring.offer(children, *next(results), iteration=iteration))
         measured = None
