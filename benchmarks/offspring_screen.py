@@ -2,6 +2,7 @@
 
     python benchmarks/offspring_screen.py --map runs/walker_long_v2_s0/map --children 320
     python benchmarks/offspring_screen.py --map MAP --operator gaussian --std 0.01
+    python benchmarks/offspring_screen.py --map MAP --parents frontier
 
 Draws parents uniformly from the saved map, makes children with the iso+line operator
 (:func:`mmprl_rl.emitters.iso_line_parameters`, the default scales of
@@ -13,6 +14,12 @@ Prints the children's new cells and improved cells per child, their median dista
 the share that walks at least 5 m, and the seconds the evaluations took: compare the
 new cells per child with the rate at which a run's own candidates still found new cells
 (its ``metrics.csv``) to judge whether children are worth their episode.
+
+``--parents frontier`` draws each child's first parent ``x`` with a weight equal to the
+number of empty cells beside its cell (one step along one descriptor entry,
+:func:`empty_neighbour_counts`) instead of uniformly: do children of elites at the edge
+of the map find more new cells? (Measured on the Walker2D `long` map: no,
+docs/results.md "Parents at the frontier".)
 """
 
 from __future__ import annotations
@@ -23,8 +30,28 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def empty_neighbour_counts(cells: np.ndarray, grid_shape: tuple[int, ...]) -> np.ndarray:
+    """For each occupied cell (rows of grid coordinates), how many of its face
+    neighbours (one step up or down one coordinate, inside the grid) hold no elite."""
+    cells = np.asarray(cells, dtype=np.int64)
+    shape = np.asarray(grid_shape, dtype=np.int64)
+    occupied = set(np.ravel_multi_index(cells.T, grid_shape).tolist())
+    counts = np.zeros(len(cells), dtype=np.int64)
+    for dim in range(len(grid_shape)):
+        for step in (-1, 1):
+            moved = cells.copy()
+            moved[:, dim] += step
+            inside = (moved[:, dim] >= 0) & (moved[:, dim] < shape[dim])
+            flat = np.ravel_multi_index(moved[inside].T, grid_shape)
+            counts[inside] += np.array([f not in occupied for f in flat.tolist()],
+                                       dtype=np.int64)
+    return counts
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--iso-sigma", type=float, default=None)
     parser.add_argument("--line-sigma", type=float, default=None)
     parser.add_argument("--std", type=float, default=0.01, help="Gaussian mutation's std")
+    parser.add_argument("--parents", choices=("uniform", "frontier"), default="uniform",
+                        help="how the first parent is drawn (module docstring)")
     parser.add_argument("--batch", type=int, default=16, help="children run in lockstep")
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args(argv)
@@ -42,7 +71,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--children and --batch must be >= 1, got {args.children} and "
                      f"{args.batch}")
 
-    import numpy as np
     import torch
 
     from mmprl_rl.archive import GridArchive
@@ -65,12 +93,23 @@ def main(argv: list[str] | None = None) -> int:
     envs = BatchedDomainEnv(archive.domain, args.batch, scenario=task.get("scenario", "N"),
                             seed=args.seed + 1000, **task.get("task_kwargs", {})).envs
     best = {tuple(e.cell): e.performance for e in archive}
+    weights = None
+    if args.parents == "frontier":
+        counts = empty_neighbour_counts(archive.as_columns()["cell"], archive.grid_shape)
+        if counts.sum() == 0:
+            parser.error("--parents frontier: no elite of this map has an empty neighbour")
+        weights = torch.as_tensor(counts, dtype=torch.float64)
+        slots = [tuple(c) for c in archive.as_columns()["cell"].tolist()]
     new = improved = 0
     distances: list[float] = []
     seconds = 0.0
     while len(distances) < args.children:
         n = min(args.batch, args.children - len(distances))
-        first = archive.sample(n, generator=generator).snapshots["actor"]
+        if weights is None:
+            first = archive.sample(n, generator=generator).snapshots["actor"]
+        else:
+            drawn = torch.multinomial(weights, n, replacement=True, generator=generator)
+            first = torch.stack([archive.snapshot(slots[i])["actor"] for i in drawn.tolist()])
         if args.operator == "isoline":
             second = archive.sample(n, generator=generator).snapshots["actor"]
             children = iso_line_parameters(first, second, keys, iso_sigma=iso,
@@ -93,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             best[cell] = float(distance)
     walked = np.asarray(distances)
     what = (f"iso+line (iso {iso:g}, line {line:g})" if args.operator == "isoline"
-            else f"gaussian (std {args.std:g})")
+            else f"gaussian (std {args.std:g})") + f", {args.parents} parents"
     k = len(distances)
     print(f"{what} on {args.map} ({len(archive)} elites; scenario "
           f"{task.get('scenario', 'N')}, task {task.get('task_kwargs', {})}): {k} children, "

@@ -193,6 +193,18 @@ def test_offspring_screen_counts_each_childs_cell_once_and_leaves_the_map(tmp_pa
     with pytest.raises(SystemExit):
         screen.main(["--map", str(tmp_path / "map"), "--children", "0"])
     assert "--children and --batch must be >= 1, got 0 and 16" in capsys.readouterr().err
+    assert screen.main(["--map", str(tmp_path / "map"), "--children", "3", "--batch", "3",
+                        "--parents", "frontier"]) == 0
+    assert "3 children" in capsys.readouterr().out
+
+
+def test_offspring_screen_counts_the_empty_cells_beside_each_elite():
+    screen = _offspring_screen()
+    # a 3 x 4 grid holding (0, 0), (0, 1) and (1, 1)
+    cells = np.array([[0, 0], [0, 1], [1, 1]])
+    assert screen.empty_neighbour_counts(cells, (3, 4)).tolist() == [1, 1, 3]
+    # the grid's edge is not a neighbour: a lone corner cell has two
+    assert screen.empty_neighbour_counts(np.array([[2, 3]]), (3, 4)).tolist() == [2]
 
 
 def test_a_child_of_k_episodes_is_offered_as_its_median_episode(monkeypatch):
