@@ -18,8 +18,8 @@ new cells per child with the rate at which a run's own candidates still found ne
 ``--parents frontier`` draws each child's first parent ``x`` with a weight equal to the
 number of empty cells beside its cell (one step along one descriptor entry,
 :func:`empty_neighbour_counts`) instead of uniformly: do children of elites at the edge
-of the map find more new cells? (Measured on the Walker2D `long` map: no,
-docs/results.md "Parents at the frontier".)
+of the map find more new cells? (On the Walker2D `long` map: 1.75 times the new cells a
+child, from small counts; docs/results.md "Parents at the frontier".)
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def empty_neighbour_counts(cells: np.ndarray, grid_shape: tuple[int, ...]) -> np
     neighbours (one step up or down one coordinate, inside the grid) hold no elite."""
     cells = np.asarray(cells, dtype=np.int64)
     shape = np.asarray(grid_shape, dtype=np.int64)
-    occupied = set(np.ravel_multi_index(cells.T, grid_shape).tolist())
+    occupied = np.ravel_multi_index(cells.T, grid_shape)
     counts = np.zeros(len(cells), dtype=np.int64)
     for dim in range(len(grid_shape)):
         for step in (-1, 1):
@@ -49,8 +49,7 @@ def empty_neighbour_counts(cells: np.ndarray, grid_shape: tuple[int, ...]) -> np
             moved[:, dim] += step
             inside = (moved[:, dim] >= 0) & (moved[:, dim] < shape[dim])
             flat = np.ravel_multi_index(moved[inside].T, grid_shape)
-            counts[inside] += np.array([f not in occupied for f in flat.tolist()],
-                                       dtype=np.int64)
+            counts[inside] += ~np.isin(flat, occupied)
     return counts
 
 
@@ -95,11 +94,12 @@ def main(argv: list[str] | None = None) -> int:
     best = {tuple(e.cell): e.performance for e in archive}
     weights = None
     if args.parents == "frontier":
-        counts = empty_neighbour_counts(archive.as_columns()["cell"], archive.grid_shape)
+        cells = archive.as_columns()["cell"]
+        counts = empty_neighbour_counts(cells, archive.grid_shape)
         if counts.sum() == 0:
             parser.error("--parents frontier: no elite of this map has an empty neighbour")
         weights = torch.as_tensor(counts, dtype=torch.float64)
-        slots = [tuple(c) for c in archive.as_columns()["cell"].tolist()]
+        slots = [tuple(c) for c in cells.tolist()]
     new = improved = 0
     distances: list[float] = []
     seconds = 0.0
