@@ -17,7 +17,8 @@ new cells per child with the rate at which a run's own candidates still found ne
 
 ``--parents frontier`` draws each child's first parent ``x`` with a weight equal to the
 number of empty cells beside its cell (one step along one descriptor entry,
-:func:`empty_neighbour_counts`) instead of uniformly: do children of elites at the edge
+:meth:`~mmprl_rl.archive.GridArchive.empty_neighbours`, the emitter's
+``iso_line.parents = "frontier"``) instead of uniformly: do children of elites at the edge
 of the map find more new cells? (On the Walker2D `long` map: 1.75 times the new cells a
 child, from small counts; docs/results.md "Parents at the frontier".)
 """
@@ -34,23 +35,6 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-
-def empty_neighbour_counts(cells: np.ndarray, grid_shape: tuple[int, ...]) -> np.ndarray:
-    """For each occupied cell (rows of grid coordinates), how many of its face
-    neighbours (one step up or down one coordinate, inside the grid) hold no elite."""
-    cells = np.asarray(cells, dtype=np.int64)
-    shape = np.asarray(grid_shape, dtype=np.int64)
-    occupied = np.ravel_multi_index(cells.T, grid_shape)
-    counts = np.zeros(len(cells), dtype=np.int64)
-    for dim in range(len(grid_shape)):
-        for step in (-1, 1):
-            moved = cells.copy()
-            moved[:, dim] += step
-            inside = (moved[:, dim] >= 0) & (moved[:, dim] < shape[dim])
-            flat = np.ravel_multi_index(moved[inside].T, grid_shape)
-            counts[inside] += ~np.isin(flat, occupied)
-    return counts
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -94,22 +78,15 @@ def main(argv: list[str] | None = None) -> int:
     best = {tuple(e.cell): e.performance for e in archive}
     weights = None
     if args.parents == "frontier":
-        cells = archive.as_columns()["cell"]
-        counts = empty_neighbour_counts(cells, archive.grid_shape)
-        if counts.sum() == 0:
+        weights = archive.empty_neighbours()
+        if not weights.any():
             parser.error("--parents frontier: no elite of this map has an empty neighbour")
-        weights = torch.as_tensor(counts, dtype=torch.float64)
-        slots = [tuple(c) for c in cells.tolist()]
     new = improved = 0
     distances: list[float] = []
     seconds = 0.0
     while len(distances) < args.children:
         n = min(args.batch, args.children - len(distances))
-        if weights is None:
-            first = archive.sample(n, generator=generator).snapshots["actor"]
-        else:
-            drawn = torch.multinomial(weights, n, replacement=True, generator=generator)
-            first = torch.stack([archive.snapshot(slots[i])["actor"] for i in drawn.tolist()])
+        first = archive.sample(n, generator=generator, weights=weights).snapshots["actor"]
         if args.operator == "isoline":
             second = archive.sample(n, generator=generator).snapshots["actor"]
             children = iso_line_parameters(first, second, keys, iso_sigma=iso,

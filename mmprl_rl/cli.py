@@ -272,8 +272,9 @@ def describe(config: RunConfig, network: Any, *, preset: str,
         parts.append(f"{iso_line.offspring} iso+line children a round (iso "
                      f"{iso_line.iso_sigma:g}, line {iso_line.line_sigma:g}, "
                      + ("1 screening episode, the would-be elites the median of "
-                        f"{iso_line.episodes} fresh ones)" if iso_line.confirm else
-                        f"median of {iso_line.episodes} episodes)"))
+                        f"{iso_line.episodes} fresh ones" if iso_line.confirm else
+                        f"median of {iso_line.episodes} episodes")
+                     + f", {iso_line.parents} parents)")
     remeasure = getattr(emitter, "remeasure", None)
     if remeasure is not None and remeasure.top > 0:
         parts.append(f"the top {remeasure.top} elites re-measured once, up to "

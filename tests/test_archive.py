@@ -256,6 +256,43 @@ def test_sample_is_uniform_over_elites():
                                   archive.performance_grid()[tuple(sample.cells.T)])
 
 
+def test_weighted_sample_follows_the_weights_and_never_draws_a_zero_weight():
+    stats = pytest.importorskip("scipy.stats")
+    archive = make_archive()
+    cells = [(0, 0), (1, 2), (3, 1), (2, 3)]
+    archive.add(random_snapshots(4, 0), [4.0, 3.0, 2.0, 1.0],
+                np.stack([centre(SPACE2, c) for c in cells]))
+    slot_of = {tuple(c): k for k, c in enumerate(archive.as_columns()["cell"].tolist())}
+    weights = np.zeros(4)
+    weights[[slot_of[c] for c in cells]] = [0.0, 1.0, 2.0, 3.0]
+    draws = 6_000
+    sample = archive.sample(draws, generator=torch.Generator().manual_seed(7),
+                            weights=weights)
+    counts = np.bincount([slot_of[tuple(c)] for c in sample.cells.tolist()], minlength=4)
+    counts = counts[[slot_of[c] for c in cells]]
+    assert counts[0] == 0  # the zero-weight elite is never drawn
+    result = stats.chisquare(counts[1:], f_exp=draws * np.array([1, 2, 3]) / 6)
+    assert result.pvalue > 1e-3, counts
+    with pytest.raises(ValueError, match=r"weights of shape \[3\] for 4 elites"):
+        archive.sample(2, generator=torch.Generator(), weights=[1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="finite and >= 0 with one > 0, got min -1"):
+        archive.sample(2, generator=torch.Generator(), weights=[1.0, -1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="finite and >= 0 with one > 0, got min 0, max 0"):
+        archive.sample(2, generator=torch.Generator(), weights=np.zeros(4))
+
+
+def test_empty_neighbours_count_the_empty_face_neighbours_inside_the_grid():
+    archive = make_archive()
+    assert archive.empty_neighbours().tolist() == []
+    cells = [(0, 0), (0, 1), (1, 1), (3, 3)]
+    archive.add(random_snapshots(4, 0), [1.0] * 4, np.stack([centre(SPACE2, c) for c in cells]))
+    counts = dict(zip(map(tuple, archive.as_columns()["cell"].tolist()),
+                      archive.empty_neighbours().tolist(), strict=True))
+    # (0, 1) has (0, 0) and (1, 1) beside it: only (0, 2) is empty; the grid's edge is no
+    # neighbour: the lone corner (3, 3) has two
+    assert counts == {(0, 0): 1, (0, 1): 1, (1, 1): 3, (3, 3): 2}
+
+
 def test_sample_is_reproducible_and_loads_into_actor_and_critic():
     archive = make_archive()
     actors = [build_actor(TINY) for _ in range(3)]

@@ -198,13 +198,58 @@ def test_offspring_screen_counts_each_childs_cell_once_and_leaves_the_map(tmp_pa
     assert "3 children" in capsys.readouterr().out
 
 
-def test_offspring_screen_counts_the_empty_cells_beside_each_elite():
-    screen = _offspring_screen()
-    # a 3 x 4 grid holding (0, 0), (0, 1) and (1, 1)
-    cells = np.array([[0, 0], [0, 1], [1, 1]])
-    assert screen.empty_neighbour_counts(cells, (3, 4)).tolist() == [1, 1, 3]
-    # the grid's edge is not a neighbour: a lone corner cell has two
-    assert screen.empty_neighbour_counts(np.array([[2, 3]]), (3, 4)).tolist() == [2]
+def _tagged_archive(config: RunConfig, cells: list[np.ndarray]) -> GridArchive:
+    """A Walker2D map whose elite ``k`` (slot order) has a critic tagged ``k``."""
+    network = run_network(config)
+    archive = GridArchive(load_domain("walker2d").DESCRIPTOR_SPACE, network_config=network,
+                          domain="walker2d")
+    space = archive.descriptor_space
+    for k, cell in enumerate(cells):
+        snapshot = snapshot_template(network)
+        snapshot["critic"]["module", "obs_branch", "weight"][0, 0] = float(k)
+        archive.add_single(snapshot, 1.0, space.value(cell))
+    return archive
+
+
+def test_frontier_parents_never_draw_an_elite_without_an_empty_neighbour(monkeypatch):
+    config = preset("mmprl", "walker2d", "smoke")
+    # one elite in the middle of the grid and its 12 face neighbours: the middle one has
+    # no empty neighbour, each of the others 11
+    middle = np.full(6, 2)
+    cells = [middle] + [middle + step * np.eye(6, dtype=np.int64)[d]
+                        for d in range(6) for step in (-1, 1)]
+    archive = _tagged_archive(config, cells)
+    assert archive.empty_neighbours().tolist() == [0] + [11] * 12
+
+    def first_parents(parents: str) -> list[int]:
+        # no noise, no line step: a child is its first parent, critic and actor
+        offspring = IsoLineOffspring(config, IsoLineConfig(
+            offspring=64, iso_sigma=0.0, line_sigma=0.0, parents=parents))
+        children = offspring.propose(archive)
+        return [int(t) for t in children["critic"]["module", "obs_branch", "weight"][:, 0, 0]]
+
+    frontier, uniform = first_parents("frontier"), first_parents("uniform")
+    assert 0 not in frontier and len(set(frontier)) >= 8
+    assert 0 in uniform  # (12/13)^64 = 0.6 %: the middle elite is drawn when uniform
+    # a map with no empty neighbour anywhere (a full grid, here pretended) draws uniformly
+    monkeypatch.setattr(archive, "empty_neighbours", lambda: np.zeros(13, dtype=np.int64))
+    assert 0 in first_parents("frontier")
+
+
+def test_frontier_parents_are_checked_described_and_resume_bit_exact(tmp_path):
+    with pytest.raises(ValueError, match="iso_line.parents must be one of uniform, "
+                                         "frontier, got 'edge'"):
+        IsoLineConfig(offspring=1, parents="edge")
+    base = preset("mmprl", "walker2d", "smoke")
+    config = base.replace(
+        emitter=base.emitter.replace(iso_line=IsoLineConfig(offspring=3, parents="frontier")),
+        loop=base.loop.replace(total_map_updates=20, checkpoint_every=2))
+    assert ("3 iso+line children a round (iso 0.005, line 0.05, median of 1 episodes, "
+            "frontier parents)" in describe(config, run_network(config), preset="smoke"))
+    whole, resumed = whole_twin_and_resumed(config, tmp_path, checkpoint_after=2, lost=1)
+    resumed.run(progress=False)
+    _archives_equal(whole.archive, resumed.archive)
+    assert resumed.env_steps == whole.env_steps
 
 
 def test_a_child_of_k_episodes_is_offered_as_its_median_episode(monkeypatch):
@@ -301,9 +346,9 @@ def test_confirmed_children_same_seed_same_map_resume_and_refuse_other_layouts(t
         IsoLineConfig(offspring=1, confirm="yes")
     network = run_network(config)
     assert ("3 iso+line children a round (iso 0.005, line 0.05, 1 screening episode, the "
-            "would-be elites the median of 2 fresh ones)"
+            "would-be elites the median of 2 fresh ones, uniform parents)"
             in describe(config, network, preset="smoke"))
-    assert ("(iso 0.005, line 0.05, median of 1 episodes)"
+    assert ("(iso 0.005, line 0.05, median of 1 episodes, uniform parents)"
             in describe(plain, network, preset="smoke"))
 
 

@@ -595,16 +595,22 @@ class GridArchive:
 
     # -- reading --------------------------------------------------------------------------
 
-    def sample(self, n: int, *, generator: torch.Generator) -> Sample:
-        """``n`` elites drawn uniformly at random with replacement (Algorithm 1's
-        ``random_selection_from_map``).
+    def sample(self, n: int, *, generator: torch.Generator,
+               weights: np.ndarray | Sequence[float] | None = None) -> Sample:
+        """``n`` elites drawn at random with replacement: uniformly (Algorithm 1's
+        ``random_selection_from_map``), or in proportion to ``weights``.
 
         Args:
             n: Number of draws (>= 1).
             generator: Source of randomness (``torch.Generator``; seeded by the caller).
+            weights: One finite weight >= 0 per elite in slot order (the order of
+                :meth:`as_columns`, e.g. :meth:`empty_neighbours`), not all zero; None
+                draws uniformly.
 
         Raises:
             EmptyArchiveError: the archive has no elite.
+            ValueError: If ``weights`` has another length, a negative or non-finite
+                entry, or no positive one.
         """
         if not isinstance(n, int | np.integer) or n < 1:
             raise ValueError(f"n must be a positive int, got {n!r}")
@@ -613,8 +619,19 @@ class GridArchive:
                             f"{type(generator).__name__}")
         if self.empty:
             raise EmptyArchiveError("cannot sample from an empty archive: add elites first")
-        slots = torch.randint(0, len(self), (int(n),), generator=generator,
-                              device=generator.device).cpu().numpy()
+        if weights is None:
+            slots = torch.randint(0, len(self), (int(n),), generator=generator,
+                                  device=generator.device).cpu().numpy()
+        else:
+            w = np.asarray(weights, dtype=np.float64)
+            if w.shape != (len(self),):
+                raise ValueError(f"sample: weights of shape {list(w.shape)} for "
+                                 f"{len(self)} elites; one weight per elite is needed")
+            if not (np.isfinite(w).all() and (w >= 0).all() and (w > 0).any()):
+                raise ValueError(f"sample: weights must be finite and >= 0 with one > 0, "
+                                 f"got min {w.min():g}, max {w.max():g}")
+            slots = torch.multinomial(torch.as_tensor(w), int(n), replacement=True,
+                                      generator=generator).numpy()
         return Sample(snapshots=self._storage.read(slots),
                       cells=self._coords(self._fields["cell"][slots]),
                       performance=self._fields["performance"][slots].copy())
@@ -663,6 +680,22 @@ class GridArchive:
             if self._version != version:
                 raise RuntimeError("the archive was modified during iteration")
             yield self._elite(slot, with_snapshot=True)
+
+    def empty_neighbours(self) -> np.ndarray:
+        """For each elite in slot order, how many of its cell's face neighbours (one step
+        up or down one grid coordinate, inside the grid) hold no elite: 0 for an elite
+        surrounded by the map, up to ``2 * ndim`` for a lone one."""
+        cells = self._coords(self._fields["cell"][: len(self)])
+        occupied = self._fields["cell"][: len(self)]
+        counts = np.zeros(len(cells), dtype=np.int64)
+        for dim, size in enumerate(self.grid_shape):
+            for step in (-1, 1):
+                moved = cells.copy()
+                moved[:, dim] += step
+                inside = (moved[:, dim] >= 0) & (moved[:, dim] < size)
+                flat = np.ravel_multi_index(tuple(moved[inside].T), self.grid_shape)
+                counts[inside] += ~np.isin(flat, occupied)
+        return counts
 
     # -- stats and views ------------------------------------------------------------------
 

@@ -37,6 +37,17 @@ entered. In the Walker2D demo's 500 rounds, 16 confirmed children a round entere
 more run time (docs/results.md, "Confirmed children"). It stays an option, off by
 default.
 
+Both parents are drawn uniformly from the map (``parents = "uniform"``, Algorithm 1's
+``random_selection_from_map``). A child lands near its first parent, so late in a run,
+when new cells come slowly, ``parents = "frontier"`` draws the first parent ``x`` with a
+weight equal to the number of empty cells beside its cell
+(:meth:`~mmprl_rl.archive.GridArchive.empty_neighbours`; uniformly when no elite has an
+empty neighbour): a selection towards the edge of the map, in the spirit of the
+score-weighted selectors of Cully & Demiris (2018). The second
+parent ``y``, which only sets the line's direction, stays uniform. On the frozen final
+Walker2D `long` map it gave 1.75 times the new cells a child (docs/results.md, "Parents
+at the frontier").
+
 The map stores an actor AND a critic per elite (Algorithm 1); a child carries the critic
 of its first parent ``x``, the critic an agent that later starts from the child's cell
 will resume with.
@@ -73,6 +84,9 @@ if TYPE_CHECKING:
 
 __all__ = ["IsoLineConfig", "IsoLineOffspring", "iso_line_parameters"]
 
+# How a child's first parent is drawn (IsoLineConfig.parents).
+PARENT_RULES = ("uniform", "frontier")
+
 # The fields of the episode a child is offered as (the rest are counted, not offered).
 _OFFERED = ("performance", "raw_descriptor", "episode_return")
 
@@ -91,6 +105,8 @@ class IsoLineConfig(Config):
             episodes of a child that passed the screen.
         confirm: Screen every child with one episode first and run ``episodes`` fresh
             ones only for the children that would enter the map (module docstring).
+        parents: How the first parent is drawn: ``"uniform"`` (Algorithm 1) or
+            ``"frontier"``, weighted by its cell's empty neighbours (module docstring).
     """
 
     offspring: int = 0
@@ -98,6 +114,7 @@ class IsoLineConfig(Config):
     line_sigma: float = 0.05
     episodes: int = 1
     confirm: bool = False
+    parents: str = "uniform"
 
     def __post_init__(self) -> None:
         if self.offspring < 0:
@@ -106,6 +123,9 @@ class IsoLineConfig(Config):
             raise ValueError(f"iso_line.episodes must be >= 1, got {self.episodes}")
         if not isinstance(self.confirm, bool):
             raise ValueError(f"iso_line.confirm must be true or false, got {self.confirm!r}")
+        if self.parents not in PARENT_RULES:
+            raise ValueError(f"iso_line.parents must be one of {', '.join(PARENT_RULES)}, "
+                             f"got {self.parents!r}")
         for name in ("iso_sigma", "line_sigma"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
@@ -146,8 +166,9 @@ def iso_line_parameters(first: TensorDictBase, second: TensorDictBase,
 class IsoLineOffspring:
     """Makes and evaluates a round's iso+line children of the map's elites.
 
-    Parents are drawn uniformly from the map as it stood before the round (two
-    independent draws per child), from this object's own generator, and each child runs
+    Parents are drawn from the map as it stood before the round (two independent draws
+    per child; the first one weighted with ``parents = "frontier"``), from this object's
+    own generator, and each child runs
     ``episodes`` noise-free episodes in simulations of its own, seeded apart from the
     agents' simulations: the children depend on the seed and the map only, not on the
     backend. With ``confirm``, child ``i`` screens in simulation ``i`` and confirms in
@@ -179,7 +200,11 @@ class IsoLineOffspring:
         if archive.empty:
             return None
         cfg = self.config
-        first = archive.sample(cfg.offspring, generator=self.generator).snapshots
+        weights = archive.empty_neighbours() if cfg.parents == "frontier" else None
+        if weights is not None and not weights.any():
+            weights = None  # no elite has an empty neighbour: uniform
+        first = archive.sample(cfg.offspring, generator=self.generator,
+                               weights=weights).snapshots
         second = archive.sample(cfg.offspring, generator=self.generator).snapshots
         actors = iso_line_parameters(first["actor"], second["actor"], self._keys,
                                      iso_sigma=cfg.iso_sigma, line_sigma=cfg.line_sigma,
