@@ -685,8 +685,8 @@ class GridArchive:
         """For each elite in slot order, how many of its cell's face neighbours (one step
         up or down one grid coordinate, inside the grid) hold no elite: 0 for an elite
         surrounded by the map, up to ``2 * ndim`` for a lone one."""
-        cells = self._coords(self._fields["cell"][: len(self)])
         occupied = self._fields["cell"][: len(self)]
+        cells = self._coords(occupied)
         counts = np.zeros(len(cells), dtype=np.int64)
         for dim, size in enumerate(self.grid_shape):
             for step in (-1, 1):
