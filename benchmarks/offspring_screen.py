@@ -3,6 +3,7 @@
     python benchmarks/offspring_screen.py --map runs/walker_long_v2_s0/map --children 320
     python benchmarks/offspring_screen.py --map MAP --operator gaussian --std 0.01
     python benchmarks/offspring_screen.py --map MAP --parents frontier
+    python benchmarks/offspring_screen.py --map MAP --operator pg --pg-steps 100
 
 Draws parents uniformly from the saved map, makes children with the iso+line operator
 (:func:`mmprl_rl.emitters.iso_line_parameters`, the default scales of
@@ -41,12 +42,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--map", required=True, help="a saved map directory")
     parser.add_argument("--children", type=int, default=320, help="children to evaluate")
-    parser.add_argument("--operator", choices=("isoline", "gaussian"), default="isoline")
+    parser.add_argument("--operator", choices=("isoline", "gaussian", "pg"), default="isoline")
     parser.add_argument("--iso-sigma", type=float, default=None)
     parser.add_argument("--line-sigma", type=float, default=None)
     parser.add_argument("--std", type=float, default=0.01, help="Gaussian mutation's std")
     parser.add_argument("--parents", choices=("uniform", "frontier"), default="uniform",
                         help="how the first parent is drawn (module docstring)")
+    parser.add_argument("--pg-steps", type=int, default=100, help="pg: Adam steps a child")
+    parser.add_argument("--pg-lr", type=float, default=1e-3, help="pg: the actor's step size")
+    parser.add_argument("--pg-batch", type=int, default=256, help="pg: states a step")
+    parser.add_argument("--pg-state-policies", type=int, default=32,
+                        help="pg: elites whose episode gives the states")
     parser.add_argument("--batch", type=int, default=16, help="children run in lockstep")
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args(argv)
@@ -76,6 +82,10 @@ def main(argv: list[str] | None = None) -> int:
     envs = BatchedDomainEnv(archive.domain, args.batch, scenario=task.get("scenario", "N"),
                             seed=args.seed + 1000, **task.get("task_kwargs", {})).envs
     best = {tuple(e.cell): e.performance for e in archive}
+    states = None
+    if args.operator == "pg":
+        states = episode_states(archive, actor, domain, envs, args.pg_state_policies,
+                                generator=generator)
     weights = None
     if args.parents == "frontier":
         weights = archive.empty_neighbours()
@@ -86,8 +96,13 @@ def main(argv: list[str] | None = None) -> int:
     seconds = 0.0
     while len(distances) < args.children:
         n = min(args.batch, args.children - len(distances))
-        first = archive.sample(n, generator=generator, weights=weights).snapshots["actor"]
-        if args.operator == "isoline":
+        parents = archive.sample(n, generator=generator, weights=weights).snapshots
+        first = parents["actor"]
+        if args.operator == "pg":
+            children = policy_gradient_children(parents, archive.network_config, states,
+                                                steps=args.pg_steps, lr=args.pg_lr,
+                                                batch=args.pg_batch, generator=generator)
+        elif args.operator == "isoline":
             second = archive.sample(n, generator=generator).snapshots["actor"]
             children = iso_line_parameters(first, second, keys, iso_sigma=iso,
                                            line_sigma=line, generator=generator)
@@ -108,8 +123,12 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             best[cell] = float(distance)
     walked = np.asarray(distances)
-    what = (f"iso+line (iso {iso:g}, line {line:g})" if args.operator == "isoline"
-            else f"gaussian (std {args.std:g})") + f", {args.parents} parents"
+    what = {"isoline": f"iso+line (iso {iso:g}, line {line:g})",
+            "gaussian": f"gaussian (std {args.std:g})",
+            "pg": f"policy gradient on the parent's critic ({args.pg_steps} steps, lr "
+                  f"{args.pg_lr:g}, batch {args.pg_batch}, states of "
+                  f"{args.pg_state_policies} elites' episodes)"}[args.operator]
+    what += f", {args.parents} parents"
     k = len(distances)
     print(f"{what} on {args.map} ({len(archive)} elites; scenario "
           f"{task.get('scenario', 'N')}, task {task.get('task_kwargs', {})}): {k} children, "
@@ -118,6 +137,63 @@ def main(argv: list[str] | None = None) -> int:
           f"child {np.median(walked):.2f} m, {np.mean(walked >= 5):.0%} walk >= 5 m; "
           f"evaluation {seconds:.1f} s ({seconds / k:.3f} s a child)")
     return 0
+
+
+def episode_states(archive, actor, domain, envs, policies: int, *, generator):
+    """The observations of one noise-free episode of each of ``policies`` random elites."""
+    import torch
+
+    from mmprl_rl.evaluation import StackedActor
+
+    net = getattr(actor, "module", actor)
+    out = []
+    for start in range(0, policies, len(envs)):
+        n = min(len(envs), policies - start)
+        params = archive.sample(n, generator=generator).snapshots["actor"]
+        policy = StackedActor(net, params.get("module") if "module" in params.keys()
+                              else params)
+        obs = np.stack([env.reset().observation["observation"] for env in envs[:n]])
+        active = np.ones(n, dtype=bool)
+        for _ in range(domain.EPISODE_STEPS):
+            out.append(obs[active].copy())
+            actions = policy(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+            for i in np.flatnonzero(active):
+                try:
+                    ts = envs[i].step(actions[i].astype(np.float64))
+                except Exception:  # a diverged simulation: its episode ends
+                    active[i] = False
+                    continue
+                obs[i] = ts.observation["observation"]
+                active[i] = not ts.last()
+            if not active.any():
+                break
+    return torch.as_tensor(np.concatenate(out), dtype=torch.float32)
+
+
+def policy_gradient_children(parents, network_config, states, *, steps: int, lr: float,
+                             batch: int, generator):
+    """Each parent's actor after ``steps`` Adam steps on ``-Q(s, mu(s))`` of its critic."""
+    import torch
+    from tensordict import TensorDict
+
+    from mmprl_rl.networks import actor_from_params, critic_from_params
+
+    children = []
+    for i in range(parents.batch_size[0]):
+        actor = actor_from_params(network_config, parents[i]["actor"].clone())
+        critic = critic_from_params(network_config, parents[i]["critic"])
+        critic.requires_grad_(False)
+        net, q = getattr(actor, "module", actor), critic.module
+        optimiser = torch.optim.Adam(net.parameters(), lr=lr)
+        for _ in range(steps):
+            rows = torch.randint(len(states), (batch,), generator=generator)
+            s = states[rows]
+            loss = -q(s, net(s)).mean()
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+        children.append(TensorDict.from_module(actor).detach().clone())
+    return torch.stack(children)
 
 
 if __name__ == "__main__":

@@ -22,8 +22,10 @@ from mmprl_rl.emitters.gaussian import parameter_keys
 from mmprl_rl.envs import load_domain
 from mmprl_rl.evaluation import EvaluationResult
 from mmprl_rl.networks import (
+    actor_from_params,
     build_actor,
     build_critic,
+    critic_from_params,
     domain_network,
     run_network,
     snapshot_template,
@@ -196,6 +198,35 @@ def test_offspring_screen_counts_each_childs_cell_once_and_leaves_the_map(tmp_pa
     assert screen.main(["--map", str(tmp_path / "map"), "--children", "3", "--batch", "3",
                         "--parents", "frontier"]) == 0
     assert "3 children" in capsys.readouterr().out
+    assert screen.main(["--map", str(tmp_path / "map"), "--children", "2", "--batch", "2",
+                        "--operator", "pg", "--pg-steps", "2", "--pg-state-policies",
+                        "1"]) == 0
+    assert "2 children" in capsys.readouterr().out
+
+
+def test_policy_gradient_children_climb_their_parents_own_critic():
+    config = preset("mmprl", "walker2d", "smoke")
+    network = run_network(config)
+    archive = _tagged_archive(config, [np.full(6, 1), np.full(6, 3)])
+    parents = archive.sample(2, generator=torch.Generator().manual_seed(0)).snapshots
+    states = torch.randn(512, network.obs_dim, generator=torch.Generator().manual_seed(1))
+    screen = _offspring_screen()
+
+    def mean_q(snapshot, actor_params):
+        actor = actor_from_params(network, actor_params).module
+        critic = critic_from_params(network, snapshot["critic"]).module
+        with torch.no_grad():
+            return float(critic(states, actor(states)).mean())
+
+    same = screen.policy_gradient_children(parents, network, states, steps=0, lr=1e-2,
+                                           batch=64, generator=torch.Generator())
+    assert (same == parents["actor"]).all()
+    children = screen.policy_gradient_children(parents, network, states, steps=50, lr=1e-2,
+                                               batch=64, generator=torch.Generator())
+    for i in range(2):
+        before, after = mean_q(parents[i], parents[i]["actor"]), mean_q(parents[i],
+                                                                         children[i])
+        assert after > before + 0.01, (i, before, after)  # each child climbs its own Q
 
 
 def _tagged_archive(config: RunConfig, cells: list[np.ndarray]) -> GridArchive:
