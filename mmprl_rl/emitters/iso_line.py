@@ -45,8 +45,9 @@ weight equal to the number of empty cells beside its cell
 empty neighbour): a selection towards the edge of the map, in the spirit of the
 score-weighted selectors of Cully & Demiris (2018). The second
 parent ``y``, which only sets the line's direction, stays uniform. On the frozen final
-Walker2D `long` map it gave 1.75 times the new cells a child (docs/results.md, "Parents
-at the frontier").
+Walker2D `long` map it gave 1.75 times the new cells a child, but in the Walker2D demo
++8 % elites on one seed and -8 % on another, with shorter best walkers on both
+(docs/results.md, "Parents at the frontier"): an option, off by default.
 
 The map stores an actor AND a critic per elite (Algorithm 1); a child carries the critic
 of its first parent ``x``, the critic an agent that later starts from the child's cell
