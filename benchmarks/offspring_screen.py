@@ -31,8 +31,19 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from types import ModuleType
+
+    import torch
+    from tensordict import TensorDictBase
+    from torch import nn
+
+    from mmprl_rl.archive import GridArchive
+    from mmprl_rl.networks import NetworkConfig
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -59,6 +70,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.children < 1 or args.batch < 1:
         parser.error(f"--children and --batch must be >= 1, got {args.children} and "
                      f"{args.batch}")
+    if args.pg_steps < 0 or args.pg_batch < 1 or args.pg_state_policies < 1 or not args.pg_lr > 0:
+        parser.error(f"--pg-steps must be >= 0, --pg-batch and --pg-state-policies >= 1 and "
+                     f"--pg-lr > 0, got {args.pg_steps}, {args.pg_batch}, "
+                     f"{args.pg_state_policies} and {args.pg_lr:g}")
 
     import torch
 
@@ -139,9 +154,11 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def episode_states(archive, actor, domain, envs, policies: int, *, generator):
+def episode_states(archive: GridArchive, actor: nn.Module, domain: ModuleType,
+                   envs: list, policies: int, *, generator: torch.Generator) -> torch.Tensor:
     """The observations of one noise-free episode of each of ``policies`` random elites."""
     import torch
+    from dm_control.rl.control import PhysicsError
 
     from mmprl_rl.evaluation import StackedActor
 
@@ -160,7 +177,7 @@ def episode_states(archive, actor, domain, envs, policies: int, *, generator):
             for i in np.flatnonzero(active):
                 try:
                     ts = envs[i].step(actions[i].astype(np.float64))
-                except Exception:  # a diverged simulation: its episode ends
+                except PhysicsError:  # a diverged simulation: its episode ends
                     active[i] = False
                     continue
                 obs[i] = ts.observation["observation"]
@@ -170,8 +187,9 @@ def episode_states(archive, actor, domain, envs, policies: int, *, generator):
     return torch.as_tensor(np.concatenate(out), dtype=torch.float32)
 
 
-def policy_gradient_children(parents, network_config, states, *, steps: int, lr: float,
-                             batch: int, generator):
+def policy_gradient_children(parents: TensorDictBase, network_config: NetworkConfig,
+                             states: torch.Tensor, *, steps: int, lr: float, batch: int,
+                             generator: torch.Generator) -> TensorDictBase:
     """Each parent's actor after ``steps`` Adam steps on ``-Q(s, mu(s))`` of its critic."""
     import torch
     from tensordict import TensorDict

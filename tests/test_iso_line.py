@@ -202,6 +202,10 @@ def test_offspring_screen_counts_each_childs_cell_once_and_leaves_the_map(tmp_pa
                         "--operator", "pg", "--pg-steps", "2", "--pg-state-policies",
                         "1"]) == 0
     assert "2 children" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        screen.main(["--map", str(tmp_path / "map"), "--operator", "pg", "--pg-steps", "-1"])
+    assert ("--pg-steps must be >= 0, --pg-batch and --pg-state-policies >= 1 and --pg-lr "
+            "> 0, got -1, 256, 32 and 0.001") in capsys.readouterr().err
 
 
 def test_policy_gradient_children_climb_their_parents_own_critic():
