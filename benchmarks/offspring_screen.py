@@ -158,32 +158,14 @@ def episode_states(archive: GridArchive, actor: nn.Module, domain: ModuleType,
                    envs: list, policies: int, *, generator: torch.Generator) -> torch.Tensor:
     """The observations of one noise-free episode of each of ``policies`` random elites."""
     import torch
-    from dm_control.rl.control import PhysicsError
 
-    from mmprl_rl.evaluation import StackedActor
+    from mmprl_rl.evaluation import evaluate_actors
 
-    net = getattr(actor, "module", actor)
-    out = []
+    out: list[np.ndarray] = []
     for start in range(0, policies, len(envs)):
         n = min(len(envs), policies - start)
         params = archive.sample(n, generator=generator).snapshots["actor"]
-        policy = StackedActor(net, params.get("module") if "module" in params.keys()
-                              else params)
-        obs = np.stack([env.reset().observation["observation"] for env in envs[:n]])
-        active = np.ones(n, dtype=bool)
-        for _ in range(domain.EPISODE_STEPS):
-            out.append(obs[active].copy())
-            actions = policy(torch.as_tensor(obs, dtype=torch.float32)).numpy()
-            for i in np.flatnonzero(active):
-                try:
-                    ts = envs[i].step(actions[i].astype(np.float64))
-                except PhysicsError:  # a diverged simulation: its episode ends
-                    active[i] = False
-                    continue
-                obs[i] = ts.observation["observation"]
-                active[i] = not ts.last()
-            if not active.any():
-                break
+        evaluate_actors(actor, params, envs[:n], domain, observations=out)
     return torch.as_tensor(np.concatenate(out), dtype=torch.float32)
 
 

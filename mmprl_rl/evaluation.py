@@ -136,6 +136,7 @@ def evaluate_actors(
     domain: ModuleType,
     *,
     max_steps: int | None = None,
+    observations: list[np.ndarray] | None = None,
 ) -> EvaluationResult:
     """Runs each of ``k`` actors for one episode in its own simulation.
 
@@ -148,6 +149,9 @@ def evaluate_actors(
         envs: ``k`` dm_control environments of the domain (reset here).
         domain: The domain module (for ``raw_descriptor`` and ``EPISODE_STEPS``).
         max_steps: Episode length cap; defaults to the domain's ``EPISODE_STEPS``.
+        observations: If given, each step appends to it the observations the actors
+            still running act on, ``(running, obs_dim)`` in actor order (the states an
+            episode visits, e.g. for a critic).
 
     Returns:
         The per-actor :class:`EvaluationResult`. A simulation that diverges during the
@@ -186,6 +190,8 @@ def evaluate_actors(
     for _ in range(max_steps):
         if not active.any():
             break
+        if observations is not None:
+            observations.append(obs_arr[active].copy())
         actions = policy(torch.as_tensor(obs_arr, dtype=torch.float32)).numpy()
         for i in np.flatnonzero(active):
             try:

@@ -77,13 +77,20 @@ def test_lockstep_evaluation_equals_one_actor_at_a_time():
     actors = [build_actor(cfg) for _ in range(3)]
     params = TensorDict.stack([TensorDict.from_module(a) for a in actors])
     envs = [make_dm_env("walker2d", seed=100 + i) for i in range(3)]
-    result = evaluate_actors(actors[0], params, envs, walker2d, max_steps=200)
+    observed: list[np.ndarray] = []
+    result = evaluate_actors(actors[0], params, envs, walker2d, max_steps=200,
+                             observations=observed)
     for i, actor in enumerate(actors):
         env = make_dm_env("walker2d", seed=100 + i)
         ts = env.reset()
         x0 = ts.observation["x_position"][0]
         behavior, total, steps = [], 0.0, 0
         while steps < 200:
+            # step t's observations are those of the actors still running, in actor order
+            running = np.flatnonzero(result.steps > steps)
+            # (the lockstep actions agree with one actor's up to float32 rounding)
+            np.testing.assert_allclose(observed[steps][np.searchsorted(running, i)],
+                                       ts.observation["observation"], rtol=1e-5, atol=1e-5)
             obs = torch.as_tensor(ts.observation["observation"], dtype=torch.float32)
             with torch.no_grad():
                 action = actor.module(obs).numpy().astype(np.float64)
@@ -94,6 +101,7 @@ def test_lockstep_evaluation_equals_one_actor_at_a_time():
             if ts.last():
                 break
         assert result.steps[i] == steps
+        assert len(observed) == result.steps.max()
         assert result.performance[i] == pytest.approx(ts.observation["x_position"][0] - x0,
                                                       abs=1e-6)
         assert result.episode_return[i] == pytest.approx(total, rel=1e-5)
