@@ -161,39 +161,32 @@ def episode_states(archive: GridArchive, actor: nn.Module, domain: ModuleType,
 
     from mmprl_rl.evaluation import evaluate_actors
 
-    out: list[np.ndarray] = []
+    out: list[torch.Tensor] = []
     for start in range(0, policies, len(envs)):
         n = min(len(envs), policies - start)
         params = archive.sample(n, generator=generator).snapshots["actor"]
-        evaluate_actors(actor, params, envs[:n], domain, observations=out)
-    return torch.as_tensor(np.concatenate(out), dtype=torch.float32)
+        episodes = evaluate_actors(actor, params, envs[:n], domain,
+                                   transitions=True).transitions
+        # step by step, the running episodes in order (the rows' order of earlier screens)
+        out += [e["observation"][t] for t in range(max(len(e) for e in episodes))
+                for e in episodes if len(e) > t]
+    return torch.stack(out)
 
 
 def policy_gradient_children(parents: TensorDictBase, network_config: NetworkConfig,
                              states: torch.Tensor, *, steps: int, lr: float, batch: int,
                              generator: torch.Generator) -> TensorDictBase:
-    """Each parent's actor after ``steps`` Adam steps on ``-Q(s, mu(s))`` of its critic."""
+    """Each parent's actor after ``steps`` Adam steps on ``-Q(s, mu(s))`` of its own
+    critic (:func:`~mmprl_rl.emitters.policy_gradient_actors`), each step on ``batch``
+    states drawn from ``states``."""
     import torch
-    from tensordict import TensorDict
 
-    from mmprl_rl.networks import actor_from_params, critic_from_params
+    from mmprl_rl.emitters import policy_gradient_actors
 
-    children = []
-    for i in range(parents.batch_size[0]):
-        actor = actor_from_params(network_config, parents[i]["actor"].clone())
-        critic = critic_from_params(network_config, parents[i]["critic"])
-        critic.requires_grad_(False)
-        net, q = getattr(actor, "module", actor), critic.module
-        optimiser = torch.optim.Adam(net.parameters(), lr=lr)
-        for _ in range(steps):
-            rows = torch.randint(len(states), (batch,), generator=generator)
-            s = states[rows]
-            loss = -q(s, net(s)).mean()
-            optimiser.zero_grad()
-            loss.backward()
-            optimiser.step()
-        children.append(TensorDict.from_module(actor).detach().clone())
-    return torch.stack(children)
+    m = parents.batch_size[0]
+    rows = torch.randint(len(states), (steps, m, batch), generator=generator)
+    return policy_gradient_actors(parents["actor"], parents["critic"], network_config,
+                                  states[rows], lr=lr)
 
 
 if __name__ == "__main__":

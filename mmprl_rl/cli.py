@@ -275,6 +275,15 @@ def describe(config: RunConfig, network: Any, *, preset: str,
                         f"{iso_line.episodes} fresh ones" if iso_line.confirm else
                         f"median of {iso_line.episodes} episodes")
                      + f", {iso_line.parents} parents)")
+    gradient = getattr(emitter, "policy_gradient", None)
+    if gradient is not None and gradient.offspring > 0:
+        critic = gradient.critic
+        parts.append(f"{gradient.offspring} policy-gradient children a round ("
+                     f"{gradient.steps} Adam steps of lr {gradient.lr:g} on a shared TD3 "
+                     f"critic {list(gradient.critic_hidden)}, {critic.updates_per_block} "
+                     f"updates of {critic.batch_size} a round after "
+                     f"{critic.warmup_steps} transitions"
+                     + (", plus its greedy actor" if gradient.greedy else "") + ")")
     remeasure = getattr(emitter, "remeasure", None)
     if remeasure is not None and remeasure.top > 0:
         parts.append(f"the top {remeasure.top} elites re-measured once, up to "

@@ -121,10 +121,12 @@ def make_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = 
     return TransformedEnv(base, DoubleToFloat())
 
 
-SIMULATION_STREAMS = ("training", "evaluation", "iso_line", "remeasure", "challengers")
+SIMULATION_STREAMS = ("training", "evaluation", "iso_line", "remeasure", "challengers",
+                      "policy_gradient")
 """The families of a map-creation run's simulations, each seeded by its own child of the
 run's seed (:func:`simulation_seed`): the agents' training and evaluation simulations,
-the iso+line children's, the re-measured top elites' and the challengers'."""
+the iso+line children's, the re-measured top elites', the challengers' and the
+policy-gradient children's."""
 
 
 def simulation_seed(run_seed: int, stream: str) -> int:

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from dm_control.rl import control
 from dm_control.rl.control import PhysicsError
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torch.func import functional_call
 
@@ -58,6 +58,9 @@ class EvaluationResult:
             diverged simulation counts as a fall.
         diverged: Whether the simulation diverged (and the episode ended as a fall),
             shape ``(k,)``; ``None`` means none did (results built by other code).
+        transitions: With ``transitions=True``, each episode's transitions, one TensorDict
+            of batch ``[steps]`` per actor with the entries the agents learn from
+            (:data:`~mmprl_rl.agents.TRANSITION_KEYS`); otherwise ``None``.
     """
 
     performance: np.ndarray
@@ -66,6 +69,7 @@ class EvaluationResult:
     steps: np.ndarray
     terminated: np.ndarray
     diverged: np.ndarray | None = None
+    transitions: list[TensorDict] | None = None
 
     @property
     def physics_errors(self) -> int:
@@ -136,7 +140,7 @@ def evaluate_actors(
     domain: ModuleType,
     *,
     max_steps: int | None = None,
-    observations: list[np.ndarray] | None = None,
+    transitions: bool = False,
 ) -> EvaluationResult:
     """Runs each of ``k`` actors for one episode in its own simulation.
 
@@ -149,9 +153,11 @@ def evaluate_actors(
         envs: ``k`` dm_control environments of the domain (reset here).
         domain: The domain module (for ``raw_descriptor`` and ``EPISODE_STEPS``).
         max_steps: Episode length cap; defaults to the domain's ``EPISODE_STEPS``.
-        observations: If given, each step appends to it the observations the actors
-            still running act on, ``(running, obs_dim)`` in actor order (the states an
-            episode visits, e.g. for a critic).
+        transitions: Also record every episode's transitions
+            (:attr:`EvaluationResult.transitions`, e.g. for a critic that learns from the
+            evaluated episodes). The last transition of an episode is ``done``; it is
+            ``terminated`` only for a fall the task ends (a diverged simulation's episode
+            ends at its last finite state, as a truncation).
 
     Returns:
         The per-actor :class:`EvaluationResult`. A simulation that diverges during the
@@ -187,12 +193,13 @@ def evaluate_actors(
     diverged = np.zeros(k, dtype=bool)
     behaviors: list[list[np.ndarray]] = [[] for _ in range(k)]
     obs_arr = np.stack(obs)
+    record = _Recorder(k, max_steps, obs_arr.shape[1]) if transitions else None
     for _ in range(max_steps):
         if not active.any():
             break
-        if observations is not None:
-            observations.append(obs_arr[active].copy())
         actions = policy(torch.as_tensor(obs_arr, dtype=torch.float32)).numpy()
+        if record is not None:
+            record.before(np.flatnonzero(active), steps, obs_arr, actions)
         for i in np.flatnonzero(active):
             try:
                 ts = envs[i].step(actions[i].astype(np.float64))
@@ -206,6 +213,9 @@ def evaluate_actors(
             behaviors[i].append(np.asarray(o["behavior"], dtype=np.float64))
             x_last[i] = float(np.asarray(o["x_position"]).reshape(-1)[0])
             returns[i] += float(ts.reward)
+            if record is not None:
+                record.after(i, steps[i], obs_arr[i], float(ts.reward),
+                             ts.last() and ts.discount == 0.0)
             steps[i] += 1
             if ts.last():
                 active[i] = False
@@ -214,7 +224,50 @@ def evaluate_actors(
                     for i, b in enumerate(behaviors)])
     return EvaluationResult(performance=x_last - x0, raw_descriptor=raw,
                             episode_return=returns, steps=steps, terminated=terminated,
-                            diverged=diverged)
+                            diverged=diverged,
+                            transitions=None if record is None else record.episodes(steps))
+
+
+class _Recorder:
+    """The transitions of a lockstep run, written in place per simulation and step."""
+
+    def __init__(self, k: int, max_steps: int, obs_dim: int) -> None:
+        self.obs = np.zeros((k, max_steps, obs_dim), np.float32)
+        self.next_obs = np.zeros_like(self.obs)
+        self.action: np.ndarray | None = None
+        self.reward = np.zeros((k, max_steps), np.float32)
+        self.terminal = np.zeros((k, max_steps), bool)
+        self._k, self._max = k, max_steps
+
+    def before(self, rows: np.ndarray, steps: np.ndarray, obs: np.ndarray,
+               actions: np.ndarray) -> None:
+        if self.action is None:
+            self.action = np.zeros((self._k, self._max, actions.shape[1]), np.float32)
+        self.obs[rows, steps[rows]] = obs[rows]
+        self.action[rows, steps[rows]] = actions[rows]
+
+    def after(self, i: int, step: int, next_obs: np.ndarray, reward: float,
+              terminal: bool) -> None:
+        self.next_obs[i, step] = next_obs
+        self.reward[i, step] = reward
+        self.terminal[i, step] = terminal
+
+    def episodes(self, steps: np.ndarray) -> list[TensorDict]:
+        out = []
+        for i, n in enumerate(int(t) for t in steps):
+            done = np.zeros((n, 1), bool)
+            done[n - 1:] = True  # the episode ends here: a fall, the time limit or a divergence
+            action = (self.action[i, :n] if self.action is not None
+                      else np.zeros((0, 0), np.float32))
+            out.append(TensorDict({
+                "observation": torch.from_numpy(self.obs[i, :n].copy()),
+                "action": torch.from_numpy(action.copy()),
+                "next": {"observation": torch.from_numpy(self.next_obs[i, :n].copy()),
+                         "reward": torch.from_numpy(self.reward[i, :n, None].copy()),
+                         "done": torch.from_numpy(done),
+                         "terminated": torch.from_numpy(self.terminal[i, :n, None].copy())}},
+                batch_size=[n]))
+        return out
 
 
 def median_episode(performance: np.ndarray) -> np.ndarray:
@@ -284,11 +337,14 @@ def _rows(result: EvaluationResult, rows: np.ndarray | slice) -> EvaluationResul
         performance=result.performance[rows], raw_descriptor=result.raw_descriptor[rows],
         episode_return=result.episode_return[rows], steps=result.steps[rows],
         terminated=result.terminated[rows],
-        diverged=None if result.diverged is None else result.diverged[rows])
+        diverged=None if result.diverged is None else result.diverged[rows],
+        transitions=None if result.transitions is None
+        else [result.transitions[i] for i in np.arange(len(result.performance))[rows]])
 
 
 def evaluate_median_jobs(actor_template: nn.Module, jobs: Sequence[MedianJob],
-                         domain: ModuleType) -> list[tuple[EvaluationResult, EvaluationResult]]:
+                         domain: ModuleType, *, transitions: bool = False
+                         ) -> list[tuple[EvaluationResult, EvaluationResult]]:
     """Several :func:`evaluate_median_episodes` in one lockstep run.
 
     A lockstep run lasts as long as its longest episode, and each of its steps costs one
@@ -302,6 +358,7 @@ def evaluate_median_jobs(actor_template: nn.Module, jobs: Sequence[MedianJob],
         actor_template: As for :func:`evaluate_actors`.
         jobs: The jobs, all with actors of ``actor_template``'s architecture.
         domain: The domain module.
+        transitions: Record every episode's transitions (:func:`evaluate_actors`).
 
     Returns:
         ``(median, every)`` per job, as :func:`evaluate_median_episodes` returns them.
@@ -319,7 +376,7 @@ def evaluate_median_jobs(actor_template: nn.Module, jobs: Sequence[MedianJob],
     params = torch.cat([job.actor_params.repeat_interleave(job.episodes, dim=0)
                         for job in jobs])
     every = evaluate_actors(actor_template, params, [env for job in jobs for env in job.envs],
-                            domain)
+                            domain, transitions=transitions)
     out, start = [], 0
     for job in jobs:
         k, n = job.actor_params.batch_size[0], len(job.envs)

@@ -38,7 +38,7 @@ def test_median_episode_is_rank_ceil_k_over_2_by_distance():
 def test_evaluate_median_episodes_keeps_each_actors_median_episode_whole(monkeypatch):
     seen = {}
 
-    def fake_evaluate(template, params, envs, domain):
+    def fake_evaluate(template, params, envs, domain, transitions=False):
         seen["rows"], seen["envs"] = params.batch_size[0], len(envs)
         seen["weights"] = params["0", "weight"][:, 0, 0].tolist()
         # actor 0's episodes walk 5, 1, 3 m; actor 1's 2, 9, 4 m; the second diverged

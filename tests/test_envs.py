@@ -77,31 +77,38 @@ def test_lockstep_evaluation_equals_one_actor_at_a_time():
     actors = [build_actor(cfg) for _ in range(3)]
     params = TensorDict.stack([TensorDict.from_module(a) for a in actors])
     envs = [make_dm_env("walker2d", seed=100 + i) for i in range(3)]
-    observed: list[np.ndarray] = []
     result = evaluate_actors(actors[0], params, envs, walker2d, max_steps=200,
-                             observations=observed)
+                             transitions=True)
     for i, actor in enumerate(actors):
         env = make_dm_env("walker2d", seed=100 + i)
         ts = env.reset()
         x0 = ts.observation["x_position"][0]
         behavior, total, steps = [], 0.0, 0
+        episode = result.transitions[i]
         while steps < 200:
-            # step t's observations are those of the actors still running, in actor order
-            running = np.flatnonzero(result.steps > steps)
-            # (the lockstep actions agree with one actor's up to float32 rounding)
-            np.testing.assert_allclose(observed[steps][np.searchsorted(running, i)],
+            # the recorded transition of step t is (s, a, r, s') of this rollout (the
+            # lockstep actions agree with one actor's up to float32 rounding)
+            np.testing.assert_allclose(episode["observation"][steps],
                                        ts.observation["observation"], rtol=1e-5, atol=1e-5)
             obs = torch.as_tensor(ts.observation["observation"], dtype=torch.float32)
             with torch.no_grad():
                 action = actor.module(obs).numpy().astype(np.float64)
+            np.testing.assert_allclose(episode["action"][steps], action, atol=1e-6)
             ts = env.step(action)
+            np.testing.assert_allclose(episode["next", "observation"][steps],
+                                       ts.observation["observation"], rtol=1e-5, atol=1e-5)
+            assert episode["next", "reward"][steps].item() == pytest.approx(ts.reward,
+                                                                            rel=1e-5)
+            assert episode["next", "terminated"][steps].item() == (ts.last()
+                                                                   and ts.discount == 0)
             behavior.append(ts.observation["behavior"])
             total += ts.reward
             steps += 1
             if ts.last():
                 break
-        assert result.steps[i] == steps
-        assert len(observed) == result.steps.max()
+        assert result.steps[i] == steps == episode.batch_size[0]
+        # one episode: only its last transition is done (a fall or the 200-step cap)
+        assert episode["next", "done"].flatten().tolist() == [False] * (steps - 1) + [True]
         assert result.performance[i] == pytest.approx(ts.observation["x_position"][0] - x0,
                                                       abs=1e-6)
         assert result.episode_return[i] == pytest.approx(total, rel=1e-5)
@@ -235,13 +242,13 @@ def test_each_family_of_a_runs_simulations_has_its_own_seed():
     # child i of SeedSequence(run seed), the values every saved run was made with
     from mmprl_rl.envs import SIMULATION_STREAMS, simulation_seed
 
-    children = [int(c.generate_state(1)[0]) for c in np.random.SeedSequence(7).spawn(5)]
+    children = [int(c.generate_state(1)[0]) for c in np.random.SeedSequence(7).spawn(6)]
     streams = ("training", "evaluation", "iso_line", "remeasure",
-               "challengers")  # a new one goes last
+               "challengers", "policy_gradient")  # a new one goes last
     assert [simulation_seed(7, s) for s in streams] == children
     assert SIMULATION_STREAMS == streams
-    assert len(set(children)) == 5
+    assert len(set(children)) == 6
     with pytest.raises(ValueError, match="unknown simulation stream 'train'; known: "
                                          "training, evaluation, iso_line, remeasure, "
-                                         "challengers"):
+                                         "challengers, policy_gradient"):
         simulation_seed(7, "train")

@@ -293,7 +293,7 @@ def test_a_child_of_k_episodes_is_offered_as_its_median_episode(monkeypatch):
     assert len(offspring.envs) == 6
     seen = {}
 
-    def fake_evaluate(template, params, envs, domain):
+    def fake_evaluate(template, params, envs, domain, transitions=False):
         seen["rows"] = params.batch_size[0]
         seen["envs"] = len(envs)
         # child 0's episodes walk 5, 1, 3 m; child 1's 2, 9, 4 m
@@ -333,7 +333,7 @@ def test_confirm_runs_fresh_episodes_only_for_children_whose_screen_would_enter(
     replies = [np.array([6.0, 4.0, -1.0]), np.array([1.0, 7.0, 2.0, 0.5, 0.1, 0.3])]
     cells = [np.stack([full, full, empty]), np.stack([full] * 3 + [empty] * 3)]
 
-    def fake_evaluate(template, params, envs, domain):
+    def fake_evaluate(template, params, envs, domain, transitions=False):
         calls.append((params.batch_size[0], [env_index[id(e)] for e in envs]))
         perf, desc = replies[len(calls) - 1], cells[len(calls) - 1]
         return EvaluationResult(performance=perf, raw_descriptor=desc,

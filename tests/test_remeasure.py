@@ -123,7 +123,7 @@ def test_top_remeasurement_runs_the_pending_top_elites_for_fresh_episodes(monkey
     assert len(remeasure.envs) == 6
     seen = {}
 
-    def fake_evaluate(template, params, envs, domain):
+    def fake_evaluate(template, params, envs, domain, transitions=False):
         seen["tags"] = params["module", "body", "0", "weight"][:, 0, 0].tolist()
         seen["envs"] = len(envs)
         # the 20 m elite's fresh episodes walk 4, 1, 2 m; the 15 m one's 14, 16, 12 m
@@ -238,7 +238,7 @@ def test_remeasure_top_measures_until_the_whole_top_is_measured(monkeypatch):
     archive, _ = _walker_archive([1.0, 20.0, 3.0, 15.0, 2.0])
     # every fresh episode of elite k walks k m (its tag)
 
-    def fake_evaluate(template, params, envs, domain):
+    def fake_evaluate(template, params, envs, domain, transitions=False):
         tags = params["module", "body", "0", "weight"][:, 0, 0].numpy().astype(float)
         n = len(tags)
         return EvaluationResult(performance=tags, raw_descriptor=np.zeros((n, 6)),

@@ -40,13 +40,14 @@ import functools
 from collections.abc import Callable, Mapping, Sequence
 
 import torch
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
 from mmprl_rl.networks import ActorNet, CriticNet, NetworkConfig
 
 __all__ = ["BatchedActor", "BatchedCritic", "actor_loss", "critic_loss", "ddpg_losses",
-           "is_linear_weight", "td0_target", "td3_target", "to_compute_layout",
-           "to_module_layout"]
+           "flat_params", "is_linear_weight", "params_tensordict", "td0_target", "td3_target",
+           "to_compute_layout", "to_module_layout"]
 
 Params = Mapping[str, torch.Tensor]
 
@@ -79,6 +80,20 @@ def to_module_layout(params: Params) -> dict[str, torch.Tensor]:
     """Views of compute-layout params in the module layout (``[n, out, in]`` weights)."""
     return {k: (v.transpose(-1, -2) if is_linear_weight(k, v) else v)
             for k, v in params.items()}
+
+
+def flat_params(td: TensorDictBase) -> dict[str, torch.Tensor]:
+    """``{"body.0.weight": tensor}`` view of stacked ``from_module`` TensorDicts of
+    TensorDictModules (the ``"module"`` prefix dropped; the same tensors, module layout)."""
+    return {".".join(key[1:]): td.get(key) for key in td.keys(True, True)}
+
+
+def params_tensordict(compute: Params, n: int) -> TensorDict:
+    """The ``from_module`` layout (``[n, out, in]`` weights) as views of compute tensors:
+    the inverse of ``to_compute_layout(flat_params(td))``."""
+    views = to_module_layout(compute)
+    return TensorDict({("module", *k.split(".")): v for k, v in views.items()},
+                      batch_size=[n])
 
 
 def _compile_sequential(seq: nn.Sequential, prefix: str

@@ -63,10 +63,11 @@ from mmprl_rl.agents.batched import (
     actor_loss,
     critic_loss,
     ddpg_losses,
+    flat_params,
+    params_tensordict,
     td0_target,
     td3_target,
     to_compute_layout,
-    to_module_layout,
 )
 from mmprl_rl.agents.common import (
     TRANSITION_KEYS,
@@ -87,22 +88,10 @@ from mmprl_rl.networks import NetworkConfig
 __all__ = ["DDPGEnsemble", "join_state_dicts", "split_state_dict"]
 
 
-def _flat(td: TensorDictBase) -> dict[str, torch.Tensor]:
-    """``{"body.0.weight": tensor}`` view of a ``from_module`` TensorDict (same tensors)."""
-    return {".".join(key[1:]): td.get(key) for key in td.keys(True, True)}
-
-
-def _unflat(compute: dict[str, torch.Tensor], n: int) -> TensorDict:
-    """The ``from_module`` layout (``[n, out, in]`` weights) as views of compute tensors."""
-    views = to_module_layout(compute)
-    return TensorDict({("module", *k.split(".")): v for k, v in views.items()},
-                      batch_size=[n])
-
-
 def _stacked(modules: Sequence[TensorDictModule]
              ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
     """Online (trainable) and target compute-layout tensors of n agents' modules."""
-    online = to_compute_layout(_flat(torch.stack(
+    online = to_compute_layout(flat_params(torch.stack(
         [TensorDict.from_module(m).detach() for m in modules])))
     target = {k: v.clone() for k, v in online.items()}
     for name, _ in modules[0].module.named_parameters():
@@ -182,14 +171,14 @@ class DDPGEnsemble:
             self._critics.append(self._critic2_compute)
             self._target_critics.append(self._target_critic2_compute)
         # module-layout views of the same memory (snapshots, checkpoints, loading elites)
-        self.actor_params = _unflat(self._actor_compute, n)
-        self.critic_params = _unflat(self._critic_compute, n)
-        self.target_actor_params = _unflat(self._target_actor_compute, n)
-        self.target_critic_params = _unflat(self._target_critic_compute, n)
+        self.actor_params = params_tensordict(self._actor_compute, n)
+        self.critic_params = params_tensordict(self._critic_compute, n)
+        self.target_actor_params = params_tensordict(self._target_actor_compute, n)
+        self.target_critic_params = params_tensordict(self._target_critic_compute, n)
         self.critic2_params = self.target_critic2_params = None
         if self.td3:
-            self.critic2_params = _unflat(self._critic2_compute, n)
-            self.target_critic2_params = _unflat(self._target_critic2_compute, n)
+            self.critic2_params = params_tensordict(self._critic2_compute, n)
+            self.target_critic2_params = params_tensordict(self._target_critic2_compute, n)
         # every network by its state-dict name (checkpoints, re-initialisation)
         self._networks: dict[str, TensorDict] = {
             "actor": self.actor_params, "critic": self.critic_params,

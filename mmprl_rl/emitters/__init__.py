@@ -3,7 +3,9 @@
 - :class:`MMPRLEmitter` (``kind: mmprl``): the paper's DDPG agents with Algorithm 1's
   switching rule (Sec. III-C);
   with, optionally, iso+line children of its elites each round
-  (:class:`IsoLineConfig`, PGA-ME's genetic half), the top of the map re-measured
+  (:class:`IsoLineConfig`, PGA-ME's genetic half), policy-gradient children from a
+  critic the run shares (:class:`PolicyGradientConfig`, PGA-ME's other half), the top of
+  the map re-measured
   (:class:`RemeasureConfig`), and challengers of measured elites measured before they
   may evict them (:class:`Challengers`);
 - :class:`GaussianEmitter` (``kind: gaussian``): MAP-Elites' random and Gaussian variation,
@@ -26,6 +28,11 @@ from mmprl_rl.emitters.mmprl import (
     MMPRLEmitter,
     starts_from_map,
 )
+from mmprl_rl.emitters.policy_gradient import (
+    PolicyGradientConfig,
+    PolicyGradientOffspring,
+    policy_gradient_actors,
+)
 from mmprl_rl.emitters.remeasure import RemeasureConfig, TopRemeasurement, remeasure_top
 from mmprl_rl.emitters.standalone_ddpg import StandaloneDDPGConfig, StandaloneDDPGEmitter
 
@@ -37,6 +44,8 @@ __all__ = [
     "GaussianEmitter",
     "IsoLineConfig",
     "IsoLineOffspring",
+    "PolicyGradientConfig",
+    "PolicyGradientOffspring",
     "LocalBackend",
     "MMPRLConfig",
     "MMPRLEmitter",
@@ -45,6 +54,7 @@ __all__ = [
     "StandaloneDDPGEmitter",
     "TopRemeasurement",
     "iso_line_parameters",
+    "policy_gradient_actors",
     "remeasure_top",
     "starts_from_map",
 ]

@@ -11,11 +11,15 @@ run on a backend (:mod:`mmprl_rl.emitters.backend`): in this process, or in grou
 Ray cluster, with the same result. With ``iso_line.offspring > 0`` a round also adds
 iso+line children of the map's elites (:mod:`mmprl_rl.emitters.iso_line`, PGA-ME's genetic
 half), evaluated in this process while the agents run; they enter the map after the
-agents' candidates. With ``remeasure.top > 0`` this process also re-runs the map's top
-elites that entered on one lucky episode (:mod:`mmprl_rl.emitters.remeasure`), and the
-loop stores their fresh medians before the round's candidates enter; with
-``remeasure.challengers > 0`` a one-episode candidate that would evict a measured elite
-is held and measured the next round before it may (:mod:`mmprl_rl.emitters.challengers`).
+agents' candidates. With ``policy_gradient.offspring > 0`` it also adds policy-gradient
+children of elites made from one critic shared by the run and trained on every episode
+this process evaluates (:mod:`mmprl_rl.emitters.policy_gradient`, PGA-ME's other half);
+they enter after the iso+line children. With ``remeasure.top > 0`` this process also re-
+runs the map's top elites that entered on one lucky episode
+(:mod:`mmprl_rl.emitters.remeasure`), and the loop stores their fresh medians before the
+round's candidates enter; with ``remeasure.challengers > 0`` a one-episode candidate
+that would evict a measured elite is held and measured the next round before it may
+(:mod:`mmprl_rl.emitters.challengers`).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from mmprl_rl.agents import DDPG_PRESETS, DDPGConfig
 from mmprl_rl.emitters.backend import AgentBackend
 from mmprl_rl.emitters.challengers import Challengers
 from mmprl_rl.emitters.iso_line import IsoLineConfig, IsoLineOffspring
+from mmprl_rl.emitters.policy_gradient import PolicyGradientConfig, PolicyGradientOffspring
 from mmprl_rl.emitters.remeasure import RemeasureConfig, TopRemeasurement
 from mmprl_rl.evaluation import MedianJob, evaluate_median_jobs
 from mmprl_rl.networks import run_network
@@ -119,6 +124,10 @@ class MMPRLConfig(DDPGAgentsConfig):
             none: the paper's Algorithm 1; :mod:`mmprl_rl.emitters.iso_line`). Each child
             is one more map update a round, so a budget of ``R`` rounds is
             ``R * (num_agents + iso_line.offspring)`` map updates.
+        policy_gradient: Policy-gradient children of the map's elites from a critic
+            shared by the run (default none: the paper's Algorithm 1;
+            :mod:`mmprl_rl.emitters.policy_gradient`); each child, and the greedy actor,
+            is one more map update a round once the shared buffer is warm.
         remeasure: Which of the map's top elites are re-run each round, their fresh
             median replacing the lucky episode they entered with (default none: the
             paper's Algorithm 1; :mod:`mmprl_rl.emitters.remeasure`), and how many
@@ -131,6 +140,7 @@ class MMPRLConfig(DDPGAgentsConfig):
     i_init: tuple[int, ...] = (10_000,) * 4 + (20_000,) * 4
     freq: int = 5
     iso_line: IsoLineConfig = field(default_factory=IsoLineConfig)
+    policy_gradient: PolicyGradientConfig = field(default_factory=PolicyGradientConfig)
     remeasure: RemeasureConfig = field(default_factory=RemeasureConfig)
 
     def __post_init__(self) -> None:
@@ -173,16 +183,21 @@ class MMPRLEmitter(Emitter):
         self.generator = torch.Generator().manual_seed(int(run.seed) + 7919)
         self.iteration = 0
         self.offspring: IsoLineOffspring | None = None
+        self.policy_gradient: PolicyGradientOffspring | None = None
         self.remeasure: TopRemeasurement | None = None
         self.challengers: Challengers | None = None
         self._pool: ThreadPoolExecutor | None = None
         if self.config.iso_line.offspring > 0:
             self.offspring = IsoLineOffspring(run, self.config.iso_line)
+        if self.config.policy_gradient.offspring > 0:
+            self.policy_gradient = PolicyGradientOffspring(
+                run, self.config.policy_gradient, save_replay=self.config.save_replay)
         if self.config.remeasure.top > 0:
             self.remeasure = TopRemeasurement(run, self.config.remeasure)
         if self.config.remeasure.challengers > 0:
             self.challengers = Challengers(run, self.config.remeasure)
-        if self.offspring is not None or self.remeasure is not None:
+        if (self.offspring is not None or self.policy_gradient is not None
+                or self.remeasure is not None):
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mmprl-agents")
 
     def select_starts(self, archive: GridArchive, iteration: int) -> dict[int, TensorDictBase]:
@@ -199,7 +214,8 @@ class MMPRLEmitter(Emitter):
 
     def ask(self, archive: GridArchive, *, max_candidates: int = 0) -> Candidates:
         """One iteration of every agent (Algorithm 1 counts iterations from 1), then the
-        round's iso+line children, if any, and the re-measured top elites, if any.
+        round's iso+line and policy-gradient children, if any, and the re-measured top
+        elites, if any.
 
         The agents run in a second thread while this one evaluates the children and
         re-measures (a Ray backend's workers and this process then share the cores); all
@@ -238,15 +254,19 @@ class MMPRLEmitter(Emitter):
                      iteration: int) -> tuple[list[Candidates], Any, Any]:
         """The children's candidates, the re-measures and the measured challengers,
         evaluated in this process; their episodes run in one lockstep run
-        (:func:`~mmprl_rl.evaluation.evaluate_median_jobs`), except the children's when
-        they are confirmed in two steps.
+        (:func:`~mmprl_rl.evaluation.evaluate_median_jobs`), except the iso+line
+        children's when they are confirmed in two steps. With policy-gradient children
+        that run's episodes are recorded and the shared critic learns from them.
 
         Returns:
-            ``(parts, measured, challenged)``: the children's candidates (a list of at
-            most one), :meth:`TopRemeasurement.result`'s triple (None without
-            re-measures) and :meth:`Challengers.offer`'s pair (None without challengers).
+            ``(parts, measured, challenged)``: the children's candidates (iso+line, then
+            policy-gradient; at most one part each), :meth:`TopRemeasurement.result`'s
+            triple (None without re-measures) and :meth:`Challengers.offer`'s pair (None
+            without challengers).
         """
         offspring, remeasure, challengers = self.offspring, self.remeasure, self.challengers
+        gradient = self.policy_gradient
+        pg_children = gradient.propose(archive) if gradient is not None else None
         parts: list[Candidates] = []
         if children is not None and offspring is not None and self.config.iso_line.confirm:
             parts.append(offspring.evaluate(children, iteration=iteration, archive=archive))
@@ -254,16 +274,24 @@ class MMPRLEmitter(Emitter):
         jobs: list[MedianJob] = []
         if children is not None and offspring is not None:
             jobs.append(offspring.job(children))
+        if pg_children is not None and gradient is not None:
+            jobs.append(gradient.job(pg_children))
         cells, measure_job = (remeasure.job(archive) if remeasure is not None
                               else (None, None))
         challenge_job = challengers.job() if challengers is not None else None
         jobs += [job for job in (measure_job, challenge_job) if job is not None]
-        runner = offspring if offspring is not None else remeasure  # challengers need it
-        assert runner is not None
-        results = iter(evaluate_median_jobs(runner.actor_template, jobs, runner.domain)
-                       if jobs else [])
+        runner = next(r for r in (offspring, gradient, remeasure) if r is not None)
+        evaluated = (evaluate_median_jobs(runner.actor_template, jobs, runner.domain,
+                                          transitions=gradient is not None)
+                     if jobs else [])
+        if gradient is not None:
+            gradient.learn([episode for _, every in evaluated
+                            for episode in every.transitions])
+        results = iter(evaluated)
         if children is not None and offspring is not None:
             parts.append(offspring.offer(children, *next(results), iteration=iteration))
+        if pg_children is not None and gradient is not None:
+            parts.append(gradient.offer(pg_children, *next(results), iteration=iteration))
         measured = None
         if remeasure is not None:
             measured = remeasure.result(archive, cells,
@@ -280,6 +308,8 @@ class MMPRLEmitter(Emitter):
                  "backend": self.backend.state_dict(include_replay=self.config.save_replay)}
         if self.offspring is not None:
             state["iso_line"] = self.offspring.state_dict()
+        if self.policy_gradient is not None:
+            state["policy_gradient"] = self.policy_gradient.state_dict()
         if self.remeasure is not None:
             state["remeasure"] = self.remeasure.state_dict()
         if self.challengers is not None:
@@ -297,6 +327,11 @@ class MMPRLEmitter(Emitter):
             raise ValueError(f"checkpoint {'has' if 'iso_line' in state else 'lacks'} "
                              f"iso+line offspring, this run's iso_line.offspring is "
                              f"{self.config.iso_line.offspring}")
+        if ("policy_gradient" in state) != (self.policy_gradient is not None):
+            raise ValueError(f"checkpoint {'has' if 'policy_gradient' in state else 'lacks'} "
+                             f"policy-gradient offspring, this run's "
+                             f"policy_gradient.offspring is "
+                             f"{self.config.policy_gradient.offspring}")
         if ("remeasure" in state) != (self.remeasure is not None):
             verb = "re-measures" if "remeasure" in state else "does not re-measure"
             raise ValueError(f"checkpoint {verb} its top elites, this run's remeasure.top is "
@@ -310,6 +345,8 @@ class MMPRLEmitter(Emitter):
         self.backend.load_state_dict(state["backend"])
         if self.offspring is not None:
             self.offspring.load_state_dict(state["iso_line"])
+        if self.policy_gradient is not None:
+            self.policy_gradient.load_state_dict(state["policy_gradient"])
         if self.remeasure is not None:
             self.remeasure.load_state_dict(state["remeasure"])
         if self.challengers is not None:
