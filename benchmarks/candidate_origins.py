@@ -1,11 +1,12 @@
-"""Who made a map's elites: the agents or the iso+line children? Read from candidates.csv.
+"""Who made a map's elites: the agents or the children? Read from candidates.csv.
 
     python benchmarks/candidate_origins.py --candidates runs/RUN/candidates.csv
     python benchmarks/candidate_origins.py --candidates runs/RUN/candidates.csv --until 4000
 
 Replays the run's offers in order (a cell keeps the highest distance, the earliest among
 equal ones, as :class:`~mmprl_rl.archive.GridArchive` does) and prints, per producer
-(``agents``: ``agent_id >= 0``; ``children``: ``agent_id == -1``): the cells it filled
+(``agents``: ``agent_id >= 0``; ``children``: ``agent_id == -1``, iso+line; ``pg``: -2,
+policy-gradient children; ``greedy``: -3, the shared critic's greedy actor): the cells it filled
 first, the elites it replaced (split by whose elite it replaced), the final map's elites it
 owns, and how many of the ``--top`` best elites by stored distance are its. With
 ``--cell`` it also says who holds that cell at the end.
@@ -20,11 +21,13 @@ from pathlib import Path
 
 
 def origin(agent_id: int) -> str:
-    """``"agents"`` for an agent's candidate, ``"children"`` for an iso+line child's."""
-    return "children" if agent_id < 0 else "agents"
+    """``"agents"`` for an agent's candidate, ``"children"`` for an iso+line child's,
+    ``"pg"`` for a policy-gradient child's, ``"greedy"`` for the greedy actor's."""
+    return {-1: "children", -2: "pg", -3: "greedy"}.get(agent_id, "agents")
 
 
-POSSESSIVE = {"agents": "agents'", "children": "children's"}
+POSSESSIVE = {"agents": "agents'", "children": "children's", "pg": "pg children's",
+              "greedy": "greedy actor's"}
 
 
 def replay(path: Path, *, until: int | None = None

@@ -410,3 +410,9 @@ def test_candidate_origins_replays_offers_as_the_map_does(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "the 2 best by stored distance: agents 1, children 1; the last at 6.00 m" in out
     assert "cell 1 0: agents, 6.00 m" in out
+    # policy-gradient children (-2) and the greedy actor (-3) are producers of their own
+    path.write_text("round,map_update,agent_id,performance,cell\n1,1,-2,1.0,0 0\n"
+                    "1,2,-3,2.0,0 0\n1,3,-1,3.0,1 1\n")
+    assert origins.replay(path) == ({"0 0": ("greedy", 2.0), "1 1": ("children", 3.0)}, {
+        "pg: new cells": 1, "greedy: replaced pg children's elites": 1,
+        "children: new cells": 1})

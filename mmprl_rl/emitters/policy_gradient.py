@@ -65,8 +65,13 @@ if TYPE_CHECKING:
     from mmprl_rl.archive import GridArchive
     from mmprl_rl.qd.config import RunConfig
 
-__all__ = ["SHARED_CRITIC", "PolicyGradientConfig", "PolicyGradientOffspring",
-           "policy_gradient_actors"]
+__all__ = ["GREEDY_ID", "POLICY_GRADIENT_ID", "SHARED_CRITIC", "PolicyGradientConfig",
+           "PolicyGradientOffspring", "policy_gradient_actors"]
+
+POLICY_GRADIENT_ID = -2
+"""``agent_id`` of a policy-gradient child in ``candidates.csv`` (an iso+line child: -1)."""
+GREEDY_ID = -3
+"""``agent_id`` of the shared learner's greedy actor."""
 
 SHARED_CRITIC = DDPG_PRESETS["fast"].replace(
     algorithm="td3", lr_actor=3e-4, lr_critic=3e-4, buffer_size=1_000_000,
@@ -236,13 +241,16 @@ class PolicyGradientOffspring:
 
     def offer(self, children: TensorDict, median: EvaluationResult, every: EvaluationResult,
               *, iteration: int) -> Candidates:
-        """The candidates of :meth:`job`'s result (``agent_id`` -1, as every child)."""
+        """The candidates of :meth:`job`'s result (``agent_id`` :data:`POLICY_GRADIENT_ID`,
+        the greedy actor's :data:`GREEDY_ID`)."""
         n = children.batch_size[0]
+        producer = np.full(n, POLICY_GRADIENT_ID, dtype=np.int64)
+        if self.config.greedy:
+            producer[-1] = GREEDY_ID
         return Candidates(snapshots=children, performance=median.performance,
                           raw_descriptor=median.raw_descriptor,
                           episode_return=median.episode_return,
-                          env_steps=int(every.steps.sum()),
-                          agent_id=np.full(n, -1, dtype=np.int64),
+                          env_steps=int(every.steps.sum()), agent_id=producer,
                           iteration=np.full(n, iteration, dtype=np.int64), from_map=n,
                           train_stats={"physics_errors": float(every.physics_errors),
                                        **self.last_stats})

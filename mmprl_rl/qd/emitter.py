@@ -64,7 +64,9 @@ class Candidates:
         raw_descriptor: Raw behaviour descriptor of each, ``(n, d)``.
         episode_return: Return of each evaluation episode, ``(n,)``.
         env_steps: Environment steps the candidates cost (training + evaluation).
-        agent_id: Producer of each candidate (an agent index, -1 for none), ``(n,)``.
+        agent_id: Producer of each candidate, ``(n,)``: an agent index, or -1 for none
+            (an iso+line child, a Gaussian mutant), -2 a policy-gradient child and -3 the
+            greedy actor (:mod:`mmprl_rl.emitters.policy_gradient`).
         iteration: The producer's iteration (or the policy's number) per candidate.
         from_map: How many of the candidates descend from an elite drawn from the map
             this round (MMPRL: agents that switched; MAP-Elites: mutated policies).
