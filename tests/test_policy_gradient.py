@@ -1,6 +1,7 @@
 """Policy-gradient children from a critic shared by the run (PGA-ME's other half)."""
 
 import csv
+import re
 
 import numpy as np
 import pytest
@@ -181,3 +182,28 @@ def test_bad_settings_and_mismatched_checkpoints_say_what_is_wrong():
     finally:
         with_pg.close()
         plain.close()
+
+
+def test_round_benchmark_times_the_driver_with_and_without_pg_children(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_policy_gradient_round.py"
+    spec = importlib.util.spec_from_file_location("bench_policy_gradient_round", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    base = preset("mmprl", "walker2d", "smoke")
+    for name, config in (("pg", _run_with_gradient(base, total=30)), ("plain", base)):
+        run = QDLoop(config.replace(loop=config.loop.replace(checkpoint_every=100)),
+                     out_dir=tmp_path / name, tensorboard=False)
+        run.run(progress=False)
+        run.emitter.close()
+    checkpoint = next((tmp_path / "pg" / "checkpoints").glob("round_*"))
+    assert bench.main(["--checkpoint", str(checkpoint), "--rounds", "2"]) == 0
+    # the driver makes the 2 iso+line children, then 2 policy-gradient ones and the greedy
+    assert re.search(r"with policy-gradient children \(5 candidates\), [\d.]+ s without "
+                     r"\(2\): [\d.]+ times", capsys.readouterr().out)
+    plain = next((tmp_path / "plain" / "checkpoints").glob("round_*"))
+    with pytest.raises(SystemExit):
+        bench.main(["--checkpoint", str(plain)])
+    assert "the run has no policy-gradient children" in capsys.readouterr().err
