@@ -18,7 +18,7 @@ position, for the performance = distance), plus TorchRL's ``reward``, ``done``,
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from types import ModuleType
 from typing import Any
 
@@ -39,6 +39,8 @@ __all__ = [
     "make_dm_env",
     "make_env",
     "register_domain",
+    "restore_simulation_rngs",
+    "simulation_rngs",
     "simulation_seed",
 ]
 
@@ -141,6 +143,33 @@ def simulation_seed(run_seed: int, stream: str) -> int:
         raise ValueError(f"unknown simulation stream {stream!r}; known: "
                          f"{', '.join(SIMULATION_STREAMS)}")
     return _spawn_seeds(run_seed, 1, first=SIMULATION_STREAMS.index(stream))[0]
+
+
+def simulation_rngs(envs: Sequence[control.Environment]) -> list[dict[str, Any]]:
+    """The state of each simulation's task RNG, for a checkpoint."""
+    return [env.task.random.get_state() for env in envs]
+
+
+def restore_simulation_rngs(envs: Sequence[control.Environment],
+                            states: Sequence[dict[str, Any]], *, what: str,
+                            settings: str) -> None:
+    """Puts back :func:`simulation_rngs`.
+
+    Args:
+        envs: The simulations, in the order they were saved.
+        states: Their saved states.
+        what: What the simulations do, for the error line ("evaluates its children").
+        settings: The settings that fix their number, for the error line.
+
+    Raises:
+        ValueError: If the checkpoint ran in another number of simulations (one line
+            with both numbers and ``settings``).
+    """
+    if len(states) != len(envs):
+        raise ValueError(f"checkpoint {what} in {len(states)} simulations, this run in "
+                         f"{len(envs)} ({settings})")
+    for env, rng in zip(envs, states, strict=True):
+        env.task.random.set_state(rng)
 
 
 def _spawn_seeds(seed: int | None, n: int, first: int = 0) -> list[int | None]:

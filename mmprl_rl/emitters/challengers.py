@@ -40,7 +40,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
+from mmprl_rl.envs import (
+    BatchedDomainEnv,
+    load_domain,
+    restore_simulation_rngs,
+    simulation_rngs,
+    simulation_seed,
+)
 from mmprl_rl.evaluation import EvaluationResult, MedianJob
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.emitter import Candidates, Remeasured
@@ -189,7 +195,7 @@ class Challengers:
 
     def state_dict(self) -> dict[str, Any]:
         """Every simulation's RNG and the held challengers."""
-        return {"env_rng": [env.task.random.get_state() for env in self.envs],
+        return {"env_rng": simulation_rngs(self.envs),
                 "held": self.held}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -199,11 +205,7 @@ class Challengers:
             ValueError: If the checkpoint measured its challengers in another number of
                 simulations (another ``challengers`` or ``episodes``).
         """
-        if len(state["env_rng"]) != len(self.envs):
-            raise ValueError(f"checkpoint measures its challengers in "
-                             f"{len(state['env_rng'])} simulations, this run in "
-                             f"{len(self.envs)} (remeasure.challengers {self.capacity}, "
-                             f"episodes {self.episodes})")
-        for env, rng in zip(self.envs, state["env_rng"], strict=True):
-            env.task.random.set_state(rng)
+        restore_simulation_rngs(self.envs, state["env_rng"], what="measures its challengers",
+                                settings=f"remeasure.challengers {self.capacity}, episodes "
+                                         f"{self.episodes}")
         self.held = state["held"]

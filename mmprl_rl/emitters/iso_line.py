@@ -69,7 +69,13 @@ from tensordict import TensorDict, TensorDictBase
 
 from mmprl_rl.config import Config
 from mmprl_rl.emitters.gaussian import parameter_keys
-from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
+from mmprl_rl.envs import (
+    BatchedDomainEnv,
+    load_domain,
+    restore_simulation_rngs,
+    simulation_rngs,
+    simulation_seed,
+)
 from mmprl_rl.evaluation import (
     EvaluationResult,
     MedianJob,
@@ -281,7 +287,7 @@ class IsoLineOffspring:
     def state_dict(self) -> dict[str, Any]:
         """The generator and every simulation's RNG."""
         return {"generator": self.generator.get_state(),
-                "env_rng": [env.task.random.get_state() for env in self.envs]}
+                "env_rng": simulation_rngs(self.envs)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores :meth:`state_dict`.
@@ -290,12 +296,8 @@ class IsoLineOffspring:
             ValueError: If the checkpoint's children ran in another number of simulations
                 (another ``offspring``, ``episodes`` or ``confirm``).
         """
-        if len(state["env_rng"]) != len(self.envs):
-            cfg = self.config
-            raise ValueError(f"checkpoint evaluates its children in {len(state['env_rng'])} "
-                             f"simulations, this run in {len(self.envs)} (iso_line.offspring "
-                             f"{cfg.offspring}, episodes {cfg.episodes}, confirm "
-                             f"{str(cfg.confirm).lower()})")
+        cfg = self.config
+        restore_simulation_rngs(self.envs, state["env_rng"], what="evaluates its children",
+                                settings=f"iso_line.offspring {cfg.offspring}, episodes "
+                                         f"{cfg.episodes}, confirm {str(cfg.confirm).lower()}")
         self.generator.set_state(state["generator"])
-        for env, rng in zip(self.envs, state["env_rng"], strict=True):
-            env.task.random.set_state(rng)

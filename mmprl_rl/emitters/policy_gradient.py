@@ -56,7 +56,13 @@ from mmprl_rl.agents.batched import (
     to_compute_layout,
 )
 from mmprl_rl.config import Config
-from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
+from mmprl_rl.envs import (
+    BatchedDomainEnv,
+    load_domain,
+    restore_simulation_rngs,
+    simulation_rngs,
+    simulation_seed,
+)
 from mmprl_rl.evaluation import EvaluationResult, MedianJob
 from mmprl_rl.networks import ActorNet, NetworkConfig, build_actor, run_network
 from mmprl_rl.qd.emitter import Candidates
@@ -277,7 +283,7 @@ class PolicyGradientOffspring:
         simulation's RNG."""
         return {"learner": self.learner.state_dict(include_replay=self.save_replay),
                 "generator": self.generator.get_state(), "last_stats": dict(self.last_stats),
-                "env_rng": [env.task.random.get_state() for env in self.envs]}
+                "env_rng": simulation_rngs(self.envs)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores :meth:`state_dict`.
@@ -286,14 +292,11 @@ class PolicyGradientOffspring:
             ValueError: If the checkpoint's children ran in another number of simulations
                 (another ``offspring`` or ``greedy``).
         """
-        if len(state["env_rng"]) != len(self.envs):
-            cfg = self.config
-            raise ValueError(f"checkpoint evaluates its policy-gradient children in "
-                             f"{len(state['env_rng'])} simulations, this run in "
-                             f"{len(self.envs)} (policy_gradient.offspring {cfg.offspring}, "
-                             f"greedy {str(cfg.greedy).lower()})")
+        cfg = self.config
+        restore_simulation_rngs(self.envs, state["env_rng"],
+                                what="evaluates its policy-gradient children",
+                                settings=f"policy_gradient.offspring {cfg.offspring}, "
+                                         f"greedy {str(cfg.greedy).lower()}")
         self.learner.load_state_dict(state["learner"])
         self.generator.set_state(state["generator"])
         self.last_stats = dict(state["last_stats"])
-        for env, rng in zip(self.envs, state["env_rng"], strict=True):
-            env.task.random.set_state(rng)

@@ -48,7 +48,13 @@ import torch
 
 from mmprl_rl.archive.stats import best_first
 from mmprl_rl.config import Config
-from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
+from mmprl_rl.envs import (
+    BatchedDomainEnv,
+    load_domain,
+    restore_simulation_rngs,
+    simulation_rngs,
+    simulation_seed,
+)
 from mmprl_rl.evaluation import EvaluationResult, MedianJob, evaluate_median_jobs
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.emitter import Remeasured
@@ -168,7 +174,7 @@ class TopRemeasurement:
 
     def state_dict(self) -> dict[str, Any]:
         """Every simulation's RNG."""
-        return {"env_rng": [env.task.random.get_state() for env in self.envs]}
+        return {"env_rng": simulation_rngs(self.envs)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores :meth:`state_dict`.
@@ -177,13 +183,10 @@ class TopRemeasurement:
             ValueError: If the checkpoint re-measured in another number of simulations
                 (another ``per_round`` or ``episodes``).
         """
-        if len(state["env_rng"]) != len(self.envs):
-            cfg = self.config
-            raise ValueError(f"checkpoint re-measures its elites in {len(state['env_rng'])} "
-                             f"simulations, this run in {len(self.envs)} (remeasure."
-                             f"per_round {cfg.per_round}, episodes {cfg.episodes})")
-        for env, rng in zip(self.envs, state["env_rng"], strict=True):
-            env.task.random.set_state(rng)
+        cfg = self.config
+        restore_simulation_rngs(self.envs, state["env_rng"], what="re-measures its elites",
+                                settings=f"remeasure.per_round {cfg.per_round}, episodes "
+                                         f"{cfg.episodes}")
 
 
 def remeasure_top(archive: GridArchive, run: RunConfig, config: RemeasureConfig
