@@ -14,8 +14,8 @@ half), evaluated in this process while the agents run; they enter the map after 
 agents' candidates. With ``policy_gradient.offspring > 0`` it also adds policy-gradient
 children of elites made from one critic shared by the run and trained on every episode
 this process evaluates (:mod:`mmprl_rl.emitters.policy_gradient`, PGA-ME's other half);
-they enter after the iso+line children. With ``remeasure.top > 0`` this process also re-
-runs the map's top elites that entered on one lucky episode
+they enter after the iso+line children. With ``remeasure.top > 0`` this process also
+re-runs the map's top elites that entered on one lucky episode
 (:mod:`mmprl_rl.emitters.remeasure`), and the loop stores their fresh medians before the
 round's candidates enter; with ``remeasure.challengers > 0`` a one-episode candidate
 that would evict a measured elite is held and measured the next round before it may
