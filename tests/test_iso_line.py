@@ -1,9 +1,7 @@
 """Iso+line offspring beside MMPRL's agents: the operator, the rounds, determinism, resume."""
 
 import csv
-import importlib.util
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,6 +30,7 @@ from mmprl_rl.networks import (
 )
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import LoopConfig, QDLoop, RunConfig
+from tests.recipes import load_benchmark
 from tests.test_map_creation import (
     RecordingBackend,
     _archives_equal,
@@ -168,21 +167,13 @@ def test_a_checkpoint_with_children_does_not_resume_without_them(tmp_path):
         plain.close()
 
 
-def _offspring_screen():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "offspring_screen.py"
-    spec = importlib.util.spec_from_file_location("offspring_screen", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_offspring_screen_counts_each_childs_cell_once_and_leaves_the_map(tmp_path, capsys):
     run = QDLoop(preset("mmprl", "walker2d", "smoke"), out_dir=tmp_path, tensorboard=False)
     run.run(progress=False)
     run.emitter.close()
     before = (tmp_path / "map").stat().st_mtime_ns, sorted(p.name for p in
                                                            (tmp_path / "map").rglob("*"))
-    screen = _offspring_screen()
+    screen = load_benchmark("offspring_screen")
     assert screen.main(["--map", str(tmp_path / "map"), "--children", "5", "--batch",
                         "2"]) == 0
     line = capsys.readouterr().out
@@ -214,7 +205,7 @@ def test_policy_gradient_children_climb_their_parents_own_critic():
     archive = _tagged_archive(config, [np.full(6, 1), np.full(6, 3)])
     parents = archive.sample(2, generator=torch.Generator().manual_seed(0)).snapshots
     states = torch.randn(512, network.obs_dim, generator=torch.Generator().manual_seed(1))
-    screen = _offspring_screen()
+    screen = load_benchmark("offspring_screen")
 
     def mean_q(snapshot, actor_params):
         actor = actor_from_params(network, actor_params).module
@@ -388,11 +379,7 @@ def test_confirmed_children_same_seed_same_map_resume_and_refuse_other_layouts(t
 
 
 def test_candidate_origins_replays_offers_as_the_map_does(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location(
-        "candidate_origins", Path(__file__).resolve().parents[1] / "benchmarks"
-        / "candidate_origins.py")
-    origins = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(origins)
+    origins = load_benchmark("candidate_origins")
     offers = [  # (agent, distance, cell)
         (0, 1.0, "0 0"), (-1, 2.0, "0 0"), (1, 2.0, "0 0"),  # an equal one is not better
         (-1, 5.0, "1 0"), (1, 6.0, "1 0"), (0, 0.5, "1 1"), (-1, 9.0, "1 1")]

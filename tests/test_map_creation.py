@@ -17,6 +17,7 @@ from mmprl_rl.networks import build_actor, build_critic, domain_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import Candidates, LoopConfig, QDLoop, RunConfig
 from mmprl_rl.qd.loop import CANDIDATE_FIELDS, REEVALUATION_CELL_FIELDS
+from tests.recipes import load_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -238,12 +239,7 @@ def test_candidates_csv_records_every_offer_and_resumes_once(tmp_path):
 
 
 def test_bounds_from_candidates_round_the_percentiles_outwards():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "descriptor_bounds", ROOT / "benchmarks" / "descriptor_bounds_from_candidates.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_benchmark("descriptor_bounds_from_candidates")
     raw = np.stack([np.arange(1.0, 1001.0), 2.0 * np.arange(1.0, 1001.0)], axis=1)
     # p10 = 100.9 and 201.8 round down to 100 and 200; p50 = 500.5 and 1001 up to 550, 1050
     assert module.bounds_from(raw, low_percentile=10, high_percentile=50, round_to=50) == (

@@ -26,6 +26,7 @@ from mmprl_rl.networks import (
 )
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop, RunConfig
+from tests.recipes import load_benchmark
 from tests.test_map_creation import _archives_equal, whole_twin_and_resumed
 
 WALKER = domain_network("walker2d")
@@ -185,13 +186,7 @@ def test_bad_settings_and_mismatched_checkpoints_say_what_is_wrong():
 
 
 def test_round_benchmark_times_the_driver_with_and_without_pg_children(tmp_path, capsys):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_policy_gradient_round.py"
-    spec = importlib.util.spec_from_file_location("bench_policy_gradient_round", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("bench_policy_gradient_round")
     base = preset("mmprl", "walker2d", "smoke")
     for name, config in (("pg", _run_with_gradient(base, total=30)), ("plain", base)):
         run = QDLoop(config.replace(loop=config.loop.replace(checkpoint_every=100)),
