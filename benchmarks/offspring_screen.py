@@ -167,10 +167,8 @@ def episode_states(archive: GridArchive, actor: nn.Module, domain: ModuleType,
         params = archive.sample(n, generator=generator).snapshots["actor"]
         episodes = evaluate_actors(actor, params, envs[:n], domain,
                                    transitions=True).transitions
-        # step by step, the running episodes in order (the rows' order of earlier screens)
-        out += [e["observation"][t] for t in range(max(len(e) for e in episodes))
-                for e in episodes if len(e) > t]
-    return torch.stack(out)
+        out += [episode["observation"] for episode in episodes]
+    return torch.cat(out)
 
 
 def policy_gradient_children(parents: TensorDictBase, network_config: NetworkConfig,
