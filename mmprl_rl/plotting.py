@@ -6,6 +6,9 @@
   map's initial policy as a star (and standalone DDPG policies as crosses), and boxplots
   of the number of trials (paper Figs. 5 and 8);
 - :func:`plot_trial_curves`: best performance so far vs trials for several rho (Fig. 7).
+
+And the project's own map-quality curves: :func:`plot_map_quality` for one run,
+:func:`plot_quality_comparison` for several side by side.
 """
 
 from __future__ import annotations
@@ -20,8 +23,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_adaptation", "plot_map_creation", "plot_map_quality", "plot_trial_curves",
-           "read_metrics"]
+__all__ = ["plot_adaptation", "plot_map_creation", "plot_map_quality",
+           "plot_quality_comparison", "plot_trial_curves", "read_metrics"]
 
 
 def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
@@ -79,6 +82,46 @@ def plot_map_quality(run_dir: str | Path, path: str | Path, *, title: str = "") 
                        label="re-evaluated mean of the best")
         right.set_ylabel("distance (m)")
         right.legend(loc="upper left", fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_quality_comparison(runs: Mapping[str, str | Path], path: str | Path, *,
+                            title: str = "") -> Path:
+    """Elites and re-evaluated distances of several runs (label -> run directory).
+
+    Four panels: elites (top) and the re-evaluated best median (solid) and mean of the
+    medians (dashed) of the map's best elites (bottom), against the loop's run time
+    (left) and env steps (right), one colour a run.
+
+    Raises:
+        FileNotFoundError: a run directory holds no ``metrics.csv``.
+    """
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex="col")
+    for label, run_dir in runs.items():
+        run_dir = Path(run_dir)
+        if not (run_dir / "metrics.csv").is_file():
+            raise FileNotFoundError(f"{run_dir}: no metrics.csv")
+        metrics = read_metrics(run_dir / "metrics.csv")
+        fresh_path = run_dir / "reevaluation.csv"
+        fresh = read_metrics(fresh_path) if fresh_path.exists() else None
+        for col, (x, scale) in enumerate((("wall_time", 60.0), ("env_steps", 1e6))):
+            line, = axes[0, col].plot(metrics[x] / scale, metrics["num_elites"], label=label)
+            if fresh is not None:
+                axes[1, col].plot(fresh[x] / scale, fresh["best_median"], "o-", ms=3,
+                                  color=line.get_color(), label=f"{label}: best")
+                axes[1, col].plot(fresh[x] / scale, fresh["mean_of_medians"], "--",
+                                  color=line.get_color(), label=f"{label}: mean of the best")
+    for col, label in enumerate(("run wall time (min)", "env steps (M)")):
+        axes[1, col].set_xlabel(label)
+    axes[0, 0].set_ylabel("elites")
+    axes[1, 0].set_ylabel("re-evaluated distance (m)")
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    axes[1, 0].legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

@@ -77,3 +77,47 @@ def test_bad_arguments_and_empty_map_are_refused():
                         domain="walker2d")
     with pytest.raises(ValueError, match="the map is empty"):
         reevaluate(empty)
+
+
+def _write_csv(path, header: str, rows: list[tuple]) -> None:
+    path.write_text(header + "\n" + "".join(",".join(map(str, r)) + "\n" for r in rows))
+
+
+def test_compare_runs_reads_each_budget_with_the_latest_reevaluation(tmp_path, capsys):
+    from tests.recipes import load_benchmark
+
+    compare = load_benchmark("compare_runs")
+    run = tmp_path / "run"
+    run.mkdir()
+    _write_csv(run / "metrics.csv", "round,wall_time,env_steps,num_elites,qd_score,obj_max",
+               [(5, 60.0, 1e5, 3, 1.0, 0.5), (10, 130.0, 2e5, 6, 4.0, 1.5),
+                (15, 200.0, 3e5, 9, 9.0, 2.5)])
+    _write_csv(run / "reevaluation.csv", "round,wall_time,env_steps,best_median,mean_of_medians",
+               [(10, 130.0, 2e5, 2.0, 1.0), (15, 200.0, 3e5, 3.0, 1.5)])
+    metrics, fresh = compare.read_run(run)
+    early = compare.at_budget(metrics, fresh, minutes=2.0)  # 120 s: round 5 only
+    assert (early.round, early.elites, early.reevaluated_round) == (5, 3, None)
+    at_10 = compare.at_budget(metrics, fresh, minutes=130 / 60)
+    assert (at_10.round, at_10.reevaluated_round, at_10.best_median) == (10, 10, 2.0)
+    between = compare.at_budget(metrics, fresh, rounds=14)
+    assert (between.round, between.qd_score, between.mean_of_medians) == (10, 4.0, 1.0)
+    assert compare.at_budget(metrics, fresh, rounds=15).best_median == 3.0
+    assert compare.at_budget(metrics, fresh, minutes=0.5) is None
+    with pytest.raises(ValueError, match="one budget"):
+        compare.at_budget(metrics, fresh)
+
+    figure = tmp_path / "compare.png"
+    assert compare.main(["--run", f"a={run}", "--minutes", "2.2", "--rounds", "15",
+                         "--figure", str(figure)]) == 0
+    table = capsys.readouterr().out
+    assert "| a | 2.2 min | 10 | 2.2 | 0.20 | 6 | 4 | 1.50 | 2.00 / 1.00 (round 10) |" in table
+    assert "| a | round 15 | 15 |" in table
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    for argv, message in ((["--run", f"b={tmp_path / 'missing'}"], "no metrics.csv"),
+                          (["--run", f"a={run}", "--minutes", "0"], "--minutes 0.0"),
+                          (["--run", f"a={run}", "--run", f"a={run}"], "given twice"),
+                          (["--run", str(run)], "LABEL=RUN_DIR")):
+        with pytest.raises(SystemExit):
+            compare.main(argv)
+        assert message in capsys.readouterr().err
