@@ -56,7 +56,8 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
             # backend). Seeds 0 and 1 give 931 and 1,075 elites and re-evaluated bests of
             # 18.6 and 16.1 m; 8 children of 3 episodes gave 737 and 844, 10.8 and 18.0 m
             # (docs/results.md, "One-episode children, two seeds"). On a later machine
-            # seeds 0 and 1 gave 902 and 973 elites, 20.3 and 9.0 m.
+            # seeds 0, 1 and 2 gave 902, 973 and 989 elites, 20.3, 9.0 and 19.9 m; 32
+            # children a round give more elites a round but not a minute (seed 2).
             # No agent reaches its I_init in these 500 iterations: a Walker2D agent needs
             # about that long alone to learn to walk, and the earlier I_init of 60 / 120
             # iterations left the best at a sixth of the distance (docs/results.md,
