@@ -30,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from mmprl_rl.plotting import plot_quality_comparison, read_metrics  # noqa: E402
+from mmprl_rl.plotting import plot_quality_comparison, read_run  # noqa: E402
 
 
 class BudgetRow(NamedTuple):
@@ -46,20 +46,6 @@ class BudgetRow(NamedTuple):
     reevaluated_round: int | None
     best_median: float | None
     mean_of_medians: float | None
-
-
-def read_run(run_dir: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]:
-    """A run's metric columns and re-evaluation columns (``None`` if it has none).
-
-    Raises:
-        FileNotFoundError: ``run_dir`` holds no ``metrics.csv``.
-    """
-    metrics_path = run_dir / "metrics.csv"
-    if not metrics_path.is_file():
-        raise FileNotFoundError(f"{run_dir}: no metrics.csv; give a run directory of "
-                                "recipes/mmprl_*.py")
-    fresh_path = run_dir / "reevaluation.csv"
-    return read_metrics(metrics_path), read_metrics(fresh_path) if fresh_path.is_file() else None
 
 
 def at_budget(metrics: dict[str, np.ndarray], fresh: dict[str, np.ndarray] | None, *,

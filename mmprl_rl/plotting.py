@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 __all__ = ["plot_adaptation", "plot_map_creation", "plot_map_quality",
-           "plot_quality_comparison", "plot_trial_curves", "read_metrics"]
+           "plot_quality_comparison", "plot_trial_curves", "read_metrics", "read_run"]
 
 
 def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
@@ -35,6 +35,21 @@ def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
         raise ValueError(f"{path} holds no metric rows")
     return {key: np.array([float(r[key]) if r[key] not in ("", "None") else np.nan
                            for r in rows]) for key in rows[0]}
+
+
+def read_run(run_dir: str | Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]:
+    """A run's ``metrics.csv`` columns and ``reevaluation.csv`` columns (``None`` if none).
+
+    Raises:
+        FileNotFoundError: ``run_dir`` holds no ``metrics.csv``.
+    """
+    run_dir = Path(run_dir)
+    if not (run_dir / "metrics.csv").is_file():
+        raise FileNotFoundError(f"{run_dir}: no metrics.csv; give a run directory of "
+                                "recipes/mmprl_*.py")
+    fresh_path = run_dir / "reevaluation.csv"
+    return (read_metrics(run_dir / "metrics.csv"),
+            read_metrics(fresh_path) if fresh_path.is_file() else None)
 
 
 def plot_map_creation(runs: Mapping[str, str | Path], path: str | Path) -> Path:
@@ -62,10 +77,7 @@ def plot_map_quality(run_dir: str | Path, path: str | Path, *, title: str = "") 
     :class:`~mmprl_rl.qd.QDLoop`; the re-evaluated best is the highest median over fresh
     episodes of the map's best elites, :func:`mmprl_rl.reevaluation.reevaluate`).
     """
-    run_dir = Path(run_dir)
-    metrics = read_metrics(run_dir / "metrics.csv")
-    fresh_path = run_dir / "reevaluation.csv"
-    fresh = read_metrics(fresh_path) if fresh_path.exists() else None
+    metrics, fresh = read_run(run_dir)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for ax, (x, label, scale) in zip(axes, (("wall_time", "run wall time (min)", 60.0),
                                             ("env_steps", "env steps (M)", 1e6)), strict=True):
@@ -101,12 +113,7 @@ def plot_quality_comparison(runs: Mapping[str, str | Path], path: str | Path, *,
     """
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex="col")
     for label, run_dir in runs.items():
-        run_dir = Path(run_dir)
-        if not (run_dir / "metrics.csv").is_file():
-            raise FileNotFoundError(f"{run_dir}: no metrics.csv")
-        metrics = read_metrics(run_dir / "metrics.csv")
-        fresh_path = run_dir / "reevaluation.csv"
-        fresh = read_metrics(fresh_path) if fresh_path.exists() else None
+        metrics, fresh = read_run(run_dir)
         for col, (x, scale) in enumerate((("wall_time", 60.0), ("env_steps", 1e6))):
             line, = axes[0, col].plot(metrics[x] / scale, metrics["num_elites"], label=label)
             if fresh is not None:
