@@ -18,36 +18,28 @@ refused at once, and records the recipe and preset in ``recipe.json``. ``--resum
 continues the saved run: a ``--preset``, ``--seed``, ``--config`` or ``--set`` that
 contradicts it is refused, and so is a budget below what is done. Expected errors
 (configuration, a busy, read-only or full disk) end the program with one line; unexpected
-ones keep their traceback. docs/failures.md lists what the user sees.
-
-The other recipes (``adapt_eval.py``, ``ddpg_baselines.py --evaluate``,
-``render_policy.py``, ``compare_map_creation.py``) use :func:`check_scenarios` and
-:func:`library_errors_as_one_line` from here for the same rules.
+ones keep their traceback (:mod:`mmprl_rl.errors`, shared with the other command
+lines). docs/failures.md lists what the user sees.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import errno
 import importlib.util
 import json
 import os
 import sys
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from domains.common import UnknownScenarioError
-from mmprl_rl.archive import ArchiveFormatError
-from mmprl_rl.baselines.ddpg import BaselineFormatError
-from mmprl_rl.checkpoint import CheckpointError, RunDirBusyError, atomic_write_json, hold_run_dir
+from mmprl_rl.checkpoint import atomic_write_json, hold_run_dir
 from mmprl_rl.config import ConfigError, apply_overrides, load_file, merge
+from mmprl_rl.errors import run_errors_as_one_line
 from mmprl_rl.presets import PRESETS, preset
 from mmprl_rl.qd import RunConfig
 
-__all__ = ["BACKENDS", "LIBRARY_ERRORS", "build_parser", "check_scenarios", "describe",
-           "library_errors_as_one_line", "main", "resolve_backend", "resolve_config"]
+__all__ = ["BACKENDS", "build_parser", "describe", "main", "resolve_backend", "resolve_config"]
 
 _TITLES = {"mmprl": "MMPRL map creation (paper Algorithm 1)",
            "map_elites": "MAP-Elites, the map-creation baseline (paper Sec. IV-E-1)",
@@ -59,9 +51,6 @@ MAX_SEED = 2**32 - 1
 
 RECIPE_FILE = "recipe.json"
 """The run directory's record of the recipe and preset that started the run."""
-
-_DISK_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO,
-                errno.EFBIG, errno.ENOTDIR, errno.EEXIST)
 
 
 def _integer(text: str, low: int, high: int | None, allowed: str) -> int:
@@ -225,7 +214,7 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
         return config.emitter.build(config, backend=lambda run: RayBackend(
             run, address=args.address, num_workers=args.workers, plugins=args.plugin))
 
-    with _one_line_errors(out):
+    with run_errors_as_one_line(out):
         config = None if args.resume else resolve_config(method, domain, args)
         with hold_run_dir(out):
             chosen = _check_resume(method, domain, args, out) if args.resume else (
@@ -303,20 +292,6 @@ def describe(config: RunConfig, network: Any, *, preset: str,
     return "; ".join(parts)
 
 
-@contextlib.contextmanager
-def _one_line_errors(out: Path) -> Iterator[None]:
-    """Expected errors as one line (exit status 1); unexpected ones keep their trace."""
-    try:
-        yield
-    except (ConfigError, RunDirBusyError, CheckpointError, ArchiveFormatError) as err:
-        raise SystemExit(f"error: {err}") from None
-    except OSError as err:
-        if err.errno not in _DISK_ERRNOS:
-            raise
-        where = err.filename if err.filename is not None else f"writing in {out}"
-        raise SystemExit(f"error: {where}: {err.strerror}") from None
-
-
 def _check_resume(method: str, domain: str, args: argparse.Namespace, out: Path) -> str | None:
     """Refuses flags that contradict the run saved in ``out``; returns its preset."""
     if not (out / "config.json").is_file():
@@ -360,38 +335,3 @@ def _differences(a: Mapping[str, Any], b: Mapping[str, Any],
         elif x != y:
             out[f"{prefix}{key}"] = (x, y)
     return out
-
-
-LIBRARY_ERRORS = (ArchiveFormatError, BaselineFormatError, CheckpointError, ConfigError,
-                  UnknownScenarioError)
-"""The library's errors about a user's input (a file, a name, a value): one line each."""
-
-
-@contextlib.contextmanager
-def library_errors_as_one_line(parser: argparse.ArgumentParser) -> Iterator[None]:
-    """:data:`LIBRARY_ERRORS` as ``<prog>: error: <message>``, exit status 2.
-
-    The library's ``FileNotFoundError`` (no map, a listed file missing) carries no
-    filename and becomes one line too; one from the operating system does, and keeps
-    its traceback like every other unexpected error.
-    """
-    try:
-        yield
-    except (*LIBRARY_ERRORS, FileNotFoundError) as err:
-        if isinstance(err, FileNotFoundError) and err.filename is not None:
-            raise
-        parser.exit(2, f"{parser.prog}: error: {err}\n")
-
-
-def check_scenarios(parser: argparse.ArgumentParser, domain: str, names: Sequence[str]
-                    ) -> None:
-    """Parses every scenario name of ``domain`` before any work; a bad one ends the recipe
-    with ``--scenario NAME: <why>`` (argparse's error, exit status 2)."""
-    from mmprl_rl.envs import load_domain
-
-    registry = load_domain(domain).SCENARIOS
-    for name in names:
-        try:
-            registry.parse(name)
-        except ValueError as err:  # UnknownScenarioError and the domain's range checks
-            parser.error(f"--scenario {name!r}: {err}")

@@ -95,8 +95,8 @@ def parse_args(argv=None):
 
 def check_names(args):
     """Checks what plugins may add to: the domain, the scenario names (after --plugin)."""
-    from mmprl_rl.cli import check_scenarios
     from mmprl_rl.envs import DOMAINS, load_domain
+    from mmprl_rl.errors import check_scenarios
     from mmprl_rl.plugins import import_plugin
 
     parser = args.parser
@@ -122,7 +122,7 @@ def main(argv=None):
     """Runs the recipe; an expected library error (a damaged or foreign map or baseline
     directory, a bad name) ends it with one line and exit status 2, anything else keeps
     its traceback."""
-    from mmprl_rl.cli import library_errors_as_one_line
+    from mmprl_rl.errors import library_errors_as_one_line
 
     args = parse_args(argv)
     with library_errors_as_one_line(args.parser):

@@ -161,7 +161,7 @@ def main(argv=None) -> int:
     """Runs the recipe; an expected library error (a damaged or foreign map, a bad config
     value, no metrics row within --mmprl-upto) ends it with one line and exit status 2,
     anything else keeps its traceback."""
-    from mmprl_rl.cli import library_errors_as_one_line
+    from mmprl_rl.errors import library_errors_as_one_line
 
     args = parse_args(argv)
     with library_errors_as_one_line(args.parser):

@@ -70,7 +70,7 @@ def evaluate(args) -> int:
     scenario name) ends it with one line and exit status 2; anything else keeps its
     traceback.
     """
-    from mmprl_rl.cli import library_errors_as_one_line
+    from mmprl_rl.errors import library_errors_as_one_line
 
     with library_errors_as_one_line(args.parser):
         return _evaluate(args)
@@ -82,8 +82,8 @@ def _evaluate(args) -> int:
         load_baseline_policies,
         read_baseline_meta,
     )
-    from mmprl_rl.cli import check_scenarios
     from mmprl_rl.envs import load_domain
+    from mmprl_rl.errors import check_scenarios
 
     meta = read_baseline_meta(args.evaluate)
     domain = meta["domain"]

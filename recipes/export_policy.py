@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     """Exports; an expected error (bad cell, damaged map, existing --out, missing ONNX
     package) ends it with one line and exit status 2, anything else keeps its
     traceback."""
-    from mmprl_rl.cli import library_errors_as_one_line
+    from mmprl_rl.errors import library_errors_as_one_line
     from mmprl_rl.export import ExportError
 
     args = parse_args(argv)

@@ -87,7 +87,7 @@ def main(argv=None) -> int:
     """Writes the report; an expected error (a missing, damaged or foreign map, adaptation
     runs of another map) ends it with one line and exit status 2, anything else keeps its
     traceback."""
-    from mmprl_rl.cli import library_errors_as_one_line
+    from mmprl_rl.errors import library_errors_as_one_line
 
     args = parse_args(argv)
     with library_errors_as_one_line(args.parser):

@@ -49,7 +49,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     """Re-measures and saves; an expected error ends it with one line, exit status 2."""
-    from mmprl_rl.cli import library_errors_as_one_line
+    from mmprl_rl.errors import library_errors_as_one_line
 
     args = parse_args(argv)
     with library_errors_as_one_line(args.parser):

@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     """Renders; an expected library error (a damaged or foreign map or policy directory, a
     bad scenario name) ends it with one line and exit status 2, anything else keeps its
     traceback."""
-    from mmprl_rl.cli import library_errors_as_one_line
+    from mmprl_rl.errors import library_errors_as_one_line
 
     args = parse_args(argv)
     with library_errors_as_one_line(args.parser):
@@ -90,7 +90,7 @@ def main(argv=None) -> int:
 def _render(args) -> int:
     import torch
 
-    from mmprl_rl.cli import check_scenarios
+    from mmprl_rl.errors import check_scenarios
     from mmprl_rl.render import record_rollout, save_gif, save_overlay, save_strip
 
     parser = args.parser

@@ -159,7 +159,7 @@ def _print(args: argparse.Namespace, data: dict[str, Any], text: str) -> None:
 def _start(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     from mmprl_rl.adaptation.config import MBOAConfig
     from mmprl_rl.adaptation.session import AdaptationSession
-    from mmprl_rl.cli import library_errors_as_one_line
+    from mmprl_rl.errors import library_errors_as_one_line
 
     overrides: dict[str, Any] = {}
     if args.max_trials is not None:
@@ -191,7 +191,7 @@ def _next(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     if args.no_export:
         suggestion = session.next(export=False)
     else:
-        from mmprl_rl.cli import library_errors_as_one_line
+        from mmprl_rl.errors import library_errors_as_one_line
         from mmprl_rl.export import ExportError
 
         try:
@@ -261,7 +261,7 @@ def _undo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
 
 def _export_best(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     from mmprl_rl.adaptation.session import AdaptationSession
-    from mmprl_rl.cli import library_errors_as_one_line
+    from mmprl_rl.errors import library_errors_as_one_line
     from mmprl_rl.export import ExportError
 
     session = AdaptationSession(args.session)
