@@ -20,6 +20,7 @@ nav:
   - Examples: examples.md
   - "Design: architecture and decisions": design.md
   - Results: results.md
+  - Experiment history: history.md
   - Failure behaviour: failures.md
   - API reference: api.md
 plugins:
