@@ -221,7 +221,8 @@ def merge(config: T, changes: Mapping[str, Any]) -> T:
     """``config`` with a nested mapping of changes applied (as a ``--config`` file's).
 
     A change to a nested config field merges into it; a ``kind`` that differs from the
-    current one replaces the nested config with the new kind's defaults first.
+    current one replaces the nested config with the new kind's defaults first; ``None``
+    for an entry of a mapping of registered configs (``side_emitters.NAME``) removes it.
     """
     base = to_dict(config)
 
@@ -229,7 +230,9 @@ def merge(config: T, changes: Mapping[str, Any]) -> T:
         if "kind" in new and into.get("kind") != new["kind"]:
             into = {}
         for key, value in new.items():
-            if isinstance(value, Mapping) and isinstance(into.get(key), dict):
+            if value is None and isinstance(into.get(key), dict) and "kind" in into[key]:
+                del into[key]
+            elif isinstance(value, Mapping) and isinstance(into.get(key), dict):
                 into[key] = deep(dict(into[key]), value)
             else:
                 into[key] = value

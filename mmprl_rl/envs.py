@@ -31,6 +31,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import DMControlWrapper, DoubleToFloat, EnvBase, TransformedEnv
 
 from domains.common import Scenario, check_domain
+from mmprl_rl.seeding import simulation_seed
 
 __all__ = [
     "DOMAINS",
@@ -121,28 +122,6 @@ def make_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = 
     if seed is not None:
         base.set_seed(seed)
     return TransformedEnv(base, DoubleToFloat())
-
-
-SIMULATION_STREAMS = ("training", "evaluation", "iso_line", "remeasure", "challengers",
-                      "policy_gradient")
-"""The families of a map-creation run's simulations, each seeded by its own child of the
-run's seed (:func:`simulation_seed`): the agents' training and evaluation simulations,
-the iso+line children's, the re-measured top elites', the challengers' and the
-policy-gradient children's."""
-
-
-def simulation_seed(run_seed: int, stream: str) -> int:
-    """The base seed of one family of a run's simulations (:data:`SIMULATION_STREAMS`):
-    child ``SIMULATION_STREAMS.index(stream)`` of ``numpy.random.SeedSequence(run_seed)``,
-    so no two families share seeds.
-
-    Raises:
-        ValueError: For a stream not in :data:`SIMULATION_STREAMS`.
-    """
-    if stream not in SIMULATION_STREAMS:
-        raise ValueError(f"unknown simulation stream {stream!r}; known: "
-                         f"{', '.join(SIMULATION_STREAMS)}")
-    return _spawn_seeds(run_seed, 1, first=SIMULATION_STREAMS.index(stream))[0]
 
 
 def simulation_rngs(envs: Sequence[control.Environment]) -> list[dict[str, Any]]:

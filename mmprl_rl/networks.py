@@ -36,6 +36,7 @@ __all__ = [
     "build_critic",
     "critic_from_params",
     "domain_network",
+    "parameter_keys",
     "run_network",
     "snapshot_template",
 ]
@@ -251,3 +252,12 @@ def critic_from_params(config: NetworkConfig, params: TensorDictBase, **kwargs: 
     critic = build_critic(config, **kwargs)
     _load_params(critic, params, "critic")
     return critic.eval()
+
+
+def parameter_keys(actor: torch.nn.Module) -> list[tuple[str, ...]]:
+    """Nested keys (``TensorDict.from_module`` layout) of the actor's trainable parameters.
+
+    Buffers (the action scale and bias) are not policy parameters: no variation operator
+    samples or perturbs them.
+    """
+    return [tuple(name.split(".")) for name, _ in actor.named_parameters()]

@@ -36,10 +36,10 @@ _SMOKE_REEVALUATION = {"reevaluate_top": 2, "reevaluate_episodes": 1}
 
 
 # The Walker2D demo is the long run's first 500 rounds: the same agents and the same 16
-# iso+line children a round, one episode each.
+# iso+line children a round beside them, one episode each.
 _WALKER2D_AGENTS = MMPRLConfig(i_init=_split(8, 900, 1800),
                                ddpg=_FAST.replace(buffer_size=1_000_000))
-_WALKER2D_EMITTER = _WALKER2D_AGENTS.replace(iso_line=IsoLineConfig(offspring=16))
+_WALKER2D_CHILDREN = {"iso_line": IsoLineConfig(offspring=16)}
 
 
 PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
@@ -50,29 +50,16 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
                                    buffer_size=10_000)),
                 loop=_loop(12, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
-            # The agents of `long` for 500 iterations, and 16 iso+line children of the
-            # map's elites a round, one episode each: 12,000 map updates, about 29 minutes
-            # of run time on both cores of a quiet 2-core machine (`make demo`, Ray
-            # backend). Seeds 0 and 1 give 931 and 1,075 elites and re-evaluated bests of
-            # 18.6 and 16.1 m; 8 children of 3 episodes gave 737 and 844, 10.8 and 18.0 m
-            # (docs/results.md, "One-episode children, two seeds"). On a later machine
-            # seeds 0, 1 and 2 gave 902, 973 and 989 elites, 20.3, 9.0 and 19.9 m; 32
-            # children a round give more elites a round but not a minute (seed 2).
-            # No agent reaches its I_init in these 500 iterations: a Walker2D agent needs
-            # about that long alone to learn to walk, and the earlier I_init of 60 / 120
-            # iterations left the best at a sixth of the distance (docs/results.md,
-            # "I_init"). The map's 20 best elites are re-run on 5 fresh episodes every 125
-            # rounds.
-            "demo": RunConfig("walker2d", _WALKER2D_EMITTER,
-                loop=_loop(12_000, log=5, checkpoint=50, reevaluate_every=125)),
-            # 1,800 rounds of the demo's agents and children (24 map updates a round,
-            # 43,200): 171 min on a machine where the demo took 48, so about 1 h 50 min
-            # on the demo's (27 min) machine. Half the agents start from the map after
-            # half of the rounds, half never (the paper's shares of its run: a quarter
-            # and a half). Seed 0 made 1,985 elites, re-evaluated at 25.2 / 11.5 m (best
-            # / mean); with 8 children of 3 episodes, 1,861 elites and 24.8 / 11.3 m
-            # (docs/results.md, "Walker2D long with the demo's children").
-            "long": RunConfig("walker2d", _WALKER2D_EMITTER,
+            # 500 rounds of the agents of `long` and 16 iso+line children of the map's
+            # elites beside them (12,000 map updates; docs/results.md). No agent reaches
+            # its I_init in them: a Walker2D agent needs about that long alone to learn
+            # to walk. The map's 20 best elites are re-evaluated every 125 rounds.
+            "demo": RunConfig("walker2d", _WALKER2D_AGENTS, side_emitters=_WALKER2D_CHILDREN,
+                              loop=_loop(12_000, log=5, checkpoint=50, reevaluate_every=125)),
+            # 1,800 rounds of the demo's agents and children (43,200 map updates): half
+            # the agents start from the map after half of the rounds, half never (the
+            # paper's shares of its run: a quarter and a half).
+            "long": RunConfig("walker2d", _WALKER2D_AGENTS, side_emitters=_WALKER2D_CHILDREN,
                               loop=_loop(43_200, log=10, checkpoint=50, reevaluate_every=500)),
             "paper": RunConfig("walker2d", MMPRLConfig(save_replay=False),
                                loop=_loop(321_000, log=5, checkpoint=50)),
@@ -94,10 +81,7 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 ddpg=_FAST.replace(buffer_size=200_000, batch_size=64, updates_per_block=100)),
                 loop=_loop(2_000, log=2, checkpoint=10, reevaluate_every=100),
                 task_kwargs={**_STAIRS, "reward": "gym_ant"}),
-            # About 2 hours on both cores: 1,250 iterations an agent, the first 6,000 map
-            # updates three demos' budget; the map passes 2,000 elites at 9,800
-            # (docs/results.md, "Hexapod long"). I_init stays at 180 / 360 iterations, where
-            # the 6,000-update version of this preset put it.
+            # 1,250 iterations an agent (about 2 hours on both cores, docs/results.md).
             "long": RunConfig("hexapod", MMPRLConfig(
                 i_init=_split(8, 180, 360),
                 ddpg=_FAST.replace(buffer_size=500_000, batch_size=64, updates_per_block=100)),

@@ -365,8 +365,7 @@ class GridArchive:
             descriptor: np.ndarray | Sequence[Sequence[float]], *,
             agent_id: int | np.ndarray = -1, iteration: int | np.ndarray = -1,
             map_update: int | np.ndarray | None = None,
-            wall_time: float | np.ndarray | None = None,
-            remeasured_episodes: int | np.ndarray = 0) -> AddResult:
+            wall_time: float | np.ndarray | None = None) -> AddResult:
         """Offers a batch of candidates to the map (Algorithm 1's map update).
 
         A candidate enters its cell when the cell is empty or when its performance is
@@ -394,10 +393,6 @@ class GridArchive:
             map_update: Map-update count per candidate (default: this archive's
                 counter, 1-based, in batch order).
             wall_time: ``time.time()`` stamp per candidate (default: now).
-            remeasured_episodes: Per candidate, a scalar or ``(b,)``: how many fresh
-                episodes its performance is the median of (default 0: its one entry
-                episode), as :meth:`remeasure` would set it
-                (:mod:`mmprl_rl.emitters.challengers`).
 
         Returns:
             The per-candidate :class:`AddResult`.
@@ -406,12 +401,11 @@ class GridArchive:
             ValueError / TypeError: a malformed argument (nothing is changed then).
         """
         return self._add(snapshots, performance, descriptor, agent_id=agent_id,
-                         iteration=iteration, map_update=map_update, wall_time=wall_time,
-                         remeasured_episodes=remeasured_episodes)
+                         iteration=iteration, map_update=map_update, wall_time=wall_time)
 
     def _add(self, snapshots: TensorDictBase | None, performance: Any, descriptor: Any, *,
              agent_id: Any, iteration: Any, map_update: Any, wall_time: Any,
-             remeasured_episodes: Any = 0, leaves: list[torch.Tensor] | None = None,
+             leaves: list[torch.Tensor] | None = None,
              unbatched: bool = False) -> AddResult:
         perf = np.asarray(performance, dtype=np.float64)
         if perf.ndim != 1:
@@ -430,9 +424,6 @@ class GridArchive:
                  "wall_time": time.time() if wall_time is None else wall_time}
         values = {name: _batch_field(given[name], b, name, dtype)
                   for name, (_, dtype) in PROVENANCE_FIELDS.items()}
-        measured = _batch_field(remeasured_episodes, b, "remeasured_episodes", np.dtype(np.int64))
-        if np.any(measured < 0):
-            raise ValueError(f"remeasured_episodes must be >= 0, got {measured[measured < 0]}")
         coords = self._space.index(desc)  # validates finiteness and shape
         if b == 0:
             empty = np.zeros(0, np.int64)
@@ -440,7 +431,7 @@ class GridArchive:
                              kept=np.zeros(0, bool))
         cells = np.ravel_multi_index(tuple(coords.T), self._grid_shape).astype(np.int64)
         values.update(cell=cells, performance=perf, raw_descriptor=desc,
-                      remeasured_episodes=measured)
+                      remeasured_episodes=np.zeros(b, np.int64))
 
         status, value, kept = self._sequential_outcome(cells, perf)
         winners = np.flatnonzero(kept)
@@ -505,34 +496,6 @@ class GridArchive:
         return np.where(slots >= 0, self._fields["performance"][np.maximum(slots, 0)],
                         -np.inf)
 
-    def would_add(self, performance: np.ndarray | Sequence[float],
-                  descriptor: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
-        """Whether each candidate, offered alone to the map as it stands, would enter it:
-        its cell is empty or its performance strictly higher than the elite's. Reads
-        only; unlike :meth:`add`, the candidates are not judged against each other.
-
-        Args:
-            performance: ``(b,)`` finite performances.
-            descriptor: ``(b, ndim)`` finite raw descriptors.
-
-        Returns:
-            A ``(b,)`` bool array.
-
-        Raises:
-            ValueError: A malformed or non-finite argument.
-        """
-        perf = np.asarray(performance, dtype=np.float64)
-        if perf.ndim != 1 or not np.all(np.isfinite(perf)):
-            raise ValueError(f"performance must be finite of shape (batch,), got {perf!r}")
-        desc = np.asarray(descriptor, dtype=np.float64)
-        if desc.shape != (perf.shape[0], self._space.ndim):
-            raise ValueError(f"descriptor must have shape ({perf.shape[0]}, "
-                             f"{self._space.ndim}), got {desc.shape}")
-        if perf.shape[0] == 0:
-            return np.zeros(0, dtype=bool)
-        coords = self._space.index(desc)
-        return perf > self._cell_best(np.ravel_multi_index(tuple(coords.T), self._grid_shape))
-
     def remeasure(self, cells: np.ndarray | Sequence[Sequence[int]],
                   performance: np.ndarray | Sequence[float], *, episodes: int) -> None:
         """Replaces the stored performance of elites by a fresh measure of them.
@@ -595,22 +558,16 @@ class GridArchive:
 
     # -- reading --------------------------------------------------------------------------
 
-    def sample(self, n: int, *, generator: torch.Generator,
-               weights: np.ndarray | Sequence[float] | None = None) -> Sample:
-        """``n`` elites drawn at random with replacement: uniformly (Algorithm 1's
-        ``random_selection_from_map``), or in proportion to ``weights``.
+    def sample(self, n: int, *, generator: torch.Generator) -> Sample:
+        """``n`` elites drawn uniformly at random with replacement (Algorithm 1's
+        ``random_selection_from_map``).
 
         Args:
             n: Number of draws (>= 1).
             generator: Source of randomness (``torch.Generator``; seeded by the caller).
-            weights: One finite weight >= 0 per elite in slot order (the order of
-                :meth:`as_columns`, e.g. :meth:`empty_neighbours`), not all zero; None
-                draws uniformly.
 
         Raises:
             EmptyArchiveError: the archive has no elite.
-            ValueError: If ``weights`` has another length, a negative or non-finite
-                entry, or no positive one.
         """
         if not isinstance(n, int | np.integer) or n < 1:
             raise ValueError(f"n must be a positive int, got {n!r}")
@@ -619,19 +576,8 @@ class GridArchive:
                             f"{type(generator).__name__}")
         if self.empty:
             raise EmptyArchiveError("cannot sample from an empty archive: add elites first")
-        if weights is None:
-            slots = torch.randint(0, len(self), (int(n),), generator=generator,
-                                  device=generator.device).cpu().numpy()
-        else:
-            w = np.asarray(weights, dtype=np.float64)
-            if w.shape != (len(self),):
-                raise ValueError(f"sample: weights of shape {list(w.shape)} for "
-                                 f"{len(self)} elites; one weight per elite is needed")
-            if not (np.isfinite(w).all() and (w >= 0).all() and (w > 0).any()):
-                raise ValueError(f"sample: weights must be finite and >= 0 with one > 0, "
-                                 f"got min {w.min():g}, max {w.max():g}")
-            slots = torch.multinomial(torch.as_tensor(w), int(n), replacement=True,
-                                      generator=generator).numpy()
+        slots = torch.randint(0, len(self), (int(n),), generator=generator,
+                              device=generator.device).cpu().numpy()
         return Sample(snapshots=self._storage.read(slots),
                       cells=self._coords(self._fields["cell"][slots]),
                       performance=self._fields["performance"][slots].copy())
@@ -680,22 +626,6 @@ class GridArchive:
             if self._version != version:
                 raise RuntimeError("the archive was modified during iteration")
             yield self._elite(slot, with_snapshot=True)
-
-    def empty_neighbours(self) -> np.ndarray:
-        """For each elite in slot order, how many of its cell's face neighbours (one step
-        up or down one grid coordinate, inside the grid) hold no elite: 0 for an elite
-        surrounded by the map, up to ``2 * ndim`` for a lone one."""
-        occupied = self._fields["cell"][: len(self)]
-        cells = self._coords(occupied)
-        counts = np.zeros(len(cells), dtype=np.int64)
-        for dim, size in enumerate(self.grid_shape):
-            for step in (-1, 1):
-                moved = cells.copy()
-                moved[:, dim] += step
-                inside = (moved[:, dim] >= 0) & (moved[:, dim] < size)
-                flat = np.ravel_multi_index(tuple(moved[inside].T), self.grid_shape)
-                counts[inside] += ~np.isin(flat, occupied)
-        return counts
 
     # -- stats and views ------------------------------------------------------------------
 

@@ -11,14 +11,17 @@ cluster and gives the same candidates.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any, Protocol, runtime_checkable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 from tensordict import TensorDictBase
 
+from mmprl_rl.agents import DDPG_PRESETS, DDPGConfig
+from mmprl_rl.qd.config import EmitterConfig, RunConfig
 from mmprl_rl.qd.emitter import Candidates
 
-__all__ = ["AgentBackend"]
+__all__ = ["AgentBackend", "BackendFactory", "DDPGAgentsConfig", "make_backend"]
 
 
 @runtime_checkable
@@ -52,3 +55,64 @@ class AgentBackend(Protocol):
     def close(self) -> None:
         """Releases processes and simulations."""
         ...
+
+
+BackendFactory = Callable[[RunConfig], AgentBackend]
+
+
+@dataclass(frozen=True)
+class DDPGAgentsConfig(EmitterConfig):
+    """The DDPG agents an emitter runs (shared by the MMPRL and standalone emitters).
+
+    Attributes:
+        num_agents: DDPG agents (paper: 8). Agent ``i`` is seeded ``run.seed + i``.
+        steps_per_iteration: Environment steps each agent collects per iteration before
+            its block of updates (paper: 1000).
+        ddpg: How each agent learns (paper Sec. IV-D: :data:`DDPG_PRESETS` ``"paper"``).
+        save_replay: Whether checkpoints include the replay buffers. With them a resumed
+            run is bit-identical to an uninterrupted one; without them (the ``paper``
+            preset: 8 buffers of 2,000,000 transitions) the agents resume with empty
+            buffers and the run continues, but not identically.
+        candidate_episodes: Noise-free episodes each agent's candidate runs after its
+            iteration; it is offered to the map as its median one
+            (:func:`~mmprl_rl.evaluation.evaluate_median_episodes`). Paper: 1, the
+            single ``simu(mu')`` of Algorithm 1.
+    """
+
+    options: ClassVar[tuple[str, ...]] = ("backend",)
+    num_agents: int = 8
+    steps_per_iteration: int = 1000
+    ddpg: DDPGConfig = field(default_factory=lambda: DDPG_PRESETS["paper"])
+    save_replay: bool = True
+    candidate_episodes: int = 1
+
+    def __post_init__(self) -> None:
+        if self.num_agents < 1:
+            raise ValueError(f"num_agents must be >= 1, got {self.num_agents}")
+        if self.steps_per_iteration < 1:
+            raise ValueError(f"steps_per_iteration must be >= 1, got "
+                             f"{self.steps_per_iteration}")
+        if self.candidate_episodes < 1:
+            raise ValueError(f"candidate_episodes must be >= 1, got "
+                             f"{self.candidate_episodes}")
+
+    def describe(self) -> str:
+        """The agents and how they learn."""
+        d = self.ddpg
+        median = (f", candidates the median of {self.candidate_episodes} episodes"
+                  if self.candidate_episodes > 1 else "")
+        return (f"{self.num_agents} {d.algorithm.upper()} agents (lr {d.lr_actor:g}/"
+                f"{d.lr_critic:g}, batch {d.batch_size}, {d.updates_per_block} updates per "
+                f"{self.steps_per_iteration} steps{median})")
+
+
+def make_backend(run: RunConfig, *, backend: AgentBackend | BackendFactory | None = None
+                 ) -> AgentBackend:
+    """The agents' backend: ``backend`` itself, ``backend(run)``, or a local one."""
+    if backend is None:
+        from mmprl_rl.emitters.local_agents import LocalBackend
+
+        return LocalBackend(run)
+    if isinstance(backend, AgentBackend):
+        return backend
+    return backend(run)

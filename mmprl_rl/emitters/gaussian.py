@@ -50,7 +50,7 @@ from tensordict import TensorDict, TensorDictBase
 from mmprl_rl.agents.common import init_networks
 from mmprl_rl.envs import BatchedDomainEnv, load_domain
 from mmprl_rl.evaluation import EvaluationResult, evaluate_actors
-from mmprl_rl.networks import build_actor, run_network
+from mmprl_rl.networks import build_actor, parameter_keys, run_network
 from mmprl_rl.qd.config import EmitterConfig, RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
 
@@ -62,7 +62,6 @@ __all__ = [
     "GaussianEmitter",
     "Proposal",
     "mutate_parameters",
-    "parameter_keys",
     "random_parameters",
 ]
 
@@ -108,23 +107,18 @@ class GaussianConfig(EmitterConfig):
         if not (np.isfinite(self.mutation_std) and self.mutation_std > 0):
             raise ValueError(f"mutation_std must be finite and > 0, got {self.mutation_std}")
 
-    def build(self, run: RunConfig, **options: Any) -> GaussianEmitter:
-        """The emitter (takes no options)."""
-        if options:
-            raise TypeError(f"GaussianConfig.build: unknown options {sorted(options)}")
+    def make(self, run: RunConfig, *, stream: str, **options: Any) -> GaussianEmitter:
+        """The emitter."""
         return GaussianEmitter(run)
+
+    def describe(self) -> str:
+        """MAP-Elites' two phases."""
+        return (f"MAP-Elites: {self.random_init_policies:,} random policies in "
+                f"[{self.init_low:g}, {self.init_high:g}], then mutation N(0, "
+                f"{self.mutation_std:g}^2), {self.episodes_per_policy} episodes a policy")
 
 
 # -- variation operators ------------------------------------------------------------------
-
-def parameter_keys(actor: torch.nn.Module) -> list[tuple[str, ...]]:
-    """Nested keys (``TensorDict.from_module`` layout) of the actor's trainable parameters.
-
-    Buffers (the action scale and bias) are not policy parameters: MAP-Elites neither
-    samples nor perturbs them.
-    """
-    return [tuple(name.split(".")) for name, _ in actor.named_parameters()]
-
 
 def random_parameters(template: TensorDictBase, keys: list[tuple[str, ...]], n: int, *,
                       low: float, high: float, generator: torch.Generator) -> TensorDict:
@@ -133,7 +127,7 @@ def random_parameters(template: TensorDictBase, keys: list[tuple[str, ...]], n: 
     Args:
         template: ``TensorDict.from_module(actor)`` of the architecture (unbatched); its
             non-parameter entries (buffers) are copied into every policy.
-        keys: The parameter entries to sample (:func:`parameter_keys`).
+        keys: The parameter entries to sample (:func:`~mmprl_rl.networks.parameter_keys`).
         n: Number of policies.
         low: Lower bound of the uniform distribution.
         high: Upper bound of the uniform distribution.
@@ -155,8 +149,9 @@ def mutate_parameters(parents: TensorDictBase, keys: list[tuple[str, ...]], *, s
 
     Args:
         parents: Stacked actor parameters, batch ``[n]`` (not modified).
-        keys: The parameter entries to perturb (:func:`parameter_keys`); other entries
-            (buffers) are copied.
+        keys: The parameter entries to perturb
+            (:func:`~mmprl_rl.networks.parameter_keys`); other entries (buffers) are
+            copied.
         std: Standard deviation of the perturbation.
         generator: Source of randomness.
     """

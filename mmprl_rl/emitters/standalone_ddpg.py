@@ -26,8 +26,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from mmprl_rl.baselines.ddpg import BestPolicyTracker, save_baseline_policies
-from mmprl_rl.emitters.backend import AgentBackend
-from mmprl_rl.emitters.mmprl import BackendFactory, DDPGAgentsConfig, make_backend
+from mmprl_rl.emitters.backend import AgentBackend, BackendFactory, DDPGAgentsConfig, make_backend
 from mmprl_rl.networks import run_network
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
@@ -44,12 +43,14 @@ class StandaloneDDPGConfig(DDPGAgentsConfig):
 
     kind: ClassVar[str] = "ddpg"
 
-    def build(self, run: RunConfig, *, backend: AgentBackend | BackendFactory | None = None,
-              **options: Any) -> StandaloneDDPGEmitter:
+    def make(self, run: RunConfig, *, stream: str,
+             backend: AgentBackend | BackendFactory | None = None) -> StandaloneDDPGEmitter:
         """The emitter; ``backend``: where the agents run (default: this process)."""
-        if options:
-            raise TypeError(f"StandaloneDDPGConfig.build: unknown options {sorted(options)}")
         return StandaloneDDPGEmitter(run, backend=backend)
+
+    def describe(self) -> str:
+        """The agents; they never read the map."""
+        return f"{super().describe()}, never reading the map"
 
 
 class StandaloneDDPGEmitter(Emitter):

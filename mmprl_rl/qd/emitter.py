@@ -26,32 +26,10 @@ if TYPE_CHECKING:
     from mmprl_rl.archive import AddResult, GridArchive
     from mmprl_rl.networks import NetworkConfig
 
-__all__ = ["COUNT_STATS", "Candidates", "Emitter", "Remeasured"]
+__all__ = ["COUNT_STATS", "Candidates", "Emitter", "Offspring", "OffspringEmitter"]
 
-COUNT_STATS = frozenset({"physics_errors", "agents_restored", "children_confirmed",
-                         "elites_remeasured", "challengers_held", "challengers_measured",
-                         "challengers_dropped"})
+COUNT_STATS = frozenset({"physics_errors", "agents_restored"})
 """Training statistics that are counts: summed, not averaged, across producers."""
-
-
-@dataclass(frozen=True)
-class Remeasured:
-    """Elites of the map as it stood before the round, measured again by fresh episodes;
-    the loop stores the measures before it offers the round's candidates
-    (:meth:`~mmprl_rl.archive.GridArchive.remeasure`).
-
-    Attributes:
-        cells: ``(m, ndim)`` grid coordinates of the elites.
-        performance: ``(m,)`` the median distance of each elite's fresh episodes.
-        episodes: How many fresh episodes each median is of.
-    """
-
-    cells: np.ndarray
-    performance: np.ndarray
-    episodes: int
-
-    def __len__(self) -> int:
-        return int(len(self.performance))
 
 
 @dataclass
@@ -65,16 +43,11 @@ class Candidates:
         episode_return: Return of each evaluation episode, ``(n,)``.
         env_steps: Environment steps the candidates cost (training + evaluation).
         agent_id: Producer of each candidate, ``(n,)``: an agent index, or -1 for none
-            (an iso+line child, a Gaussian mutant), -2 a policy-gradient child and -3 the
-            greedy actor (:mod:`mmprl_rl.emitters.policy_gradient`).
+            (an offspring of the map's elites: an iso+line child, a Gaussian mutant).
         iteration: The producer's iteration (or the policy's number) per candidate.
         from_map: How many of the candidates descend from an elite drawn from the map
             this round (MMPRL: agents that switched; MAP-Elites: mutated policies).
         train_stats: Mean losses etc. of the round's training, per name.
-        remeasured: Elites of the map measured again this round, if any.
-        measured_episodes: Per candidate, how many fresh episodes its performance is the
-            median of, stored with it as the elite's ``remeasured_episodes`` (None: every
-            candidate is its one entry episode, 0; :mod:`mmprl_rl.emitters.challengers`).
     """
 
     snapshots: TensorDictBase
@@ -86,8 +59,6 @@ class Candidates:
     iteration: np.ndarray
     from_map: int = 0
     train_stats: dict[str, float] = field(default_factory=dict)
-    remeasured: Remeasured | None = None
-    measured_episodes: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(len(self.performance))
@@ -98,22 +69,14 @@ class Candidates:
 
         ``env_steps``, ``from_map`` and the counts in :data:`COUNT_STATS` add up; every
         other training statistic is the mean over the parts that report it, weighted by
-        their number of candidates. At most one part may carry ``remeasured`` elites.
+        their number of candidates.
 
         Raises:
-            ValueError: If ``parts`` is empty, or several carry remeasured elites.
+            ValueError: If ``parts`` is empty.
         """
         if not parts:
             raise ValueError("Candidates.concatenate needs at least one part")
-        remeasured = [p.remeasured for p in parts if p.remeasured is not None]
-        if len(remeasured) > 1:
-            raise ValueError("Candidates.concatenate: only one part may remeasure elites")
         sizes = [len(p) for p in parts]
-        measured = None
-        if any(p.measured_episodes is not None for p in parts):
-            measured = np.concatenate([np.zeros(n, np.int64) if p.measured_episodes is None
-                                       else np.asarray(p.measured_episodes, np.int64)
-                                       for p, n in zip(parts, sizes, strict=True)])
         stats: dict[str, float] = {}
         for key in sorted({k for p in parts for k in p.train_stats}):
             weighted = [(p.train_stats[key], n) for p, n in zip(parts, sizes, strict=True)
@@ -129,26 +92,54 @@ class Candidates:
                    env_steps=sum(int(p.env_steps) for p in parts),
                    agent_id=np.concatenate([p.agent_id for p in parts]),
                    iteration=np.concatenate([p.iteration for p in parts]),
-                   from_map=sum(int(p.from_map) for p in parts), train_stats=stats,
-                   remeasured=remeasured[0] if remeasured else None,
-                   measured_episodes=measured)
+                   from_map=sum(int(p.from_map) for p in parts), train_stats=stats)
+
+
+@dataclass
+class Offspring:
+    """Policies an emitter asks the run to evaluate (:class:`OffspringEmitter`).
+
+    Attributes:
+        snapshots: TensorDict of batch ``[n]`` with ``"actor"`` and ``"critic"`` params
+            (the critic is stored with the elite, for an agent that later starts there).
+        iteration: The emitter's round (or each policy's number), a scalar or ``(n,)``.
+        episodes: Noise-free episodes per policy; each is offered as its median one
+            (:func:`~mmprl_rl.evaluation.median_episode`).
+        from_map: How many descend from an elite drawn from the map (default: all).
+    """
+
+    snapshots: TensorDictBase
+    iteration: int | np.ndarray
+    episodes: int = 1
+    from_map: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"Offspring.episodes must be >= 1, got {self.episodes}")
+
+    def __len__(self) -> int:
+        return int(self.snapshots.batch_size[0])
 
 
 class Emitter(abc.ABC):
     """Produces evaluated candidates from the map; owns its parent selection.
 
     Subclasses implement :meth:`ask` and, to be resumable, :meth:`state_dict` /
-    :meth:`load_state_dict`; the other hooks have defaults that do nothing.
-    ``examples/custom_emitter.py`` writes one in a single file.
+    :meth:`load_state_dict`; the other hooks have defaults that do nothing. An emitter
+    that only varies elites and leaves the episodes to the run is an
+    :class:`OffspringEmitter`. ``examples/custom_emitter.py`` writes one in a single file.
 
     Attributes:
         network_config: The architecture of the snapshots it produces (stored with the
             map).
         name: Shown in the progress bar.
+        observes_episodes: Whether :meth:`observe_episodes` wants the transitions of the
+            offspring episodes the run evaluates (what a shared critic learns from).
     """
 
     network_config: NetworkConfig
     name: str = "QD"
+    observes_episodes: bool = False
 
     @abc.abstractmethod
     def ask(self, archive: GridArchive, *, max_candidates: int) -> Candidates:
@@ -161,7 +152,12 @@ class Emitter(abc.ABC):
         """
 
     def tell(self, candidates: Candidates, result: AddResult) -> None:
-        """Hears what the map did with the candidates (default: nothing)."""
+        """Hears what the map did with its own candidates (default: nothing)."""
+        return None
+
+    def observe_episodes(self, episodes: list[TensorDictBase]) -> None:
+        """The round's offspring episodes, one TensorDict of transitions each, when
+        :attr:`observes_episodes` is set (default: nothing)."""
         return None
 
     def state_dict(self) -> dict[str, Any]:
@@ -183,3 +179,30 @@ class Emitter(abc.ABC):
     def close(self) -> None:
         """Releases processes and simulations."""
         return None
+
+
+class OffspringEmitter(Emitter):
+    """An emitter that varies the map's elites and leaves their episodes to the run.
+
+    It implements :meth:`propose`; the run's :class:`~mmprl_rl.qd.EmitterGroup`
+    evaluates the offspring of every such emitter of a round in one lockstep run, in
+    simulations seeded by the emitter's name, beside emitters that evaluate their own
+    candidates (MMPRL's agents). This is QDax's ``emit`` / scoring split and pyribs'
+    ``ask`` / ``tell``.
+
+    Attributes:
+        simulations: The most simulations one :meth:`propose` needs (policies x episodes).
+    """
+
+    simulations: int = 0
+
+    @abc.abstractmethod
+    def propose(self, archive: GridArchive) -> Offspring | None:
+        """This round's policies, from the map as it stood before the round (None: none
+        this round, e.g. while the map is empty)."""
+
+    def ask(self, archive: GridArchive, *, max_candidates: int) -> Candidates:
+        """Not used: the run's :class:`~mmprl_rl.qd.EmitterGroup` evaluates
+        :meth:`propose`'s offspring (:class:`~mmprl_rl.qd.QDLoop` builds one)."""
+        raise TypeError(f"{type(self).__name__} proposes offspring for an EmitterGroup to "
+                        f"evaluate; run it through QDLoop or EmitterGroup, not alone")

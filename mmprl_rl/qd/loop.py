@@ -1,15 +1,16 @@
-"""The quality-diversity loop: one map, one emitter, rounds until the budget is spent.
+"""The quality-diversity loop: one map, its emitters, rounds until the budget is spent.
 
 Every map in the project is made by this loop (MMPRL, paper Algorithm 1; the MAP-Elites
-baseline, Sec. IV-E-1; the standalone DDPG baseline, Sec. IV-E-2): only the emitter
-differs. One round (:meth:`QDLoop.step`)::
+baseline, Sec. IV-E-1; the standalone DDPG baseline, Sec. IV-E-2): only the emitters
+differ. A run with side emitters asks them all as one :class:`~mmprl_rl.qd.EmitterGroup`.
+One round (:meth:`QDLoop.step`)::
 
     candidates = emitter.ask(archive)      # parents from the map, variation, evaluation
     result = archive.add(candidates)       # the map update, in candidate order
     emitter.tell(candidates, result)
 
 The loop owns the run directory (``config.json``, ``metrics.csv``, ``candidates.csv`` (every
-candidate offered), ``remeasured.csv`` (every re-measured elite), ``logs/`` of TorchRL's
+candidate offered), ``logs/`` of TorchRL's
 CSV and TensorBoard loggers, ``checkpoints/``, ``map/``), the budget, the progress bar and
 resume. A checkpoint holds the map, the loop's counters and the emitter's
 :meth:`~mmprl_rl.qd.Emitter.state_dict`; a resumed run continues bit-exactly when the
@@ -57,10 +58,10 @@ from mmprl_rl.checkpoint import (
 from mmprl_rl.config import ConfigError
 from mmprl_rl.envs import load_domain
 from mmprl_rl.qd.config import RunConfig
-from mmprl_rl.qd.emitter import Candidates, Emitter, Remeasured
+from mmprl_rl.qd.emitter import Candidates, Emitter, OffspringEmitter
+from mmprl_rl.qd.group import EmitterGroup, build_side_emitters
 
 __all__ = ["CANDIDATE_FIELDS", "METRIC_FIELDS", "QDLoop", "REEVALUATION_CELL_FIELDS",
-           "REMEASURE_FIELDS",
            "REEVALUATION_FIELDS", "RoundReport"]
 
 METRIC_FIELDS = ("round", "iteration", "map_updates", "env_steps", "wall_time", "num_elites",
@@ -93,12 +94,6 @@ a cell, 2 filled a new one), ``cell`` its grid coordinates and ``raw_descriptor`
 unquantised descriptor, each joined by spaces. The evidence for descriptor bounds (what
 the candidates reach, not only the elites that survive) and per-agent learning curves."""
 
-REMEASURE_FIELDS = ("round", "map_updates", "cell", "stored", "remeasured", "episodes")
-"""Columns of ``remeasured.csv``: one row per elite re-measured in a round (the round's
-number, the map updates before its candidates), its grid coordinates joined by spaces, the
-stored distance it had and the median of its ``episodes`` fresh episodes that replaced
-it (:mod:`mmprl_rl.emitters.remeasure`)."""
-
 EmitterSource = Emitter | Callable[[RunConfig], Emitter] | None
 
 
@@ -122,9 +117,10 @@ class QDLoop:
     Args:
         config: The run's configuration (saved as ``config.json``).
         out_dir: The run directory.
-        emitter: The emitter, or a function building it from ``config``; default
-            ``config.emitter.build(config)``. An emitter passed in stays the caller's to
-            close; one the loop builds is closed at the end of :meth:`run`.
+        emitter: The main emitter, or a function building it from ``config``; default
+            ``config.emitter.build(config)``. The loop builds ``config.side_emitters``
+            beside it. An emitter passed in stays the caller's to close; those the loop
+            builds are closed at the end of :meth:`run`.
         tensorboard: Whether to log to TensorBoard as well as to CSV.
     """
 
@@ -137,6 +133,12 @@ class QDLoop:
             emitter = config.emitter.build(config)
         elif not isinstance(emitter, Emitter):
             emitter = emitter(config)
+        if not isinstance(emitter, EmitterGroup) and (
+                config.side_emitters or isinstance(emitter, OffspringEmitter)):
+            main = type(config.emitter).kind
+            emitters = {main: emitter, **build_side_emitters(config)}
+            owned = set(emitters) - (set() if self._owns_emitter else {main})
+            emitter, self._owns_emitter = EmitterGroup(config, emitters, owned=owned), True
         self.emitter: Emitter = emitter
         domain = load_domain(config.domain)
         self.archive = GridArchive(domain.DESCRIPTOR_SPACE,
@@ -160,17 +162,12 @@ class QDLoop:
         return self.emitter.ask(self.archive, max_candidates=remaining)
 
     def tell(self, candidates: Candidates) -> AddResult:
-        """Stores the round's remeasured elites, if any, then offers ``candidates`` to
-        the map in their order and counts the round."""
+        """Offers ``candidates`` to the map in their order and counts the round."""
         n = len(candidates)
-        if candidates.remeasured is not None and len(candidates.remeasured):
-            self._remeasure(candidates.remeasured)
         result = self.archive.add(candidates.snapshots, candidates.performance,
                                   candidates.raw_descriptor, agent_id=candidates.agent_id,
                                   iteration=candidates.iteration,
-                                  map_update=self.map_updates + np.arange(1, n + 1),
-                                  remeasured_episodes=(0 if candidates.measured_episodes is None
-                                                       else candidates.measured_episodes))
+                                  map_update=self.map_updates + np.arange(1, n + 1))
         self.emitter.tell(candidates, result)
         self.round += 1
         self.iteration = max(self.iteration, int(np.max(candidates.iteration, initial=0)))
@@ -178,19 +175,6 @@ class QDLoop:
         self.env_steps += int(candidates.env_steps)
         self.last_train_stats = dict(candidates.train_stats)
         return result
-
-    def _remeasure(self, again: Remeasured) -> None:
-        """Stores re-measured elites in the map and appends them to ``remeasured.csv``."""
-        cells = np.asarray(again.cells, dtype=np.int64)
-        stored = [self.archive.elite(tuple(int(c) for c in cell), with_snapshot=False)
-                  .performance for cell in cells]
-        self.archive.remeasure(cells, again.performance, episodes=again.episodes)
-        rows = [{"round": self.round + 1, "map_updates": self.map_updates,
-                 "cell": " ".join(str(int(c)) for c in cell), "stored": float(old),
-                 "remeasured": float(new), "episodes": int(again.episodes)}
-                for cell, old, new in zip(cells, stored, again.performance, strict=True)]
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        append_metrics_rows(self.out_dir / "remeasured.csv", rows, REMEASURE_FIELDS)
 
     def _record_candidates(self, candidates: Candidates, result: AddResult) -> None:
         """Appends the round just told to ``candidates.csv`` (:data:`CANDIDATE_FIELDS`)."""
@@ -261,7 +245,6 @@ class QDLoop:
             (self.out_dir / "reevaluation.csv").unlink(missing_ok=True)
             (self.out_dir / "reevaluation_cells.csv").unlink(missing_ok=True)
             (self.out_dir / "candidates.csv").unlink(missing_ok=True)
-            (self.out_dir / "remeasured.csv").unlink(missing_ok=True)
             shutil.rmtree(self.out_dir / "logs", ignore_errors=True)
         elif self._loggers is None:  # a resume: this loop's first logged step is above
             self._purge_step = self.map_updates + 1
@@ -273,8 +256,6 @@ class QDLoop:
                              fieldnames=REEVALUATION_CELL_FIELDS)
             truncate_metrics(self.out_dir / "candidates.csv", last_round=self.round,
                              fieldnames=CANDIDATE_FIELDS)
-            truncate_metrics(self.out_dir / "remeasured.csv", last_round=self.round,
-                             fieldnames=REMEASURE_FIELDS)
             self.last_reevaluation = _last_row_of_round(self.out_dir / "reevaluation.csv",
                                                         self.round)
             _truncate_csv_logs(self.out_dir / "logs" / "torchrl" / "scalars",
