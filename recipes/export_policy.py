@@ -16,8 +16,6 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 FORMAT_CHOICES = ("torch_export", "onnx")  # mmprl_rl.export.FORMATS, without importing torch
 
 
