@@ -35,30 +35,26 @@ docs/agents.md).
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_ddpg_update.py [--agents 8] [--nets walker2d hexapod]
+    .venv/bin/python -m benchmarks.bench_ddpg_update [--agents 8] [--nets walker2d hexapod]
         [--batch 1 256] [--seconds 2] [--compile] [--clock cpu|wall] [--algorithm ddpg td3]
-    .venv/bin/python benchmarks/bench_ddpg_update.py --adam [--repeats 3] [--nets ...]
-    .venv/bin/python benchmarks/bench_ddpg_update.py --learning 360 [--settings paper fast]
+    .venv/bin/python -m benchmarks.bench_ddpg_update --adam [--repeats 3] [--nets ...]
+    .venv/bin/python -m benchmarks.bench_ddpg_update --learning 360 [--settings paper fast]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
-from pathlib import Path
 
 import torch
+from tensordict import TensorDict
+from torch.func import functional_call, vmap
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tensordict import TensorDict  # noqa: E402
-from torch.func import functional_call, vmap  # noqa: E402
-
-from mmprl_rl.agents import DDPGConfig, DDPGEnsemble  # noqa: E402
-from mmprl_rl.agents.batched import ddpg_losses, to_module_layout  # noqa: E402
-from mmprl_rl.networks import ActorNet, CriticNet, NetworkConfig, domain_network  # noqa: E402
-from tests.reference_ddpg import DDPGAgent, train_ddpg  # noqa: E402
+from mmprl_rl.agents import DDPGConfig, DDPGEnsemble
+from mmprl_rl.agents.batched import ddpg_losses, to_module_layout
+from mmprl_rl.networks import ActorNet, CriticNet, NetworkConfig, domain_network
+from tests.reference_ddpg import DDPGAgent, train_ddpg
 
 
 def fake_stream(nc: NetworkConfig, steps: int, seed: int) -> TensorDict:

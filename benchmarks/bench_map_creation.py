@@ -1,8 +1,8 @@
 """Map updates per second of MMPRL map creation: the QD loop against a baseline.
 
-    python benchmarks/bench_map_creation.py --domain walker2d --rounds 3
-    python benchmarks/bench_map_creation.py --domain hexapod --rounds 2 --preset paper
-    python benchmarks/bench_map_creation.py --domain walker2d --against 97d6abe --repeats 3
+    python -m benchmarks.bench_map_creation --domain walker2d --rounds 3
+    python -m benchmarks.bench_map_creation --domain hexapod --rounds 2 --preset paper
+    python -m benchmarks.bench_map_creation --domain walker2d --against 97d6abe --repeats 3
 
 Each side does the same work per map update: one iteration of one agent (collect
 ``steps_per_iteration`` env steps with exploration noise, one block of DDPG updates, one
@@ -34,7 +34,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 PAPER_RATE = {"walker2d": 321_000 / (9 * 86400), "hexapod": 61_000 / (14 * 86400)}
 SMALL_BUFFER = 100_000  # the paper preset's DDPG, with a buffer that fits a laptop
@@ -42,7 +41,6 @@ SMALL_BUFFER = 100_000  # the paper preset's DDPG, with a buffer that fits a lap
 # The old driver's API (before the QD loop), run inside a worktree of --against.
 OLD_SNIPPET = """
 import json, sys, tempfile, time
-sys.path.insert(0, ".")
 import torch
 torch.set_num_threads(1)
 from mmprl_rl.map_creation import MapCreation, map_creation_preset
@@ -146,8 +144,7 @@ def bench_old(rev: str, domain: str, preset: str, rounds: int) -> float:
 def bench_new_subprocess(domain: str, preset: str, rounds: int, *, root: Path = ROOT
                          ) -> float:
     """Map updates/s of the QD loop of the tree at ``root``, in a subprocess."""
-    code = ("import sys; sys.path.insert(0, '.'); sys.path.insert(0, 'benchmarks'); "
-            "import torch; torch.set_num_threads(1); import bench_map_creation as b; "
+    code = ("import torch; torch.set_num_threads(1); import benchmarks.bench_map_creation as b; "
             f"print(b.bench_loop({domain!r}, {preset!r}, {rounds}))")
     out = subprocess.run([sys.executable, "-c", code], cwd=root, check=True,
                          capture_output=True, text=True)

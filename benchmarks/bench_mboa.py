@@ -20,10 +20,10 @@ Every configuration runs in a fresh process so that its peak resident memory can
 
 Usage::
 
-    python benchmarks/bench_mboa.py              # N = 2,500 and 15,625; t = 1, 10, 50
-    python benchmarks/bench_mboa.py --quick      # fewer repeats
-    python benchmarks/bench_mboa.py --full-at-hexapod-size   # + one 15,625 full-covariance call
-    python benchmarks/bench_mboa.py --scaling-study
+    python -m benchmarks.bench_mboa              # N = 2,500 and 15,625; t = 1, 10, 50
+    python -m benchmarks.bench_mboa --quick      # fewer repeats
+    python -m benchmarks.bench_mboa --full-at-hexapod-size   # + one 15,625 full-covariance call
+    python -m benchmarks.bench_mboa --scaling-study
 """
 
 from __future__ import annotations
@@ -34,13 +34,9 @@ import multiprocessing as mp
 import os
 import resource
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.mboa_oracle
 
 HEXAPOD_CELLS = 5**6  # 15,625
 

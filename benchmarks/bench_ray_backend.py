@@ -19,12 +19,9 @@ docs/map_creation.md).
 import argparse
 import os
 import pickle
-import sys
 import tempfile
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def timed_rounds(run, rounds: int) -> float:

@@ -17,17 +17,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
-from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import mujoco
+import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from domains.walker2d import N_SUB_STEPS, load  # noqa: E402
+from domains.walker2d import N_SUB_STEPS, load
 
 
 def bench_raw(env, actions: np.ndarray) -> float:

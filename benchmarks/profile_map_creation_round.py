@@ -12,10 +12,8 @@ prints the seconds each part of one round took (8 agents: 8 map updates a round)
 import os
 import sys
 import time
-from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main(domain: str, cprofile: bool = False) -> None:

@@ -1,5 +1,5 @@
-"""Loading a recipe or benchmark script as a module, so that tests run its ``main(argv)``
-or its functions in-process."""
+"""Loading a recipe, benchmark or tool script as a module, so that tests run its
+``main(argv)`` or its functions in-process."""
 
 import importlib.util
 from pathlib import Path
@@ -8,6 +8,7 @@ from types import ModuleType
 ROOT = Path(__file__).resolve().parents[1]
 RECIPES = ROOT / "recipes"
 BENCHMARKS = ROOT / "benchmarks"
+TOOLS = ROOT / "tools"
 
 
 def _load(path: Path, name: str) -> ModuleType:
@@ -25,3 +26,8 @@ def load_recipe(name: str) -> ModuleType:
 def load_benchmark(name: str) -> ModuleType:
     """``benchmarks/<name>.py`` as a module (its ``main(argv)`` runs in this process)."""
     return _load(BENCHMARKS / f"{name}.py", f"benchmark_{name}")
+
+
+def load_tool(name: str) -> ModuleType:
+    """``tools/<name>.py`` as a module (its ``main(argv)`` runs in this process)."""
+    return _load(TOOLS / f"{name}.py", f"tool_{name}")

@@ -17,7 +17,6 @@ from mmprl_rl.networks import build_actor, build_critic, domain_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import Candidates, LoopConfig, QDLoop, RunConfig
 from mmprl_rl.qd.loop import CANDIDATE_FIELDS, REEVALUATION_CELL_FIELDS
-from tests.recipes import load_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -197,35 +196,6 @@ def test_candidates_csv_records_every_offer_and_resumes_once(tmp_path):
         assert [float(v) for v in row["raw_descriptor"].split()] == pytest.approx(
             raw.tolist(), rel=1e-5)
         assert tuple(run.archive.cell_of(raw)) == tuple(cell)
-    # the bounds benchmark replays these candidates into the same map under the same bounds
-    bounds = ROOT / "benchmarks" / "descriptor_bounds_from_candidates.py"
-    subprocess.run([sys.executable, str(bounds),
-                    "--candidates", str(tmp_path / "run" / "candidates.csv"),
-                    "--json", str(tmp_path / "replay.json")], capture_output=True, check=True)
-    replayed = json.loads((tmp_path / "replay.json").read_text())["current"]
-    stats = run.archive.stats
-    assert replayed["elites"] == stats.num_elites
-    assert (replayed["best"], replayed["mean"]) == pytest.approx((stats.obj_max, stats.obj_mean),
-                                                                 rel=1e-12)
-    # its grid of percentile pairs holds the same proposal (low 0, high the p99 to 100)
-    last = max(int(r["map_update"]) for r in rows)
-    subprocess.run([sys.executable, str(bounds),
-                    "--candidates", str(tmp_path / "run" / "candidates.csv"), "--grid",
-                    "--low-percentiles", "0", "--high-percentiles", "99", "--at", str(last - 1),
-                    str(last), "--json", str(tmp_path / "grid.json")],
-                   capture_output=True, check=True)
-    rows_by = {}
-    for g in json.loads((tmp_path / "grid.json").read_text()):
-        rows_by.setdefault(g["space"], []).append(g)
-    proposal = json.loads((tmp_path / "replay.json").read_text())
-    assert set(rows_by) == {"v2", "v1", None}  # the domain's bounds, their forerunner, the pair
-    pair, current = rows_by[None], rows_by["v2"]
-    assert [g["map_updates"] for g in pair] == [last - 1, last]
-    assert pair[1]["high"] == proposal["proposed_high"] and pair[1]["low"] == [0.0] * 6
-    assert {k: pair[1][k] for k in proposal["proposed"]} == proposal["proposed"]
-    assert {k: current[1][k] for k in proposal["current"]} == proposal["current"]
-    assert pair[0]["elites"] <= pair[1]["elites"]
-    assert pair[1]["elites"] >= pair[1]["elites_5m"] >= pair[1]["elites_10m"]
     # killed after round 4, resumed from its round-3 checkpoint: round 4's rows once
     part = QDLoop(config, out_dir=tmp_path / "part", tensorboard=False)
     for _ in range(4):
@@ -236,19 +206,6 @@ def test_candidates_csv_records_every_offer_and_resumes_once(tmp_path):
     assert max(int(r["round"]) for r in read("part")) == 4
     QDLoop.resume(tmp_path / "part", tensorboard=False).run(progress=False)
     assert read("part") == rows
-
-
-def test_bounds_from_candidates_round_the_percentiles_outwards():
-    module = load_benchmark("descriptor_bounds_from_candidates")
-    raw = np.stack([np.arange(1.0, 1001.0), 2.0 * np.arange(1.0, 1001.0)], axis=1)
-    # p10 = 100.9 and 201.8 round down to 100 and 200; p50 = 500.5 and 1001 up to 550, 1050
-    assert module.bounds_from(raw, low_percentile=10, high_percentile=50, round_to=50) == (
-        (100.0, 200.0), (550.0, 1050.0))
-    assert module.bounds_from(raw, low_percentile=0, high_percentile=50, round_to=100)[0] == (
-        0.0, 0.0)
-    with pytest.raises(SystemExit, match=r"low \[100.0, 100.0\] not below high"):
-        module.bounds_from(np.full((10, 2), 100.0), low_percentile=10, high_percentile=90,
-                           round_to=50)
 
 
 def test_reevaluation_records_fresh_episodes_and_leaves_the_map_alone(tmp_path):

@@ -1,7 +1,7 @@
 """Who made a map's elites: the agents or the children? Read from candidates.csv.
 
-    python benchmarks/candidate_origins.py --candidates runs/RUN/candidates.csv
-    python benchmarks/candidate_origins.py --candidates runs/RUN/candidates.csv --until 4000
+    python tools/candidate_origins.py --candidates runs/RUN/candidates.csv
+    python tools/candidate_origins.py --candidates runs/RUN/candidates.csv --until 4000
 
 Replays the run's offers in order (a cell keeps the highest distance, the earliest among
 equal ones, as :class:`~mmprl_rl.archive.GridArchive` does) and prints, per producer

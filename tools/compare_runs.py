@@ -1,6 +1,6 @@
 """Finished runs side by side at equal run time and at equal rounds, re-evaluated.
 
-    python benchmarks/compare_runs.py --run demo=runs/A --run children32=runs/B \\
+    python tools/compare_runs.py --run demo=runs/A --run children32=runs/B \\
         --minutes 30 40 --rounds 250 500 --figure docs/img/compare.png
 
 Reads each run's ``metrics.csv`` and ``reevaluation.csv`` (written by
@@ -21,16 +21,12 @@ beside them: the speed of a shared machine moves by a quarter between sessions.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from mmprl_rl.plotting import plot_quality_comparison, read_run  # noqa: E402
+from mmprl_rl.plotting import plot_quality_comparison, read_run
 
 
 class BudgetRow(NamedTuple):

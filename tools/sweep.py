@@ -1,8 +1,8 @@
-"""Map quality per CPU budget: configurations side by side, re-evaluated.
+"""A sweep: map quality per CPU budget, configurations side by side, re-evaluated.
 
-    python benchmarks/bench_learning.py --domain walker2d --minutes 10 \\
+    python tools/sweep.py --domain walker2d --minutes 10 \\
         --variant demo= --variant td3=emitter.ddpg.algorithm=td3
-    python benchmarks/bench_learning.py --domain walker2d --env-steps 2e6 --backend ray \\
+    python tools/sweep.py --domain walker2d --env-steps 2e6 --backend ray \\
         --variant demo= --variant utd05=emitter.ddpg.updates_per_block=500
 
 Each ``--variant NAME=SET[,SET...]`` starts from ``--preset`` (default ``demo``) of the
@@ -25,12 +25,8 @@ import argparse
 import json
 import re
 import resource
-import sys
 import time
 from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def _variant(text: str) -> tuple[str, list[str]]:
@@ -41,7 +37,7 @@ def _variant(text: str) -> tuple[str, list[str]]:
     return name, [s for s in re.split(r",(?![^\[]*\])", sets) if s]
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--domain", choices=["walker2d", "hexapod"], default="walker2d")
     parser.add_argument("--preset", default="demo")
@@ -53,8 +49,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--top", type=int, default=20)
     parser.add_argument("--episodes", type=int, default=5)
-    parser.add_argument("--out", type=Path, default=Path("runs/bench_learning"))
-    args = parser.parse_args()
+    parser.add_argument("--out", type=Path, default=Path("runs/sweep"))
+    args = parser.parse_args(argv)
 
     import torch
 
