@@ -194,46 +194,46 @@ def test_custom_scenario_registered_from_outside_runs_through_adapt_eval(tmp_pat
 
 
 # -- 5. a new emitter in one file: Iso+LineDD ---------------------------------------------------
-def test_custom_emitter_varies_on_the_line_and_runs_through_the_recipe(tmp_path, capsys):
+def test_custom_emitter_runs_beside_the_agents_and_through_the_recipe(tmp_path, capsys):
     from mmprl_rl.cli import main as recipe
-    from mmprl_rl.qd import QDLoop, RunConfig
+    from mmprl_rl.qd import EmitterGroup, QDLoop, RunConfig
 
     example = load_example("custom_emitter")
-    # The operator: with no isotropic step a child lies on the line through its parents.
+    # The operator: with no Gaussian step every weight of a child is one of its parents'.
     torch.manual_seed(0)
-    x = torch.stack([torch.nn.Linear(3, 2).state_dict()["weight"] for _ in range(5)])
-    y = torch.stack([torch.nn.Linear(3, 2).state_dict()["weight"] for _ in range(5)])
+    x = torch.stack([torch.nn.Linear(30, 20).state_dict()["weight"] for _ in range(5)])
+    y = torch.stack([torch.nn.Linear(30, 20).state_dict()["weight"] for _ in range(5)])
     parents = [TensorDict({"w": t}, batch_size=[5]) for t in (x, y)]
-    child = example.isoline_children(*parents, [("w",)], sigma_iso=0.0, sigma_line=0.2,
-                                     generator=torch.Generator().manual_seed(1))["w"]
-    ratio = (child - x) / (y - x)  # the same coefficient for every parameter of a child
-    assert torch.allclose(ratio, ratio[:, :1, :1].expand_as(ratio), atol=1e-5)
-    assert ratio[:, 0, 0].std() > 0.01  # one coefficient per child
-    assert not torch.equal(example.isoline_children(
-        *parents, [("w",)], sigma_iso=0.1, sigma_line=0.0,
-        generator=torch.Generator().manual_seed(1))["w"], x)
+    child = example.uniform_crossover(*parents, [("w",)], sigma=0.0,
+                                      generator=torch.Generator().manual_seed(1))["w"]
+    from_x, from_y = child == x, child == y
+    assert bool((from_x | from_y).all())
+    assert 0.4 < float(from_y.float().mean()) < 0.6  # half from each parent
+    noisy = example.uniform_crossover(*parents, [("w",)], sigma=0.1,
+                                      generator=torch.Generator().manual_seed(1))["w"]
+    assert not bool(((noisy == x) | (noisy == y)).any())
 
-    # The loop runs it: random policies first, then children of the map's elites.
-    loop = example.main(smoke=True, out=tmp_path / "alone")
-    assert loop.map_updates == 24 and len(loop.archive) >= 1
-    rows = list(csv.DictReader(open(tmp_path / "alone" / "metrics.csv", newline="")))
-    assert int(rows[0]["switched"]) == 0 and int(rows[-1]["switched"]) == 4
+    # The loop runs it beside MMPRL's two smoke agents: their candidates, then 3 children.
+    loop = example.main(smoke=True, out=tmp_path / "beside")
+    assert isinstance(loop.emitter, EmitterGroup)
+    rows = list(csv.DictReader(open(tmp_path / "beside" / "candidates.csv", newline="")))
+    assert [int(r["agent_id"]) for r in rows if r["round"] == "2"] == [0, 1, -1, -1, -1]
 
-    # Any recipe takes it with --plugin; the run resumes exactly from its checkpoint.
+    # The MMPRL recipe takes it with --plugin; the run resumes exactly from its checkpoint.
     plugin = str(EXAMPLES / "custom_emitter.py")
     args = ["--plugin", plugin, "--preset", "smoke", "--no-progress",
-            "--set", "emitter.kind=isoline", "--set", "emitter.batch_size=4",
-            "--set", "loop.checkpoint_every=2"]
-    assert recipe("map_elites", [*args, "--out", str(tmp_path / "whole")],
-                  domain="walker2d") == 0
+            "--set", "side_emitters.crossover.kind=crossover",
+            "--set", "side_emitters.crossover.offspring=2", "--set", "loop.checkpoint_every=2"]
+    assert recipe("mmprl", [*args, "--out", str(tmp_path / "whole")], domain="walker2d") == 0
     saved = json.loads((tmp_path / "whole" / "config.json").read_text())
-    assert saved["emitter"]["kind"] == "isoline"
+    assert saved["side_emitters"]["crossover"]["kind"] == "crossover"
     part = QDLoop(RunConfig.from_dict(saved), out_dir=tmp_path / "part", tensorboard=False)
-    for _ in range(4):
+    for _ in range(3):
         part.step()
     part.checkpoint()
-    assert recipe("map_elites", ["--plugin", plugin, "--out", str(tmp_path / "part"),
-                                 "--resume", "--no-progress"], domain="walker2d") == 0
+    part.emitter.close()
+    assert recipe("mmprl", ["--plugin", plugin, "--out", str(tmp_path / "part"),
+                            "--resume", "--no-progress"], domain="walker2d") == 0
     whole, resumed = (GridArchive.load(tmp_path / d / "map") for d in ("whole", "part"))
     assert [e.performance for e in whole] == [e.performance for e in resumed]
     capsys.readouterr()

@@ -1,5 +1,5 @@
-"""Re-measuring the top of the map: the archive's remeasure, which elites, the rounds,
-determinism and resume."""
+"""Fresh episodes: the archive's remeasure, which elites a finished map re-measures, the
+recipe, and lockstep runs of several jobs (the side emitters' shared evaluator)."""
 
 import csv
 import json
@@ -10,24 +10,20 @@ import torch
 from tensordict import TensorDict
 
 from mmprl_rl.archive import AddStatus, GridArchive
-from mmprl_rl.cli import describe
-from mmprl_rl.emitters import MMPRLConfig, RemeasureConfig, TopRemeasurement
-from mmprl_rl.emitters.remeasure import pending_top_elites, remeasure_top
 from mmprl_rl.envs import load_domain
 from mmprl_rl.evaluation import EvaluationResult
 from mmprl_rl.networks import build_actor, build_critic, run_network
 from mmprl_rl.presets import preset
-from mmprl_rl.qd import Candidates, Emitter, QDLoop, Remeasured
+from mmprl_rl.qd import QDLoop
+from mmprl_rl.reevaluation import REMEASURE_SEED, pending_top_elites, remeasure_top
 from tests.recipes import load_recipe
 from tests.test_archive import (
     SPACE2,
-    TINY,
     assert_same_archive,
     centre,
     make_archive,
     random_snapshots,
 )
-from tests.test_map_creation import _archives_equal, whole_twin_and_resumed
 
 
 def _archive_of(performances: dict[tuple[int, int], float]) -> GridArchive:
@@ -116,129 +112,14 @@ def _walker_archive(performances: list[float]) -> tuple[GridArchive, list[float]
     return archive, performances
 
 
-def test_top_remeasurement_runs_the_pending_top_elites_for_fresh_episodes(monkeypatch):
-    config = preset("mmprl", "walker2d", "smoke")
-    archive, _ = _walker_archive([1.0, 20.0, 3.0, 15.0, 2.0])
-    remeasure = TopRemeasurement(config, RemeasureConfig(top=3, per_round=2, episodes=3))
-    assert len(remeasure.envs) == 6
-    seen = {}
-
-    def fake_evaluate(template, params, envs, domain, transitions=False):
-        seen["tags"] = params["module", "body", "0", "weight"][:, 0, 0].tolist()
-        seen["envs"] = len(envs)
-        # the 20 m elite's fresh episodes walk 4, 1, 2 m; the 15 m one's 14, 16, 12 m
-        return EvaluationResult(
-            performance=np.array([4.0, 1.0, 2.0, 14.0, 16.0, 12.0]),
-            raw_descriptor=np.zeros((6, 6)), episode_return=np.zeros(6),
-            steps=np.array([100, 20, 50, 1000, 1000, 900]),
-            terminated=np.zeros(6, dtype=bool))
-
-    monkeypatch.setattr("mmprl_rl.evaluation.evaluate_actors", fake_evaluate)
-    measured, stats, steps = remeasure.measure(archive)
-    assert seen == {"tags": [1.0, 1.0, 1.0, 3.0, 3.0, 3.0], "envs": 6}
-    assert measured.cells.tolist() == [[1, 0, 0, 0, 0, 0], [3, 0, 0, 0, 0, 0]]
-    assert measured.performance.tolist() == [2.0, 14.0] and measured.episodes == 3
-    assert stats["elites_remeasured"] == 2.0
-    assert stats["remeasure_drop"] == pytest.approx(((20 - 2) + (15 - 14)) / 2)
-    assert steps == 3070
-    assert len(archive) == 5 and archive.elite((1, 0, 0, 0, 0, 0)).performance == 20.0
-    archive.remeasure(measured.cells, measured.performance, episodes=measured.episodes)
-    # the next round: the third of the top 3 (3.0 m), the measured two are done
-    assert pending_top_elites(archive, top=3, limit=2).tolist() == [[2, 0, 0, 0, 0, 0]]
-
-
-class _OneRound(Emitter):
-    """Offers one candidate that beats the re-measured elite but not its stored luck."""
-
-    network_config = TINY
-
-    def __init__(self, cell) -> None:
-        self.cell = cell
-
-    def ask(self, archive, *, max_candidates):
-        return Candidates(snapshots=random_snapshots(1, 5), performance=np.array([4.0]),
-                          raw_descriptor=centre(SPACE2, self.cell)[None],
-                          episode_return=np.zeros(1), env_steps=10,
-                          agent_id=np.zeros(1, np.int64), iteration=np.ones(1, np.int64),
-                          remeasured=Remeasured(cells=np.array([self.cell]),
-                                                performance=np.array([3.0]), episodes=3))
-
-
-def test_the_loop_stores_the_remeasures_before_it_offers_the_round(tmp_path, monkeypatch):
-    config = preset("mmprl", "walker2d", "smoke")
-    loop = QDLoop(config, out_dir=tmp_path, emitter=_OneRound((1, 1)), tensorboard=False)
-    loop.archive = _archive_of({(1, 1): 20.0})
-    loop.step()
-    elite = loop.archive.elite((1, 1))
-    assert elite.performance == 4.0 and elite.remeasured_episodes == 0
-    with open(tmp_path / "remeasured.csv") as f:
-        assert list(csv.DictReader(f)) == [{"round": "1", "map_updates": "0", "cell": "1 1",
-                                            "stored": "20.0", "remeasured": "3.0",
-                                            "episodes": "3"}]
-    with pytest.raises(ValueError, match="only one part may remeasure"):
-        Candidates.concatenate([loop.emitter.ask(None, max_candidates=1)] * 2)
-
-
-def _remeasuring(config, **settings):
-    return config.replace(emitter=config.emitter.replace(
-        remeasure=RemeasureConfig(**settings)))
-
-
-def test_same_seed_same_map_and_resume_with_remeasures_and_refusals(tmp_path):
-    base = preset("mmprl", "walker2d", "smoke")
-    config = _remeasuring(base, top=3, per_round=2, episodes=2)
-    config = config.replace(loop=config.loop.replace(total_map_updates=16, checkpoint_every=2))
-    whole, resumed = whole_twin_and_resumed(config, tmp_path, checkpoint_after=3, lost=2)
-    resumed.run(progress=False)
-    _archives_equal(whole.archive, resumed.archive)
-    assert resumed.env_steps == whole.env_steps
-    records = []
-    for run in ("whole", "part"):  # the resumed run logs the lost rounds' rows once
-        with open(tmp_path / run / "remeasured.csv") as f:
-            records.append(list(csv.DictReader(f)))
-    assert records[0] == records[1] and len(records[0]) >= 3
-    columns = whole.archive.as_columns()
-    top = np.argsort(-columns["performance"], kind="stable")[:3]
-    assert np.all(columns["remeasured_episodes"][top] == 2)  # the top of the map measured
-    plain = base.emitter.build(base)
-    measuring = config.emitter.build(config)
-    other = _remeasuring(base, top=3, per_round=1, episodes=2)
-    other_emitter = other.emitter.build(other)
-    try:
-        with pytest.raises(ValueError, match="checkpoint re-measures its top elites, this "
-                                             "run's remeasure.top is 0"):
-            plain.load_state_dict(measuring.state_dict())
-        with pytest.raises(ValueError, match="checkpoint does not re-measure its top elites"):
-            measuring.load_state_dict(plain.state_dict())
-        with pytest.raises(ValueError, match="re-measures its elites in 4 simulations, this "
-                                             "run in 2 .*per_round 1, episodes 2"):
-            other_emitter.load_state_dict(measuring.state_dict())
-    finally:
-        for emitter in (plain, measuring, other_emitter):
-            emitter.close()
-
-
-def test_remeasure_settings_are_checked_and_described():
-    for name, value in (("top", -1), ("per_round", 0), ("episodes", 0), ("top", 2.5)):
-        with pytest.raises(ValueError, match=f"remeasure.{name} must be an integer"):
-            RemeasureConfig(**{name: value})
-    with pytest.raises(ValueError, match="needs remeasure.top >= 1, got 0"):
-        TopRemeasurement(preset("mmprl", "walker2d", "smoke"), RemeasureConfig())
-    config = _remeasuring(preset("mmprl", "walker2d", "smoke"), top=50)
-    text = describe(config, run_network(config), preset="smoke")
-    assert ("the top 50 elites re-measured once, up to 2 a round, as the median of 3 "
-            "fresh episodes") in text
-    assert "re-measured" not in describe(preset("mmprl", "walker2d", "smoke"),
-                                         run_network(config), preset="smoke")
-    assert MMPRLConfig().remeasure.top == 0  # the paper's Algorithm 1 re-measures nothing
-
-
 def test_remeasure_top_measures_until_the_whole_top_is_measured(monkeypatch):
-    config = preset("mmprl", "walker2d", "smoke")
     archive, _ = _walker_archive([1.0, 20.0, 3.0, 15.0, 2.0])
     # every fresh episode of elite k walks k m (its tag)
 
-    def fake_evaluate(template, params, envs, domain, transitions=False):
+    seeds = []
+
+    def fake_evaluate(template, params, envs, domain, **kwargs):
+        seeds.extend(env.task.random.get_state()[1][0] for env in envs)
         tags = params["module", "body", "0", "weight"][:, 0, 0].numpy().astype(float)
         n = len(tags)
         return EvaluationResult(performance=tags, raw_descriptor=np.zeros((n, 6)),
@@ -246,8 +127,7 @@ def test_remeasure_top_measures_until_the_whole_top_is_measured(monkeypatch):
                                 terminated=np.zeros(n, dtype=bool))
 
     monkeypatch.setattr("mmprl_rl.evaluation.evaluate_actors", fake_evaluate)
-    cells, stored, after = remeasure_top(archive, config,
-                                         RemeasureConfig(top=2, per_round=1, episodes=3))
+    cells, stored, after = remeasure_top(archive, top=2, batch=1, episodes=3)
     # the 20 m elite (tag 1) sinks to 1 m, which lets the 3 m one (tag 2) into the top 2;
     # the 15 m one (tag 3) stays there at 3 m; tag 2 then measures 2 m, level with the
     # unmeasured 2 m of tag 4, and the earlier inserted (tag 2) keeps the place: done
@@ -255,6 +135,11 @@ def test_remeasure_top_measures_until_the_whole_top_is_measured(monkeypatch):
     assert stored.tolist() == [20.0, 15.0, 3.0] and after.tolist() == [1.0, 3.0, 2.0]
     assert pending_top_elites(archive, top=2, limit=9).shape == (0, 6)
     assert archive.best(with_snapshot=False).performance == 3.0
+    # episode j of every elite on task seed REMEASURE_SEED + j
+    expected = [np.random.RandomState(REMEASURE_SEED + j).get_state()[1][0] for j in range(3)]
+    assert seeds == expected * 3
+    with pytest.raises(ValueError, match="remeasure_top: batch must be >= 1, got 0"):
+        remeasure_top(archive, batch=0)
 
 
 def test_remeasure_map_recipe_writes_a_corrected_copy_and_refuses_bad_input(tmp_path,
@@ -328,21 +213,22 @@ def count_evaluations(monkeypatch) -> list[int]:
     return calls
 
 
-def test_children_and_remeasures_share_one_lockstep_run_a_round(monkeypatch):
+def test_the_offspring_of_two_side_emitters_share_one_lockstep_run_a_round(monkeypatch,
+                                                                             tmp_path):
+    from mmprl_rl.emitters import IsoLineConfig
+
     base = preset("mmprl", "walker2d", "smoke")
-    config = _remeasuring(base.replace(emitter=base.emitter.replace(
-        iso_line=base.emitter.iso_line.replace(offspring=3))), top=3, per_round=2,
-        episodes=2)
-    emitter = config.emitter.build(config)
-    try:
-        archive, _ = _walker_archive([1.0, 5.0, 3.0])
-        calls = count_evaluations(monkeypatch)
-        candidates = emitter._driver_work(archive, emitter.offspring.propose(archive), 1)
-        parts, (remeasured, stats, steps), challenged = candidates
-        assert challenged is None  # remeasure.challengers is 0
-        # one run: 3 children of 1 episode and 2 re-measured elites of 2 episodes
-        assert calls == [3 + 2 * 2]
-        assert len(parts[0]) == 3 and remeasured.cells.shape == (2, 6)
-        assert stats["elites_remeasured"] == 2.0 and steps > 0
-    finally:
-        emitter.close()
+    config = base.replace(side_emitters={"iso_line": IsoLineConfig(offspring=3),
+                                         "more": IsoLineConfig(offspring=2)},
+                          loop=base.loop.replace(total_map_updates=12, checkpoint_every=0))
+    run = QDLoop(config, out_dir=tmp_path, tensorboard=False)
+    run.step()  # an empty map: the agents alone
+    calls = count_evaluations(monkeypatch)
+    run.step()
+    # the agents evaluate their candidates in their own lockstep run (2 simulations);
+    # the 3 + 2 children run together in one
+    assert sorted(calls) == [2, 5]
+    with open(tmp_path / "candidates.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["round"] == "2"]
+    assert [int(r["agent_id"]) for r in rows] == [0, 1, -1, -1, -1, -1, -1]
+    run.emitter.close()
