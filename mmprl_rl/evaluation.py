@@ -20,8 +20,8 @@ so the guard costs nothing on a step that does not diverge.
 One episode is a noisy measure of a policy: the map keeps the best episode each cell was
 offered, so lucky episodes crowd its top. :func:`evaluate_median_episodes` runs each actor
 for ``K`` episodes and keeps its median one (:func:`median_episode`), the noise-aware rule
-of the iso+line children and of the agents' candidates
-(``DDPGAgentsConfig.candidate_episodes``).
+of the agents' candidates (``DDPGAgentsConfig.candidate_episodes``) and of any
+:class:`~mmprl_rl.qd.Offspring` with ``episodes > 1``.
 """
 
 from __future__ import annotations
@@ -83,11 +83,9 @@ class StackedActor:
     The project's own actor (:class:`~mmprl_rl.networks.ActorNet`, exactly that class)
     runs as one ``baddbmm`` a layer on the stacked weights
     (:class:`~mmprl_rl.agents.batched.BatchedActor`, the agents' training forward); any
-    other architecture, e.g. a user's, runs through ``torch.vmap(functional_call)``. For
-    the Walker2D actor and 24 simulations the first was 6.7 times faster a step
-    (``benchmarks/bench_stacked_actor.py``); ``torch.vmap`` was a quarter of the driver's
-    time in a long run with iso+line children (docs/results.md, "Where a round's time
-    goes"). Both give the same actions up to float32 rounding.
+    other architecture, e.g. a user's, runs through ``torch.vmap(functional_call)``. The
+    first is several times faster a step (``benchmarks/bench_stacked_actor.py``); both
+    give the same actions up to float32 rounding.
 
     Args:
         template: An actor module of the architecture (its own parameters are not used;
@@ -349,10 +347,9 @@ def evaluate_median_jobs(actor_template: nn.Module, jobs: Sequence[MedianJob],
 
     A lockstep run lasts as long as its longest episode, and each of its steps costs one
     batched forward pass whatever the number of simulations, so a small job run apart
-    costs nearly a whole pass more (a map-creation round's 16 children and 3 episodes of
-    a re-measured elite: docs/results.md, "Re-measuring the top of the map"). Each
-    episode depends only on its actor and its simulation, so the results are those of
-    the jobs run one by one.
+    costs nearly a whole pass more (the offspring of several side emitters,
+    :class:`~mmprl_rl.qd.OffspringEvaluator`). Each episode depends only on its actor and
+    its simulation, so the results are those of the jobs run one by one.
 
     Args:
         actor_template: As for :func:`evaluate_actors`.

@@ -51,7 +51,7 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                                    buffer_size=10_000)),
                 loop=_loop(12, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
             # 500 rounds of the agents of `long` and 16 iso+line children of the map's
-            # elites beside them (12,000 map updates; docs/results.md). No agent reaches
+            # elites beside them (12,000 map updates). No agent reaches
             # its I_init in them: a Walker2D agent needs about that long alone to learn
             # to walk. The map's 20 best elites are re-evaluated every 125 rounds.
             "demo": RunConfig("walker2d", _WALKER2D_AGENTS, side_emitters=_WALKER2D_CHILDREN,
@@ -81,7 +81,7 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 ddpg=_FAST.replace(buffer_size=200_000, batch_size=64, updates_per_block=100)),
                 loop=_loop(2_000, log=2, checkpoint=10, reevaluate_every=100),
                 task_kwargs={**_STAIRS, "reward": "gym_ant"}),
-            # 1,250 iterations an agent (about 2 hours on both cores, docs/results.md).
+            # 1,250 iterations an agent (about 2 hours on both cores).
             "long": RunConfig("hexapod", MMPRLConfig(
                 i_init=_split(8, 180, 360),
                 ddpg=_FAST.replace(buffer_size=500_000, batch_size=64, updates_per_block=100)),

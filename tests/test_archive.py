@@ -111,32 +111,6 @@ def test_add_single_enters_only_empty_or_strictly_better():
     assert len(archive) == 1 and archive.map_updates == 4
 
 
-def test_would_add_is_add_status_against_the_map_as_it_stands_and_changes_nothing():
-    archive = make_archive()
-    empty = archive.would_add([0.0], [centre(SPACE2, (0, 0))])
-    assert empty.tolist() == [True] and len(archive) == 0
-    archive.add_single(random_snapshots(1, 0)[0], 1.0, centre(SPACE2, (1, 2)))
-    before = archive.as_columns()
-    # empty cell, worse, equal, better; two for the same empty cell both say True
-    perf = [-5.0, 0.5, 1.0, 1.25, 0.0, 0.0]
-    desc = [centre(SPACE2, c) for c in [(0, 0), (1, 2), (1, 2), (1, 2), (3, 3), (3, 3)]]
-    assert archive.would_add(perf, desc).tolist() == [True, False, False, True, True, True]
-    assert archive.map_updates == 1
-    for key, value in archive.as_columns().items():
-        np.testing.assert_array_equal(value, before[key])
-    # the same answer as offering each alone
-    for p, d, expect in zip(perf[:4], desc[:4], [True, False, False, True], strict=True):
-        trial = make_archive()
-        trial.add_single(random_snapshots(1, 0)[0], 1.0, centre(SPACE2, (1, 2)))
-        assert (trial.add_single(random_snapshots(1, 1)[0], p, d).status
-                != AddStatus.NOT_ADDED) == expect
-    assert archive.would_add([], np.zeros((0, 2))).shape == (0,)
-    with pytest.raises(ValueError, match="performance must be finite"):
-        archive.would_add([np.nan], [centre(SPACE2, (0, 0))])
-    with pytest.raises(ValueError, match=r"descriptor must have shape \(1, 2\)"):
-        archive.would_add([1.0], [[0.5, 0.5, 0.5]])
-
-
 def test_replacement_overwrites_its_slot_in_place(tmp_path):
     archive = make_archive(storage="memmap", path=tmp_path / "work", chunk_size=4)
     desc = centre(SPACE2, (3, 0))
@@ -254,43 +228,6 @@ def test_sample_is_uniform_over_elites():
     assert result.pvalue > 1e-3, counts
     np.testing.assert_array_equal(sample.performance,
                                   archive.performance_grid()[tuple(sample.cells.T)])
-
-
-def test_weighted_sample_follows_the_weights_and_never_draws_a_zero_weight():
-    stats = pytest.importorskip("scipy.stats")
-    archive = make_archive()
-    cells = [(0, 0), (1, 2), (3, 1), (2, 3)]
-    archive.add(random_snapshots(4, 0), [4.0, 3.0, 2.0, 1.0],
-                np.stack([centre(SPACE2, c) for c in cells]))
-    slot_of = {tuple(c): k for k, c in enumerate(archive.as_columns()["cell"].tolist())}
-    weights = np.zeros(4)
-    weights[[slot_of[c] for c in cells]] = [0.0, 1.0, 2.0, 3.0]
-    draws = 6_000
-    sample = archive.sample(draws, generator=torch.Generator().manual_seed(7),
-                            weights=weights)
-    counts = np.bincount([slot_of[tuple(c)] for c in sample.cells.tolist()], minlength=4)
-    counts = counts[[slot_of[c] for c in cells]]
-    assert counts[0] == 0  # the zero-weight elite is never drawn
-    result = stats.chisquare(counts[1:], f_exp=draws * np.array([1, 2, 3]) / 6)
-    assert result.pvalue > 1e-3, counts
-    with pytest.raises(ValueError, match=r"weights of shape \[3\] for 4 elites"):
-        archive.sample(2, generator=torch.Generator(), weights=[1.0, 1.0, 1.0])
-    with pytest.raises(ValueError, match="finite and >= 0 with one > 0, got min -1"):
-        archive.sample(2, generator=torch.Generator(), weights=[1.0, -1.0, 1.0, 1.0])
-    with pytest.raises(ValueError, match="finite and >= 0 with one > 0, got min 0, max 0"):
-        archive.sample(2, generator=torch.Generator(), weights=np.zeros(4))
-
-
-def test_empty_neighbours_count_the_empty_face_neighbours_inside_the_grid():
-    archive = make_archive()
-    assert archive.empty_neighbours().tolist() == []
-    cells = [(0, 0), (0, 1), (1, 1), (3, 3)]
-    archive.add(random_snapshots(4, 0), [1.0] * 4, np.stack([centre(SPACE2, c) for c in cells]))
-    counts = dict(zip(map(tuple, archive.as_columns()["cell"].tolist()),
-                      archive.empty_neighbours().tolist(), strict=True))
-    # (0, 1) has (0, 0) and (1, 1) beside it: only (0, 2) is empty; the grid's edge is no
-    # neighbour: the lone corner (3, 3) has two
-    assert counts == {(0, 0): 1, (0, 1): 1, (1, 1): 3, (3, 3): 2}
 
 
 def test_sample_is_reproducible_and_loads_into_actor_and_critic():

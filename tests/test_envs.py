@@ -238,17 +238,19 @@ def test_batched_env_reseeds_each_task_in_place_and_refuses_shared_random_states
                          env_factory=lambda i: walker2d.load(random=shared))
 
 
-def test_each_family_of_a_runs_simulations_has_its_own_seed():
-    # child i of SeedSequence(run seed), the values every saved run was made with
-    from mmprl_rl.envs import SIMULATION_STREAMS, simulation_seed
+def test_each_stream_of_a_run_has_its_own_seed_by_name():
+    from mmprl_rl.seeding import generator_seed, simulation_seed
 
-    children = [int(c.generate_state(1)[0]) for c in np.random.SeedSequence(7).spawn(6)]
-    streams = ("training", "evaluation", "iso_line", "remeasure",
-               "challengers", "policy_gradient")  # a new one goes last
-    assert [simulation_seed(7, s) for s in streams] == children
-    assert SIMULATION_STREAMS == streams
-    assert len(set(children)) == 6
-    with pytest.raises(ValueError, match="unknown simulation stream 'train'; known: "
-                                         "training, evaluation, iso_line, remeasure, "
-                                         "challengers, policy_gradient"):
-        simulation_seed(7, "train")
+    # the first streams keep child i of SeedSequence(run seed), and the generators their
+    # offsets, the values every saved run was made with
+    children = [int(c.generate_state(1)[0]) for c in np.random.SeedSequence(7).spawn(3)]
+    assert [simulation_seed(7, s) for s in ("training", "evaluation", "iso_line")] == children
+    assert generator_seed(7, "mmprl") == 7 + 7919 and generator_seed(7, "iso_line") == 7 + 104_729
+    # any other name: its own seeds, the same in every process, apart from the others'
+    named = [simulation_seed(7, s) for s in ("crossover", "kids", "more")]
+    assert len(set(named + children)) == 6
+    assert named == [simulation_seed(7, s) for s in ("crossover", "kids", "more")]
+    assert simulation_seed(8, "kids") != simulation_seed(7, "kids")
+    assert generator_seed(7, "kids") not in (simulation_seed(7, "kids"), generator_seed(8, "kids"))
+    with pytest.raises(ValueError, match="a stream name is a non-empty string, got ''"):
+        simulation_seed(7, "")

@@ -501,9 +501,9 @@ class GridArchive:
         """Replaces the stored performance of elites by a fresh measure of them.
 
         A cell keeps the best episode it was offered, so the elites at the top of a map
-        are mostly lucky single episodes. An emitter that re-runs an elite (e.g.
-        :class:`~mmprl_rl.emitters.remeasure.TopRemeasurement`) stores the median of the
-        fresh episodes here; later candidates must beat that. The elite, its cell, raw
+        are mostly lucky single episodes. Code that re-runs an elite (e.g.
+        :func:`~mmprl_rl.reevaluation.remeasure_top`) stores the median of the fresh
+        episodes here; later candidates must beat that. The elite, its cell, raw
         descriptor and provenance stay; its ``remeasured_episodes`` becomes ``episodes``.
 
         Args:
