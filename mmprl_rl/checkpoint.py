@@ -37,7 +37,7 @@ import torch
 
 __all__ = ["CheckpointError", "RunDirBusyError", "append_metrics_row", "append_metrics_rows",
            "atomic_torch_save", "atomic_write_dir", "atomic_write_file", "atomic_write_json",
-           "hold_run_dir", "latest_checkpoint", "readable_dir", "remove_debris",
+           "file_record", "hold_run_dir", "latest_checkpoint", "readable_dir", "remove_debris",
            "truncate_metrics", "verify_file_record", "write_checkpoint_dir", "write_file_record"]
 
 _NEW = ".new-"  # .<name>.new-<token>: a directory being written
@@ -277,11 +277,25 @@ class CheckpointError(ValueError):
     """A checkpoint file that differs from what was written (size or CRC-32)."""
 
 
+def file_record(path: str | os.PathLike, *, block: int = 16 * 2**20) -> dict[str, int]:
+    """``{"bytes": size, "crc32": CRC-32}`` of the file ``path``, read in blocks.
+
+    The one file-integrity record of the project: a checkpoint's sidecar
+    (:func:`write_file_record`), a saved map's ``meta.json`` (``files``) and a baseline's
+    policy files. zlib releases the GIL on large blocks, so records of several files can
+    be computed in parallel threads.
+    """
+    crc, size = 0, 0
+    with open(path, "rb") as handle:
+        while data := handle.read(block):
+            crc = zlib.crc32(data, crc)
+            size += len(data)
+    return {"bytes": size, "crc32": crc}
+
+
 def write_file_record(path: Path) -> None:
-    """Writes ``path``'s size and CRC-32 beside it (``<name>.json``), atomically."""
-    data = path.read_bytes()
-    atomic_write_json({"bytes": len(data), "crc32": zlib.crc32(data)},
-                      path.with_name(path.name + ".json"))
+    """Writes ``path``'s :func:`file_record` beside it (``<name>.json``), atomically."""
+    atomic_write_json(file_record(path), path.with_name(path.name + ".json"))
 
 
 def verify_file_record(path: Path) -> None:
@@ -294,8 +308,8 @@ def verify_file_record(path: Path) -> None:
     if not record_path.is_file():
         return
     record = json.loads(record_path.read_text())
-    data = path.read_bytes()
-    if len(data) != record["bytes"] or zlib.crc32(data) != record["crc32"]:
+    now = file_record(path)
+    if now["bytes"] != record["bytes"] or now["crc32"] != record["crc32"]:
         raise CheckpointError(f"checkpoint file {str(path)!r} fails its size/CRC-32 check "
                               f"(corrupted or modified since it was saved)")
 

@@ -13,7 +13,6 @@ And the project's own map-quality curves: :func:`plot_map_quality` for one run,
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -28,28 +27,23 @@ __all__ = ["plot_adaptation", "plot_map_creation", "plot_map_quality",
 
 
 def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
-    """Reads a run's ``metrics.csv`` into float columns (empty cells become NaN)."""
-    with open(path, newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    if not rows:
-        raise ValueError(f"{path} holds no metric rows")
-    return {key: np.array([float(r[key]) if r[key] not in ("", "None") else np.nan
-                           for r in rows]) for key in rows[0]}
+    """Reads a run's ``metrics.csv`` into float columns (empty cells become NaN);
+    :func:`mmprl_rl.qd.records.read_csv`."""
+    from mmprl_rl.qd.records import read_csv  # imported on use: it loads the loop and torch
+
+    return read_csv(path)
 
 
 def read_run(run_dir: str | Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]:
-    """A run's ``metrics.csv`` columns and ``reevaluation.csv`` columns (``None`` if none).
+    """A run's ``metrics.csv`` columns and ``reevaluation.csv`` columns (``None`` if none);
+    :func:`mmprl_rl.qd.records.read_run`.
 
     Raises:
         FileNotFoundError: ``run_dir`` holds no ``metrics.csv``.
     """
-    run_dir = Path(run_dir)
-    if not (run_dir / "metrics.csv").is_file():
-        raise FileNotFoundError(f"{run_dir}: no metrics.csv; give a run directory of "
-                                "recipes/mmprl_*.py")
-    fresh_path = run_dir / "reevaluation.csv"
-    return (read_metrics(run_dir / "metrics.csv"),
-            read_metrics(fresh_path) if fresh_path.is_file() else None)
+    from mmprl_rl.qd.records import read_run as read
+
+    return read(run_dir)
 
 
 def plot_map_creation(runs: Mapping[str, str | Path], path: str | Path) -> Path:

@@ -9,6 +9,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -346,3 +347,80 @@ def test_a_corrupted_checkpoint_is_refused_naming_the_file(tmp_path):
         with pytest.raises(SystemExit, match="CRC-32"):
             main("mmprl", ["--out", str(out), "--resume", "--no-progress"],
                  domain="walker2d")
+
+
+# -- the run directory's home (mmprl_rl.qd.records) ---------------------------------------
+def test_one_file_record_for_checkpoints_maps_and_baseline_policies(tmp_path):
+    import zlib
+
+    from mmprl_rl.archive.io import file_records
+
+    path = tmp_path / "state.pt"
+    data = os.urandom(3 * 2**10 + 7)
+    path.write_bytes(data)
+    record = {"bytes": len(data), "crc32": zlib.crc32(data)}
+    assert checkpoint.file_record(path) == record
+    assert checkpoint.file_record(path, block=100) == record  # read in blocks
+    assert file_records(tmp_path, [path]) == {"state.pt": record}
+    checkpoint.write_file_record(path)
+    assert json.loads((tmp_path / "state.pt.json").read_text()) == record  # the same format
+    checkpoint.verify_file_record(path)
+    path.write_bytes(data[:-1] + bytes([data[-1] ^ 1]))
+    with pytest.raises(checkpoint.CheckpointError, match="size/CRC-32"):
+        checkpoint.verify_file_record(path)
+
+
+def test_the_run_records_are_read_through_one_reader(tmp_path):
+    from mmprl_rl import plotting
+    from mmprl_rl.baselines.compare import compare_at_budgets
+    from mmprl_rl.qd import loop as qd_loop
+    from mmprl_rl.qd import records
+    from mmprl_rl.report.data import metrics_data
+
+    for name in ("METRIC_FIELDS", "REEVALUATION_FIELDS", "REEVALUATION_CELL_FIELDS",
+                 "CANDIDATE_FIELDS", "RoundReport"):
+        assert getattr(qd_loop, name) is getattr(records, name)
+    with pytest.raises(FileNotFoundError, match="no metrics.csv"):
+        records.read_run(tmp_path)
+    rows = [{"round": r, "map_updates": 4 * r, "env_steps": 100 * r, "wall_time": 0.5 * r,
+             "num_elites": r, "coverage": 0.1 * r, "qd_score": float(r), "obj_max": 1.0,
+             "obj_mean": "", "obj_std": None, "obj_p50": 1.0} for r in (1, 2)]
+    checkpoint.append_metrics_rows(tmp_path / records.METRICS_FILE, rows,
+                                   records.METRIC_FIELDS)
+    metrics, fresh = records.read_run(tmp_path)
+    assert fresh is None and metrics["map_updates"].tolist() == [4.0, 8.0]
+    assert torch.isnan(torch.as_tensor(metrics["obj_mean"])).all()  # "" and None: NaN
+    again, _ = plotting.read_run(tmp_path)
+    assert again.keys() == metrics.keys()
+    for key, values in metrics.items():
+        torch.testing.assert_close(torch.as_tensor(again[key]), torch.as_tensor(values),
+                                   equal_nan=True)
+    assert metrics_data(tmp_path)["metrics"]["map_updates"] == [4, 8]
+    both = compare_at_budgets(tmp_path / records.METRICS_FILE, tmp_path / records.METRICS_FILE)
+    assert [c.value for c in both] == [8.0, 200.0]
+
+
+def test_the_tensorboard_writer_purges_what_a_resume_logs_again(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from mmprl_rl.qd.records import RunRecords
+
+    def log(records, steps):
+        for step in steps:
+            records.metrics({"round": step, "num_elites": step}, {"loss": -step}, step=step)
+        for logger in records.loggers():
+            if hasattr(logger, "writer"):  # TensorBoard's: its events on disk now
+                logger.writer.close()
+
+    first = RunRecords(tmp_path, tensorboard=True)
+    first.start(round_=0, map_updates=0, config={}, last_reevaluation=None)
+    log(first, [1, 2, 3])
+    time.sleep(1.1)  # TensorBoard orders event files by name: the second's in it, as a kill
+    resumed = RunRecords(tmp_path, tensorboard=True)  # the checkpoint of round 2
+    resumed.start(round_=2, map_updates=2, config={}, last_reevaluation=None)
+    assert _rounds(tmp_path) == [1, 2] and _csv_steps(tmp_path) == [1, 2]
+    log(resumed, [3, 4])
+    events = EventAccumulator(str(tmp_path / "logs" / "tb"))
+    events.Reload()
+    assert [e.step for e in events.Scalars("num_elites")] == [1, 2, 3, 4]
+    assert [e.value for e in events.Scalars("train/loss")] == [-1, -2, -3, -4]

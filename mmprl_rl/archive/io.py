@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import zlib
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ import numpy as np
 from tensordict import TensorDictBase
 
 from mmprl_rl.archive.storage import FieldDesc
+from mmprl_rl.checkpoint import file_record
 from mmprl_rl.map_files import ARRAYS_FILE, META_FILE, POINTER_FILE, SNAPSHOT_DIR
 
 __all__ = ["FORMAT_VERSION", "MAGIC", "ArchiveFormatError", "SavedMap", "check_replaceable",
@@ -69,22 +69,14 @@ class SavedMap:
     chunk_rows: list[int]
 
 
-def _crc32(path: Path, block: int = 16 * 2**20) -> int:
-    crc = 0
-    with open(path, "rb") as handle:
-        while data := handle.read(block):
-            crc = zlib.crc32(data, crc)
-    return crc
-
-
 def file_records(directory: Path, paths: list[Path]) -> dict[str, dict[str, int]]:
     """``{path relative to directory: {"bytes": size, "crc32": CRC-32}}`` of ``paths``
-    (as recorded in ``meta.json``). zlib releases the GIL on large buffers, so the files
-    are read and checksummed in parallel threads."""
+    (as recorded in ``meta.json``; :func:`mmprl_rl.checkpoint.file_record`). zlib releases
+    the GIL on large buffers, so the files are read and checksummed in parallel threads."""
     with ThreadPoolExecutor(max_workers=min(8, os.cpu_count() or 1)) as pool:
-        crcs = list(pool.map(_crc32, paths))
-    return {p.relative_to(directory).as_posix(): {"bytes": p.stat().st_size, "crc32": crc}
-            for p, crc in zip(paths, crcs, strict=True)}
+        records = list(pool.map(file_record, paths))
+    return {p.relative_to(directory).as_posix(): record
+            for p, record in zip(paths, records, strict=True)}
 
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:

@@ -27,8 +27,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mmprl_rl.plotting import read_metrics  # noqa: E402
-
 __all__ = ["BudgetComparison", "COMPARED", "DEFAULT_QD_OFFSET", "compare_at_budgets",
            "format_comparison", "plot_map_creation_by", "row_at"]
 
@@ -104,7 +102,7 @@ def compare_at_budgets(mmprl: str | Path | Mapping[str, np.ndarray],
             use the default offset 0, so their ``qd_score`` is the sum of distances).
     """
     def load(source: str | Path | Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        cols = dict(source) if isinstance(source, Mapping) else read_metrics(source)
+        cols = dict(source) if isinstance(source, Mapping) else _read_metrics(source)
         cols["qd_score_offset"] = (np.asarray(cols["qd_score"], dtype=np.float64)
                                    - np.asarray(cols["num_elites"], np.float64) * qd_offset)
         return cols
@@ -144,6 +142,13 @@ def format_comparison(comparisons: Sequence[BudgetComparison]) -> str:
     return "\n".join(lines)
 
 
+def _read_metrics(path: str | Path) -> dict[str, np.ndarray]:
+    """A ``metrics.csv``'s columns (:func:`mmprl_rl.qd.records.read_csv`)."""
+    from mmprl_rl.qd.records import read_csv  # imported on use: it loads the loop and torch
+
+    return read_csv(path)
+
+
 def plot_map_creation_by(runs: Mapping[str, str | Path], path: str | Path, *,
                          x: str = "env_steps") -> Path:
     """Fig. 3's two panels (occupancy ratio; median and 25-75% performance) against ``x``.
@@ -158,7 +163,7 @@ def plot_map_creation_by(runs: Mapping[str, str | Path], path: str | Path, *,
     """
     fig, (ax_cov, ax_perf) = plt.subplots(1, 2, figsize=(10, 3.6))
     for label, metrics_path in runs.items():
-        m = read_metrics(metrics_path)
+        m = _read_metrics(metrics_path)
         if x not in m:
             raise KeyError(f"{metrics_path}: no column {x!r}; columns: {sorted(m)}")
         ax_cov.plot(m[x], 100 * m["coverage"], label=label)

@@ -16,7 +16,6 @@ holds what it keeps and what ``recipes/adapt_eval.py --baselines`` reads:
 from __future__ import annotations
 
 import json
-import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,7 +25,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 
-from mmprl_rl.checkpoint import atomic_torch_save, atomic_write_json
+from mmprl_rl.checkpoint import atomic_torch_save, atomic_write_json, file_record
 from mmprl_rl.envs import load_domain
 from mmprl_rl.evaluation import evaluate_actors
 from mmprl_rl.networks import NetworkConfig, build_actor
@@ -166,8 +165,7 @@ def save_baseline_policies(path: str | Path, tracker: BestPolicyTracker, *, doma
         name = f"seed_{int(seed)}.pt"
         atomic_torch_save(params.to_dict(), path / name)
         entries.append({"name": f"ddpg_seed{int(seed)}", "seed": int(seed), "file": name,
-                        "bytes": (path / name).stat().st_size,
-                        "crc32": _file_crc32(path / name),
+                        **file_record(path / name),
                         "eval_return": float(tracker.best_score[i]),
                         "last_eval_return": float(tracker.last_score[i]),
                         **tracker.info[i]})
@@ -178,10 +176,6 @@ def save_baseline_policies(path: str | Path, tracker: BestPolicyTracker, *, doma
             "config": dict(config or {}), "policies": entries}
     atomic_write_json(meta, path / "meta.json")
     return path
-
-
-def _file_crc32(path: Path) -> int:
-    return zlib.crc32(path.read_bytes())
 
 
 def _meta_path(path: Path) -> Path:
@@ -279,7 +273,7 @@ def _check_policy_file(file: Path, entry: Mapping[str, Any]) -> None:
         raise BaselineFormatError(f"baseline policy file {str(file)!r} has {size} bytes, "
                                   f"meta.json records {entry.get('bytes')!r} (truncated or "
                                   f"modified)")
-    if _file_crc32(file) != entry.get("crc32"):
+    if file_record(file)["crc32"] != entry.get("crc32"):
         raise BaselineFormatError(f"baseline policy file {str(file)!r} fails its CRC-32 "
                                   f"check (corrupted or modified since it was saved)")
 

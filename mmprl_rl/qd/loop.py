@@ -10,9 +10,9 @@ One round (:meth:`QDLoop.step`)::
     emitter.tell(candidates, result)
 
 The loop owns the run directory (``config.json``, ``metrics.csv``, ``candidates.csv`` (every
-candidate offered), ``logs/`` of TorchRL's
-CSV and TensorBoard loggers, ``checkpoints/``, ``map/``), the budget, the progress bar and
-resume. A checkpoint holds the map, the loop's counters and the emitter's
+candidate offered), ``logs/`` of TorchRL's CSV logger and TensorBoard, ``checkpoints/``,
+``map/``; written and read through :mod:`mmprl_rl.qd.records`), the budget, the progress
+bar and resume. A checkpoint holds the map, the loop's counters and the emitter's
 :meth:`~mmprl_rl.qd.Emitter.state_dict`; a resumed run continues bit-exactly when the
 emitter's state is complete (the DDPG emitters' replay buffers included).
 
@@ -26,13 +26,10 @@ round or step appears twice (docs/failures.md).
 from __future__ import annotations
 
 import contextlib
-import csv
-import io
-import os
-import shutil
+import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -42,15 +39,9 @@ from tqdm.auto import tqdm
 
 from mmprl_rl.archive import AddResult, AddStatus, GridArchive
 from mmprl_rl.checkpoint import (
-    append_metrics_row,
-    append_metrics_rows,
     atomic_torch_save,
-    atomic_write_file,
-    atomic_write_json,
     hold_run_dir,
     latest_checkpoint,
-    remove_debris,
-    truncate_metrics,
     verify_file_record,
     write_checkpoint_dir,
     write_file_record,
@@ -60,55 +51,23 @@ from mmprl_rl.envs import load_domain
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter, OffspringEmitter
 from mmprl_rl.qd.group import EmitterGroup, build_side_emitters
+from mmprl_rl.qd.records import (
+    CANDIDATE_FIELDS,
+    CHECKPOINTS_DIR,
+    CONFIG_FILE,
+    METRIC_FIELDS,
+    REEVALUATION_CELL_FIELDS,
+    REEVALUATION_FIELDS,
+    RoundReport,
+    RunRecords,
+    candidate_rows,
+    reevaluation_rows,
+)
 
 __all__ = ["CANDIDATE_FIELDS", "METRIC_FIELDS", "QDLoop", "REEVALUATION_CELL_FIELDS",
            "REEVALUATION_FIELDS", "RoundReport"]
 
-METRIC_FIELDS = ("round", "iteration", "map_updates", "env_steps", "wall_time", "num_elites",
-                 "coverage", "qd_score", "obj_max", "obj_mean", "obj_std", "obj_p25",
-                 "obj_p50", "obj_p75", "round_best", "added", "switched")
-"""Columns of ``metrics.csv``: ``iteration`` is the emitter's (MMPRL: the agents'
-iteration; MAP-Elites: policies generated so far), ``switched`` the round's candidates
-that descend from an elite drawn from the map, ``added`` those that entered the map."""
-
-REEVALUATION_FIELDS = ("round", "map_updates", "env_steps", "wall_time", "num_elites",
-                       "stored_best", "best_median", "mean_of_medians", "mean_of_means",
-                       "top", "episodes", "seconds")
-"""Columns of ``reevaluation.csv``: the map's ``top`` best elites re-run for ``episodes``
-fresh episodes each (:class:`~mmprl_rl.reevaluation.Reevaluation`); ``wall_time`` is the
-run's (re-evaluation excluded), ``seconds`` what the re-evaluation took."""
-
-REEVALUATION_CELL_FIELDS = ("round", "map_updates", "cell", "stored", "median", "mean",
-                            "episodes")
-"""Columns of ``reevaluation_cells.csv``: one row per elite of a ``reevaluation.csv`` row
-(same ``round`` and ``map_updates``), by stored distance descending; ``cell`` is its grid
-coordinates joined by spaces (``"0 3 1 4 2 0"``), ``stored`` its stored distance then,
-``median`` and ``mean`` over its ``episodes`` fresh episodes
-(:class:`~mmprl_rl.reevaluation.Reevaluation`)."""
-
-CANDIDATE_FIELDS = ("round", "map_update", "agent_id", "iteration", "performance",
-                    "episode_return", "status", "cell", "raw_descriptor")
-"""Columns of ``candidates.csv``: one row per candidate offered to the map, in the order
-offered; ``status`` is its :class:`~mmprl_rl.archive.AddStatus` (0 not added, 1 improved
-a cell, 2 filled a new one), ``cell`` its grid coordinates and ``raw_descriptor`` its
-unquantised descriptor, each joined by spaces. The evidence for descriptor bounds (what
-the candidates reach, not only the elites that survive) and per-agent learning curves."""
-
 EmitterSource = Emitter | Callable[[RunConfig], Emitter] | None
-
-
-@dataclass(frozen=True)
-class RoundReport:
-    """What one round did (passed to the progress callback)."""
-
-    round: int
-    iteration: int
-    map_updates: int
-    env_steps: int
-    num_elites: int
-    added: int
-    switched: int
-    round_best: float
 
 
 class QDLoop:
@@ -151,9 +110,7 @@ class QDLoop:
         self.wall_time = 0.0
         self.last_train_stats: dict[str, float] = {}
         self.last_reevaluation: dict[str, float] | None = None
-        self._tensorboard = tensorboard
-        self._loggers: list[Any] | None = None
-        self._purge_step: int | None = None  # TensorBoard drops earlier files' steps from it
+        self.records = RunRecords(self.out_dir, tensorboard=tensorboard)
 
     # -- one round --------------------------------------------------------------------
     def ask(self) -> Candidates:
@@ -176,31 +133,15 @@ class QDLoop:
         self.last_train_stats = dict(candidates.train_stats)
         return result
 
-    def _record_candidates(self, candidates: Candidates, result: AddResult) -> None:
-        """Appends the round just told to ``candidates.csv`` (:data:`CANDIDATE_FIELDS`)."""
-        cells = np.stack(np.unravel_index(np.asarray(result.cell, np.int64),
-                                          self.archive.grid_shape), axis=-1)
-        first = self.map_updates - len(candidates)  # called after tell() counted them
-        rows = [{"round": self.round, "map_update": first + i + 1,
-                 "agent_id": int(candidates.agent_id[i]),
-                 "iteration": int(candidates.iteration[i]),
-                 "performance": float(candidates.performance[i]),
-                 "episode_return": float(candidates.episode_return[i]),
-                 "status": int(result.status[i]),
-                 "cell": " ".join(str(int(c)) for c in cells[i]),
-                 "raw_descriptor": " ".join(f"{float(v):.6g}"
-                                            for v in candidates.raw_descriptor[i])}
-                for i in range(len(candidates))]
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        append_metrics_rows(self.out_dir / "candidates.csv", rows, CANDIDATE_FIELDS)
-
     def step(self) -> RoundReport:
         """One round: :meth:`ask`, then :meth:`tell`, then its rows of ``candidates.csv``."""
         start = time.perf_counter()
         candidates = self.ask()
         result = self.tell(candidates)
         self.wall_time += time.perf_counter() - start
-        self._record_candidates(candidates, result)
+        self.records.candidates(candidate_rows(
+            candidates, result, round_=self.round,
+            first_update=self.map_updates - len(candidates), grid_shape=self.archive.grid_shape))
         return RoundReport(round=self.round, iteration=self.iteration,
                            map_updates=self.map_updates, env_steps=self.env_steps,
                            num_elites=len(self.archive),
@@ -236,33 +177,6 @@ class QDLoop:
                 raise
             return self._run(progress=progress, callback=callback)
 
-    def _start_records(self) -> None:
-        """Clears killed writes' debris and what was logged after this loop's state."""
-        remove_debris(self.out_dir)
-        remove_debris(self.out_dir / "checkpoints")
-        if self.round == 0:  # a fresh start: an attempt killed before its checkpoint
-            (self.out_dir / "metrics.csv").unlink(missing_ok=True)
-            (self.out_dir / "reevaluation.csv").unlink(missing_ok=True)
-            (self.out_dir / "reevaluation_cells.csv").unlink(missing_ok=True)
-            (self.out_dir / "candidates.csv").unlink(missing_ok=True)
-            shutil.rmtree(self.out_dir / "logs", ignore_errors=True)
-        elif self._loggers is None:  # a resume: this loop's first logged step is above
-            self._purge_step = self.map_updates + 1
-            truncate_metrics(self.out_dir / "metrics.csv", last_round=self.round,
-                             fieldnames=METRIC_FIELDS)
-            truncate_metrics(self.out_dir / "reevaluation.csv", last_round=self.round,
-                             fieldnames=REEVALUATION_FIELDS)
-            truncate_metrics(self.out_dir / "reevaluation_cells.csv", last_round=self.round,
-                             fieldnames=REEVALUATION_CELL_FIELDS)
-            truncate_metrics(self.out_dir / "candidates.csv", last_round=self.round,
-                             fieldnames=CANDIDATE_FIELDS)
-            self.last_reevaluation = _last_row_of_round(self.out_dir / "reevaluation.csv",
-                                                        self.round)
-            _truncate_csv_logs(self.out_dir / "logs" / "torchrl" / "scalars",
-                               last_step=self.map_updates)
-        # else: this loop ran before and its records end where it stands
-        atomic_write_json(self.config.to_dict(), self.out_dir / "config.json")
-
     def _run(self, *, progress: bool,
              callback: Callable[[RoundReport], None] | None) -> GridArchive:
         loop = self.config.loop
@@ -271,7 +185,9 @@ class QDLoop:
                    desc=f"{self.emitter.name} {self.config.domain}")
         report = None
         try:
-            self._start_records()
+            self.last_reevaluation = self.records.start(
+                round_=self.round, map_updates=self.map_updates, config=self.config.to_dict(),
+                last_reevaluation=self.last_reevaluation)
             while not self.done():
                 report = self.step()
                 bar.update(min(report.map_updates, loop.total_map_updates) - bar.n)
@@ -326,29 +242,11 @@ class QDLoop:
         fresh = reevaluate(self.archive, top=loop.reevaluate_top,
                            episodes=loop.reevaluate_episodes, scenario=self.config.scenario,
                            task_kwargs=dict(self.config.task_kwargs))
-        summary = fresh.summary()
-        row = {"round": self.round, "map_updates": self.map_updates,
-               "env_steps": self.env_steps, "wall_time": round(self.wall_time, 3),
-               "num_elites": len(self.archive), "stored_best": summary["stored_best"],
-               "best_median": summary["best_median"],
-               "mean_of_medians": summary["mean_of_medians"],
-               "mean_of_means": summary["mean_of_means"], "top": summary["top"],
-               "episodes": summary["episodes"],
-               "seconds": round(time.perf_counter() - start, 3)}
-        cells = [{"round": self.round, "map_updates": self.map_updates,
-                  "cell": " ".join(str(int(c)) for c in cell), "stored": float(stored),
-                  "median": float(median), "mean": float(mean),
-                  "episodes": int(fresh.distances.shape[1])}
-                 for cell, stored, median, mean in zip(fresh.cells, fresh.stored, fresh.medians,
-                                                       fresh.means, strict=True)]
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        # the cells first: a round in reevaluation.csv (which a resume reads) has its cells
-        append_metrics_rows(self.out_dir / "reevaluation_cells.csv", cells,
-                            REEVALUATION_CELL_FIELDS)
-        append_metrics_row(self.out_dir / "reevaluation.csv", row, REEVALUATION_FIELDS)
-        for logger in self._get_loggers():
-            for key in ("best_median", "mean_of_medians"):
-                logger.log_scalar(f"reevaluated/{key}", float(row[key]), step=self.map_updates)
+        row, cells = reevaluation_rows(fresh, round_=self.round, map_updates=self.map_updates,
+                                       env_steps=self.env_steps, wall_time=self.wall_time,
+                                       num_elites=len(self.archive),
+                                       seconds=time.perf_counter() - start)
+        self.records.reevaluation(row, cells, step=self.map_updates)
         self.last_reevaluation = row
         return row
 
@@ -364,25 +262,8 @@ class QDLoop:
                 "added": report.added, "switched": report.switched}
 
     def _log(self, report: RoundReport) -> None:
-        row = self.metrics_row(report)
-        append_metrics_row(self.out_dir / "metrics.csv", row, METRIC_FIELDS)
-        for logger in self._get_loggers():
-            for key, value in row.items():
-                if key not in ("round", "map_updates") and value is not None:
-                    logger.log_scalar(key, float(value), step=self.map_updates)
-            for key, value in self.last_train_stats.items():
-                logger.log_scalar(f"train/{key}", float(value), step=self.map_updates)
-
-    def _get_loggers(self) -> list[Any]:
-        if self._loggers is None:
-            from torchrl.record.loggers import CSVLogger, TensorboardLogger
-
-            log_dir = str(self.out_dir / "logs")
-            self._loggers = [CSVLogger(exp_name="torchrl", log_dir=log_dir)]
-            if self._tensorboard:
-                self._loggers.append(_tensorboard_logger(TensorboardLogger, log_dir,
-                                                         purge_step=self._purge_step))
-        return self._loggers
+        self.records.metrics(self.metrics_row(report), self.last_train_stats,
+                             step=self.map_updates)
 
     # -- checkpoints ------------------------------------------------------------------
     def checkpoint(self) -> Path:
@@ -400,7 +281,7 @@ class QDLoop:
             atomic_torch_save(state, target / "state.pt")
             write_file_record(target / "state.pt")  # verified by resume
 
-        return write_checkpoint_dir(self.out_dir / "checkpoints", f"round_{self.round:08d}",
+        return write_checkpoint_dir(self.out_dir / CHECKPOINTS_DIR, f"round_{self.round:08d}",
                                     fill, {"round": self.round})
 
     @classmethod
@@ -426,14 +307,14 @@ class QDLoop:
             ConfigError: If a new budget is below what the run has already done.
         """
         out_dir = Path(out_dir)
-        latest = latest_checkpoint(out_dir / "checkpoints")
+        latest = latest_checkpoint(out_dir / CHECKPOINTS_DIR)
         if latest is None or not (latest / "state.pt").exists():
-            if latest is None and (out_dir / "config.json").is_file():
+            if latest is None and (out_dir / CONFIG_FILE).is_file():
                 return cls._restart(out_dir, emitter=emitter, tensorboard=tensorboard,
                                     total_map_updates=total_map_updates,
                                     total_env_steps=total_env_steps)
             raise FileNotFoundError(f"no checkpoint to resume in {out_dir} "
-                                    f"(expected {out_dir / 'checkpoints' / 'latest.json'})")
+                                    f"(expected {out_dir / CHECKPOINTS_DIR / 'latest.json'})")
         verify_file_record(latest / "state.pt")
         state = torch.load(latest / "state.pt", weights_only=False)
         config = _extended(RunConfig.from_dict(state["config"]), out_dir,
@@ -457,9 +338,7 @@ class QDLoop:
     def _restart(cls, out_dir: Path, *, emitter: EmitterSource, tensorboard: bool,
                  total_map_updates: int | None, total_env_steps: int | None) -> QDLoop:
         """A run killed before its first checkpoint, from round 0 with its config.json."""
-        import json
-
-        config = RunConfig.from_dict(json.loads((out_dir / "config.json").read_text()))
+        config = RunConfig.from_dict(json.loads((out_dir / CONFIG_FILE).read_text()))
         config = _extended(config, out_dir, {"total_map_updates": total_map_updates,
                                              "total_env_steps": total_env_steps},
                            {"total_map_updates": 0, "total_env_steps": 0})
@@ -481,53 +360,3 @@ def _extended(config: RunConfig, out_dir: Path, budget: dict[str, int | None],
         return replace(config, loop=replace(config.loop, **budget))
     except ValueError as err:
         raise ConfigError(str(err)) from err
-
-
-def _tensorboard_logger(base: type, log_dir: str, *, purge_step: int | None) -> Any:
-    """TorchRL's TensorBoard logger, its writer opened with ``purge_step``.
-
-    A resumed run's new event file starts with TensorBoard's purge marker: when reading
-    the directory, TensorBoard drops the earlier files' events from that step on, so the
-    steps logged after the checkpoint and before the kill appear once.
-    """
-    class ResumableTensorboardLogger(base):
-        def _create_experiment(self) -> Any:  # TorchRL's hook: the logger's backend
-            from torch.utils.tensorboard import SummaryWriter
-
-            return SummaryWriter(log_dir=os.path.join(self.log_dir, self.exp_name),
-                                 purge_step=purge_step)
-
-    return ResumableTensorboardLogger(exp_name="tb", log_dir=log_dir)
-
-
-def _truncate_csv_logs(scalars: Path, *, last_step: int) -> None:
-    """Drops the rows after ``last_step`` from TorchRL's CSV logger files (``step,value``)."""
-    if not scalars.is_dir():
-        return
-    for path in sorted(scalars.glob("**/*.csv")):
-        with open(path, newline="") as handle:
-            lines = list(csv.reader(handle))
-        rows = [row for row in lines if _step_of(row) <= last_step]
-        if len(rows) == len(lines):
-            continue  # nothing to drop: leave the file (and a live logger's handle) alone
-        text = io.StringIO(newline="")
-        csv.writer(text, lineterminator="\n").writerows(rows)
-        data = text.getvalue().encode()
-        atomic_write_file(path, lambda handle, data=data: handle.write(data))
-
-
-def _last_row_of_round(path: Path, round_: int) -> dict[str, float] | None:
-    """The last row of a CSV record whose ``round`` is ``round_`` (numbers), or None."""
-    if not path.exists():
-        return None
-    with open(path, newline="") as handle:
-        rows = [r for r in csv.DictReader(handle) if r.get("round") == str(round_)]
-    return {k: float(v) for k, v in rows[-1].items()} if rows else None
-
-
-def _step_of(row: list[str]) -> float:
-    with contextlib.suppress(ValueError, IndexError):
-        if len(row) == 2:
-            float(row[1])
-            return int(row[0])
-    return float("inf")  # a line cut short by a crash or a full disk

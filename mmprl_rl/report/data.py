@@ -103,22 +103,23 @@ def find_map(path: str | Path) -> MapSource:
         ReportError: No map there (the message lists where it looked).
     """
     from mmprl_rl.checkpoint import latest_checkpoint
+    from mmprl_rl.qd.records import CHECKPOINTS_DIR, METRICS_FILE
 
     root = Path(path)
     if not root.exists():
         raise ReportError("no such file or directory", source="map", path=root)
     if _is_map(root):
         run = None
-        if (root.parent / "metrics.csv").is_file():
+        if (root.parent / METRICS_FILE).is_file():
             run = root.parent
-        elif root.parent.parent.name == "checkpoints" and (
-                root.parents[2] / "metrics.csv").is_file():
+        elif root.parent.parent.name == CHECKPOINTS_DIR and (
+                root.parents[2] / METRICS_FILE).is_file():
             run = root.parents[2]
         return MapSource(root, run)
     if _is_map(root / "map"):
         return MapSource(root / "map", root)
     try:
-        checkpoint = latest_checkpoint(root / "checkpoints")
+        checkpoint = latest_checkpoint(root / CHECKPOINTS_DIR)
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise ReportError(f"unreadable checkpoints/latest.json: {err}", source="map",
                           path=root) from err
@@ -255,10 +256,10 @@ def map_data(columns: Mapping[str, np.ndarray], *, shape: Sequence[int],
 
 
 def _read_csv(path: Path, wanted: Sequence[str]) -> dict[str, list[Any]] | None:
-    from mmprl_rl.plotting import read_metrics
+    from mmprl_rl.qd.records import read_csv
 
     try:
-        columns = read_metrics(path)
+        columns = read_csv(path)
     except (OSError, ValueError, KeyError) as err:
         raise ReportError(f"unreadable {path.name}: {err}", source="map", path=path) from err
     return {name: _numbers(columns[name]) for name in wanted if name in columns}
@@ -278,9 +279,11 @@ def metrics_data(run_dir: str | Path | None) -> dict[str, Any]:
     out: dict[str, Any] = {"metrics": None, "reevaluation": None}
     if run_dir is None:
         return out
+    from mmprl_rl.qd.records import METRICS_FILE, REEVALUATION_FILE
+
     run_dir = Path(run_dir)
-    for key, name, wanted in (("metrics", "metrics.csv", METRIC_COLUMNS),
-                              ("reevaluation", "reevaluation.csv", REEVALUATION_COLUMNS)):
+    for key, name, wanted in (("metrics", METRICS_FILE, METRIC_COLUMNS),
+                              ("reevaluation", REEVALUATION_FILE, REEVALUATION_COLUMNS)):
         if (run_dir / name).is_file():
             out[key] = _read_csv(run_dir / name, wanted)
     return out
@@ -290,7 +293,7 @@ def cell_reevaluation_data(run_dir: str | Path | None, columns: Mapping[str, np.
                            shape: Sequence[int], map_updates: int
                            ) -> dict[str, list[Any]] | None:
     """Per elite of a map, its latest re-evaluation in the run's ``reevaluation_cells.csv``
-    (:data:`~mmprl_rl.qd.loop.REEVALUATION_CELL_FIELDS`, written by
+    (:data:`~mmprl_rl.qd.records.REEVALUATION_CELL_FIELDS`, written by
     :meth:`~mmprl_rl.qd.QDLoop.reevaluate`).
 
     A row is the elite's when it is of the elite's cell, at most ``map_updates`` (not of a
@@ -316,9 +319,11 @@ def cell_reevaluation_data(run_dir: str | Path | None, columns: Mapping[str, np.
     Raises:
         ReportError: A file that exists but cannot be read, or a cell outside the grid.
     """
-    if run_dir is None or not (Path(run_dir) / "reevaluation_cells.csv").is_file():
+    from mmprl_rl.qd.records import REEVALUATION_CELLS_FILE
+
+    if run_dir is None or not (Path(run_dir) / REEVALUATION_CELLS_FILE).is_file():
         return None
-    path = Path(run_dir) / "reevaluation_cells.csv"
+    path = Path(run_dir) / REEVALUATION_CELLS_FILE
     shape = tuple(int(s) for s in shape)
     index = np.asarray(columns["index"], dtype=np.int64)
     stored = np.asarray(columns["performance"], dtype=np.float64)
