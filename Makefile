@@ -32,7 +32,7 @@ chromium:
 
 
 demo: $(STAMP)
-	$(BIN)/python recipes/mmprl_walker2d.py --backend ray
+	$(BIN)/mmprl-map --domain walker2d --backend ray
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

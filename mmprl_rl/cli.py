@@ -1,9 +1,8 @@
 """The command line of every map-making recipe: a preset, overrides, the loop, a summary.
 
-``recipes/mmprl_walker2d.py``, ``recipes/mmprl_hexapod.py``,
-``recipes/map_elites_walker2d.py`` and ``recipes/ddpg_baselines.py`` call :func:`main` with
-their method. The configuration is resolved in this order, and saved as the run's
-``config.json``:
+The ``mmprl-map`` console script (:mod:`mmprl_rl.map_cli`, which ``recipes/mmprl_*.py`` call)
+and ``recipes/ddpg_baselines.py`` call :func:`main` with their method. The configuration
+is resolved in this order, and saved as the run's ``config.json``:
 
 1. ``--preset`` (``PRESETS[method][domain][name]``, :mod:`mmprl_rl.presets`);
 2. ``--config FILE`` (JSON or YAML, any part of the configuration);
@@ -104,10 +103,13 @@ def resolve_backend(requested: str, *, preset: str | None, cpu_count: int | None
     return "ray" if ray_installed and cpu_count > 1 and preset != "smoke" else "local"
 
 
-def build_parser(method: str, *, domain: str | None = None) -> argparse.ArgumentParser:
-    """The arguments of ``method``'s recipe (``domain`` fixed, or chosen by ``--domain``)."""
+def build_parser(method: str, *, domain: str | None = None,
+                 parents: Sequence[argparse.ArgumentParser] = ()) -> argparse.ArgumentParser:
+    """The arguments of ``method``'s recipe (``domain`` fixed, or chosen by ``--domain``),
+    after those of ``parents`` (``mmprl-map``'s ``--method``)."""
     where = f" for the {domain} domain" if domain else ""
-    parser = argparse.ArgumentParser(description=f"{_TITLES[method]}{where}.")
+    parser = argparse.ArgumentParser(description=f"{_TITLES[method]}{where}.",
+                                     parents=list(parents))
     if domain is None:
         domains = sorted(PRESETS[method])
         parser.add_argument("--domain", default=domains[-1] if "walker2d" not in domains
@@ -181,7 +183,8 @@ def resolve_config(method: str, domain: str, args: argparse.Namespace) -> RunCon
     return config
 
 
-def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None = None) -> int:
+def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None = None,
+         parents: Sequence[argparse.ArgumentParser] = ()) -> int:
     """Runs ``method``'s recipe with command-line arguments ``argv``; returns 0.
 
     Bad arguments end the program with one line that names the bad value (exit status
@@ -192,7 +195,7 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
     from mmprl_rl.plugins import import_plugin
     from mmprl_rl.qd import QDLoop
 
-    parser = build_parser(method, domain=domain)
+    parser = build_parser(method, domain=domain, parents=parents)
     args = parser.parse_args(argv)
     domain = domain or args.domain
     requested = getattr(args, "backend", "local")
@@ -240,47 +243,13 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
 
 def describe(config: RunConfig, network: Any, *, preset: str,
              backend: str | None = None) -> str:
-    """One line saying what a run runs: emitter, mutation and its settings, networks,
-    task, budget and, when given, the backend (printed by the recipes before the first
-    round)."""
-    emitter = config.emitter
+    """One line saying what a run runs: each emitter in its own words
+    (:meth:`~mmprl_rl.qd.EmitterConfig.describe`), networks, task, budget and, when
+    given, the backend (printed by the recipes before the first round)."""
     parts = [f"{config.domain}, preset {preset}, seed {config.seed}: emitter "
-             f"{type(emitter).kind}"]
-    ddpg = getattr(emitter, "ddpg", None)
-    if ddpg is not None:
-        parts.append(f"{getattr(emitter, 'num_agents', 1)} {ddpg.algorithm.upper()} agents "
-                     f"(lr {ddpg.lr_actor:g}/{ddpg.lr_critic:g}, batch {ddpg.batch_size}, "
-                     f"{ddpg.updates_per_block} updates per "
-                     f"{getattr(emitter, 'steps_per_iteration', 1000)} steps"
-                     + (f", candidates the median of {emitter.candidate_episodes} episodes"
-                        if getattr(emitter, "candidate_episodes", 1) > 1 else "") + ")")
-    if hasattr(emitter, "i_init"):
-        parts.append(f"I_init {sorted(set(emitter.i_init))}, FREQ {emitter.freq}")
-    iso_line = getattr(emitter, "iso_line", None)
-    if iso_line is not None and iso_line.offspring > 0:
-        parts.append(f"{iso_line.offspring} iso+line children a round (iso "
-                     f"{iso_line.iso_sigma:g}, line {iso_line.line_sigma:g}, "
-                     + ("1 screening episode, the would-be elites the median of "
-                        f"{iso_line.episodes} fresh ones" if iso_line.confirm else
-                        f"median of {iso_line.episodes} episodes")
-                     + f", {iso_line.parents} parents)")
-    gradient = getattr(emitter, "policy_gradient", None)
-    if gradient is not None and gradient.offspring > 0:
-        critic = gradient.critic
-        parts.append(f"{gradient.offspring} policy-gradient children a round ("
-                     f"{gradient.steps} Adam steps of lr {gradient.lr:g} on a shared TD3 "
-                     f"critic {list(gradient.critic_hidden)}, {critic.updates_per_block} "
-                     f"updates of {critic.batch_size} a round after "
-                     f"{critic.warmup_steps} transitions"
-                     + (", plus its greedy actor" if gradient.greedy else "") + ")")
-    remeasure = getattr(emitter, "remeasure", None)
-    if remeasure is not None and remeasure.top > 0:
-        parts.append(f"the top {remeasure.top} elites re-measured once, up to "
-                     f"{remeasure.per_round} a round, as the median of {remeasure.episodes} "
-                     f"fresh episodes")
-        if remeasure.challengers:
-            parts.append(f"up to {remeasure.challengers} challengers of measured elites "
-                         f"measured a round with {remeasure.episodes} fresh episodes")
+             f"{type(config.emitter).kind}", config.emitter.describe()]
+    parts += [f"beside it {name}: {side.describe()}"
+              for name, side in config.side_emitters.items()]
     parts.append(f"actor {list(network.actor_hidden)}, critic "
                  f"{network.critic_obs_units}+{network.critic_action_units} -> "
                  f"{list(network.critic_hidden)}")
