@@ -22,8 +22,6 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -61,19 +59,16 @@ def _remeasure(args) -> int:
     import torch
 
     from mmprl_rl.archive import GridArchive
-    from mmprl_rl.emitters import RemeasureConfig, remeasure_top
-    from mmprl_rl.reevaluation import reevaluate
+    from mmprl_rl.reevaluation import reevaluate, remeasure_top
 
     torch.set_num_threads(1)
     path = args.map / "map" if (args.map / "map").is_dir() else args.map
     archive = GridArchive.load(path)
-    run = _run_of(archive)
     before = np.sort(archive.as_columns()["performance"])[::-1][:20]
     fresh_before = reevaluate(archive).summary() if args.reevaluate else None
     start = time.perf_counter()
-    cells, stored, after = remeasure_top(
-        archive, run, RemeasureConfig(top=args.top, per_round=args.batch,
-                                      episodes=args.episodes))
+    cells, stored, after = remeasure_top(archive, top=args.top, episodes=args.episodes,
+                                         batch=args.batch)
     seconds = time.perf_counter() - start
     for cell, old, new in zip(cells, stored, after, strict=True):
         print(f"cell {' '.join(map(str, cell))}: stored {old:.2f}, re-measured {new:.2f}")
@@ -89,27 +84,6 @@ def _remeasure(args) -> int:
                       "seconds": round(seconds, 1), "reevaluated_before": fresh_before,
                       "reevaluated_after": fresh_after}, indent=2))
     return 0
-
-
-def _run_of(archive):
-    """The run that made ``archive`` (its ``config``), or the intact robot's defaults for
-    a map saved without one.
-
-    Raises:
-        ValueError: If the map's networks are not the ones its run configuration builds.
-    """
-    from mmprl_rl.emitters import MMPRLConfig
-    from mmprl_rl.networks import run_network
-    from mmprl_rl.qd import RunConfig
-
-    if archive.config.get("domain") == archive.domain and "emitter" in archive.config:
-        run = RunConfig.from_dict(archive.config)
-    else:
-        run = RunConfig(archive.domain, MMPRLConfig())
-    if run_network(run) != archive.network_config:
-        raise ValueError(f"the map's networks {archive.network_config} are not those of its "
-                         f"run configuration {run_network(run)}")
-    return run
 
 
 if __name__ == "__main__":
