@@ -691,11 +691,14 @@ def test_sigkill_during_save_leaves_the_previous_copy_loadable(tmp_path):
     context = multiprocessing.get_context("fork")  # inherits the built archive: no imports
     interrupted = 0
     for delay in (0.0, 0.03, 0.1):
+        # the debris of an earlier kill is no sign of this save (which clears it first)
+        before = {p.name for p in tmp_path.iterdir()}
         child = context.Process(target=_save_in_child, args=(big, root))
         child.start()
         try:
             deadline = time.monotonic() + 30
-            while not any(p.name.startswith(".saved.new-") for p in tmp_path.iterdir()):
+            while not any(p.name.startswith(".saved.new-") and p.name not in before
+                          for p in tmp_path.iterdir()):
                 assert time.monotonic() < deadline and child.exitcode is None
                 time.sleep(0.0005)
             time.sleep(delay)

@@ -45,9 +45,11 @@ def test_the_walker2d_demo_is_the_long_runs_first_rounds():
     # presets may differ only in the loop's budget and records (the agents never read the
     # map in the demo, so the demo's map is the long run's at round 500)
     demo, long = (preset("mmprl", "walker2d", name) for name in ("demo", "long"))
-    assert demo.emitter.iso_line.offspring == 16 and demo.emitter.iso_line.episodes == 1
+    assert list(demo.side_emitters) == ["iso_line"]
+    children = demo.side_emitters["iso_line"]
+    assert children.offspring == 16
     assert demo.replace(loop=long.loop) == long
-    per_round = demo.emitter.num_agents + demo.emitter.iso_line.offspring
+    per_round = demo.emitter.num_agents + children.offspring
     iterations = demo.loop.total_map_updates // per_round
     assert iterations == 500 < long.loop.total_map_updates // per_round == 1800
     assert min(demo.emitter.i_init) > iterations  # no demo agent starts from the map
@@ -77,7 +79,9 @@ def test_dotted_overrides_reach_nested_fields_and_keep_the_rest():
     ("emitter.i_init=[1, 2]", "i_init needs one value per agent (8)"),
     ("seed", "expected KEY=VALUE"),
     ("seed.x=1", "seed is a value, not a group of fields"),
-    ("emitter.kind=nope", "unknown kind 'nope'; known: ['ddpg', 'gaussian', 'mmprl'"),
+    # the known kinds follow (tests register kinds of their own): the library's are
+    # checked by test_the_library_kinds_register_through_entry_points
+    ("emitter.kind=nope", "unknown kind 'nope'; known: ["),
 ])
 def test_bad_overrides_are_refused_by_name(assignment, message):
     with pytest.raises(ConfigError, match=re.escape(message)):
@@ -181,3 +185,18 @@ def test_a_run_can_change_its_network_sizes_and_the_map_records_them(tmp_path):
         loop.emitter.close()
     with pytest.raises(ConfigError, match=r"network.critic_hidden must be sizes >= 1"):
         apply_overrides(config, ["network.critic_hidden=[0]"])
+
+
+def test_the_library_kinds_register_through_entry_points():
+    # a fresh interpreter that imports only the generic layer still reads every library kind
+    import subprocess
+    import sys
+
+    code = ("import sys; from mmprl_rl.qd import RunConfig, EmitterConfig; "
+            "assert 'mmprl_rl.emitters' not in sys.modules; "
+            "print(sorted(EmitterConfig.registered())); "
+            "print(RunConfig.from_dict({'domain': 'walker2d', 'emitter': {'kind': 'mmprl'}, "
+            "'side_emitters': {'kids': {'kind': 'iso_line'}}}).side_emitters['kids'].offspring)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split("\n")
+    assert out[0] == "['ddpg', 'gaussian', 'iso_line', 'mmprl']" and out[1] == "16"

@@ -53,6 +53,7 @@ from mmprl_rl.evaluation import EvaluationResult, evaluate_actors
 from mmprl_rl.networks import build_actor, parameter_keys, run_network
 from mmprl_rl.qd.config import EmitterConfig, RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
+from mmprl_rl.seeding import generator_seed, simulation_seed
 
 if TYPE_CHECKING:
     from mmprl_rl.archive import GridArchive
@@ -109,7 +110,7 @@ class GaussianConfig(EmitterConfig):
 
     def make(self, run: RunConfig, *, stream: str, **options: Any) -> GaussianEmitter:
         """The emitter."""
-        return GaussianEmitter(run)
+        return GaussianEmitter(run, stream=stream)
 
     def describe(self) -> str:
         """MAP-Elites' two phases."""
@@ -192,11 +193,13 @@ class GaussianEmitter(Emitter):
 
     Args:
         run: The run's configuration (``run.emitter`` a :class:`GaussianConfig`).
+        stream: The name its generators and simulations are seeded by
+            (:mod:`mmprl_rl.seeding`).
     """
 
     name = "MAP-Elites"
 
-    def __init__(self, run: RunConfig) -> None:
+    def __init__(self, run: RunConfig, *, stream: str = "gaussian") -> None:
         if not isinstance(run.emitter, GaussianConfig):
             raise TypeError(f"GaussianEmitter needs a GaussianConfig, got "
                             f"{type(run.emitter).__name__}")
@@ -204,8 +207,10 @@ class GaussianEmitter(Emitter):
         self.config: GaussianConfig = run.emitter
         self.domain = load_domain(run.domain)
         self.network_config = run_network(run)
-        seeds = np.random.SeedSequence(run.seed).generate_state(3, dtype=np.uint32)
-        actor_seed, env_seed, gen_seed = (int(s) for s in seeds)
+        # one rule for every emitter's streams (mmprl_rl.seeding), by the emitter's name
+        actor_seed = generator_seed(run.seed, f"{stream}.networks")
+        env_seed = simulation_seed(run.seed, stream)
+        gen_seed = generator_seed(run.seed, stream)
         # The actor's own initial values are never used (only its layout and buffers); the
         # critic is the fixed, untrained critic every snapshot carries (module docstring).
         actor, critic = init_networks(self.network_config, actor_seed)
