@@ -127,6 +127,10 @@ def test_a_group_of_agents_evolves_as_in_the_whole_run():
 @pytest.mark.parametrize("domain", ["walker2d", "hexapod"])
 def test_ray_backend_gives_the_same_map_as_the_local_backend(tmp_path, local_ray, domain):
     config = smoke(domain, total_map_updates=12 if domain == "hexapod" else 15)
+    if domain == "walker2d":  # with iso+line children beside the agents on Ray
+        from mmprl_rl.emitters import IsoLineConfig
+
+        config = config.replace(side_emitters={"iso_line": IsoLineConfig(offspring=2)})
     local = QDLoop(config, out_dir=tmp_path / "local", tensorboard=False)
     local.run(progress=False)
     with RayBackend(config, num_workers=2) as backend:
