@@ -166,14 +166,18 @@ def test_the_ten_episodes_of_a_policy_are_that_policy_s():
 
 
 def test_run_stops_at_the_env_step_budget_and_logs_mmprl_columns(tmp_path):
-    me = _map_elites(tmp_path, total_map_updates=10**9, total_env_steps=300)
+    probe = _map_elites(tmp_path / "probe", total_map_updates=20)  # one batch of 20
+    probe.run(progress=False)
+    budget = probe.env_steps + 1  # passed by the second batch, whatever the seed's
+    me = _map_elites(tmp_path, total_map_updates=10**9, total_env_steps=budget)
     me.run(progress=False)
     with open(tmp_path / "metrics.csv", newline="") as handle:
         reader = csv.DictReader(handle)
         rows = list(reader)
         assert tuple(reader.fieldnames) == METRIC_FIELDS
     steps = [int(r["env_steps"]) for r in rows]
-    assert steps[-1] >= 300 > steps[-2]  # stopped at the first batch past the budget
+    assert steps[-1] >= budget > steps[-2]  # stopped at the first batch past the budget
+    assert len(rows) == 2
     assert [int(r["map_updates"]) for r in rows] == [20 * (i + 1) for i in range(len(rows))]
     loaded = GridArchive.load(tmp_path / "map", expected_domain="walker2d")
     assert loaded.map_updates == me.map_updates and len(loaded) == len(me.archive)
