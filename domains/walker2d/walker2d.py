@@ -266,7 +266,7 @@ def raw_descriptor(behavior: np.ndarray) -> np.ndarray:
 
 
 # Version 1 bounds, chosen by measurement before any policy was trained (docs/walker2d.md,
-# made by benchmarks/walker2d_descriptor_bounds.py): low = 0, the value of a walker that
+# "How the bounds were chosen"): low = 0, the value of a walker that
 # keeps both legs alike or falls at once; high = the largest sum of the 161 scripted PD
 # gaits that walked all 1000 steps, rounded up to the next 100. Kept so that maps made with
 # them can be named; a saved map carries its own bounds and loads with them.
@@ -282,7 +282,7 @@ DESCRIPTOR_SPACE_V1 = DescriptorSpace.uniform(
 # low = their 10th percentile rounded down to 50, high = their 90th rounded up to 50: of
 # the percentile pairs tried, the one with the most elites of at least 5 m at the end
 # that keeps at least version 1's elites of 10 m and more throughout
-# (benchmarks/descriptor_bounds_from_candidates.py; docs/walker2d.md, "Version 2").
+# (docs/walker2d.md, "Version 2").
 DESCRIPTOR_SPACE = DescriptorSpace.uniform(
     "walker2d_joint_sums", version=2,
     low=(0.0, 0.0, 100.0, 0.0, 50.0, 200.0), high=(450.0, 950.0, 800.0, 550.0, 1050.0, 750.0),
