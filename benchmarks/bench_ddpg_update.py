@@ -228,7 +228,7 @@ buffer, which a run of this length never fills)."""
 
 
 def learning_curve(name: str, budget: float, seed: int) -> str:
-    from mmprl_rl.envs import make_env
+    from mmprl_rl.sim.envs import make_env
 
     agent = DDPGAgent(LEARNING_SETTINGS[name], domain_network("walker2d"), seed=seed)
     start = time.process_time()

@@ -46,7 +46,7 @@ def main() -> None:
     import ray
     import torch
 
-    from mmprl_rl.emitters.ray_agents import RayBackend
+    from mmprl_rl.emitters.ray_backend import RayBackend
     from mmprl_rl.presets import preset
     from mmprl_rl.qd import QDLoop
 

@@ -1,6 +1,6 @@
 """Cost of one lockstep evaluation step's forward pass: ``baddbmm`` against ``torch.vmap``.
 
-:class:`~mmprl_rl.evaluation.StackedActor` maps ``k`` observations to ``k`` actions of
+:class:`~mmprl_rl.sim.evaluation.StackedActor` maps ``k`` observations to ``k`` actions of
 ``k`` different actors, once per control step of every evaluation episode (the agents'
 candidates, the iso+line children, re-evaluation, M-BOA). It runs the project's
 ``ActorNet`` as one ``baddbmm`` a layer on the stacked weights and any other
@@ -22,8 +22,8 @@ import time
 import torch
 from tensordict import TensorDict
 
-from mmprl_rl.evaluation import StackedActor
 from mmprl_rl.networks import build_actor, domain_network
+from mmprl_rl.sim.evaluation import StackedActor
 
 
 def seconds_per_call(actor: StackedActor, obs: torch.Tensor, calls: int) -> float:

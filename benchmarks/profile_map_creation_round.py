@@ -20,8 +20,8 @@ def main(domain: str, cprofile: bool = False) -> None:
     import torch
 
     from mmprl_rl.emitters import LocalBackend
-    from mmprl_rl.evaluation import evaluate_median_episodes
     from mmprl_rl.presets import preset
+    from mmprl_rl.sim.evaluation import evaluate_median_episodes
 
     torch.set_num_threads(1)
     backend = LocalBackend(preset("mmprl", domain, "demo"))

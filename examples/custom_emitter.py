@@ -39,7 +39,7 @@ from mmprl_rl import EmitterConfig, GridArchive, QDLoop, RunConfig
 from mmprl_rl.networks import build_actor, parameter_keys, run_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import Offspring, OffspringEmitter
-from mmprl_rl.seeding import generator_seed
+from mmprl_rl.sim.seeding import generator_seed
 
 
 def uniform_crossover(x: TensorDictBase, y: TensorDictBase, keys: list[tuple[str, ...]], *,

@@ -51,7 +51,7 @@ from mmprl_rl import (
     load_domain,
 )
 from mmprl_rl.adaptation.experiments import adapt_in_scenario
-from mmprl_rl.envs import make_dm_env
+from mmprl_rl.sim.envs import make_dm_env
 
 FEET = ("foot_geom", "foot_left_geom")
 USAGE = "F<p>, integer p in 1..1000 (both feet at p percent of their friction 1.9)"

@@ -61,7 +61,7 @@ from mmprl_rl import (
     make_env,
     preset,
 )
-from mmprl_rl.envs import make_dm_env
+from mmprl_rl.sim.envs import make_dm_env
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ One import per concept (paper sections in brackets):
   makes every map, and what an emitter (a mutation operator) is;
 - :class:`MMPRLEmitter` (III-C, Algorithm 1), :class:`GaussianEmitter` (MAP-Elites,
   IV-E-1), :class:`StandaloneDDPGEmitter` (IV-E-2): the emitters; their DDPG agents run
-  on a :class:`LocalBackend` or a ``RayBackend`` (:mod:`mmprl_rl.emitters.ray_agents`);
+  on a :class:`LocalBackend` or a ``RayBackend`` (:mod:`mmprl_rl.emitters.ray_backend`);
 - :class:`DDPGEnsemble`, :class:`DDPGConfig`: the DDPG agents (II-A, IV-D);
 - :class:`MBOA`, :func:`run_adaptation`: adaptation by M-BOA (II-B-2);
 - :func:`evaluate_actors`: performance and descriptor of policies in simulation;
@@ -27,14 +27,14 @@ __version__ = "0.1.0"
 _HOMES = {
     "AgentBackend": "mmprl_rl.emitters",
     "ArchiveFormatError": "mmprl_rl.archive",
-    "BatchedDomainEnv": "mmprl_rl.envs",
+    "BatchedDomainEnv": "mmprl_rl.sim.envs",
     "Candidates": "mmprl_rl.qd",
     "DDPGConfig": "mmprl_rl.agents",
     "DDPGEnsemble": "mmprl_rl.agents",
     "DescriptorSpace": "domains.common",
     "Emitter": "mmprl_rl.qd",
     "EmitterConfig": "mmprl_rl.qd",
-    "EvaluationResult": "mmprl_rl.evaluation",
+    "EvaluationResult": "mmprl_rl.sim.evaluation",
     "GaussianConfig": "mmprl_rl.emitters",
     "GaussianEmitter": "mmprl_rl.emitters",
     "GridArchive": "mmprl_rl.archive",
@@ -53,13 +53,13 @@ _HOMES = {
     "build_actor": "mmprl_rl.networks",
     "build_critic": "mmprl_rl.networks",
     "domain_network": "mmprl_rl.networks",
-    "evaluate_actors": "mmprl_rl.evaluation",
-    "load_domain": "mmprl_rl.envs",
-    "make_dm_env": "mmprl_rl.envs",
-    "make_env": "mmprl_rl.envs",
+    "evaluate_actors": "mmprl_rl.sim.evaluation",
+    "load_domain": "mmprl_rl.sim.envs",
+    "make_dm_env": "mmprl_rl.sim.envs",
+    "make_env": "mmprl_rl.sim.envs",
     "mboa_for_archive": "mmprl_rl.adaptation.experiments",
     "preset": "mmprl_rl.presets",
-    "register_domain": "mmprl_rl.envs",
+    "register_domain": "mmprl_rl.sim.envs",
     "run_adaptation": "mmprl_rl.adaptation",
 }
 

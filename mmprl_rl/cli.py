@@ -212,7 +212,7 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
     def build_emitter(config: RunConfig):
         if backend != "ray":
             return config.emitter.build(config)
-        from mmprl_rl.emitters.ray_agents import RayBackend
+        from mmprl_rl.emitters.ray_backend import RayBackend
 
         return config.emitter.build(config, backend=lambda run: RayBackend(
             run, address=args.address, num_workers=args.workers, plugins=args.plugin))

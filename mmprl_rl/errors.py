@@ -19,9 +19,9 @@ from pathlib import Path
 
 from domains.common import UnknownScenarioError
 from mmprl_rl.archive import ArchiveFormatError
-from mmprl_rl.baselines.ddpg import BaselineFormatError
 from mmprl_rl.checkpoint import CheckpointError, RunDirBusyError
 from mmprl_rl.config import ConfigError
+from mmprl_rl.emitters.ddpg_policies import BaselineFormatError
 
 __all__ = ["DISK_ERRNOS", "LIBRARY_ERRORS", "check_scenarios", "library_errors_as_one_line",
            "run_errors_as_one_line"]
@@ -75,7 +75,7 @@ def check_scenarios(parser: argparse.ArgumentParser, domain: str, names: Sequenc
                     ) -> None:
     """Parses every scenario name of ``domain`` before any work; a bad one ends the program
     with ``--scenario NAME: <why>`` (argparse's error, exit status 2)."""
-    from mmprl_rl.envs import load_domain
+    from mmprl_rl.sim.envs import load_domain
 
     registry = load_domain(domain).SCENARIOS
     for name in names:

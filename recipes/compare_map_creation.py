@@ -172,14 +172,14 @@ def _compare(args) -> int:
     import torch
 
     from mmprl_rl.archive import GridArchive
-    from mmprl_rl.baselines.compare import (
+    from mmprl_rl.sim.reevaluation import reevaluate
+    from mmprl_rl.viz.compare import (
         compare_at_budgets,
         format_comparison,
         plot_map_creation_by,
     )
-    from mmprl_rl.map_plots import plot_map_heatmap
-    from mmprl_rl.plotting import plot_map_creation
-    from mmprl_rl.reevaluation import reevaluate
+    from mmprl_rl.viz.map_plots import plot_map_heatmap
+    from mmprl_rl.viz.plotting import plot_map_creation
 
     torch.set_num_threads(1)
     if args.run:

@@ -10,7 +10,7 @@ noise-free episodes in the map's own scenario and task, replaces its stored dist
 their median (an elite that sinks lets the next one into the top), and saves the result
 to ``--out`` (the map there is ``OUT/map``; the input map is not changed). Prints one line
 per re-measured elite and a JSON summary with the map's re-evaluated statistics before
-and after (:func:`mmprl_rl.reevaluation.reevaluate`: the 20 best by stored distance, 5
+and after (:func:`mmprl_rl.sim.reevaluation.reevaluate`: the 20 best by stored distance, 5
 episodes each on task seeds no run uses; ``--no-reevaluate`` skips them). A bad argument
 (a missing or damaged map, an existing ``--out``, a value below 1) ends it with one line,
 exit status 2.
@@ -59,7 +59,7 @@ def _remeasure(args) -> int:
     import torch
 
     from mmprl_rl.archive import GridArchive
-    from mmprl_rl.reevaluation import reevaluate, remeasure_top
+    from mmprl_rl.sim.reevaluation import reevaluate, remeasure_top
 
     torch.set_num_threads(1)
     path = args.map / "map" if (args.map / "map").is_dir() else args.map

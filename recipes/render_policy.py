@@ -90,7 +90,7 @@ def _render(args) -> int:
     import torch
 
     from mmprl_rl.errors import check_scenarios
-    from mmprl_rl.render import record_rollout, save_gif, save_overlay, save_strip
+    from mmprl_rl.viz.render import record_rollout, save_gif, save_overlay, save_strip
 
     parser = args.parser
     torch.set_num_threads(1)
@@ -120,11 +120,11 @@ def _render(args) -> int:
             actor = actor_from_params(archive.network_config, archive.snapshot(cell)["actor"])
             label = f"cell {cell}, map performance {elite.performance:.2f} m"
         if args.heatmap is not None:
-            from mmprl_rl.map_plots import plot_map_heatmap
+            from mmprl_rl.viz.map_plots import plot_map_heatmap
 
             written.append(plot_map_heatmap(archive, args.heatmap))
     else:
-        from mmprl_rl.baselines.ddpg import load_baseline_policies, read_baseline_meta
+        from mmprl_rl.emitters.ddpg_policies import load_baseline_policies, read_baseline_meta
 
         meta = read_baseline_meta(args.baselines)
         domain = meta["domain"]

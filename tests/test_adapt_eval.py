@@ -13,8 +13,8 @@ from tensordict import TensorDict
 
 from mmprl_rl.adaptation.experiments import adapt_in_scenario, mboa_for_archive
 from mmprl_rl.archive import GridArchive
-from mmprl_rl.envs import load_domain
 from mmprl_rl.networks import build_actor, build_critic, domain_network
+from mmprl_rl.sim.envs import load_domain
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -97,7 +97,7 @@ def test_recipe_rejects_a_bad_scenario_before_any_work(tmp_path):
 
 
 def test_recipe_draws_ddpg_baseline_crosses(tmp_path):
-    from mmprl_rl.baselines.ddpg import BestPolicyTracker, save_baseline_policies
+    from mmprl_rl.emitters.ddpg_policies import BestPolicyTracker, save_baseline_policies
 
     cfg = domain_network("walker2d")
     small_map("walker2d", n=3).save(tmp_path / "map")

@@ -22,10 +22,10 @@ from mmprl_rl.adaptation.session import (
     SessionError,
 )
 from mmprl_rl.archive import GridArchive
-from mmprl_rl.envs import load_domain, make_dm_env
-from mmprl_rl.evaluation import evaluate_actors
 from mmprl_rl.map_files import map_fingerprint
 from mmprl_rl.networks import build_actor
+from mmprl_rl.sim.envs import load_domain, make_dm_env
+from mmprl_rl.sim.evaluation import evaluate_actors
 from tests.test_adapt_eval import small_map
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -12,19 +12,19 @@ import torch
 from tensordict import TensorDict
 
 from mmprl_rl.archive import GridArchive
-from mmprl_rl.baselines.compare import compare_at_budgets, format_comparison, row_at
-from mmprl_rl.baselines.ddpg import (
+from mmprl_rl.config import ConfigError
+from mmprl_rl.emitters import GaussianConfig
+from mmprl_rl.emitters.ddpg_policies import (
     BestPolicyTracker,
     evaluate_baseline_policies,
     load_baseline_policies,
     read_baseline_meta,
 )
-from mmprl_rl.config import ConfigError
-from mmprl_rl.emitters import GaussianConfig
-from mmprl_rl.map_plots import nested_grid, nested_position, plot_map_heatmap
 from mmprl_rl.networks import actor_from_params
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import METRIC_FIELDS, LoopConfig, QDLoop, RunConfig
+from mmprl_rl.viz.compare import compare_at_budgets, format_comparison, row_at
+from mmprl_rl.viz.map_plots import nested_grid, nested_position, plot_map_heatmap
 from tests.recipes import load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -284,7 +284,7 @@ def test_standalone_ddpg_never_reads_the_map_and_resumes_exactly(tmp_path):
 
 
 def test_baseline_crosses_are_each_policys_mean_distance_in_the_scenario(ddpg_run):
-    from mmprl_rl.render import record_rollout
+    from mmprl_rl.viz.render import record_rollout
 
     _, out, _ = ddpg_run
     policies = load_baseline_policies(out)
@@ -417,7 +417,7 @@ def test_nested_grid_places_each_cell_at_its_nested_position():
 def test_heatmap_and_time_lapse_files(logged_runs, tmp_path):
     from PIL import Image
 
-    from mmprl_rl.render import record_rollout, render_frames, save_gif, save_strip
+    from mmprl_rl.viz.render import record_rollout, render_frames, save_gif, save_strip
 
     archive = GridArchive.load(logged_runs / "map_elites" / "map")
     assert plot_map_heatmap(archive, tmp_path / "heat.png").stat().st_size > 1000

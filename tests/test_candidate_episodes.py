@@ -7,16 +7,16 @@ from tensordict import TensorDict
 
 from mmprl_rl.cli import describe
 from mmprl_rl.emitters import LocalBackend
-from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
-from mmprl_rl.evaluation import (
+from mmprl_rl.networks import build_actor, domain_network, run_network
+from mmprl_rl.presets import preset
+from mmprl_rl.qd import QDLoop
+from mmprl_rl.sim.envs import BatchedDomainEnv, load_domain, simulation_seed
+from mmprl_rl.sim.evaluation import (
     EvaluationResult,
     evaluate_actors,
     evaluate_median_episodes,
     median_episode,
 )
-from mmprl_rl.networks import build_actor, domain_network, run_network
-from mmprl_rl.presets import preset
-from mmprl_rl.qd import QDLoop
 from tests.test_map_creation import _archives_equal, whole_twin_and_resumed
 
 
@@ -50,7 +50,7 @@ def test_evaluate_median_episodes_keeps_each_actors_median_episode_whole(monkeyp
             terminated=np.array([False, True, True, True, False, True]),
             diverged=np.array([False, True, False, False, False, False]))
 
-    monkeypatch.setattr("mmprl_rl.evaluation.evaluate_actors", fake_evaluate)
+    monkeypatch.setattr("mmprl_rl.sim.evaluation.evaluate_actors", fake_evaluate)
     params = TensorDict({"0": {"weight": torch.tensor([1.0, 2.0]).reshape(2, 1, 1)}}, [2])
     median, every = evaluate_median_episodes(None, params, [None] * 6, None, episodes=3)
     # each actor repeated for its 3 episodes, in order

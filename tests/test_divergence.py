@@ -1,6 +1,6 @@
 """A diverged simulation or agent does not end a run: it ends an episode as a fall, an
 agent is put back to a good state, an adaptation trial fails, and scenarios out of their
-physical range are refused (mmprl_rl.evaluation, envs, agents.ensemble,
+physical range are refused (mmprl_rl.sim.evaluation, envs, agents.ensemble,
 adaptation.experiments, domains/*/scenarios)."""
 
 from __future__ import annotations
@@ -20,11 +20,11 @@ from domains.hexapod.scenarios import SCENARIOS as HEXAPOD
 from domains.walker2d.scenarios import SCENARIOS as WALKER
 from mmprl_rl.adaptation import experiments
 from mmprl_rl.agents import DDPGConfig, DDPGEnsemble
-from mmprl_rl.emitters.local_agents import LocalBackend
-from mmprl_rl.envs import BatchedDomainEnv, load_domain, make_dm_env
-from mmprl_rl.evaluation import evaluate_actors
+from mmprl_rl.emitters.local_backend import LocalBackend
 from mmprl_rl.networks import NetworkConfig, build_actor, domain_network
 from mmprl_rl.presets import preset
+from mmprl_rl.sim.envs import BatchedDomainEnv, load_domain, make_dm_env
+from mmprl_rl.sim.evaluation import evaluate_actors
 from tests.test_adapt_eval import small_map
 
 SMALL = NetworkConfig(obs_dim=3, action_dim=2, actor_hidden=(8, 8), critic_obs_units=8,

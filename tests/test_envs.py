@@ -11,16 +11,16 @@ from torchrl.envs.utils import check_env_specs
 
 import domains.walker2d as walker2d
 from domains.common import MEMBERS, Domain, DomainContractError
-from mmprl_rl import envs
-from mmprl_rl.envs import (
+from mmprl_rl.networks import ActorNet, build_actor, domain_network
+from mmprl_rl.sim import envs
+from mmprl_rl.sim.envs import (
     BatchedDomainEnv,
     load_domain,
     make_dm_env,
     make_env,
     register_domain,
 )
-from mmprl_rl.evaluation import StackedActor, evaluate_actors
-from mmprl_rl.networks import ActorNet, build_actor, domain_network
+from mmprl_rl.sim.evaluation import StackedActor, evaluate_actors
 
 
 def test_make_env_passes_check_env_specs_and_is_float32():
@@ -239,7 +239,7 @@ def test_batched_env_reseeds_each_task_in_place_and_refuses_shared_random_states
 
 
 def test_each_stream_of_a_run_has_its_own_seed_by_name():
-    from mmprl_rl.seeding import generator_seed, simulation_seed
+    from mmprl_rl.sim.seeding import generator_seed, simulation_seed
 
     # the first streams keep child i of SeedSequence(run seed), and the generators their
     # offsets, the values every saved run was made with

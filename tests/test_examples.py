@@ -16,8 +16,8 @@ from tensordict import TensorDict
 
 from domains.common import UnknownScenarioError
 from mmprl_rl.archive import GridArchive
-from mmprl_rl.envs import make_dm_env
 from mmprl_rl.networks import actor_from_params, critic_from_params, domain_network
+from mmprl_rl.sim.envs import make_dm_env
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

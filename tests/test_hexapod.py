@@ -398,7 +398,7 @@ def test_raw_descriptor_is_the_stance_fraction():
 def test_make_env_passes_torchrl_check_env_specs(scenario, terrain):
     from torchrl.envs.utils import check_env_specs
 
-    from mmprl_rl.envs import make_env
+    from mmprl_rl.sim.envs import make_env
 
     kwargs = {} if terrain is None else {"terrain": terrain}
     env = make_env("hexapod", scenario=scenario, seed=0, **kwargs)

@@ -161,7 +161,7 @@ def test_unknown_reading_is_one_line_naming_it_and_the_allowed():
 
 
 def test_the_reading_reaches_the_env_through_task_kwargs():
-    from mmprl_rl.envs import BatchedDomainEnv, make_dm_env
+    from mmprl_rl.sim.envs import BatchedDomainEnv, make_dm_env
 
     task_kwargs = {"terrain": "stairs", "reward": "velocity"}  # as in a run's task_kwargs
     env = make_dm_env("hexapod", seed=0, **task_kwargs)

@@ -211,7 +211,7 @@ def test_candidates_csv_records_every_offer_and_resumes_once(tmp_path):
 def test_reevaluation_records_fresh_episodes_and_leaves_the_map_alone(tmp_path):
     import csv
 
-    from mmprl_rl.reevaluation import reevaluate
+    from mmprl_rl.sim.reevaluation import reevaluate
 
     base = preset("mmprl", "walker2d", "smoke")
     config = base.replace(loop=base.loop.replace(
@@ -255,7 +255,7 @@ def test_reevaluation_records_fresh_episodes_and_leaves_the_map_alone(tmp_path):
         assert shown["reevaluated_map_update"][slot[tuple(cell)]] == run.map_updates
     assert float(rows[-1]["stored_best"]) == pytest.approx(run.archive.stats.obj_max)
     assert run.summary()["reevaluated"]["best_median"] == pytest.approx(fresh.best_median)
-    from mmprl_rl.plotting import plot_map_quality
+    from mmprl_rl.viz.plotting import plot_map_quality
 
     figure = plot_map_quality(tmp_path / "run", tmp_path / "quality.png")
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure.stat().st_size > 10_000

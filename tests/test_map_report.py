@@ -10,7 +10,6 @@ import shutil
 import numpy as np
 import pytest
 
-from mmprl_rl.map_plots import nested_grid, nested_position
 from mmprl_rl.report import (
     EMPTY_COLOUR,
     ClipRequest,
@@ -27,6 +26,7 @@ from mmprl_rl.report import (
 )
 from mmprl_rl.report.browser import find_chromium
 from mmprl_rl.report.data import cell_reevaluation_data
+from mmprl_rl.viz.map_plots import nested_grid, nested_position
 from tests.recipes import load_recipe
 from tests.test_adapt_eval import small_map
 

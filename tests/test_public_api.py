@@ -6,12 +6,13 @@ import inspect
 import pytest
 
 PUBLIC_MODULES = ["mmprl_rl", "mmprl_rl.archive", "mmprl_rl.agents", "mmprl_rl.adaptation",
-                  "mmprl_rl.qd", "mmprl_rl.emitters", "mmprl_rl.envs", "mmprl_rl.evaluation",
-                  "mmprl_rl.networks", "mmprl_rl.plotting", "mmprl_rl.adaptation.experiments",
-                  "mmprl_rl.reevaluation", "mmprl_rl.export", "mmprl_rl.map_files",
-                  "mmprl_rl.adaptation.session", "mmprl_rl.report", "mmprl_rl.report.data",
-                  "mmprl_rl.report.clips", "mmprl_rl.report.browser", "domains", "domains.walker2d",
-                  "domains.hexapod", "domains.hexapod.rewards"]
+                  "mmprl_rl.qd", "mmprl_rl.emitters", "mmprl_rl.sim.envs",
+                  "mmprl_rl.sim.evaluation", "mmprl_rl.networks", "mmprl_rl.viz.plotting",
+                  "mmprl_rl.adaptation.experiments", "mmprl_rl.sim.reevaluation",
+                  "mmprl_rl.export", "mmprl_rl.map_files", "mmprl_rl.adaptation.session",
+                  "mmprl_rl.report", "mmprl_rl.report.data", "mmprl_rl.report.clips",
+                  "mmprl_rl.report.browser", "domains", "domains.walker2d", "domains.hexapod",
+                  "domains.hexapod.rewards"]
 
 
 @pytest.mark.parametrize("name", PUBLIC_MODULES)

@@ -19,7 +19,7 @@ import torch
 
 from mmprl_rl.cli import main
 from mmprl_rl.emitters import LocalBackend
-from mmprl_rl.emitters.ray_agents import RayBackend, agent_groups
+from mmprl_rl.emitters.ray_backend import RayBackend, agent_groups
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
 
@@ -225,7 +225,7 @@ def test_recipe_flag_runs_and_resumes_on_ray(tmp_path, local_ray, capsys):
 # -- slow: a killed driver, several nodes --------------------------------------------------
 DRIVER = """
 import sys, time
-from mmprl_rl.emitters.ray_agents import RayBackend
+from mmprl_rl.emitters.ray_backend import RayBackend
 from mmprl_rl.presets import preset
 config = preset("mmprl", "walker2d", "smoke")
 config = config.replace(emitter=config.emitter.replace(num_agents=1, i_init=(2,)))
@@ -239,7 +239,7 @@ time.sleep(600)
 
 NICENESS_DRIVER = """
 import os
-from mmprl_rl.emitters.ray_agents import RayBackend
+from mmprl_rl.emitters.ray_backend import RayBackend
 from mmprl_rl.presets import preset
 config = preset("mmprl", "walker2d", "smoke")
 config = config.replace(emitter=config.emitter.replace(num_agents=1, i_init=(2,)))

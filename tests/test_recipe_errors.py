@@ -19,7 +19,7 @@ import torch
 from tensordict import TensorDict
 
 from mmprl_rl.archive import ArchiveFormatError, GridArchive
-from mmprl_rl.baselines.ddpg import (
+from mmprl_rl.emitters.ddpg_policies import (
     BaselineFormatError,
     BestPolicyTracker,
     load_baseline_policies,

@@ -1,4 +1,4 @@
-"""Re-evaluated map statistics (mmprl_rl.reevaluation) on hand-built maps."""
+"""Re-evaluated map statistics (mmprl_rl.sim.reevaluation) on hand-built maps."""
 
 import numpy as np
 import pytest
@@ -6,10 +6,10 @@ import torch
 from tensordict import TensorDict
 
 from mmprl_rl.archive import GridArchive
-from mmprl_rl.envs import load_domain, make_dm_env
-from mmprl_rl.evaluation import evaluate_actors
 from mmprl_rl.networks import build_actor, build_critic, domain_network
-from mmprl_rl.reevaluation import REEVALUATION_SEED, reevaluate
+from mmprl_rl.sim.envs import load_domain, make_dm_env
+from mmprl_rl.sim.evaluation import evaluate_actors
+from mmprl_rl.sim.reevaluation import REEVALUATION_SEED, reevaluate
 
 STEPS = 60  # short episodes: seconds for the whole file
 

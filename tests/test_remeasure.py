@@ -10,12 +10,12 @@ import torch
 from tensordict import TensorDict
 
 from mmprl_rl.archive import AddStatus, GridArchive
-from mmprl_rl.envs import load_domain
-from mmprl_rl.evaluation import EvaluationResult
 from mmprl_rl.networks import build_actor, build_critic, run_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
-from mmprl_rl.reevaluation import REMEASURE_SEED, pending_top_elites, remeasure_top
+from mmprl_rl.sim.envs import load_domain
+from mmprl_rl.sim.evaluation import EvaluationResult
+from mmprl_rl.sim.reevaluation import REMEASURE_SEED, pending_top_elites, remeasure_top
 from tests.recipes import load_recipe
 from tests.test_archive import (
     SPACE2,
@@ -126,7 +126,7 @@ def test_remeasure_top_measures_until_the_whole_top_is_measured(monkeypatch):
                                 episode_return=np.zeros(n), steps=np.ones(n, np.int64),
                                 terminated=np.zeros(n, dtype=bool))
 
-    monkeypatch.setattr("mmprl_rl.evaluation.evaluate_actors", fake_evaluate)
+    monkeypatch.setattr("mmprl_rl.sim.evaluation.evaluate_actors", fake_evaluate)
     cells, stored, after = remeasure_top(archive, top=2, batch=1, episodes=3)
     # the 20 m elite (tag 1) sinks to 1 m, which lets the 3 m one (tag 2) into the top 2;
     # the 15 m one (tag 3) stays there at 3 m; tag 2 then measures 2 m, level with the
@@ -172,8 +172,8 @@ def test_remeasure_map_recipe_writes_a_corrected_copy_and_refuses_bad_input(tmp_
 
 
 def test_jobs_in_one_lockstep_run_equal_the_jobs_run_alone():
-    from mmprl_rl.envs import BatchedDomainEnv
-    from mmprl_rl.evaluation import MedianJob, evaluate_median_jobs
+    from mmprl_rl.sim.envs import BatchedDomainEnv
+    from mmprl_rl.sim.evaluation import MedianJob, evaluate_median_jobs
 
     network = run_network(preset("mmprl", "walker2d", "smoke"))
     torch.manual_seed(3)
@@ -200,7 +200,7 @@ def test_jobs_in_one_lockstep_run_equal_the_jobs_run_alone():
 def count_evaluations(monkeypatch) -> list[int]:
     """From now on, the number of simulations of each lockstep run (``evaluate_actors``
     call), appended to the returned list; the runs themselves are real."""
-    from mmprl_rl import evaluation
+    from mmprl_rl.sim import evaluation
 
     calls: list[int] = []
     real = evaluation.evaluate_actors

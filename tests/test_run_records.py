@@ -371,11 +371,11 @@ def test_one_file_record_for_checkpoints_maps_and_baseline_policies(tmp_path):
 
 
 def test_the_run_records_are_read_through_one_reader(tmp_path):
-    from mmprl_rl import plotting
-    from mmprl_rl.baselines.compare import compare_at_budgets
     from mmprl_rl.qd import loop as qd_loop
     from mmprl_rl.qd import records
     from mmprl_rl.report.data import metrics_data
+    from mmprl_rl.viz import plotting
+    from mmprl_rl.viz.compare import compare_at_budgets
 
     for name in ("METRIC_FIELDS", "REEVALUATION_FIELDS", "REEVALUATION_CELL_FIELDS",
                  "CANDIDATE_FIELDS", "RoundReport"):

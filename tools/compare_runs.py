@@ -8,11 +8,11 @@ Reads each run's ``metrics.csv`` and ``reevaluation.csv`` (written by
 round within the budget (``--minutes`` of the loop's own run time, ``wall_time``, which
 leaves out re-evaluations and restarts; or ``--rounds``), its elites, QD score and stored
 best, and the latest re-evaluation at or before that round (the map's best elites re-run
-on fresh episodes: best median and mean of the medians, :mod:`mmprl_rl.reevaluation`).
+on fresh episodes: best median and mean of the medians, :mod:`mmprl_rl.sim.reevaluation`).
 A run re-evaluated every few rounds (``--set loop.reevaluate_every=25``) gives
 re-evaluated numbers close to any budget; the re-evaluation's own round is printed, so a
 stale one shows. With ``--figure`` it also draws elites and the re-evaluated best of
-every run against run time and env steps (:func:`mmprl_rl.plotting.plot_quality_comparison`).
+every run against run time and env steps (:func:`mmprl_rl.viz.plotting.plot_quality_comparison`).
 
 Run times compare only between runs on one machine in one session, with nothing heavy
 beside them: the speed of a shared machine moves by a quarter between sessions.
@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mmprl_rl.plotting import plot_quality_comparison, read_run
+from mmprl_rl.viz.plotting import plot_quality_comparison, read_run
 
 
 class BudgetRow(NamedTuple):

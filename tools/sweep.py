@@ -14,7 +14,7 @@ each the machine to itself: run nothing heavy beside it).
 Printed per variant, and written to ``--out/results.json`` with the per-round curve:
 elites, coverage, QD score (offset 0) and the stored best, then the map's ``--top`` best
 elites by stored distance re-run for ``--episodes`` fresh episodes each on task seeds the
-run never used (:func:`mmprl_rl.reevaluation.reevaluate`): the best median and the mean of the
+run never used (:func:`mmprl_rl.sim.reevaluation.reevaluate`): the best median and the mean of the
 medians. Stored bests are single episodes and optimistic; the re-evaluated numbers are
 the ones to compare.
 """
@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> None:
     from mmprl_rl.config import apply_overrides
     from mmprl_rl.presets import preset
     from mmprl_rl.qd import QDLoop
-    from mmprl_rl.reevaluation import reevaluate
+    from mmprl_rl.sim.reevaluation import reevaluate
 
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> None:
         config = configs[name]
         emitter = None
         if args.backend == "ray":
-            from mmprl_rl.emitters.ray_agents import RayBackend
+            from mmprl_rl.emitters.ray_backend import RayBackend
 
             def emitter(run, workers=args.workers):
                 return run.emitter.build(run, backend=lambda r: RayBackend(

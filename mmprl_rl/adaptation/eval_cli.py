@@ -105,9 +105,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 def _check_names(args: argparse.Namespace) -> list[str]:
     """Checks what plugins may add to: the domain, the scenario names (after --plugin)."""
-    from mmprl_rl.envs import DOMAINS, load_domain
     from mmprl_rl.errors import check_scenarios
     from mmprl_rl.plugins import import_plugin
+    from mmprl_rl.sim.envs import DOMAINS, load_domain
 
     parser = args.parser
     for plugin in args.plugin:
@@ -152,7 +152,7 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
         summarise,
     )
     from mmprl_rl.archive import GridArchive
-    from mmprl_rl.plotting import plot_adaptation, plot_trial_curves
+    from mmprl_rl.viz.plotting import plot_adaptation, plot_trial_curves
 
     torch.set_num_threads(1)
     preset = ADAPT_EVAL_PRESETS[args.preset]
@@ -167,7 +167,7 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
                             f"nothing to adapt with\n")
     policies = None
     if args.baselines is not None:
-        from mmprl_rl.baselines.ddpg import load_baseline_policies
+        from mmprl_rl.emitters.ddpg_policies import load_baseline_policies
 
         policies = load_baseline_policies(args.baselines, expected_domain=args.domain)
     runs = preset.runs if args.runs is None else args.runs
@@ -206,7 +206,7 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
     summary = {name: summarise(recs) for name, recs in records.items()}
     crosses = None
     if policies is not None:
-        from mmprl_rl.baselines.ddpg import evaluate_baseline_policies
+        from mmprl_rl.emitters.ddpg_policies import evaluate_baseline_policies
 
         crosses = {}
         for name in scenarios:

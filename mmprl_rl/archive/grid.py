@@ -502,7 +502,7 @@ class GridArchive:
 
         A cell keeps the best episode it was offered, so the elites at the top of a map
         are mostly lucky single episodes. Code that re-runs an elite (e.g.
-        :func:`~mmprl_rl.reevaluation.remeasure_top`) stores the median of the fresh
+        :func:`~mmprl_rl.sim.reevaluation.remeasure_top`) stores the median of the fresh
         episodes here; later candidates must beat that. The elite, its cell, raw
         descriptor and provenance stay; its ``remeasured_episodes`` becomes ``episodes``.
 

@@ -10,13 +10,13 @@
   keep their best policy, the adaptation baseline (Sec. IV-E-2).
 
 The DDPG agents run on an :class:`AgentBackend`: :class:`LocalBackend` (this process) or
-``RayBackend`` (:mod:`mmprl_rl.emitters.ray_agents`, ``pip install .[ray]``).
+``RayBackend`` (:mod:`mmprl_rl.emitters.ray_backend`, ``pip install .[ray]``).
 """
 
 from mmprl_rl.emitters.backend import AgentBackend, DDPGAgentsConfig
 from mmprl_rl.emitters.gaussian import GaussianConfig, GaussianEmitter
 from mmprl_rl.emitters.iso_line import IsoLineConfig, IsoLineEmitter, iso_line_parameters
-from mmprl_rl.emitters.local_agents import LocalBackend
+from mmprl_rl.emitters.local_backend import LocalBackend
 from mmprl_rl.emitters.mmprl import MMPRLConfig, MMPRLEmitter, starts_from_map
 from mmprl_rl.emitters.standalone_ddpg import StandaloneDDPGConfig, StandaloneDDPGEmitter
 

@@ -4,8 +4,8 @@ An MMPRL emitter (:mod:`mmprl_rl.emitters.mmprl`) decides which agents start fro
 elite (Algorithm 1's switching rule) and hands the round to a backend, which owns the
 agents and their simulations and runs one synchronous iteration of every agent: the DDPG
 step ``mu', Q', R <- DDPG(mu, Q, R)`` and the evaluation ``simu(mu')``.
-:class:`~mmprl_rl.emitters.local_agents.LocalBackend` runs all agents in one process;
-:class:`~mmprl_rl.emitters.ray_agents.RayBackend` spreads groups of agents over a Ray
+:class:`~mmprl_rl.emitters.local_backend.LocalBackend` runs all agents in one process;
+:class:`~mmprl_rl.emitters.ray_backend.RayBackend` spreads groups of agents over a Ray
 cluster and gives the same candidates.
 """
 
@@ -75,7 +75,7 @@ class DDPGAgentsConfig(EmitterConfig):
             buffers and the run continues, but not identically.
         candidate_episodes: Noise-free episodes each agent's candidate runs after its
             iteration; it is offered to the map as its median one
-            (:func:`~mmprl_rl.evaluation.evaluate_median_episodes`). Paper: 1, the
+            (:func:`~mmprl_rl.sim.evaluation.evaluate_median_episodes`). Paper: 1, the
             single ``simu(mu')`` of Algorithm 1.
     """
 
@@ -110,7 +110,7 @@ def make_backend(run: RunConfig, *, backend: AgentBackend | BackendFactory | Non
                  ) -> AgentBackend:
     """The agents' backend: ``backend`` itself, ``backend(run)``, or a local one."""
     if backend is None:
-        from mmprl_rl.emitters.local_agents import LocalBackend
+        from mmprl_rl.emitters.local_backend import LocalBackend
 
         return LocalBackend(run)
     if isinstance(backend, AgentBackend):

@@ -4,7 +4,7 @@ Sec. III-D-1 / IV-E-1 (Cully et al. 2015).
 
 The baseline generates policies with the same actor MLP as MMPRL (Walker2D: 40-40-20,
 3,306 parameters) and fills the same :class:`~mmprl_rl.archive.GridArchive` through the
-same descriptor and evaluation code (:func:`~mmprl_rl.evaluation.evaluate_actors`):
+same descriptor and evaluation code (:func:`~mmprl_rl.sim.evaluation.evaluate_actors`):
 
 * **random phase**: for the first ``random_init_policies`` policies (the paper: "the
   first 4000 iterations", an iteration being one generated policy) every parameter is
@@ -20,7 +20,7 @@ same descriptor and evaluation code (:func:`~mmprl_rl.evaluation.evaluate_actors
 
 Batching (why this is not one policy at a time): ``policies_per_batch`` policies and their
 episodes run in lockstep, ``policies x episodes`` simulations in one
-:func:`~mmprl_rl.evaluation.evaluate_actors` call (one vmapped forward pass per control
+:func:`~mmprl_rl.sim.evaluation.evaluate_actors` call (one vmapped forward pass per control
 step). The parents of a batch are drawn from the map as it stood before the batch, as in
 the batched MAP-Elites of pyribs and QDax; ``policies_per_batch=1`` is the strictly
 sequential algorithm. Candidates enter the map in policy-major, episode order.
@@ -48,12 +48,12 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from mmprl_rl.agents.common import init_networks
-from mmprl_rl.envs import BatchedDomainEnv, load_domain
-from mmprl_rl.evaluation import EvaluationResult, evaluate_actors
 from mmprl_rl.networks import build_actor, parameter_keys, run_network
 from mmprl_rl.qd.config import EmitterConfig, RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
-from mmprl_rl.seeding import generator_seed, simulation_seed
+from mmprl_rl.sim.envs import BatchedDomainEnv, load_domain
+from mmprl_rl.sim.evaluation import EvaluationResult, evaluate_actors
+from mmprl_rl.sim.seeding import generator_seed, simulation_seed
 
 if TYPE_CHECKING:
     from mmprl_rl.archive import GridArchive
@@ -194,7 +194,7 @@ class GaussianEmitter(Emitter):
     Args:
         run: The run's configuration (``run.emitter`` a :class:`GaussianConfig`).
         stream: The name its generators and simulations are seeded by
-            (:mod:`mmprl_rl.seeding`).
+            (:mod:`mmprl_rl.sim.seeding`).
     """
 
     name = "MAP-Elites"
@@ -207,7 +207,7 @@ class GaussianEmitter(Emitter):
         self.config: GaussianConfig = run.emitter
         self.domain = load_domain(run.domain)
         self.network_config = run_network(run)
-        # one rule for every emitter's streams (mmprl_rl.seeding), by the emitter's name
+        # one rule for every emitter's streams (mmprl_rl.sim.seeding), by the emitter's name
         actor_seed = generator_seed(run.seed, f"{stream}.networks")
         env_seed = simulation_seed(run.seed, stream)
         gen_seed = generator_seed(run.seed, stream)

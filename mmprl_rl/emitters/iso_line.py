@@ -31,7 +31,7 @@ from tensordict import TensorDict, TensorDictBase
 from mmprl_rl.networks import build_actor, parameter_keys, run_network
 from mmprl_rl.qd.config import EmitterConfig
 from mmprl_rl.qd.emitter import Offspring, OffspringEmitter
-from mmprl_rl.seeding import generator_seed
+from mmprl_rl.sim.seeding import generator_seed
 
 if TYPE_CHECKING:
     from mmprl_rl.archive import GridArchive
@@ -109,7 +109,7 @@ class IsoLineEmitter(OffspringEmitter):
 
     Both parents of a child are drawn uniformly from the map as it stood before the
     round (two independent draws per child) by this emitter's own generator, seeded by
-    its name (:func:`~mmprl_rl.seeding.generator_seed`): the children depend on the seed
+    its name (:func:`~mmprl_rl.sim.seeding.generator_seed`): the children depend on the seed
     and the map only.
 
     Args:

@@ -25,7 +25,7 @@ from mmprl_rl.emitters.backend import AgentBackend, BackendFactory, DDPGAgentsCo
 from mmprl_rl.networks import run_network
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
-from mmprl_rl.seeding import generator_seed
+from mmprl_rl.sim.seeding import generator_seed
 
 if TYPE_CHECKING:
     from mmprl_rl.archive import GridArchive
@@ -83,9 +83,9 @@ class MMPRLEmitter(Emitter):
     Args:
         run: The run's configuration (``run.emitter`` an :class:`MMPRLConfig`).
         backend: Where the agents run: an :class:`AgentBackend`, a function building one
-            from ``run``, or None for :class:`~mmprl_rl.emitters.local_agents.LocalBackend`.
+            from ``run``, or None for :class:`~mmprl_rl.emitters.local_backend.LocalBackend`.
             The emitter closes it.
-        stream: The name the elite draw's generator is seeded by (:mod:`mmprl_rl.seeding`).
+        stream: The name the elite draw's generator is seeded by (:mod:`mmprl_rl.sim.seeding`).
     """
 
     name = "MMPRL"

@@ -6,9 +6,9 @@ Their candidates still fill a map, which shows what independent DDPG runs cover.
 the baseline is for is each agent's best policy, "the policy which accumulates the most
 rewards ... rather than the one found at the end of training": after every iteration the
 agent's new actor runs one noise-free episode (the evaluation every emitter does), and a
-:class:`~mmprl_rl.baselines.ddpg.BestPolicyTracker` keeps, per agent, the actor with the
+:class:`~mmprl_rl.emitters.ddpg_policies.BestPolicyTracker` keeps, per agent, the actor with the
 strictly highest return of that episode. At the end of a run the kept actors are written
-to ``out_dir/policies/`` (:func:`~mmprl_rl.baselines.ddpg.save_baseline_policies`).
+to ``out_dir/policies/`` (:func:`~mmprl_rl.emitters.ddpg_policies.save_baseline_policies`).
 
 Budget: the loop's ``total_map_updates`` is ``num_agents x`` iterations of
 ``steps_per_iteration`` steps each; an iteration holds at least one training episode
@@ -25,8 +25,8 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from mmprl_rl.baselines.ddpg import BestPolicyTracker, save_baseline_policies
 from mmprl_rl.emitters.backend import AgentBackend, BackendFactory, DDPGAgentsConfig, make_backend
+from mmprl_rl.emitters.ddpg_policies import BestPolicyTracker, save_baseline_policies
 from mmprl_rl.networks import run_network
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 from mmprl_rl.config import Config, ConfigError, Registered, from_dict
 from mmprl_rl.networks import NetworkSizes
-from mmprl_rl.seeding import RESERVED_STREAMS
+from mmprl_rl.sim.seeding import RESERVED_STREAMS
 
 if TYPE_CHECKING:
     from mmprl_rl.qd.emitter import Emitter
@@ -43,7 +43,7 @@ class LoopConfig(Config):
         log_every: Rounds between ``metrics.csv`` rows (0: only the last round).
         checkpoint_every: Rounds between checkpoints (0: only at the end).
         reevaluate_top: Best elites re-run on fresh episodes for ``reevaluation.csv``
-            (:func:`mmprl_rl.reevaluation.reevaluate`; 0: never). A map's stored best is
+            (:func:`mmprl_rl.sim.reevaluation.reevaluate`; 0: never). A map's stored best is
             one lucky episode; the re-evaluated best is the number to trust.
         reevaluate_episodes: Fresh episodes per re-run elite.
         reevaluate_every: Rounds between re-evaluations (0: only at the end of the run).
@@ -113,7 +113,7 @@ class EmitterConfig(Registered):
         Args:
             run: The run (``run.emitter`` is this config, or a run made for a side emitter).
             stream: The name its generators and simulations are seeded by
-                (:mod:`mmprl_rl.seeding`; default: its ``kind``).
+                (:mod:`mmprl_rl.sim.seeding`; default: its ``kind``).
             **options: How to execute it (:attr:`options`).
 
         Raises:
@@ -151,7 +151,7 @@ class RunConfig(Config):
             ``{"iso_line": IsoLineConfig(offspring=16)}``: iso+line children beside
             MMPRL's agents; default none, the paper's Algorithm 1). Their candidates
             enter the map after ``emitter``'s, in the order given; a name seeds the
-            emitter's streams (:mod:`mmprl_rl.seeding`). ``--set
+            emitter's streams (:mod:`mmprl_rl.sim.seeding`). ``--set
             side_emitters.NAME=null`` removes one.
     """
 

@@ -104,7 +104,7 @@ class Offspring:
             (the critic is stored with the elite, for an agent that later starts there).
         iteration: The emitter's round (or each policy's number), a scalar or ``(n,)``.
         episodes: Noise-free episodes per policy; each is offered as its median one
-            (:func:`~mmprl_rl.evaluation.median_episode`).
+            (:func:`~mmprl_rl.sim.evaluation.median_episode`).
         from_map: How many descend from an elite drawn from the map (default: all).
     """
 

@@ -13,7 +13,7 @@ iso+line children of the map's elites, PGA-ME's shape) is what pyribs'
    emitter is told its own slice of the result.
 
 Everything reads the map as it stood before the round and every emitter has its own
-seeded streams (:mod:`mmprl_rl.seeding`), so the map depends on the seed only, not on
+seeded streams (:mod:`mmprl_rl.sim.seeding`), so the map depends on the seed only, not on
 the timing or the backend.
 """
 
@@ -28,11 +28,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tensordict import TensorDictBase
 
-from mmprl_rl.envs import BatchedDomainEnv, load_domain, restore_simulation_rngs, simulation_rngs
-from mmprl_rl.evaluation import MedianJob, evaluate_median_jobs
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.emitter import Candidates, Emitter, Offspring, OffspringEmitter
-from mmprl_rl.seeding import simulation_seed
+from mmprl_rl.sim.envs import (
+    BatchedDomainEnv,
+    load_domain,
+    restore_simulation_rngs,
+    simulation_rngs,
+)
+from mmprl_rl.sim.evaluation import MedianJob, evaluate_median_jobs
+from mmprl_rl.sim.seeding import simulation_seed
 
 if TYPE_CHECKING:
     from mmprl_rl.archive import AddResult, GridArchive
@@ -45,9 +50,9 @@ class OffspringEvaluator:
     """Runs the offspring of several emitters in one lockstep run.
 
     Each emitter's offspring run in simulations of their own, seeded by the emitter's
-    name (:func:`~mmprl_rl.seeding.simulation_seed`), so an emitter's episodes do not
+    name (:func:`~mmprl_rl.sim.seeding.simulation_seed`), so an emitter's episodes do not
     depend on the others; one lockstep run costs about as much as its longest episode,
-    whatever the number of simulations (:func:`~mmprl_rl.evaluation.evaluate_median_jobs`).
+    whatever the number of simulations (:func:`~mmprl_rl.sim.evaluation.evaluate_median_jobs`).
 
     Args:
         run: The run (its domain, scenario, task and networks).

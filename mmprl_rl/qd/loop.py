@@ -47,7 +47,6 @@ from mmprl_rl.checkpoint import (
     write_file_record,
 )
 from mmprl_rl.config import ConfigError
-from mmprl_rl.envs import load_domain
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter, OffspringEmitter
 from mmprl_rl.qd.group import EmitterGroup, build_side_emitters
@@ -63,6 +62,7 @@ from mmprl_rl.qd.records import (
     candidate_rows,
     reevaluation_rows,
 )
+from mmprl_rl.sim.envs import load_domain
 
 __all__ = ["CANDIDATE_FIELDS", "METRIC_FIELDS", "QDLoop", "REEVALUATION_CELL_FIELDS",
            "REEVALUATION_FIELDS", "RoundReport"]
@@ -236,7 +236,7 @@ class QDLoop:
         loop = self.config.loop
         if not loop.reevaluate_top or len(self.archive) == 0:
             return None
-        from mmprl_rl.reevaluation import reevaluate
+        from mmprl_rl.sim.reevaluation import reevaluate
 
         start = time.perf_counter()
         fresh = reevaluate(self.archive, top=loop.reevaluate_top,

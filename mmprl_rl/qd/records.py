@@ -69,7 +69,7 @@ REEVALUATION_FIELDS = ("round", "map_updates", "env_steps", "wall_time", "num_el
                        "stored_best", "best_median", "mean_of_medians", "mean_of_means",
                        "top", "episodes", "seconds")
 """Columns of ``reevaluation.csv``: the map's ``top`` best elites re-run for ``episodes``
-fresh episodes each (:class:`~mmprl_rl.reevaluation.Reevaluation`); ``wall_time`` is the
+fresh episodes each (:class:`~mmprl_rl.sim.reevaluation.Reevaluation`); ``wall_time`` is the
 run's (re-evaluation excluded), ``seconds`` what the re-evaluation took."""
 
 REEVALUATION_CELL_FIELDS = ("round", "map_updates", "cell", "stored", "median", "mean",
@@ -78,7 +78,7 @@ REEVALUATION_CELL_FIELDS = ("round", "map_updates", "cell", "stored", "median", 
 (same ``round`` and ``map_updates``), by stored distance descending; ``cell`` is its grid
 coordinates joined by spaces (``"0 3 1 4 2 0"``), ``stored`` its stored distance then,
 ``median`` and ``mean`` over its ``episodes`` fresh episodes
-(:class:`~mmprl_rl.reevaluation.Reevaluation`)."""
+(:class:`~mmprl_rl.sim.reevaluation.Reevaluation`)."""
 
 CANDIDATE_FIELDS = ("round", "map_update", "agent_id", "iteration", "performance",
                     "episode_return", "status", "cell", "raw_descriptor")
@@ -133,7 +133,7 @@ def reevaluation_rows(fresh: Any, *, round_: int, map_updates: int, env_steps: i
                       wall_time: float, num_elites: int, seconds: float
                       ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The ``reevaluation.csv`` row and the ``reevaluation_cells.csv`` rows of a
-    :class:`~mmprl_rl.reevaluation.Reevaluation`."""
+    :class:`~mmprl_rl.sim.reevaluation.Reevaluation`."""
     summary = fresh.summary()
     row = {"round": round_, "map_updates": map_updates, "env_steps": env_steps,
            "wall_time": round(wall_time, 3), "num_elites": num_elites,

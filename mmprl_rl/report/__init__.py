@@ -2,7 +2,7 @@
 
 The page (``recipes/map_report.py``, docs/map_report.md) draws the 6-D grid as the nested
 2-D grid of the quality-diversity literature, in the layout of
-:mod:`mmprl_rl.map_plots` (paper Sec. II-B-1, the map of Algorithm 1), coloured by
+:mod:`mmprl_rl.viz.map_plots` (paper Sec. II-B-1, the map of Algorithm 1), coloured by
 stored distance; hovering a cell shows its descriptor, distance and provenance, clicking
 plays a short clip of the elite walking (for the best cells and those M-BOA tried).
 With a run directory it plots the map's creation (paper Fig. 3); with an output of

@@ -56,7 +56,7 @@ def make_report(map_path: str | Path, out: str | Path, *, adapt: str | Path | No
         clips: Clips of the best cells, and of the cells M-BOA tried per scenario.
         overwrite: Replace an existing ``out``.
         clip_seconds: Episode time shown in each clip.
-        x_dims: Grid dimensions across (see :func:`~mmprl_rl.map_plots.nested_grid`).
+        x_dims: Grid dimensions across (see :func:`~mmprl_rl.viz.map_plots.nested_grid`).
         y_dims: Grid dimensions up.
         progress: Called with a line of text as the work goes on.
 

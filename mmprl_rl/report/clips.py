@@ -1,11 +1,12 @@
 """Short animations of elites walking, for the map report (offscreen, MuJoCo EGL).
 
-Each clip is one noise-free episode of an elite's actor (:func:`mmprl_rl.render.record_rollout`),
-run to its end so that its distance is a fresh evaluation comparable with the stored one,
-of which the first seconds are rendered from the tracking camera and encoded as one
-animated image (WebP, or GIF where Pillow lacks WebP). Which cells get a clip is
-:func:`clip_plan`'s choice: the map's best elites in the map's own task, and the cells
-M-BOA tried in each adaptation scenario, in that scenario's world.
+Each clip is one noise-free episode of an elite's actor
+(:func:`mmprl_rl.viz.render.record_rollout`), run to its end so that its distance is a
+fresh evaluation comparable with the stored one, of which the first seconds are rendered
+from the tracking camera and encoded as one animated image (WebP, or GIF where Pillow lacks
+WebP). Which cells get a clip is :func:`clip_plan`'s choice: the map's best elites in the
+map's own task, and the cells M-BOA tried in each adaptation scenario, in that scenario's
+world.
 """
 
 from __future__ import annotations
@@ -136,7 +137,7 @@ def render_clip(archive: Any, request: ClipRequest, *, seconds: float = 4.0, fps
         height: Frame height in pixels.
     """
     from mmprl_rl.networks import actor_from_params
-    from mmprl_rl.render import record_rollout, render_frames
+    from mmprl_rl.viz.render import record_rollout, render_frames
 
     if not seconds > 0 or not fps > 0:
         raise ValueError(f"seconds and fps must be > 0, got {seconds} and {fps}")

@@ -1,8 +1,8 @@
 """What the map report shows, as compact JSON-ready data (no browser, no rendering).
 
 The map is drawn as the nested 2-D grid of the quality-diversity literature (paper Fig. 2
-style; :mod:`mmprl_rl.map_plots`): each elite gets the ``(row, col)`` of
-:func:`~mmprl_rl.map_plots.nested_grid`'s image, so the HTML and the matplotlib heatmap
+style; :mod:`mmprl_rl.viz.map_plots`): each elite gets the ``(row, col)`` of
+:func:`~mmprl_rl.viz.map_plots.nested_grid`'s image, so the HTML and the matplotlib heatmap
 agree cell for cell. Per-elite values are parallel arrays of numbers (one list per field,
 not one object per cell) so that a 15,625-cell map stays small and parses at once:
 
@@ -20,7 +20,7 @@ not one object per cell) so that a 15,625-cell map stays small and parses at onc
 
 A run directory adds its ``metrics.csv`` (map creation, paper Fig. 3) and
 ``reevaluation.csv`` (the best elites re-run on fresh episodes,
-:mod:`mmprl_rl.reevaluation`) with, per elite, ``reevaluation_cells.csv``; an output
+:mod:`mmprl_rl.sim.reevaluation`) with, per elite, ``reevaluation_cells.csv``; an output
 directory of ``recipes/adapt_eval.py`` adds the adaptation runs (trials to stop and
 distances after adaptation, paper Figs. 4-5; best-so-far curves, Fig. 7).
 """
@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from mmprl_rl.map_plots import nested_grid
+from mmprl_rl.viz.map_plots import nested_grid
 
 __all__ = ["EMPTY_COLOUR", "FORMAT", "MapSource", "ReportError", "adaptation_data",
            "cell_reevaluation_data", "colour_scale", "find_map", "map_data", "metrics_data",
@@ -131,9 +131,9 @@ def find_map(path: str | Path) -> MapSource:
 
 def nested_positions(shape: Sequence[int], *, x_dims: Sequence[int] | None = None,
                      y_dims: Sequence[int] | None = None) -> np.ndarray:
-    """``(row, col)`` of every flat cell index in :func:`~mmprl_rl.map_plots.nested_grid`'s
+    """``(row, col)`` of every flat cell index in :func:`~mmprl_rl.viz.map_plots.nested_grid`'s
     image: an int64 array ``(prod(shape), 2)`` (the vectorised
-    :func:`~mmprl_rl.map_plots.nested_position`)."""
+    :func:`~mmprl_rl.viz.map_plots.nested_position`)."""
     shape = tuple(int(s) for s in shape)
     image = nested_grid(np.arange(int(np.prod(shape))).reshape(shape), x_dims=x_dims,
                         y_dims=y_dims)
@@ -193,7 +193,7 @@ def map_data(columns: Mapping[str, np.ndarray], *, shape: Sequence[int],
         domain: The domain's name.
         map_updates: The map's update count.
         qd_offset: Offset of the QD score.
-        x_dims: Grid dimensions across (see :func:`~mmprl_rl.map_plots.nested_grid`).
+        x_dims: Grid dimensions across (see :func:`~mmprl_rl.viz.map_plots.nested_grid`).
         y_dims: Grid dimensions up.
         path: Where the map was read (shown in the report).
 

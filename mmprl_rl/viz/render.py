@@ -34,7 +34,7 @@ import torch  # noqa: E402
 from dm_control.rl import control  # noqa: E402
 from torch import nn  # noqa: E402
 
-from mmprl_rl.envs import make_dm_env  # noqa: E402
+from mmprl_rl.sim.envs import make_dm_env  # noqa: E402
 
 __all__ = ["Rollout", "record_rollout", "render_frames", "save_gif", "save_overlay",
            "save_strip"]

@@ -31,7 +31,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import DMControlWrapper, DoubleToFloat, EnvBase, TransformedEnv
 
 from domains.common import Scenario, check_domain
-from mmprl_rl.seeding import simulation_seed
+from mmprl_rl.sim.seeding import simulation_seed
 
 __all__ = [
     "DOMAINS",

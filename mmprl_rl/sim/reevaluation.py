@@ -135,9 +135,9 @@ def fresh_distances(archive: Any, cells: np.ndarray, *, episodes: int, seed: int
     """The distances ``(m, episodes)`` of the elites in ``cells`` on fresh episodes, all in
     one lockstep run; episode ``j`` of every elite on task seed ``seed + j`` (module
     docstring); ``task_kwargs`` None: the map's own."""
-    from mmprl_rl.envs import load_domain, make_dm_env
-    from mmprl_rl.evaluation import evaluate_actors
     from mmprl_rl.networks import build_actor
+    from mmprl_rl.sim.envs import load_domain, make_dm_env
+    from mmprl_rl.sim.evaluation import evaluate_actors
 
     if task_kwargs is None:
         task_kwargs = dict((archive.config or {}).get("task_kwargs") or {})
@@ -167,7 +167,7 @@ def remeasure_top(archive: Any, *, top: int = 50, episodes: int = 3, batch: int 
     """Re-measures a finished map's top in place until every one of its ``top`` best
     elites is measured (a lucky elite that sinks lets the next one in), ``batch`` at a
     time: each stored distance becomes the median episode's (rank ``ceil(episodes / 2)``,
-    :func:`~mmprl_rl.evaluation.median_episode`) of its fresh episodes
+    :func:`~mmprl_rl.sim.evaluation.median_episode`) of its fresh episodes
     (:meth:`~mmprl_rl.archive.GridArchive.remeasure`).
 
     Returns:
@@ -177,7 +177,7 @@ def remeasure_top(archive: Any, *, top: int = 50, episodes: int = 3, batch: int 
     Raises:
         ValueError: ``top``, ``episodes`` or ``batch`` below 1.
     """
-    from mmprl_rl.evaluation import median_episode
+    from mmprl_rl.sim.evaluation import median_episode
 
     for name, value in (("top", top), ("episodes", episodes), ("batch", batch)):
         if value < 1:

@@ -7,7 +7,7 @@ checkpoints and logs, the emitter its selection RNG and the switching rule, and 
 emitter calls :meth:`RayBackend.run_iteration` once a round, as with the local backend.
 
 * The run's agents are split into contiguous groups, one
-  :class:`~mmprl_rl.emitters.local_agents.LocalBackend` per group, each inside a Ray actor
+  :class:`~mmprl_rl.emitters.local_backend.LocalBackend` per group, each inside a Ray actor
   (a worker process with its own simulations and batched DDPG learner). Agent ``i`` is
   seeded as in the one-process run, so for the same seed and budget the map is the same
   as the local backend's (tested).
@@ -55,7 +55,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from mmprl_rl.emitters.local_agents import agent_states
+from mmprl_rl.emitters.local_backend import agent_states
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates
 
@@ -161,7 +161,7 @@ class _AgentGroup:
 
         for plugin in plugins:
             import_plugin(plugin)
-        from mmprl_rl.emitters.local_agents import LocalBackend
+        from mmprl_rl.emitters.local_backend import LocalBackend
 
         self.backend = LocalBackend(RunConfig.from_dict(config), agents=agents)
 
@@ -199,7 +199,7 @@ class RayBackend:
         cpus_per_worker: CPUs Ray reserves for each worker.
         torch_threads: Torch intra-op threads in each worker.
         plugins: Modules or ``.py`` files every worker imports first (user domains and
-            scenarios registered with :func:`~mmprl_rl.envs.register_domain`).
+            scenarios registered with :func:`~mmprl_rl.sim.envs.register_domain`).
         max_restarts: How many dead workers the run replaces before it gives up.
         ray_init_kwargs: Extra arguments of ``ray.init`` when this backend starts Ray.
 

@@ -41,7 +41,7 @@ def stream_index(stream: str) -> int:
 def simulation_seed(run_seed: int, stream: str) -> int:
     """The base seed of the simulations of ``stream``: simulation ``i`` of the family is
     child ``i`` of ``SeedSequence(simulation_seed(...))``
-    (:class:`~mmprl_rl.envs.BatchedDomainEnv`)."""
+    (:class:`~mmprl_rl.sim.envs.BatchedDomainEnv`)."""
     child = np.random.SeedSequence(int(run_seed), spawn_key=(stream_index(stream),))
     return int(child.generate_state(1)[0])
 

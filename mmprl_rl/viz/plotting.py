@@ -69,7 +69,7 @@ def plot_map_quality(run_dir: str | Path, path: str | Path, *, title: str = "") 
 
     Reads the run's ``metrics.csv`` and ``reevaluation.csv`` (written by
     :class:`~mmprl_rl.qd.QDLoop`; the re-evaluated best is the highest median over fresh
-    episodes of the map's best elites, :func:`mmprl_rl.reevaluation.reevaluate`).
+    episodes of the map's best elites, :func:`mmprl_rl.sim.reevaluation.reevaluate`).
     """
     metrics, fresh = read_run(run_dir)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))

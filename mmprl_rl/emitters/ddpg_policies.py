@@ -26,9 +26,9 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 
 from mmprl_rl.checkpoint import atomic_torch_save, atomic_write_json, file_record
-from mmprl_rl.envs import load_domain
-from mmprl_rl.evaluation import evaluate_actors
 from mmprl_rl.networks import NetworkConfig, build_actor
+from mmprl_rl.sim.envs import load_domain
+from mmprl_rl.sim.evaluation import evaluate_actors
 
 __all__ = [
     "BASELINE_FORMAT",
@@ -283,7 +283,7 @@ def evaluate_baseline_policies(policies: Sequence[tuple[str, TensorDictModule]],
                                max_steps: int | None = None) -> dict[str, float]:
     """Mean distance of each baseline policy in a scenario (the crosses of Figs. 5 and 8).
 
-    All policies run in lockstep (:func:`~mmprl_rl.evaluation.evaluate_actors`); episode
+    All policies run in lockstep (:func:`~mmprl_rl.sim.evaluation.evaluate_actors`); episode
     ``j`` of every policy starts from the initial state of task seed ``seed + j``, so the
     policies are compared on the same initial states.
 
@@ -298,7 +298,7 @@ def evaluate_baseline_policies(policies: Sequence[tuple[str, TensorDictModule]],
     Returns:
         ``{name: mean distance (m)}`` in the order of ``policies``.
     """
-    from mmprl_rl.envs import make_dm_env
+    from mmprl_rl.sim.envs import make_dm_env
 
     if not policies:
         raise ValueError("evaluate_baseline_policies needs at least one policy")

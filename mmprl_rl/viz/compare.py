@@ -95,7 +95,7 @@ def compare_at_budgets(mmprl: str | Path | Mapping[str, np.ndarray],
 
     Args:
         mmprl: MMPRL's ``metrics.csv`` (or its columns from
-            :func:`~mmprl_rl.plotting.read_metrics`).
+            :func:`~mmprl_rl.viz.plotting.read_metrics`).
         map_elites: MAP-Elites' ``metrics.csv`` (or columns).
         qd_offset: Offset of the re-based QD score added to each row as
             ``qd_score_offset = qd_score - num_elites * qd_offset`` (both runs' archives
@@ -153,7 +153,7 @@ def plot_map_creation_by(runs: Mapping[str, str | Path], path: str | Path, *,
                          x: str = "env_steps") -> Path:
     """Fig. 3's two panels (occupancy ratio; median and 25-75% performance) against ``x``.
 
-    :func:`mmprl_rl.plotting.plot_map_creation` draws them against map updates, as the
+    :func:`mmprl_rl.viz.plotting.plot_map_creation` draws them against map updates, as the
     paper; this draws them against another logged column, e.g. environment steps.
 
     Args:

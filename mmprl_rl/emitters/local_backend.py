@@ -2,7 +2,7 @@
 
 One vectorised learner over stacked parameters (:class:`~mmprl_rl.agents.DDPGEnsemble`)
 and one TorchRL env whose batch holds a simulation per agent
-(:class:`~mmprl_rl.envs.BatchedDomainEnv`, the collector's overhead paid once per batch);
+(:class:`~mmprl_rl.sim.envs.BatchedDomainEnv`, the collector's overhead paid once per batch);
 docs/agents.md has the measurements.
 
 One iteration of every agent (docs/design.md):
@@ -16,7 +16,7 @@ One iteration of every agent (docs/design.md):
 3. one block of DDPG updates for all agents at once;
 4. each new actor mu' runs one noise-free episode in its own evaluation simulation, or
    ``candidate_episodes = K`` episodes in K simulations of its own and is offered as its
-   median one (:func:`~mmprl_rl.evaluation.evaluate_median_episodes`).
+   median one (:func:`~mmprl_rl.sim.evaluation.evaluate_median_episodes`).
 
 Checkpoints hold one self-contained state per agent (:func:`split_agents`): its slice of
 the ensemble, its replay buffer, noise and generators, and its simulations' RNG states.
@@ -35,11 +35,11 @@ from torchrl.collectors import Collector
 
 from mmprl_rl.agents import DDPGEnsemble
 from mmprl_rl.agents.ensemble import join_state_dicts, split_state_dict
-from mmprl_rl.envs import BatchedDomainEnv, load_domain, simulation_seed
-from mmprl_rl.evaluation import evaluate_median_episodes
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates
+from mmprl_rl.sim.envs import BatchedDomainEnv, load_domain, simulation_seed
+from mmprl_rl.sim.evaluation import evaluate_median_episodes
 
 __all__ = ["LocalBackend", "agent_states", "split_agents"]
 
@@ -115,7 +115,7 @@ class LocalBackend:
         result, every = evaluate_median_episodes(
             self._actor_template, self.ensemble.actor_params, self.eval_env.envs,
             self.domain, episodes=self.episodes)
-        # diverged simulations ended as falls (mmprl_rl.evaluation, BatchedDomainEnv)
+        # diverged simulations ended as falls (mmprl_rl.sim.evaluation, BatchedDomainEnv)
         train_stats["physics_errors"] = float(every.physics_errors
                                               + self.train_env.take_physics_errors())
         snapshots = torch.stack([self.ensemble.snapshot(i) for i in range(self.num_agents)])
@@ -140,7 +140,7 @@ class LocalBackend:
         """Restores this backend's agents from a state of any backend and grouping.
 
         ``state`` is a :meth:`state_dict` of this or any other :class:`LocalBackend` or
-        :class:`~mmprl_rl.emitters.ray_agents.RayBackend` that holds at least this
+        :class:`~mmprl_rl.emitters.ray_backend.RayBackend` that holds at least this
         backend's agents (older, one-entry-per-group states load too).
 
         Raises:
@@ -208,7 +208,7 @@ def agent_states(state: Mapping[str, Any]) -> dict[int, dict[str, Any]]:
     """The per-agent states in a backend's state, by agent index.
 
     Reads :meth:`LocalBackend.state_dict` and
-    :meth:`~mmprl_rl.emitters.ray_agents.RayBackend.state_dict`, and the older layouts
+    :meth:`~mmprl_rl.emitters.ray_backend.RayBackend.state_dict`, and the older layouts
     with one ensemble state per group (``"ensemble"``; Ray's ``"states"``).
     """
     if "agent_states" in state:
