@@ -18,10 +18,11 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 from tensordict import TensorDictBase
 
 from mmprl_rl.agents import DDPG_PRESETS, DDPGConfig
+from mmprl_rl.networks import run_network
 from mmprl_rl.qd.config import EmitterConfig, RunConfig
-from mmprl_rl.qd.emitter import Candidates
+from mmprl_rl.qd.emitter import Candidates, Emitter
 
-__all__ = ["AgentBackend", "BackendFactory", "DDPGAgentsConfig", "make_backend"]
+__all__ = ["AgentBackend", "AgentsEmitter", "BackendFactory", "DDPGAgentsConfig", "make_backend"]
 
 
 @runtime_checkable
@@ -116,3 +117,30 @@ def make_backend(run: RunConfig, *, backend: AgentBackend | BackendFactory | Non
     if isinstance(backend, AgentBackend):
         return backend
     return backend(run)
+
+
+class AgentsEmitter(Emitter):
+    """Base of the emitters whose candidates come from DDPG agents on a backend.
+
+    Args:
+        run: The run's configuration (``run.emitter`` a :attr:`config_type`).
+        backend: Where the agents run: an :class:`AgentBackend`, a function building one
+            from ``run``, or None for :class:`~mmprl_rl.emitters.local_backend.LocalBackend`.
+            The emitter closes it.
+    """
+
+    config_type: type[DDPGAgentsConfig] = DDPGAgentsConfig
+
+    def __init__(self, run: RunConfig, *, backend: AgentBackend | BackendFactory | None = None
+                 ) -> None:
+        if not isinstance(run.emitter, self.config_type):
+            raise TypeError(f"{type(self).__name__} needs a {self.config_type.__name__}, got "
+                            f"{type(run.emitter).__name__}")
+        self.run = run
+        self.config = run.emitter
+        self.network_config = run_network(run)
+        self.backend = make_backend(run, backend=backend)
+
+    def close(self) -> None:
+        """Closes the backend."""
+        self.backend.close()

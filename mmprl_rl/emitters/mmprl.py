@@ -21,10 +21,14 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from mmprl_rl.emitters.backend import AgentBackend, BackendFactory, DDPGAgentsConfig, make_backend
-from mmprl_rl.networks import run_network
+from mmprl_rl.emitters.backend import (
+    AgentBackend,
+    AgentsEmitter,
+    BackendFactory,
+    DDPGAgentsConfig,
+)
 from mmprl_rl.qd.config import RunConfig
-from mmprl_rl.qd.emitter import Candidates, Emitter
+from mmprl_rl.qd.emitter import Candidates
 from mmprl_rl.sim.seeding import generator_seed
 
 if TYPE_CHECKING:
@@ -77,28 +81,22 @@ class MMPRLConfig(DDPGAgentsConfig):
                 f"FREQ {self.freq}")
 
 
-class MMPRLEmitter(Emitter):
+class MMPRLEmitter(AgentsEmitter):
     """MMPRL's DDPG agents as an emitter (module docstring).
 
     Args:
         run: The run's configuration (``run.emitter`` an :class:`MMPRLConfig`).
-        backend: Where the agents run: an :class:`AgentBackend`, a function building one
-            from ``run``, or None for :class:`~mmprl_rl.emitters.local_backend.LocalBackend`.
-            The emitter closes it.
+        backend: Where the agents run (:class:`~mmprl_rl.emitters.backend.AgentsEmitter`).
         stream: The name the elite draw's generator is seeded by (:mod:`mmprl_rl.sim.seeding`).
     """
 
     name = "MMPRL"
+    config_type = MMPRLConfig
+    config: MMPRLConfig
 
     def __init__(self, run: RunConfig, *, backend: AgentBackend | BackendFactory | None = None,
                  stream: str = "mmprl") -> None:
-        if not isinstance(run.emitter, MMPRLConfig):
-            raise TypeError(f"MMPRLEmitter needs an MMPRLConfig, got "
-                            f"{type(run.emitter).__name__}")
-        self.run = run
-        self.config: MMPRLConfig = run.emitter
-        self.network_config = run_network(run)
-        self.backend = make_backend(run, backend=backend)
+        super().__init__(run, backend=backend)
         self.generator = torch.Generator().manual_seed(generator_seed(run.seed, stream))
         self.iteration = 0
 
@@ -132,7 +130,3 @@ class MMPRLEmitter(Emitter):
         self.iteration = int(state["iteration"])
         self.generator.set_state(state["generator"])
         self.backend.load_state_dict(state["backend"])
-
-    def close(self) -> None:
-        """Closes the backend."""
-        self.backend.close()

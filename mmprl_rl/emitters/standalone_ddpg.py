@@ -25,11 +25,15 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from mmprl_rl.emitters.backend import AgentBackend, BackendFactory, DDPGAgentsConfig, make_backend
+from mmprl_rl.emitters.backend import (
+    AgentBackend,
+    AgentsEmitter,
+    BackendFactory,
+    DDPGAgentsConfig,
+)
 from mmprl_rl.emitters.ddpg_policies import BestPolicyTracker, save_baseline_policies
-from mmprl_rl.networks import run_network
 from mmprl_rl.qd.config import RunConfig
-from mmprl_rl.qd.emitter import Candidates, Emitter
+from mmprl_rl.qd.emitter import Candidates
 
 if TYPE_CHECKING:
     from mmprl_rl.archive import GridArchive
@@ -53,7 +57,7 @@ class StandaloneDDPGConfig(DDPGAgentsConfig):
         return f"{super().describe()}, never reading the map"
 
 
-class StandaloneDDPGEmitter(Emitter):
+class StandaloneDDPGEmitter(AgentsEmitter):
     """Independent DDPG agents that keep their best policy (module docstring).
 
     Args:
@@ -62,16 +66,12 @@ class StandaloneDDPGEmitter(Emitter):
     """
 
     name = "DDPG"
+    config_type = StandaloneDDPGConfig
+    config: StandaloneDDPGConfig
 
     def __init__(self, run: RunConfig, *, backend: AgentBackend | BackendFactory | None = None
                  ) -> None:
-        if not isinstance(run.emitter, StandaloneDDPGConfig):
-            raise TypeError(f"StandaloneDDPGEmitter needs a StandaloneDDPGConfig, got "
-                            f"{type(run.emitter).__name__}")
-        self.run = run
-        self.config: StandaloneDDPGConfig = run.emitter
-        self.network_config = run_network(run)
-        self.backend = make_backend(run, backend=backend)
+        super().__init__(run, backend=backend)
         self.tracker = BestPolicyTracker(self.config.num_agents)
         self.iteration = 0
         self.env_steps = 0
@@ -120,7 +120,3 @@ class StandaloneDDPGEmitter(Emitter):
         self.env_steps = int(state["env_steps"])
         self.tracker.load_state_dict(state["tracker"])
         self.backend.load_state_dict(state["backend"])
-
-    def close(self) -> None:
-        """Closes the backend."""
-        self.backend.close()
