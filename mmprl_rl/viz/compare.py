@@ -27,6 +27,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mmprl_rl.viz.plotting import save_figure  # noqa: E402
+
 __all__ = ["BudgetComparison", "COMPARED", "DEFAULT_QD_OFFSET", "compare_at_budgets",
            "format_comparison", "plot_map_creation_by", "row_at"]
 
@@ -178,8 +180,4 @@ def plot_map_creation_by(runs: Mapping[str, str | Path], path: str | Path, *,
         ax.grid(alpha=0.3)
         ax.legend()
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

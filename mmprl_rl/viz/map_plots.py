@@ -20,6 +20,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mmprl_rl.viz.plotting import save_figure  # noqa: E402
+
 __all__ = ["nested_grid", "nested_position", "plot_map_heatmap"]
 
 
@@ -130,8 +132,4 @@ def plot_map_heatmap(source: object, path: str | Path, *, labels: Sequence[str] 
     if title:
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

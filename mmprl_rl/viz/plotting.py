@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_adaptation", "plot_map_creation", "plot_map_quality",
+__all__ = ["plot_adaptation", "save_figure", "plot_map_creation", "plot_map_quality",
            "plot_quality_comparison", "plot_trial_curves", "read_metrics", "read_run"]
 
 
@@ -61,7 +61,7 @@ def plot_map_creation(runs: Mapping[str, str | Path], path: str | Path) -> Path:
         ax.grid(alpha=0.3)
         ax.legend()
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_map_quality(run_dir: str | Path, path: str | Path, *, title: str = "") -> Path:
@@ -91,7 +91,7 @@ def plot_map_quality(run_dir: str | Path, path: str | Path, *, title: str = "") 
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_quality_comparison(runs: Mapping[str, str | Path], path: str | Path, *,
@@ -126,7 +126,7 @@ def plot_quality_comparison(runs: Mapping[str, str | Path], path: str | Path, *,
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_adaptation(post: Mapping[str, Sequence[float]], trials: Mapping[str, Sequence[int]],
@@ -167,7 +167,7 @@ def plot_adaptation(post: Mapping[str, Sequence[float]], trials: Mapping[str, Se
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_trial_curves(curves: Mapping[str, Mapping[float, Sequence[Sequence[float]]]],
@@ -188,12 +188,15 @@ def plot_trial_curves(curves: Mapping[str, Mapping[float, Sequence[Sequence[floa
         ax.grid(alpha=0.3)
         ax.legend()
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
-def _save(fig: plt.Figure, path: str | Path) -> Path:
+def save_figure(fig: plt.Figure, path: str | Path, *, dpi: int = 120,
+                bbox_inches: str | None = None) -> Path:
+    """Writes ``fig`` to ``path`` (its folder made if needed), closes it, returns the path:
+    the one way every figure of the project is saved."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=dpi, bbox_inches=bbox_inches)
     plt.close(fig)
     return path

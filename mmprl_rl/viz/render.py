@@ -311,10 +311,6 @@ def save_gif(rollout: Rollout, path: str | Path, *, every: int = 4, width: int =
 
 
 def _savefig(fig: Any, path: str | Path, *, tight: bool = True) -> Path:
-    import matplotlib.pyplot as plt
+    from mmprl_rl.viz.plotting import save_figure
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100, bbox_inches="tight" if tight else None)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100, bbox_inches="tight" if tight else None)
