@@ -13,25 +13,30 @@ The DDPG agents run on an :class:`AgentBackend`: :class:`LocalBackend` (this pro
 ``RayBackend`` (:mod:`mmprl_rl.emitters.ray_backend`, ``pip install .[ray]``).
 """
 
-from mmprl_rl.emitters.backend import AgentBackend, DDPGAgentsConfig
-from mmprl_rl.emitters.gaussian import GaussianConfig, GaussianEmitter
-from mmprl_rl.emitters.iso_line import IsoLineConfig, IsoLineEmitter, iso_line_parameters
-from mmprl_rl.emitters.local_backend import LocalBackend
-from mmprl_rl.emitters.mmprl import MMPRLConfig, MMPRLEmitter, starts_from_map
-from mmprl_rl.emitters.standalone_ddpg import StandaloneDDPGConfig, StandaloneDDPGEmitter
+import importlib
+from typing import Any
 
-__all__ = [
-    "AgentBackend",
-    "DDPGAgentsConfig",
-    "GaussianConfig",
-    "GaussianEmitter",
-    "IsoLineConfig",
-    "IsoLineEmitter",
-    "LocalBackend",
-    "MMPRLConfig",
-    "MMPRLEmitter",
-    "StandaloneDDPGConfig",
-    "StandaloneDDPGEmitter",
-    "iso_line_parameters",
-    "starts_from_map",
-]
+_HOMES = {
+    "AgentBackend": "backend", "AgentsEmitter": "backend", "DDPGAgentsConfig": "backend",
+    "GaussianConfig": "gaussian", "GaussianEmitter": "gaussian",
+    "IsoLineConfig": "iso_line", "IsoLineEmitter": "iso_line",
+    "iso_line_parameters": "iso_line", "LocalBackend": "local_backend",
+    "MMPRLConfig": "mmprl", "MMPRLEmitter": "mmprl", "starts_from_map": "mmprl",
+    "StandaloneDDPGConfig": "standalone_ddpg", "StandaloneDDPGEmitter": "standalone_ddpg",
+}
+"""Where each public name lives; imported on first use, so that importing one emitter
+module (e.g. :mod:`mmprl_rl.emitters.ddpg_policies`) does not import them all."""
+
+__all__ = sorted(_HOMES)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _HOMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_HOMES[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_HOMES))
