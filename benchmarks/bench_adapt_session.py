@@ -38,9 +38,9 @@ def write_map(path: Path, num_elites: int, seed: int = 0) -> Path:
     import torch
     from tensordict import TensorDict
 
+    from domains.common import load_domain
     from mmprl_rl.archive import GridArchive
     from mmprl_rl.networks import build_actor, build_critic, domain_network
-    from mmprl_rl.sim.envs import load_domain
 
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)

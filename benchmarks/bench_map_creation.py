@@ -87,9 +87,10 @@ def bench_one_at_a_time(domain: str, preset: str, iterations: int) -> float:
     from torchrl.collectors import Collector
     from torchrl.envs.utils import ExplorationType
 
+    from domains.common import load_domain
     from mmprl_rl.networks import domain_network
     from mmprl_rl.presets import preset as get_preset
-    from mmprl_rl.sim.envs import load_domain, make_dm_env, make_env
+    from mmprl_rl.sim.envs import make_dm_env, make_env
     from mmprl_rl.sim.evaluation import evaluate_actors
     from tests.reference_ddpg import DDPGAgent
 

@@ -54,12 +54,12 @@ _HOMES = {
     "build_critic": "mmprl_rl.networks",
     "domain_network": "mmprl_rl.networks",
     "evaluate_actors": "mmprl_rl.sim.evaluation",
-    "load_domain": "mmprl_rl.sim.envs",
+    "load_domain": "domains.common.registry",
     "make_dm_env": "mmprl_rl.sim.envs",
     "make_env": "mmprl_rl.sim.envs",
     "mboa_for_archive": "mmprl_rl.adaptation.experiments",
     "preset": "mmprl_rl.presets",
-    "register_domain": "mmprl_rl.sim.envs",
+    "register_domain": "domains.common.registry",
     "run_adaptation": "mmprl_rl.adaptation",
 }
 

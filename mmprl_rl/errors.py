@@ -75,7 +75,7 @@ def check_scenarios(parser: argparse.ArgumentParser, domain: str, names: Sequenc
                     ) -> None:
     """Parses every scenario name of ``domain`` before any work; a bad one ends the program
     with ``--scenario NAME: <why>`` (argparse's error, exit status 2)."""
-    from mmprl_rl.sim.envs import load_domain
+    from domains.common import load_domain
 
     registry = load_domain(domain).SCENARIOS
     for name in names:

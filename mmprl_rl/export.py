@@ -141,7 +141,7 @@ def observation_layout(domain: str) -> list[dict[str, Any]]:
     A user's domain may define ``OBSERVATION_LAYOUT`` (a list of such dicts); otherwise
     the layout is one slice ``observation``.
     """
-    from mmprl_rl.sim.envs import load_domain
+    from domains.common import load_domain
 
     module = load_domain(domain)
     size = _observation_size(module)
@@ -327,7 +327,7 @@ def _sha256(path: Path) -> str:
 
 def _policy_record(archive: GridArchive, elite: Elite, map_record: Mapping[str, Any]
                    ) -> dict[str, Any]:
-    from mmprl_rl.sim.envs import load_domain
+    from domains.common import load_domain
 
     try:
         module = load_domain(archive.domain)

@@ -144,7 +144,7 @@ def domain_network(domain: str) -> NetworkConfig:
     Raises:
         ValueError: ``domain`` is not a registered domain.
     """
-    from mmprl_rl.sim.envs import load_domain  # envs imports the domains, which import torch
+    from domains.common import load_domain  # envs imports the domains, which import torch
 
     return NetworkConfig(**load_domain(domain).NETWORK)
 

@@ -15,7 +15,7 @@ def import_plugin(spec: str) -> ModuleType:
     """Imports a user's module by file path (``*.py``) or by dotted module name.
 
     Importing it runs its registrations, e.g. ``SCENARIOS.register(...)`` of a new scenario
-    form or :func:`mmprl_rl.sim.envs.register_domain`.
+    form or :func:`domains.common.registry.register_domain`.
 
     Raises:
         ValueError: If the file does not exist or the module cannot be imported; the

@@ -77,13 +77,13 @@ def evaluate(args) -> int:
 
 
 def _evaluate(args) -> int:
+    from domains.common import load_domain
     from mmprl_rl.emitters.ddpg_policies import (
         evaluate_baseline_policies,
         load_baseline_policies,
         read_baseline_meta,
     )
     from mmprl_rl.errors import check_scenarios
-    from mmprl_rl.sim.envs import load_domain
 
     meta = read_baseline_meta(args.evaluate)
     domain = meta["domain"]

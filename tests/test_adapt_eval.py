@@ -11,10 +11,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from domains.common import load_domain
 from mmprl_rl.adaptation.experiments import adapt_in_scenario, mboa_for_archive
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.networks import build_actor, build_critic, domain_network
-from mmprl_rl.sim.envs import load_domain
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -15,6 +15,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from domains.common import load_domain
 from mmprl_rl.adaptation.experiments import adapt_in_scenario, mboa_for_archive
 from mmprl_rl.adaptation.session import (
     SESSION_FILE,
@@ -24,7 +25,7 @@ from mmprl_rl.adaptation.session import (
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.map_files import map_fingerprint
 from mmprl_rl.networks import build_actor
-from mmprl_rl.sim.envs import load_domain, make_dm_env
+from mmprl_rl.sim.envs import make_dm_env
 from mmprl_rl.sim.evaluation import evaluate_actors
 from tests.test_adapt_eval import small_map
 

@@ -5,12 +5,13 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from domains.common import load_domain
 from mmprl_rl.cli import describe
 from mmprl_rl.emitters import LocalBackend
 from mmprl_rl.networks import build_actor, domain_network, run_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
-from mmprl_rl.sim.envs import BatchedDomainEnv, load_domain, simulation_seed
+from mmprl_rl.sim.envs import BatchedDomainEnv, simulation_seed
 from mmprl_rl.sim.evaluation import (
     EvaluationResult,
     evaluate_actors,

@@ -15,7 +15,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
 
-from domains.common import UnknownScenarioError
+from domains.common import UnknownScenarioError, load_domain
 from domains.hexapod.scenarios import SCENARIOS as HEXAPOD
 from domains.walker2d.scenarios import SCENARIOS as WALKER
 from mmprl_rl.adaptation import experiments
@@ -23,7 +23,7 @@ from mmprl_rl.agents import DDPGConfig, DDPGEnsemble
 from mmprl_rl.emitters.local_backend import LocalBackend
 from mmprl_rl.networks import NetworkConfig, build_actor, domain_network
 from mmprl_rl.presets import preset
-from mmprl_rl.sim.envs import BatchedDomainEnv, load_domain, make_dm_env
+from mmprl_rl.sim.envs import BatchedDomainEnv, make_dm_env
 from mmprl_rl.sim.evaluation import evaluate_actors
 from tests.test_adapt_eval import small_map
 

@@ -10,16 +10,16 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 import domains.walker2d as walker2d
-from domains.common import MEMBERS, Domain, DomainContractError
-from mmprl_rl.networks import ActorNet, build_actor, domain_network
-from mmprl_rl.sim import envs
-from mmprl_rl.sim.envs import (
-    BatchedDomainEnv,
+from domains.common import (
+    MEMBERS,
+    Domain,
+    DomainContractError,
     load_domain,
-    make_dm_env,
-    make_env,
     register_domain,
+    registry,
 )
+from mmprl_rl.networks import ActorNet, build_actor, domain_network
+from mmprl_rl.sim.envs import BatchedDomainEnv, make_dm_env, make_env
 from mmprl_rl.sim.evaluation import StackedActor, evaluate_actors
 
 
@@ -168,7 +168,7 @@ def _fake_domain(without=(), **replace):
 
 
 def test_register_domain_refuses_a_module_missing_members_naming_them(monkeypatch):
-    monkeypatch.setattr(envs, "DOMAINS", dict(envs.DOMAINS))
+    monkeypatch.setattr(registry, "DOMAINS", dict(registry.DOMAINS))
     with pytest.raises(DomainContractError) as info:
         register_domain("fake", _fake_domain(without=("NETWORK", "raw_descriptor")))
     message = str(info.value)
@@ -176,7 +176,7 @@ def test_register_domain_refuses_a_module_missing_members_naming_them(monkeypatc
     assert "domain 'fake' (module fake_domain)" in message
     assert message.endswith("breaks the domain contract (docs/domains.md): missing NETWORK, "
                             "raw_descriptor")
-    assert "fake" not in envs.DOMAINS
+    assert "fake" not in registry.DOMAINS
     with pytest.raises(DomainContractError, match="SCENARIOS is dict, not a ScenarioRegistry"):
         register_domain("fake", _fake_domain(SCENARIOS={}))
     network = dict(walker2d.NETWORK, units=3)
@@ -189,12 +189,12 @@ def test_register_domain_refuses_a_module_missing_members_naming_them(monkeypatc
 
 
 def test_register_domain_accepts_a_module_or_its_path(monkeypatch, tmp_path):
-    monkeypatch.setattr(envs, "DOMAINS", dict(envs.DOMAINS))
+    monkeypatch.setattr(registry, "DOMAINS", dict(registry.DOMAINS))
     monkeypatch.syspath_prepend(str(tmp_path))
     (tmp_path / "my_walker.py").write_text("from domains.walker2d import *  # noqa\n"
                                            "from domains.walker2d import NETWORK\n")
     register_domain("my_walker", "my_walker")
-    assert envs.DOMAINS["my_walker"] == "my_walker"
+    assert registry.DOMAINS["my_walker"] == "my_walker"
     env = make_dm_env("my_walker", scenario="L3", seed=0)
     assert env.physics.model.actuator_ctrlrange[3].tolist() == [-0.01, 0.01]
     (tmp_path / "broken_walker.py").write_text("from domains.walker2d import load, SUITE\n")

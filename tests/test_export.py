@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import torch
 
+from domains.common import load_domain
 from mmprl_rl import export as export_module
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.export import (
@@ -33,7 +34,7 @@ from mmprl_rl.export import (
 )
 from mmprl_rl.map_files import map_fingerprint
 from mmprl_rl.networks import actor_from_params
-from mmprl_rl.sim.envs import load_domain, make_dm_env
+from mmprl_rl.sim.envs import make_dm_env
 from tests.recipes import load_recipe
 from tests.test_adapt_eval import small_map
 

@@ -5,9 +5,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from domains.common import load_domain
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.networks import build_actor, build_critic, domain_network
-from mmprl_rl.sim.envs import load_domain, make_dm_env
+from mmprl_rl.sim.envs import make_dm_env
 from mmprl_rl.sim.evaluation import evaluate_actors
 from mmprl_rl.sim.reevaluation import REEVALUATION_SEED, reevaluate
 

@@ -9,11 +9,11 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from domains.common import load_domain
 from mmprl_rl.archive import AddStatus, GridArchive
 from mmprl_rl.networks import build_actor, build_critic, run_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
-from mmprl_rl.sim.envs import load_domain
 from mmprl_rl.sim.evaluation import EvaluationResult
 from mmprl_rl.sim.reevaluation import REMEASURE_SEED, pending_top_elites, remeasure_top
 from tests.recipes import load_recipe

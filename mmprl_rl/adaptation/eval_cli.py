@@ -105,9 +105,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 def _check_names(args: argparse.Namespace) -> list[str]:
     """Checks what plugins may add to: the domain, the scenario names (after --plugin)."""
+    from domains.common import DOMAINS, load_domain
     from mmprl_rl.errors import check_scenarios
     from mmprl_rl.plugins import import_plugin
-    from mmprl_rl.sim.envs import DOMAINS, load_domain
 
     parser = args.parser
     for plugin in args.plugin:

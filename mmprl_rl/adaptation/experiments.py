@@ -33,11 +33,12 @@ import numpy as np
 from dm_control.rl.control import PhysicsError
 from tensordict import TensorDict
 
+from domains.common import load_domain
 from mmprl_rl.adaptation.mboa import MBOA, run_adaptation
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.config import Config
 from mmprl_rl.networks import build_actor
-from mmprl_rl.sim.envs import load_domain, make_dm_env
+from mmprl_rl.sim.envs import make_dm_env
 from mmprl_rl.sim.evaluation import evaluate_actors
 
 __all__ = ["ADAPT_EVAL_PRESETS", "AdaptEvalConfig", "RunRecord", "adapt_in_scenario",

@@ -665,7 +665,7 @@ def _distance(value: Any) -> float:
 def _episode_info(domain: str) -> dict[str, float] | None:
     """How long one trial runs: the domain's episode length x control period."""
     try:
-        from mmprl_rl.sim.envs import load_domain
+        from domains.common import load_domain
 
         module = load_domain(domain)
         steps, dt = int(module.EPISODE_STEPS), float(module.CONTROL_TIMESTEP)

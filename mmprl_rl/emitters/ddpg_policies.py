@@ -25,9 +25,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 
+from domains.common import load_domain
 from mmprl_rl.checkpoint import atomic_torch_save, atomic_write_json, file_record
 from mmprl_rl.networks import NetworkConfig, build_actor
-from mmprl_rl.sim.envs import load_domain
 from mmprl_rl.sim.evaluation import evaluate_actors
 
 __all__ = [

@@ -47,11 +47,12 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from domains.common import load_domain
 from mmprl_rl.agents.common import init_networks
 from mmprl_rl.networks import build_actor, parameter_keys, run_network
 from mmprl_rl.qd.config import EmitterConfig, RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter
-from mmprl_rl.sim.envs import BatchedDomainEnv, load_domain
+from mmprl_rl.sim.envs import BatchedDomainEnv
 from mmprl_rl.sim.evaluation import EvaluationResult, evaluate_actors
 from mmprl_rl.sim.seeding import generator_seed, simulation_seed
 

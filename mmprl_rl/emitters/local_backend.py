@@ -33,12 +33,13 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 
+from domains.common import load_domain
 from mmprl_rl.agents import DDPGEnsemble
 from mmprl_rl.agents.ensemble import join_state_dicts, split_state_dict
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates
-from mmprl_rl.sim.envs import BatchedDomainEnv, load_domain, simulation_seed
+from mmprl_rl.sim.envs import BatchedDomainEnv, simulation_seed
 from mmprl_rl.sim.evaluation import evaluate_median_episodes
 
 __all__ = ["LocalBackend", "agent_states", "split_agents"]

@@ -199,7 +199,7 @@ class RayBackend:
         cpus_per_worker: CPUs Ray reserves for each worker.
         torch_threads: Torch intra-op threads in each worker.
         plugins: Modules or ``.py`` files every worker imports first (user domains and
-            scenarios registered with :func:`~mmprl_rl.sim.envs.register_domain`).
+            scenarios registered with :func:`~domains.common.registry.register_domain`).
         max_restarts: How many dead workers the run replaces before it gives up.
         ray_init_kwargs: Extra arguments of ``ray.init`` when this backend starts Ray.
 

@@ -28,14 +28,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tensordict import TensorDictBase
 
+from domains.common import load_domain
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.emitter import Candidates, Emitter, Offspring, OffspringEmitter
-from mmprl_rl.sim.envs import (
-    BatchedDomainEnv,
-    load_domain,
-    restore_simulation_rngs,
-    simulation_rngs,
-)
+from mmprl_rl.sim.envs import BatchedDomainEnv, restore_simulation_rngs, simulation_rngs
 from mmprl_rl.sim.evaluation import MedianJob, evaluate_median_jobs
 from mmprl_rl.sim.seeding import simulation_seed
 

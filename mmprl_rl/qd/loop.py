@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from domains.common import load_domain
 from mmprl_rl.archive import AddResult, AddStatus, GridArchive
 from mmprl_rl.checkpoint import (
     atomic_torch_save,
@@ -62,7 +63,6 @@ from mmprl_rl.qd.records import (
     candidate_rows,
     reevaluation_rows,
 )
-from mmprl_rl.sim.envs import load_domain
 
 __all__ = ["CANDIDATE_FIELDS", "METRIC_FIELDS", "QDLoop", "REEVALUATION_CELL_FIELDS",
            "REEVALUATION_FIELDS", "RoundReport"]

@@ -17,9 +17,7 @@ position, for the performance = distance), plus TorchRL's ``reward``, ``done``,
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable, Sequence
-from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -30,59 +28,17 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import DMControlWrapper, DoubleToFloat, EnvBase, TransformedEnv
 
-from domains.common import Scenario, check_domain
+from domains.common import Scenario, load_domain
 from mmprl_rl.sim.seeding import simulation_seed
 
 __all__ = [
-    "DOMAINS",
     "BatchedDomainEnv",
-    "load_domain",
     "make_dm_env",
     "make_env",
-    "register_domain",
     "restore_simulation_rngs",
     "simulation_rngs",
     "simulation_seed",
 ]
-
-DOMAINS: dict[str, str] = {"walker2d": "domains.walker2d", "hexapod": "domains.hexapod"}
-"""Domain name -> import path of a module that follows the domain contract
-(:class:`domains.common.contract.Domain`, docs/domains.md)."""
-
-
-def register_domain(name: str, module: str | ModuleType) -> None:
-    """Makes a user's own domain module available to :func:`make_env` and the recipes.
-
-    Args:
-        name: The domain's name (``--domain`` value).
-        module: The module or its import path; it is imported now and must follow the
-            domain contract (:class:`domains.common.contract.Domain`: ``load``, ``SUITE``,
-            ``SCENARIOS``, ``DESCRIPTOR_SPACE``, ``raw_descriptor``, ``EPISODE_STEPS``,
-            ``NETWORK``).
-
-    Raises:
-        domains.common.DomainContractError: If the module lacks a member or has one of the
-            wrong kind; the one-line message names them.
-    """
-    if not isinstance(module, ModuleType):
-        module = importlib.import_module(module)
-    check_domain(module, name=name)
-    DOMAINS[name] = module.__name__
-
-
-def load_domain(name: str) -> ModuleType:
-    """Imports a domain module by name and checks it against the domain contract.
-
-    Raises:
-        ValueError: If the name is not a registered domain.
-        domains.common.DomainContractError: If the module breaks the contract.
-    """
-    if name not in DOMAINS:
-        raise ValueError(f"unknown domain {name!r}; known domains: {sorted(DOMAINS)}")
-    module = importlib.import_module(DOMAINS[name])
-    check_domain(module, name=name)
-    return module
-
 
 def make_dm_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = None,
                 task: str = "walk", **task_kwargs: Any) -> control.Environment:

@@ -135,8 +135,9 @@ def fresh_distances(archive: Any, cells: np.ndarray, *, episodes: int, seed: int
     """The distances ``(m, episodes)`` of the elites in ``cells`` on fresh episodes, all in
     one lockstep run; episode ``j`` of every elite on task seed ``seed + j`` (module
     docstring); ``task_kwargs`` None: the map's own."""
+    from domains.common import load_domain
     from mmprl_rl.networks import build_actor
-    from mmprl_rl.sim.envs import load_domain, make_dm_env
+    from mmprl_rl.sim.envs import make_dm_env
     from mmprl_rl.sim.evaluation import evaluate_actors
 
     if task_kwargs is None:
