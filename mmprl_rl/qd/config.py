@@ -185,6 +185,7 @@ class RunConfig(Config):
 
 
 # Options of the MMPRL emitter that left the library, and the value that means "off".
+_REMOVED_DOC = 'docs/results.md, "Options measured and removed"'
 _REMOVED_OPTIONS = {"policy_gradient": ("offspring", 0), "remeasure": ("top", 0)}
 
 
@@ -194,7 +195,8 @@ def upgrade_run_dict(data: Mapping[str, Any]) -> dict[str, Any]:
     emitter ``iso_line``; the removed options dropped when they were off.
 
     Raises:
-        ConfigError: If the run used an option that left the library (docs/history.md).
+        ConfigError: If the run used an option that left the library (docs/results.md,
+            "Options measured and removed").
     """
     data = dict(data)
     emitter = data.get("emitter")
@@ -206,13 +208,13 @@ def upgrade_run_dict(data: Mapping[str, Any]) -> dict[str, Any]:
         value = dict(emitter.pop(option, None) or {}).get(key, off)
         if value != off:
             raise ConfigError(f"emitter.{option}.{key} is {value}: that option left the "
-                              f"library (docs/history.md); this run cannot be read")
+                              f"library ({_REMOVED_DOC}); this run cannot be read")
     iso = dict(emitter.pop("iso_line", None) or {})
     if iso.get("offspring", 0) > 0:
         for key, default in (("confirm", False), ("parents", "uniform"), ("episodes", 1)):
             if iso.get(key, default) != default:
                 raise ConfigError(f"emitter.iso_line.{key} is {iso[key]!r}: that option left "
-                                  f"the library (docs/history.md); this run cannot be read")
+                                  f"the library ({_REMOVED_DOC}); this run cannot be read")
         sides = dict(data.get("side_emitters") or {})
         sides.setdefault("iso_line", {"kind": "iso_line", **{
             k: iso[k] for k in ("offspring", "iso_sigma", "line_sigma") if k in iso}})
