@@ -37,6 +37,7 @@ from mmprl_rl.config import ConfigError, apply_overrides, load_file, merge
 from mmprl_rl.errors import run_errors_as_one_line
 from mmprl_rl.presets import PRESETS, preset
 from mmprl_rl.qd import RunConfig
+from mmprl_rl.qd.records import CHECKPOINTS_DIR, foreign_entries
 
 __all__ = ["BACKENDS", "build_parser", "describe", "main", "resolve_backend", "resolve_config"]
 
@@ -228,9 +229,7 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
                                      total_map_updates=args.map_updates,
                                      total_env_steps=args.env_steps)
             else:
-                if (out / "checkpoints" / "latest.json").exists():
-                    raise ConfigError(f"{out} already holds a run: pass --resume to continue "
-                                      f"it, or choose another --out (nothing was overwritten)")
+                _check_fresh_out(out)
                 atomic_write_json({"method": method, "preset": chosen}, out / RECIPE_FILE)
                 loop = QDLoop(config, out_dir=out, emitter=build_emitter)
             # what runs, on stderr with the progress bar: stdout stays the JSON summary
@@ -239,6 +238,25 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
             loop.run(progress=not args.no_progress)
     print(json.dumps({"method": method, "preset": chosen, **loop.summary()}, indent=2))
     return 0
+
+
+def _check_fresh_out(out: Path) -> None:
+    """Refuses to start a new run in ``out`` when it holds a checkpointed run (continued
+    with ``--resume``) or anything a run did not write: a user's files are never
+    overwritten or deleted. A run killed before its first checkpoint starts again."""
+    if (out / CHECKPOINTS_DIR / "latest.json").exists():
+        raise ConfigError(f"{out} already holds a run: pass --resume to continue it, or "
+                          f"choose another --out (nothing was overwritten)")
+    foreign = foreign_entries(out)
+    if (out / "config.json").is_file():
+        try:
+            RunConfig.from_dict(json.loads((out / "config.json").read_text()))
+        except (ValueError, TypeError):  # JSON or configuration errors: a user's file
+            foreign = sorted([*foreign, "config.json"])
+    if foreign:
+        listed = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise ConfigError(f"--out {out} holds files that are not a run's ({listed}): choose "
+                          f"an empty or new directory (nothing was overwritten)")
 
 
 def describe(config: RunConfig, network: Any, *, preset: str,

@@ -96,6 +96,30 @@ def test_a_second_run_into_one_out_is_refused_and_a_killed_run_frees_it(tmp_path
     assert _rounds(out) == [1, 2]
 
 
+def test_a_new_run_never_overwrites_or_deletes_a_users_files(tmp_path):
+    out = tmp_path / "mine"
+    (out / "logs" / "2024").mkdir(parents=True)
+    (out / "logs" / "2024" / "important.txt").write_text("keep")
+    (out / "notes.txt").write_text("keep")
+    with pytest.raises(SystemExit, match=r"holds files that are not a run's \(logs/2024, "
+                                         r"notes.txt\): choose an empty or new directory"):
+        main("mmprl", [*SMOKE, "--out", str(out)], domain="walker2d")
+    assert not (out / "config.json").exists() and not (out / "recipe.json").exists()
+    # a configuration and metrics of the user's own, named as a run's are
+    other = tmp_path / "theirs"
+    other.mkdir()
+    (other / "config.json").write_text('{"lr": 0.1}')
+    (other / "metrics.csv").write_text("step,loss\n1,0.5\n")
+    with pytest.raises(SystemExit, match=r"not a run's \(config.json\)"):
+        main("mmprl", [*SMOKE, "--out", str(other)], domain="walker2d")
+    assert (other / "config.json").read_text() == '{"lr": 0.1}'
+    assert (other / "metrics.csv").read_text() == "step,loss\n1,0.5\n"
+    # the library's loop, given such a directory, clears only its own loggers' folders
+    QDLoop(_config(total=2), out_dir=out, tensorboard=False).run(progress=False)
+    assert (out / "logs" / "2024" / "important.txt").read_text() == "keep"
+    assert (out / "notes.txt").read_text() == "keep"
+
+
 def test_holds_nest_in_one_process_and_end_with_the_outermost(tmp_path):
     with hold_run_dir(tmp_path / "d"), hold_run_dir(tmp_path / "d"):
         pass

@@ -45,7 +45,7 @@ from mmprl_rl.checkpoint import (
 __all__ = ["CANDIDATES_FILE", "CANDIDATE_FIELDS", "CHECKPOINTS_DIR", "CONFIG_FILE",
            "LOGS_DIR", "METRICS_FILE", "METRIC_FIELDS", "REEVALUATION_CELLS_FILE",
            "REEVALUATION_CELL_FIELDS", "REEVALUATION_FIELDS", "REEVALUATION_FILE",
-           "RoundReport", "RunRecords", "candidate_rows", "read_csv", "read_run",
+           "RoundReport", "RunRecords", "candidate_rows", "foreign_entries", "read_csv", "read_run",
            "reevaluation_rows"]
 
 CONFIG_FILE = "config.json"
@@ -91,6 +91,26 @@ the candidates reach, not only the elites that survive) and per-agent learning c
 _SCHEMAS = ((METRICS_FILE, METRIC_FIELDS), (REEVALUATION_FILE, REEVALUATION_FIELDS),
             (REEVALUATION_CELLS_FILE, REEVALUATION_CELL_FIELDS),
             (CANDIDATES_FILE, CANDIDATE_FIELDS))
+
+
+def foreign_entries(out_dir: str | Path) -> list[str]:
+    """What in ``out_dir`` a run did not write (sorted relative paths, ``logs/`` looked
+    into): files and folders a new run there must not overwrite or delete. Hidden
+    entries (the run's lock and killed writes' temporaries) are the run's."""
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        return []
+    ours = {CONFIG_FILE, LOGS_DIR, CHECKPOINTS_DIR, "map", "recipe.json",
+            *(name for name, _ in _SCHEMAS)}
+    found = [p.name for p in out_dir.iterdir() if p.name not in ours
+             and not p.name.startswith(".")]
+    logs = out_dir / LOGS_DIR
+    if logs.is_dir():
+        found += [f"{LOGS_DIR}/{p.name}" for p in logs.iterdir()
+                  if p.name not in (_CSV_LOGGER, _TENSORBOARD)]
+    elif logs.exists():
+        found.append(LOGS_DIR)
+    return sorted(found)
 
 
 @dataclass(frozen=True)
@@ -195,7 +215,8 @@ class RunRecords:
         if round_ == 0:  # a fresh start: an attempt killed before its checkpoint
             for name, _ in _SCHEMAS:
                 (self.out_dir / name).unlink(missing_ok=True)
-            shutil.rmtree(self.out_dir / LOGS_DIR, ignore_errors=True)
+            for logger in (_CSV_LOGGER, _TENSORBOARD):  # only the loggers' own folders:
+                shutil.rmtree(self.out_dir / LOGS_DIR / logger, ignore_errors=True)
         elif self._loggers is None:  # a resume: this loop's first logged step is above
             self._purge_step = map_updates + 1
             for name, fields in _SCHEMAS:
