@@ -51,7 +51,7 @@ from mmprl_rl.map_files import map_fingerprint, record_files
 from mmprl_rl.networks import actor_from_params
 
 __all__ = ["DEFAULT_FORMATS", "FORMATS", "ExportError", "cell_name", "export_actor",
-           "export_best", "export_map", "observation_layout",
+           "export_best", "export_map", "not_an_export", "observation_layout",
            "parse_cell"]
 
 FORMATS: dict[str, str] = {"torch_export": "actor.pt2", "onnx": "actor.onnx"}
@@ -414,6 +414,17 @@ def _refuse_existing(out_dir: Path, overwrite: bool) -> None:
     if not overwrite and out_dir.is_dir() and any(out_dir.iterdir()):
         raise ExportError(f"{out_dir} already exists and is not empty: choose another "
                           f"directory, or pass overwrite=True (--overwrite) to replace it")
+
+
+def not_an_export(out_dir: str | os.PathLike) -> list[str]:
+    """The entries of ``out_dir`` that no export writes (sorted names; hidden temporaries
+    of killed writes aside): what replacing an earlier export there would delete."""
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        return []
+    ours = {POLICY_FILE, *FORMATS.values()}
+    return sorted(p.name for p in out_dir.iterdir()
+                  if p.name not in ours and not p.name.startswith("."))
 
 
 def _paths(out_dir: Path, formats: Sequence[str]) -> dict[str, Path]:

@@ -164,6 +164,17 @@ def test_next_exports_the_suggested_policy_once_and_export_best(tmp_path):
     files = session.export_best(tmp_path / "best")  # the default formats: onnx too
     assert {"torch_export", "onnx", "policy"} <= set(files)
     assert json.loads(files["policy"].read_text())["cell"] == list(suggestion.cell)
+    # an earlier export is replaced; a user's files beside it are never deleted
+    from mmprl_rl.export import ExportError
+
+    again = session.export_best(tmp_path / "best", formats=("torch_export",))
+    assert json.loads(again["policy"].read_text())["cell"] == list(suggestion.cell)
+    (tmp_path / "best" / "notes.txt").write_text("keep")
+    with pytest.raises(ExportError, match=r"holds files that are not an export's "
+                                          r"\(notes.txt\): choose an empty or new"):
+        session.export_best(tmp_path / "best")
+    assert (tmp_path / "best" / "notes.txt").read_text() == "keep"
+    assert (tmp_path / "best" / "actor.pt2").is_file()  # the earlier export is left too
 
 
 # -- the command line, one process per command, on a damaged simulated walker ------------

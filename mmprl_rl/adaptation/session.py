@@ -495,7 +495,8 @@ class AdaptationSession:
     def export_best(self, out_dir: str | os.PathLike, *,
                     formats: Sequence[str] | None = None) -> dict[str, Path]:
         """Exports the actor of the best tested elite into ``out_dir`` (atomically; an
-        earlier export there is replaced) with :func:`mmprl_rl.export.export_actor`.
+        earlier export there is replaced, a directory that holds anything else is
+        refused) with :func:`mmprl_rl.export.export_actor`.
 
         Args:
             out_dir: The export directory.
@@ -506,8 +507,16 @@ class AdaptationSession:
 
         Raises:
             SessionError: No trial has been told yet.
-            mmprl_rl.export.ExportError: The export failed.
+            mmprl_rl.export.ExportError: ``out_dir`` holds files that are not an
+                export's (nothing is changed then), or the export failed.
         """
+        from mmprl_rl.export import ExportError, not_an_export
+
+        foreign = not_an_export(out_dir)
+        if foreign:
+            raise ExportError(f"{out_dir} holds files that are not an export's "
+                              f"({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''})"
+                              f": choose an empty or new directory (nothing was changed)")
         with self._hold():
             self._load()
             best = self._mboa.best
