@@ -176,6 +176,19 @@ def test_adapt_eval_turns_damaged_or_missing_files_into_one_line(saved, tmp_path
     assert not (tmp_path / "out").exists()
 
 
+def test_adapt_eval_never_writes_into_a_map_run_or_a_users_directory(saved, tmp_path, capsys):
+    base = ["--domain", "walker2d", "--map", str(saved / "map"), "--preset", "smoke",
+            "--no-progress", "--scenario", "L3"]
+    run = tmp_path / "run"  # a map run's directory: adapt_eval would overwrite its config
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text('{"domain": "walker2d"}')
+    line = _refused(capsys, "adapt_eval", [*base, "--out", str(run)])
+    assert "holds files that are not this command's output (checkpoints)" in line
+    assert (run / "config.json").read_text() == '{"domain": "walker2d"}'
+    (tmp_path / "a_file").write_text("x")
+    assert "(a_file)" in _refused(capsys, "adapt_eval", [*base, "--out", str(tmp_path / "a_file")])
+
+
 def test_an_unexpected_error_keeps_its_traceback(saved, tmp_path, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("a bug")

@@ -178,6 +178,12 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
     out = args.out or Path("runs") / f"adapt_{args.domain}_{args.preset}"
+    foreign = _not_adaptation_output(out)
+    if foreign:
+        args.parser.exit(2, f"{args.parser.prog}: error: --out {out} holds files that are "
+                            f"not this command's output ({', '.join(foreign[:3])}"
+                            f"{', ...' if len(foreign) > 3 else ''}): choose an empty or new "
+                            f"directory (nothing was changed)\n")
     out.mkdir(parents=True, exist_ok=True)
     config = {"domain": args.domain, "map": str(map_path), "scenarios": scenarios,
               "runs": runs, "preset": args.preset, "mboa": options,
@@ -246,3 +252,18 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+OUTPUT_FILES = frozenset({"config.json", "runs.json", "runs.csv", "summary.json",
+                          "adaptation.png", "trial_curves.png", "trial_curves.json"})
+"""What this command writes to ``--out``: an earlier output there is replaced."""
+
+
+def _not_adaptation_output(out: Path) -> list[str]:
+    """The entries of ``out`` this command does not write (``out`` itself when it is a
+    file): a map run's directory or a user's files, which it must not overwrite."""
+    if out.exists() and not out.is_dir():
+        return [out.name]
+    if not out.is_dir():
+        return []
+    return sorted(p.name for p in out.iterdir() if p.name not in OUTPUT_FILES)
