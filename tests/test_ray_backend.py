@@ -22,6 +22,7 @@ from mmprl_rl.emitters import LocalBackend
 from mmprl_rl.emitters.ray_backend import RayBackend, agent_groups
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
+from tests.recipes import ROOT
 
 ray = pytest.importorskip("ray", reason="the Ray backend's tests need pip install .[ray]")
 
@@ -45,7 +46,7 @@ def on(backend):
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
              object_store_memory=256 * 2**20)
     yield
     ray.shutdown()
@@ -141,6 +142,25 @@ def test_ray_backend_gives_the_same_map_as_the_local_backend(tmp_path, local_ray
         on_ray.run(progress=False)
     assert on_ray.map_updates == local.map_updates and on_ray.env_steps == local.env_steps
     assert_same_map(local.archive, on_ray.archive)
+
+
+def test_more_workers_than_cpus_are_refused_in_one_line(local_ray):
+    with pytest.raises(ValueError, match=r"num_workers=3 needs 3 CPUs \(1 each\), the Ray "
+                                         r"cluster has 2: ask for at most 2 workers"):
+        RayBackend(smoke(), num_workers=3)
+
+
+def test_a_ray_the_backend_starts_is_its_own_whatever_cluster_the_machine_names():
+    # RAY_ADDRESS (like Ray's record of the last cluster started here) names another
+    # cluster; the backend, given no address, must not try to join it
+    code = ("import sys; from mmprl_rl.emitters.ray_backend import RayBackend\n"
+            "from tests.test_ray_backend import smoke\n"
+            "with RayBackend(smoke(), num_workers=1, ray_init_kwargs={'num_cpus': 1}) as b:\n"
+            "    print('own', len(b.worker_pids()))\n")
+    env = {**os.environ, "RAY_ADDRESS": "127.0.0.1:9"}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.stdout.strip().endswith("own 1"), proc.stderr[-2000:]
 
 
 def test_a_killed_worker_is_restarted_and_the_map_loses_nothing(tmp_path, local_ray):

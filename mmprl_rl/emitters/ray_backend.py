@@ -193,7 +193,8 @@ class RayBackend:
         config: The run's configuration (``config.emitter`` a DDPG agents' config).
         address: Ray cluster to join: ``"auto"`` (the cluster this machine belongs to),
             ``"HOST:PORT"``, or ``None`` to use the Ray already initialised in this
-            process or else start Ray in-process on the local CPUs.
+            process or else start a Ray of this run's own on the local CPUs (never one
+            another program started).
         num_workers: Number of Ray actors (groups of agents); default: as many as the
             cluster's CPUs allow (``cpus_per_worker`` each), at most one per agent.
         cpus_per_worker: CPUs Ray reserves for each worker.
@@ -204,7 +205,8 @@ class RayBackend:
         ray_init_kwargs: Extra arguments of ``ray.init`` when this backend starts Ray.
 
     Raises:
-        ValueError: For a ``num_workers`` outside ``[1, num_agents]``.
+        ValueError: For a ``num_workers`` outside ``[1, num_agents]``, or more workers
+            than the cluster's CPUs hold.
     """
 
     def __init__(self, config: RunConfig, *, address: str | None = None,
@@ -226,7 +228,9 @@ class RayBackend:
             # the watchdog stops what a kill without them (SIGKILL) would leave behind
             self._watchdog = _start_watchdog(ray)
             try:
-                ray.init(address=address, **kwargs)
+                # "local": a Ray of this run's own; None would join the last cluster
+                # started on this machine (Ray's ray_current_cluster file), however stale
+                ray.init(address="local" if address is None else address, **kwargs)
             except BaseException as err:
                 self._stop_watchdog()
                 if not isinstance(err, ConnectionError):
@@ -235,9 +239,16 @@ class RayBackend:
                     f"no Ray cluster to join at address={address!r}: start one (`ray start "
                     f"--head` on the head node) or leave the address out to run Ray on this "
                     f"machine") from err
+        cpus = float(ray.cluster_resources().get("CPU", 1))
         if num_workers is None:
-            cpus = float(ray.cluster_resources().get("CPU", 1))
             num_workers = max(1, min(self.num_agents, int(cpus // cpus_per_worker)))
+        elif num_workers * cpus_per_worker > cpus:
+            self._workers = []
+            self.close()  # Ray itself, when this backend started it
+            raise ValueError(f"num_workers={num_workers} needs {num_workers * cpus_per_worker:g} "
+                             f"CPUs ({cpus_per_worker:g} each), the Ray cluster has {cpus:g}: "
+                             f"ask for at most {int(cpus // cpus_per_worker)} workers (a worker "
+                             f"beyond them would wait for a CPU forever)")
         self.groups = agent_groups(self.num_agents, num_workers)
         self.restarts = 0
         self.max_restarts = int(max_restarts)
