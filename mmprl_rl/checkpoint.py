@@ -261,15 +261,19 @@ def write_checkpoint_dir(root: str | os.PathLike, name: str, fill: Callable[[Pat
 
     ``fill(directory)`` writes the checkpoint's files; the directory is written with
     :func:`atomic_write_dir`, then the pointer is replaced atomically with ``info``
-    plus ``{"dir": name}``, then the previous checkpoint is deleted. A crash at any
-    moment leaves a complete checkpoint in force.
+    plus ``{"dir": name}``, then every other checkpoint directory in ``root`` is deleted
+    (``root`` holds the checkpoints alone). A crash at any moment leaves a complete
+    checkpoint in force, and what a crash leaves goes with the next checkpoint.
     """
     root = Path(root)
     target = atomic_write_dir(root / name, fill)
-    previous = latest_checkpoint(root)
     atomic_write_json({**info, "dir": name}, root / "latest.json")
-    if previous is not None and previous != target:
-        shutil.rmtree(previous, ignore_errors=True)
+    # every other checkpoint goes: the previous one, and any that a kill left behind
+    # (written but never pointed to, or half deleted); hidden temporaries are
+    # remove_debris's
+    for other in root.iterdir():
+        if other.is_dir() and other.name != target.name and not other.name.startswith("."):
+            shutil.rmtree(other, ignore_errors=True)
     return target
 
 

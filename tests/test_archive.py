@@ -775,6 +775,24 @@ def test_checkpoint_pointer_moves_only_after_a_complete_checkpoint(tmp_path):
     assert len(GridArchive.load(second / "map")) == len(filled_archive())
 
 
+def test_what_a_killed_rotation_leaves_goes_with_the_next_checkpoint(tmp_path):
+    root = tmp_path / "checkpoints"
+
+    def write(name):
+        return checkpoint.write_checkpoint_dir(
+            root, name, lambda d: checkpoint.atomic_write_json({"n": name}, d / "s.json"),
+            {"round": name})
+
+    write("round_1")
+    # a kill during the previous checkpoint's deletion, and one between a complete
+    # checkpoint and its pointer, each leave a directory nothing points to
+    (root / "round_0").mkdir()
+    (root / "round_0" / "state.pt").write_bytes(b"half deleted")
+    (root / "round_5").mkdir()
+    write("round_2")
+    assert sorted(p.name for p in root.iterdir()) == ["latest.json", "round_2"]
+
+
 def test_truncate_metrics_keeps_rows_up_to_the_checkpoint(tmp_path):
     path = tmp_path / "metrics.csv"
     for r in range(1, 6):

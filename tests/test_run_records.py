@@ -120,6 +120,19 @@ def test_a_new_run_never_overwrites_or_deletes_a_users_files(tmp_path):
     assert (out / "notes.txt").read_text() == "keep"
 
 
+def test_a_deleted_newest_checkpoint_is_one_line_not_a_traceback(tmp_path):
+    out = tmp_path / "run"
+    assert main("mmprl", [*SMOKE, "--out", str(out), "--map-updates", "4",
+                          "--set", "loop.checkpoint_every=1"], domain="walker2d") == 0
+    newest = json.loads((out / "checkpoints" / "latest.json").read_text())["dir"]
+    import shutil
+
+    shutil.rmtree(out / "checkpoints" / newest)
+    with pytest.raises(SystemExit, match=f"latest.json points to {newest}, which has no "
+                                         f"state.pt \\(deleted or moved\\)"):
+        main("mmprl", ["--out", str(out), "--resume", "--no-progress"], domain="walker2d")
+
+
 def test_holds_nest_in_one_process_and_end_with_the_outermost(tmp_path):
     with hold_run_dir(tmp_path / "d"), hold_run_dir(tmp_path / "d"):
         pass

@@ -40,6 +40,7 @@ from tqdm.auto import tqdm
 from domains.common import load_domain
 from mmprl_rl.archive import AddResult, AddStatus, GridArchive
 from mmprl_rl.checkpoint import (
+    CheckpointError,
     atomic_torch_save,
     hold_run_dir,
     latest_checkpoint,
@@ -313,6 +314,10 @@ class QDLoop:
                 return cls._restart(out_dir, emitter=emitter, tensorboard=tensorboard,
                                     total_map_updates=total_map_updates,
                                     total_env_steps=total_env_steps)
+            if latest is not None:  # the pointer names a checkpoint that is not there
+                raise CheckpointError(f"{out_dir / CHECKPOINTS_DIR / 'latest.json'} points to "
+                                      f"{latest.name}, which has no state.pt (deleted or "
+                                      f"moved): the run cannot be resumed from it")
             raise FileNotFoundError(f"no checkpoint to resume in {out_dir} "
                                     f"(expected {out_dir / CHECKPOINTS_DIR / 'latest.json'})")
         verify_file_record(latest / "state.pt")
