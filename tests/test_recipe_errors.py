@@ -189,6 +189,40 @@ def test_adapt_eval_never_writes_into_a_map_run_or_a_users_directory(saved, tmp_
     assert "(a_file)" in _refused(capsys, "adapt_eval", [*base, "--out", str(tmp_path / "a_file")])
 
 
+def test_adapt_eval_on_a_full_disk_keeps_the_scenarios_done_and_says_one_line(
+        saved, tmp_path, capsys, monkeypatch):
+    import errno
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "out" / "x.png"))
+
+    monkeypatch.setattr("mmprl_rl.viz.plotting.plot_adaptation", full)  # the last write
+    with pytest.raises(SystemExit, match=r"error: .*x.png: No space left on device"):
+        _recipe("adapt_eval").main(["--domain", "walker2d", "--map", str(saved / "map"),
+                                    "--preset", "smoke", "--no-progress", "--scenario", "L3",
+                                    "L5", "--out", str(tmp_path / "out")])
+    rows = json.loads((tmp_path / "out" / "runs.json").read_text())
+    assert sorted({r["scenario"] for r in rows}) == ["L3", "L5"]  # every computed run kept
+    assert "Traceback" not in capsys.readouterr().err
+    # the disk fills during the second scenario: the first one's runs are on disk, whole
+    from mmprl_rl.adaptation import experiments
+
+    real = experiments.adapt_in_scenario
+
+    def second_fails(archive, name, **kwargs):
+        if name == "L5":
+            full()
+        return real(archive, name, **kwargs)
+
+    monkeypatch.setattr(experiments, "adapt_in_scenario", second_fails)
+    with pytest.raises(SystemExit, match="No space left on device"):
+        _recipe("adapt_eval").main(["--domain", "walker2d", "--map", str(saved / "map"),
+                                    "--preset", "smoke", "--no-progress", "--scenario", "L3",
+                                    "L5", "--out", str(tmp_path / "again")])
+    rows = json.loads((tmp_path / "again" / "runs.json").read_text())
+    assert {r["scenario"] for r in rows} == {"L3"}
+
+
 def test_an_unexpected_error_keeps_its_traceback(saved, tmp_path, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("a bug")

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
+import io
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -134,11 +134,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     An expected library error (a damaged or foreign map or baseline directory, a bad name)
     ends it with one line and exit status 2; anything else keeps its traceback.
     """
-    from mmprl_rl.errors import library_errors_as_one_line
+    from mmprl_rl.errors import library_errors_as_one_line, run_errors_as_one_line
 
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; before MuJoCo loads
     args = parse_args(argv)
-    with library_errors_as_one_line(args.parser):
+    # a full or read-only disk: one line (exit status 1); the scenarios done are kept
+    with run_errors_as_one_line(args.out or Path("runs")), \
+            library_errors_as_one_line(args.parser):
         return _run(args, _check_names(args))
 
 
@@ -152,6 +154,7 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
         summarise,
     )
     from mmprl_rl.archive import GridArchive
+    from mmprl_rl.checkpoint import atomic_write_file
     from mmprl_rl.viz.plotting import plot_adaptation, plot_trial_curves
 
     torch.set_num_threads(1)
@@ -190,7 +193,7 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
               "max_steps": preset.max_steps, "seed": args.seed, "plugins": args.plugin,
               "map_elites": len(archive),
               "map_best": archive.stats.obj_max}
-    (out / "config.json").write_text(json.dumps(config, indent=2))
+    _write_json(config, out / "config.json")
 
     records = {}
     bar = tqdm(total=runs * len(scenarios), desc="adaptation runs", disable=args.no_progress)
@@ -199,16 +202,17 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
         records[name] = adapt_in_scenario(archive, name, runs=runs, seed=args.seed,
                                           mboa_options=options,
                                           max_steps=preset.max_steps, progress=bar)
+        rows = [r.to_dict() for recs in records.values() for r in recs]
+        _write_json(rows, out / "runs.json")  # after every scenario, whole or not at all
     bar.close()
 
-    rows = [r.to_dict() for recs in records.values() for r in recs]
-    (out / "runs.json").write_text(json.dumps(rows, indent=1))
-    with open(out / "runs.csv", "w", newline="") as handle:
-        # the per-trial lists live in runs.json only
-        fields = [k for k in rows[0] if k not in PER_TRIAL_FIELDS]
-        writer = csv.DictWriter(handle, fieldnames=fields, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
+    text = io.StringIO(newline="")
+    # the per-trial lists live in runs.json only
+    fields = [k for k in rows[0] if k not in PER_TRIAL_FIELDS]
+    writer = csv.DictWriter(text, fieldnames=fields, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_file(out / "runs.csv", lambda handle: handle.write(text.getvalue().encode()))
     summary = {name: summarise(recs) for name, recs in records.items()}
     crosses = None
     if policies is not None:
@@ -221,7 +225,7 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
                                                     max_steps=preset.max_steps)
             crosses[name] = list(per_policy.values())
             summary[name]["ddpg_baselines"] = per_policy
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    _write_json(summary, out / "summary.json")
     plot_adaptation({n: [r.post_adaptation for r in recs] for n, recs in records.items()},
                     {n: [r.trials for r in recs] for n, recs in records.items()},
                     out / "adaptation.png",
@@ -240,8 +244,8 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
                                          mboa_options=fixed, max_steps=preset.max_steps)
                 curves[name][rho] = [r.best_so_far for r in recs]
         plot_trial_curves(curves, out / "trial_curves.png")
-        (out / "trial_curves.json").write_text(json.dumps(
-            {n: {str(k): v for k, v in c.items()} for n, c in curves.items()}))
+        _write_json({n: {str(k): v for k, v in c.items()} for n, c in curves.items()},
+                    out / "trial_curves.json")
 
     for name, s in summary.items():
         print(f"{name:>6}: trials {s['trials']['median']:.0f}  post-adaptation "
@@ -267,3 +271,13 @@ def _not_adaptation_output(out: Path) -> list[str]:
     if not out.is_dir():
         return []
     return sorted(p.name for p in out.iterdir() if p.name not in OUTPUT_FILES)
+
+
+def _write_json(obj: object, path: Path) -> None:
+    """``obj`` as JSON in ``path``, whole or not at all, in its own key order."""
+    import json
+
+    from mmprl_rl.checkpoint import atomic_write_file
+
+    data = json.dumps(obj, indent=1).encode()
+    atomic_write_file(path, lambda handle: handle.write(data))
