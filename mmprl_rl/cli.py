@@ -37,7 +37,7 @@ from mmprl_rl.config import ConfigError, apply_overrides, load_file, merge
 from mmprl_rl.errors import run_errors_as_one_line
 from mmprl_rl.presets import PRESETS, preset
 from mmprl_rl.qd import RunConfig
-from mmprl_rl.qd.records import CHECKPOINTS_DIR, foreign_entries
+from mmprl_rl.qd.records import CHECKPOINTS_DIR, foreign_entries, read_config
 
 __all__ = ["BACKENDS", "build_parser", "describe", "main", "resolve_backend", "resolve_config"]
 
@@ -250,8 +250,8 @@ def _check_fresh_out(out: Path) -> None:
     foreign = foreign_entries(out)
     if (out / "config.json").is_file():
         try:
-            RunConfig.from_dict(json.loads((out / "config.json").read_text()))
-        except (ValueError, TypeError):  # JSON or configuration errors: a user's file
+            read_config(out)
+        except ConfigError:  # no JSON, or no run's configuration: a user's file
             foreign = sorted([*foreign, "config.json"])
     if foreign:
         listed = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
@@ -296,7 +296,7 @@ def _check_resume(method: str, domain: str, args: argparse.Namespace, out: Path)
         raise ConfigError(f"--resume continues the run with its saved configuration: "
                           f"--preset {args.preset} contradicts its preset {saved_preset} "
                           f"(leave --preset out)")
-    saved = RunConfig.from_dict(json.loads((out / "config.json").read_text()))
+    saved = read_config(out)
     if saved.domain != domain:
         raise ConfigError(f"{out} holds a run on domain {saved.domain!r}, this recipe runs "
                           f"{domain!r}")

@@ -64,6 +64,8 @@ def _remeasure(args) -> int:
     torch.set_num_threads(1)
     path = args.map / "map" if (args.map / "map").is_dir() else args.map
     archive = GridArchive.load(path)
+    if len(archive) == 0:
+        args.parser.error(f"the map at {path} is empty: nothing to re-measure")
     before = np.sort(archive.as_columns()["performance"])[::-1][:20]
     fresh_before = reevaluate(archive).summary() if args.reevaluate else None
     start = time.perf_counter()

@@ -161,9 +161,14 @@ def test_remeasure_map_recipe_writes_a_corrected_copy_and_refuses_bad_input(tmp_
     top = np.argsort(-columns["performance"], kind="stable")[:2]
     assert np.all(columns["remeasured_episodes"][top] == 1)
     assert_same_archive(GridArchive.load(run / "map"), before)  # the input is unchanged
+    empty = GridArchive(before.descriptor_space, network_config=before.network_config,
+                        domain=before.domain)
+    empty.save(tmp_path / "empty")
     for argv, message in (
             (["--top", "0"], "--top must be >= 1, got 0"),
             ([], f"--out {str(tmp_path / 'out')!r} exists"),
+            (["--map", str(tmp_path / "empty"), "--out", str(tmp_path / "o2")],
+             "is empty: nothing to re-measure"),
     ):
         with pytest.raises(SystemExit) as info:
             recipe.main(["--map", str(run), "--out", str(tmp_path / "out"), *argv])

@@ -133,6 +133,23 @@ def test_a_deleted_newest_checkpoint_is_one_line_not_a_traceback(tmp_path):
         main("mmprl", ["--out", str(out), "--resume", "--no-progress"], domain="walker2d")
 
 
+def test_a_seed_out_of_range_and_a_broken_config_json_are_one_line(tmp_path):
+    out = tmp_path / "run"
+    for seed in ("4294967296", "-1"):
+        with pytest.raises(SystemExit, match=f"seed must be an integer from 0 to 4294967295 "
+                                             f".*got {seed}"):
+            main("mmprl", [*SMOKE, "--out", str(out), "--set", f"seed={seed}"],
+                 domain="walker2d")
+        assert not out.exists()  # refused before the run directory is made
+    _run_killed(out, rounds=1, checkpoint_every=100)  # a config.json, no checkpoint
+    (out / "config.json").write_text('{"domain": "walker2d", ')  # a bad hand edit
+    with pytest.raises(SystemExit, match=r"config.json is not valid JSON \(.*\): restore "
+                                         r"it, or start the run again in a new --out"):
+        main("mmprl", ["--out", str(out), "--resume", "--no-progress"], domain="walker2d")
+    with pytest.raises(ConfigError, match="is not valid JSON"):
+        QDLoop.resume(out, tensorboard=False)
+
+
 def test_holds_nest_in_one_process_and_end_with_the_outermost(tmp_path):
     with hold_run_dir(tmp_path / "d"), hold_run_dir(tmp_path / "d"):
         pass

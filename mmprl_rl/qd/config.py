@@ -168,6 +168,9 @@ class RunConfig(Config):
         if not isinstance(self.emitter, EmitterConfig):
             raise TypeError(f"RunConfig.emitter must be an EmitterConfig, got "
                             f"{type(self.emitter).__name__}")
+        if isinstance(self.seed, bool) or not 0 <= self.seed <= 2**32 - 1:
+            raise ValueError(f"seed must be an integer from 0 to {2**32 - 1} (NumPy's and "
+                             f"MuJoCo's seeds are unsigned 32-bit), got {self.seed}")
         taken = RESERVED_STREAMS | {type(self.emitter).kind}
         for name, side in self.side_emitters.items():
             if not _NAME.fullmatch(str(name)) or name in taken:

@@ -26,7 +26,6 @@ round or step appears twice (docs/failures.md).
 from __future__ import annotations
 
 import contextlib
-import json
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -62,6 +61,7 @@ from mmprl_rl.qd.records import (
     RoundReport,
     RunRecords,
     candidate_rows,
+    read_config,
     reevaluation_rows,
 )
 
@@ -343,9 +343,9 @@ class QDLoop:
     def _restart(cls, out_dir: Path, *, emitter: EmitterSource, tensorboard: bool,
                  total_map_updates: int | None, total_env_steps: int | None) -> QDLoop:
         """A run killed before its first checkpoint, from round 0 with its config.json."""
-        config = RunConfig.from_dict(json.loads((out_dir / CONFIG_FILE).read_text()))
-        config = _extended(config, out_dir, {"total_map_updates": total_map_updates,
-                                             "total_env_steps": total_env_steps},
+        config = _extended(read_config(out_dir), out_dir,
+                           {"total_map_updates": total_map_updates,
+                            "total_env_steps": total_env_steps},
                            {"total_map_updates": 0, "total_env_steps": 0})
         return cls(config, out_dir=out_dir, emitter=emitter, tensorboard=tensorboard)
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import json
 import shutil
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -41,12 +42,13 @@ from mmprl_rl.checkpoint import (
     remove_debris,
     truncate_metrics,
 )
+from mmprl_rl.config import ConfigError
 
 __all__ = ["CANDIDATES_FILE", "CANDIDATE_FIELDS", "CHECKPOINTS_DIR", "CONFIG_FILE",
            "LOGS_DIR", "METRICS_FILE", "METRIC_FIELDS", "REEVALUATION_CELLS_FILE",
            "REEVALUATION_CELL_FIELDS", "REEVALUATION_FIELDS", "REEVALUATION_FILE",
-           "RoundReport", "RunRecords", "candidate_rows", "foreign_entries", "read_csv", "read_run",
-           "reevaluation_rows"]
+           "RoundReport", "RunRecords", "candidate_rows", "foreign_entries", "read_config",
+           "read_csv", "read_run", "reevaluation_rows"]
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
@@ -91,6 +93,23 @@ the candidates reach, not only the elites that survive) and per-agent learning c
 _SCHEMAS = ((METRICS_FILE, METRIC_FIELDS), (REEVALUATION_FILE, REEVALUATION_FIELDS),
             (REEVALUATION_CELLS_FILE, REEVALUATION_CELL_FIELDS),
             (CANDIDATES_FILE, CANDIDATE_FIELDS))
+
+
+def read_config(out_dir: str | Path) -> Any:
+    """The :class:`~mmprl_rl.qd.RunConfig` of ``out_dir/config.json``.
+
+    Raises:
+        ConfigError: If the file is no JSON or no run configuration (one line naming it).
+    """
+    from mmprl_rl.qd.config import RunConfig
+
+    path = Path(out_dir) / CONFIG_FILE
+    try:
+        data = json.loads(path.read_text())
+    except ValueError as err:  # JSONDecodeError, a bad encoding
+        raise ConfigError(f"{path} is not valid JSON ({err}): restore it, or start the run "
+                          f"again in a new --out") from None
+    return RunConfig.from_dict(data)
 
 
 def foreign_entries(out_dir: str | Path) -> list[str]:
