@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 
 __all__ = ["ARRAYS_FILE", "META_FILE", "POINTER_FILE", "SNAPSHOT_DIR", "map_fingerprint",
-           "record_files"]
+           "map_path", "record_files"]
 
 META_FILE = "meta.json"
 """Metadata, counts, and the size and CRC-32 of every other file of the map."""
@@ -24,6 +24,16 @@ SNAPSHOT_DIR = "snapshots"
 """The networks, one memory-mapped directory per storage chunk."""
 POINTER_FILE = "current.json"
 """Format version 1 only: names the version subdirectory holding the other files."""
+
+
+def map_path(path: str | os.PathLike) -> Path:
+    """A saved map's directory from what a user passes as ``--map``: the map itself, or
+    the run directory that holds it as ``map/`` (every tool takes both)."""
+    path = Path(path)
+    inner = path / "map"
+    if inner.is_dir() and not (path / META_FILE).exists() and not (path / POINTER_FILE).exists():
+        return inner
+    return path
 
 
 def record_files(path: str | os.PathLike) -> tuple[Path, ...]:

@@ -95,9 +95,10 @@ def _evaluate(args) -> int:
     extra = {}
     if args.map is not None:
         from mmprl_rl.archive import GridArchive
+        from mmprl_rl.map_files import map_path
         from mmprl_rl.networks import actor_from_params
 
-        path = args.map / "map" if (args.map / "map").is_dir() else args.map
+        path = map_path(args.map)
         archive = GridArchive.load(path, expected_domain=domain)
         if len(archive) == 0:
             args.parser.error(f"--map {str(path)!r}: the map is empty")

@@ -62,9 +62,10 @@ def _export(args) -> int:
     import torch
 
     from mmprl_rl.export import export_actor, export_best, export_map, parse_cell
+    from mmprl_rl.map_files import map_path
 
     torch.set_num_threads(1)
-    path = args.map / "map" if (args.map / "map").is_dir() else args.map
+    path = map_path(args.map)
     options = {"formats": tuple(args.formats), "overwrite": args.overwrite}
     if args.all:
         cells = export_map(path, args.out, **options)

@@ -59,10 +59,11 @@ def _remeasure(args) -> int:
     import torch
 
     from mmprl_rl.archive import GridArchive
+    from mmprl_rl.map_files import map_path
     from mmprl_rl.sim.reevaluation import reevaluate, remeasure_top
 
     torch.set_num_threads(1)
-    path = args.map / "map" if (args.map / "map").is_dir() else args.map
+    path = map_path(args.map)
     archive = GridArchive.load(path)
     if len(archive) == 0:
         args.parser.error(f"the map at {path} is empty: nothing to re-measure")

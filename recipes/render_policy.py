@@ -97,9 +97,10 @@ def _render(args) -> int:
     written, label, domain, actor = [], "", None, None
     if args.map is not None:
         from mmprl_rl.archive import GridArchive
+        from mmprl_rl.map_files import map_path
         from mmprl_rl.networks import actor_from_params
 
-        path = args.map / "map" if (args.map / "map").is_dir() else args.map
+        path = map_path(args.map)
         archive = GridArchive.load(path)
         domain = archive.domain
         check_scenarios(parser, domain, [args.scenario])

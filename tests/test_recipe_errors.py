@@ -189,6 +189,20 @@ def test_adapt_eval_never_writes_into_a_map_run_or_a_users_directory(saved, tmp_
     assert "(a_file)" in _refused(capsys, "adapt_eval", [*base, "--out", str(tmp_path / "a_file")])
 
 
+def test_every_tool_takes_a_run_directory_or_its_map_as_map(saved, tmp_path, capsys):
+    from mmprl_rl.map_files import map_path
+
+    assert map_path(saved) == saved / "map"  # a run directory: its map/
+    assert map_path(saved / "map") == saved / "map"  # the map itself
+    assert map_path(tmp_path / "nothing") == tmp_path / "nothing"  # the tool says what fails
+    assert _recipe("adapt_eval").main([
+        "--domain", "walker2d", "--map", str(saved), "--preset", "smoke", "--no-progress",
+        "--scenario", "L3", "--out", str(tmp_path / "out")]) == 0
+    assert json.loads((tmp_path / "out" / "config.json").read_text())["map"] == \
+        str(saved / "map")
+    capsys.readouterr()
+
+
 def test_adapt_eval_on_a_full_disk_keeps_the_scenarios_done_and_says_one_line(
         saved, tmp_path, capsys, monkeypatch):
     import errno

@@ -159,7 +159,10 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
 
     torch.set_num_threads(1)
     preset = ADAPT_EVAL_PRESETS[args.preset]
-    map_path = args.map or Path("runs") / f"mmprl_{args.domain}_demo" / "map"
+    from mmprl_rl.map_files import map_path as saved_map
+
+    map_path = (saved_map(args.map) if args.map
+                else Path("runs") / f"mmprl_{args.domain}_demo" / "map")
     if not map_path.exists():
         args.parser.exit(2, f"{args.parser.prog}: error: no map at {map_path}: build one "
                             f"first with `mmprl-map --domain {args.domain}` or pass "

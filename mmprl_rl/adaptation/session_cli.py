@@ -170,9 +170,11 @@ def _start(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
         MBOAConfig.from_preset(args.preset, **overrides)
     except (TypeError, ValueError) as err:
         parser.error(str(err))
+    from mmprl_rl.map_files import map_path
+
     with library_errors_as_one_line(parser):
-        session = AdaptationSession.start(args.map, args.session, preset=args.preset,
-                                          **overrides)
+        session = AdaptationSession.start(map_path(args.map), args.session,
+                                          preset=args.preset, **overrides)
     status = session.status()
     cfg = status.config
     seconds = status.episode_seconds
