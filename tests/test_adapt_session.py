@@ -118,6 +118,17 @@ def test_refusals_name_the_problem(tmp_path):
         with pytest.raises(SessionError, match="finite real number"):
             session.tell(bad)
     assert session.status().pending is not None  # nothing was recorded
+    # 173 typed for 1.73 m: more than 3 times the map's best (at least 1 m) is refused
+    best = float(archive.as_columns()["performance"].max())
+    implausible = 3 * max(best, 1.0) * 1.01
+    with pytest.raises(SessionError, match=r"more than 3 times the map's best \(.*\): a "
+                                           r"length in cm or mm\? .*--force"):
+        session.tell(implausible)
+    with pytest.raises(SessionError, match="more than 3 times"):
+        session.tell(-implausible)
+    assert session.status().pending is not None and not session.status().trials
+    assert session.tell(implausible, force=True).distance == implausible
+    session.undo()
     with pytest.raises(SessionError, match="already holds an adaptation session"):
         AdaptationSession.start(tmp_path / "map", tmp_path / "s")
     with pytest.raises(SessionError, match="holds no adaptation session"):

@@ -58,8 +58,8 @@ from mmprl_rl.checkpoint import (
 )
 from mmprl_rl.map_files import map_fingerprint, record_files
 
-__all__ = ["POLICY_DIR", "SESSION_FILE", "AdaptationSession", "SessionBusyError",
-           "SessionError", "SessionStatus", "Suggestion", "TrialRecord"]
+__all__ = ["PLAUSIBLE_FACTOR", "POLICY_DIR", "SESSION_FILE", "AdaptationSession",
+           "SessionBusyError", "SessionError", "SessionStatus", "Suggestion", "TrialRecord"]
 
 SESSION_FILE = "session.json"
 """The session directory's one state file."""
@@ -69,6 +69,9 @@ POLICY_DIR = "policies"
 
 _MAGIC = "mmprl_rl.adaptation.session"
 _VERSION = 1
+PLAUSIBLE_FACTOR = 3.0
+"""A told distance beyond this many times the map's best (at least 1 m) needs ``force``."""
+
 _PENDING_KEYS = ("trial", "cell", "predicted", "std", "acquisition", "map_performance",
                  "policy", "suggested_at")
 
@@ -409,11 +412,14 @@ class AdaptationSession:
                 self._write({**state, "pending": pending})
             return self._suggestion(pending)
 
-    def tell(self, distance: float) -> TrialRecord:
+    def tell(self, distance: float, *, force: bool = False) -> TrialRecord:
         """Records the distance measured for the pending suggestion.
 
         Args:
             distance: What the robot walked (m; finite; negative is backwards).
+            force: Record a distance of more than :data:`PLAUSIBLE_FACTOR` times the
+                map's best (at least 1 m) too; without it such a distance, most likely a
+                length in cm or mm, is refused, since one such trial ends the session.
 
         Returns:
             The completed trial.
@@ -421,11 +427,18 @@ class AdaptationSession:
         Raises:
             SessionError: No pending suggestion (the message names the last recorded
                 trial: after a ``tell`` that was killed, check it before telling again),
-                or a distance that is not a finite real number.
+                a distance that is not a finite real number, or an implausible one.
         """
         value = _distance(distance)
         with self._hold():
             state = self._load()
+            limit = PLAUSIBLE_FACTOR * max(float(np.max(self._columns.performance)), 1.0)
+            if abs(value) > limit and not force:
+                raise SessionError(
+                    f"distance {value!r} m is more than {PLAUSIBLE_FACTOR:g} times the map's "
+                    f"best ({float(np.max(self._columns.performance)):.2f} m): a length in "
+                    f"cm or mm? tell it in metres, or pass --force if the robot walked that "
+                    f"far (nothing was recorded)")
             if state["pending"] is None:
                 last = state["trials"][-1] if state["trials"] else None
                 what = ("no trial is recorded yet" if last is None else

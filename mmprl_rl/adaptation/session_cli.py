@@ -104,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
                           help="the distance the pending suggestion walked")
     tell.add_argument("distance", type=_distance, metavar="DISTANCE",
                       help="metres walked (negative: backwards)")
+    tell.add_argument("--force", action="store_true",
+                      help="record a distance of more than 3 times the map's best too "
+                           "(refused otherwise: most likely cm or mm)")
 
     sub.add_parser("status", parents=[common], help="trials, best, stopping rule")
     sub.add_parser("undo", parents=[common],
@@ -216,7 +219,7 @@ def _tell(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     from mmprl_rl.adaptation.session import AdaptationSession
 
     session = AdaptationSession(args.session)
-    trial = session.tell(args.distance)
+    trial = session.tell(args.distance, force=args.force)
     status = session.status()
     text = (f"trial {trial.trial}: cell {trial.cell} walked {_m(trial.distance)} "
             f"(predicted {trial.predicted:.3f} +- {_m(trial.std)}); best so far "
