@@ -478,3 +478,18 @@ def test_the_tensorboard_writer_purges_what_a_resume_logs_again(tmp_path):
     events.Reload()
     assert [e.step for e in events.Scalars("num_elites")] == [1, 2, 3, 4]
     assert [e.value for e in events.Scalars("train/loss")] == [-1, -2, -3, -4]
+
+
+def test_the_quickstart_documents_the_run_files_columns_as_they_are():
+    from mmprl_rl.qd.records import CANDIDATE_FIELDS, METRIC_FIELDS
+
+    rows = {line.split("|")[1].strip(): line.split("|")[2]
+            for line in (ROOT / "docs" / "quickstart.md").read_text().splitlines()
+            if line.startswith("| `")}
+
+    def documented(name):
+        text = rows[f"`{name}`"].split("columns", 1)[1].split("(", 1)[0]
+        return tuple(part.strip().strip("`") for part in text.split(","))
+
+    assert documented("metrics.csv") == METRIC_FIELDS
+    assert documented("candidates.csv") == CANDIDATE_FIELDS
