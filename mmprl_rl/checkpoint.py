@@ -96,12 +96,15 @@ def atomic_write_file(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]
     """Writes a file so that ``path`` holds either its old or its new content, never half.
 
     ``write(handle)`` writes into a temporary sibling, which is fsynced and renamed over
-    ``path`` (``os.replace``, atomic on POSIX); the directory is fsynced after.
+    ``path`` (``os.replace``, atomic on POSIX); the directory is fsynced after. The file
+    gets the mode an ``open(path, "w")`` would give it (0666 less the umask), not the
+    temporary's 0600, so that another user (a robot's service) can read it.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb") as handle:
             write(handle)
             handle.flush()
@@ -115,6 +118,15 @@ def atomic_write_file(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]
             raise disk from err
         raise
     _fsync_path(path.parent)
+
+
+def _read_umask() -> int:
+    mask = os.umask(0)  # the only way to read it; set back at once
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()  # read once, at import: os.umask is process-wide, not thread-safe
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:

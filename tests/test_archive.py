@@ -820,3 +820,12 @@ def test_layout_with_several_dtypes_round_trips_through_storage(tmp_path):
         storage.write(slots, layout.flatten(layout.leaves_of(batch, batch_size=5), None))
         assert_same_snapshots(storage.read(slots), batch)  # row i lives in slots[i]
         assert_same_snapshots(storage.read_one(4), batch[0])
+
+
+def test_atomic_writes_get_the_mode_a_plain_open_gives_not_the_temporarys(tmp_path):
+    # a robot's service running as another user must read policy.json and config.json
+    checkpoint.atomic_write_json({"a": 1}, tmp_path / "x.json")
+    plain = tmp_path / "plain.json"
+    plain.write_text("{}")
+    mode = (tmp_path / "x.json").stat().st_mode & 0o777
+    assert mode == plain.stat().st_mode & 0o777  # 0644 under the usual umask 022
