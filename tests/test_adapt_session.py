@@ -422,3 +422,18 @@ def test_a_map_without_critics_saves_loads_exports_and_adapts(tmp_path):
     with pytest.raises(ValueError, match=r"parts must be \('actor', 'critic'\) or"):
         GridArchive(archive.descriptor_space, network_config=archive.network_config,
                     domain="walker2d", parts=("critic",))
+
+
+def test_ctrl_c_is_one_line_and_exit_status_130(tmp_path, monkeypatch, capsys):
+    from mmprl_rl.adaptation import session_cli
+
+    def interrupted(args, parser):
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(session_cli._COMMANDS, "status", interrupted)
+    with pytest.raises(SystemExit) as info:
+        session_cli.main(["status", "--session", str(tmp_path / "s")])
+    assert info.value.code == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "interrupted; the session file is whole" in err[0]
+

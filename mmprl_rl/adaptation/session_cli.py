@@ -300,6 +300,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         _COMMANDS[args.command](args, sub)
     except SessionError as err:
         sub.exit(1 if isinstance(err, SessionBusyError) else 2, f"{sub.prog}: error: {err}\n")
+    except KeyboardInterrupt:  # Ctrl-C: the session's file is written whole or not at all
+        sub.exit(130, f"{sub.prog}: interrupted; the session file is whole, see what it "
+                      f"holds with mmprl-adapt status --session {args.session}\n")
     return 0
 
 
