@@ -52,9 +52,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--preset", default="default", choices=["smoke", "default", "paper"],
                         help="runs per scenario and trial caps (AdaptEvalConfig)")
     parser.add_argument("--runs", type=int, default=None, help="runs per scenario (>= 1)")
-    parser.add_argument("--rho", type=float, default=None)
-    parser.add_argument("--kappa", type=float, default=None)
-    parser.add_argument("--alpha", type=float, default=None)
+    parser.add_argument("--rho", type=float, default=None,
+                        help="the Matern kernel's length scale on descriptors scaled to "
+                             "[0, 1] (default: the M-BOA preset's)")
+    parser.add_argument("--kappa", type=float, default=None,
+                        help="UCB's exploration weight (default: the M-BOA preset's)")
+    parser.add_argument("--alpha", type=float, default=None,
+                        help="stop once the best trial reaches this fraction of the highest "
+                             "predicted distance (default: the M-BOA preset's)")
     parser.add_argument("--max-trials", type=int, default=None, help="M-BOA's trial cap")
     parser.add_argument("--mboa-preset", default="paper", choices=["paper", "ite"],
                         help="M-BOA's options (default: paper)")
@@ -66,9 +71,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--plugin", action="append", default=[], metavar="MODULE_OR_PATH",
                         help="import a module (or .py file) first, e.g. one that registers "
                              "new scenario names; repeatable")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=None)
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the damaged simulations (run r uses seed + r)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output directory (default: runs/adapt_<domain>_<preset>); an "
+                             "earlier output there is replaced, anything else refused")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
