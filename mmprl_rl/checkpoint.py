@@ -28,7 +28,7 @@ import secrets
 import shutil
 import tempfile
 import zlib
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any
@@ -38,7 +38,8 @@ import torch
 __all__ = ["CheckpointError", "RunDirBusyError", "append_metrics_row", "append_metrics_rows",
            "atomic_torch_save", "atomic_write_dir", "atomic_write_file", "atomic_write_json",
            "file_record", "hold_run_dir", "latest_checkpoint", "readable_dir", "remove_debris",
-           "truncate_metrics", "verify_file_record", "write_checkpoint_dir", "write_file_record"]
+           "truncate_metrics", "unknown_entries", "verify_file_record", "write_checkpoint_dir",
+           "write_file_record"]
 
 _NEW = ".new-"  # .<name>.new-<token>: a directory being written
 _OLD = ".old-"  # .<name>.old-<token>: the previous copy, moved aside during the swap
@@ -381,6 +382,20 @@ def hold_run_dir(path: str | os.PathLike) -> Iterator[Path]:
         if held[1] == 0:
             del _HELD[key]
             os.close(held[0])  # closing the descriptor releases the lock
+
+
+def unknown_entries(directory: str | os.PathLike, known: Collection[str]) -> list[str]:
+    """What ``directory`` holds besides ``known`` names: the entries a writer of those
+    names did not make and must not overwrite or delete (sorted names). The temporaries
+    a killed atomic write of a known name leaves (``.<name>.<random>.tmp``,
+    ``.<name>.new-<token>``, ``.<name>.old-<token>``) count as known; a file where the
+    directory should be is its own name; a missing directory holds nothing."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return [directory.name] if directory.exists() else []
+    prefixes = tuple(f".{name}." for name in known)
+    return sorted(p.name for p in directory.iterdir()
+                  if p.name not in known and not p.name.startswith(prefixes))
 
 
 def remove_debris(root: str | os.PathLike) -> list[Path]:

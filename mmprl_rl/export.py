@@ -46,7 +46,7 @@ import torch
 from torch import nn
 
 from mmprl_rl.archive import Elite, GridArchive
-from mmprl_rl.checkpoint import atomic_write_dir, atomic_write_json
+from mmprl_rl.checkpoint import atomic_write_dir, atomic_write_json, unknown_entries
 from mmprl_rl.map_files import map_fingerprint, record_files
 from mmprl_rl.networks import actor_from_params
 
@@ -417,14 +417,12 @@ def _refuse_existing(out_dir: Path, overwrite: bool) -> None:
 
 
 def not_an_export(out_dir: str | os.PathLike) -> list[str]:
-    """The entries of ``out_dir`` that no export writes (sorted names; hidden temporaries
-    of killed writes aside): what replacing an earlier export there would delete."""
-    out_dir = Path(out_dir)
-    if not out_dir.is_dir():
+    """The entries of ``out_dir`` that no export writes (sorted names,
+    :func:`~mmprl_rl.checkpoint.unknown_entries`): what replacing an earlier export
+    there would delete."""
+    if not Path(out_dir).is_dir():
         return []
-    ours = {POLICY_FILE, *FORMATS.values()}
-    return sorted(p.name for p in out_dir.iterdir()
-                  if p.name not in ours and not p.name.startswith("."))
+    return unknown_entries(out_dir, {POLICY_FILE, *FORMATS.values()})
 
 
 def _paths(out_dir: Path, formats: Sequence[str]) -> dict[str, Path]:

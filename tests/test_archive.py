@@ -829,3 +829,15 @@ def test_atomic_writes_get_the_mode_a_plain_open_gives_not_the_temporarys(tmp_pa
     plain.write_text("{}")
     mode = (tmp_path / "x.json").stat().st_mode & 0o777
     assert mode == plain.stat().st_mode & 0o777  # 0644 under the usual umask 022
+
+
+def test_unknown_entries_are_what_a_writer_of_the_known_names_did_not_make(tmp_path):
+    (tmp_path / "config.json").write_text("{}")
+    (tmp_path / ".config.json.x1y2.tmp").write_text("")  # a killed atomic write of it
+    (tmp_path / ".map.new-abc").mkdir()  # a killed atomic_write_dir of map/
+    (tmp_path / ".notes").write_text("a user's hidden file")
+    (tmp_path / "notes.txt").write_text("")
+    known = {"config.json", "map"}
+    assert checkpoint.unknown_entries(tmp_path, known) == [".notes", "notes.txt"]
+    assert checkpoint.unknown_entries(tmp_path / "notes.txt", known) == ["notes.txt"]
+    assert checkpoint.unknown_entries(tmp_path / "missing", known) == []

@@ -277,11 +277,9 @@ OUTPUT_FILES = frozenset({"config.json", "runs.json", "runs.csv", "summary.json"
 def _not_adaptation_output(out: Path) -> list[str]:
     """The entries of ``out`` this command does not write (``out`` itself when it is a
     file): a map run's directory or a user's files, which it must not overwrite."""
-    if out.exists() and not out.is_dir():
-        return [out.name]
-    if not out.is_dir():
-        return []
-    return sorted(p.name for p in out.iterdir() if p.name not in OUTPUT_FILES)
+    from mmprl_rl.checkpoint import unknown_entries
+
+    return unknown_entries(out, OUTPUT_FILES)
 
 
 def _write_json(obj: object, path: Path) -> None:

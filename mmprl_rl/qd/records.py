@@ -35,12 +35,14 @@ from typing import Any
 import numpy as np
 
 from mmprl_rl.checkpoint import (
+    LOCK_NAME,
     append_metrics_row,
     append_metrics_rows,
     atomic_write_file,
     atomic_write_json,
     remove_debris,
     truncate_metrics,
+    unknown_entries,
 )
 from mmprl_rl.config import ConfigError
 
@@ -114,19 +116,18 @@ def read_config(out_dir: str | Path) -> Any:
 
 def foreign_entries(out_dir: str | Path) -> list[str]:
     """What in ``out_dir`` a run did not write (sorted relative paths, ``logs/`` looked
-    into): files and folders a new run there must not overwrite or delete. Hidden
-    entries (the run's lock and killed writes' temporaries) are the run's."""
+    into; :func:`~mmprl_rl.checkpoint.unknown_entries`): files and folders a new run
+    there must not overwrite or delete."""
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         return []
-    ours = {CONFIG_FILE, LOGS_DIR, CHECKPOINTS_DIR, "map", "recipe.json",
+    ours = {CONFIG_FILE, LOGS_DIR, CHECKPOINTS_DIR, "map", "recipe.json", LOCK_NAME,
             *(name for name, _ in _SCHEMAS)}
-    found = [p.name for p in out_dir.iterdir() if p.name not in ours
-             and not p.name.startswith(".")]
+    found = unknown_entries(out_dir, ours)
     logs = out_dir / LOGS_DIR
     if logs.is_dir():
-        found += [f"{LOGS_DIR}/{p.name}" for p in logs.iterdir()
-                  if p.name not in (_CSV_LOGGER, _TENSORBOARD)]
+        found += [f"{LOGS_DIR}/{name}"
+                  for name in unknown_entries(logs, (_CSV_LOGGER, _TENSORBOARD))]
     elif logs.exists():
         found.append(LOGS_DIR)
     return sorted(found)
