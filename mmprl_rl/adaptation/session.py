@@ -432,11 +432,11 @@ class AdaptationSession:
         value = _distance(distance)
         with self._hold():
             state = self._load()
-            limit = PLAUSIBLE_FACTOR * max(float(np.max(self._columns.performance)), 1.0)
-            if abs(value) > limit and not force:
+            map_best = float(np.max(self._columns.performance))
+            if abs(value) > PLAUSIBLE_FACTOR * max(map_best, 1.0) and not force:
                 raise SessionError(
                     f"distance {value!r} m is more than {PLAUSIBLE_FACTOR:g} times the map's "
-                    f"best ({float(np.max(self._columns.performance)):.2f} m): a length in "
+                    f"best ({map_best:.2f} m): a length in "
                     f"cm or mm? tell it in metres, or pass --force if the robot walked that "
                     f"far (nothing was recorded)")
             if state["pending"] is None:
