@@ -248,11 +248,6 @@ def _check_fresh_out(out: Path) -> None:
         raise ConfigError(f"{out} already holds a run: pass --resume to continue it, or "
                           f"choose another --out (nothing was overwritten)")
     foreign = foreign_entries(out)
-    if (out / "config.json").is_file():
-        try:
-            read_config(out)
-        except ConfigError:  # no JSON, or no run's configuration: a user's file
-            foreign = sorted([*foreign, "config.json"])
     if foreign:
         listed = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         raise ConfigError(f"--out {out} holds files that are not a run's ({listed}): choose "

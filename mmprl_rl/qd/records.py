@@ -117,7 +117,8 @@ def read_config(out_dir: str | Path) -> Any:
 def foreign_entries(out_dir: str | Path) -> list[str]:
     """What in ``out_dir`` a run did not write (sorted relative paths, ``logs/`` looked
     into; :func:`~mmprl_rl.checkpoint.unknown_entries`): files and folders a new run
-    there must not overwrite or delete."""
+    there must not overwrite or delete. A ``config.json`` that is no run's configuration
+    (:func:`read_config` refuses it) is one of them."""
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         return []
@@ -130,6 +131,11 @@ def foreign_entries(out_dir: str | Path) -> list[str]:
                   for name in unknown_entries(logs, (_CSV_LOGGER, _TENSORBOARD))]
     elif logs.exists():
         found.append(LOGS_DIR)
+    if (out_dir / CONFIG_FILE).is_file():
+        try:
+            read_config(out_dir)
+        except ConfigError:  # no JSON, or no run's configuration: a user's file
+            found.append(CONFIG_FILE)
     return sorted(found)
 
 
