@@ -135,9 +135,11 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
     atomic_write_file(path, lambda handle: torch.save(obj, handle))
 
 
-def atomic_write_json(obj: Any, path: str | os.PathLike) -> None:
-    """JSON through :func:`atomic_write_file`."""
-    data = json.dumps(obj, indent=2, sort_keys=True).encode()
+def atomic_write_json(obj: Any, path: str | os.PathLike, *, sort_keys: bool = True,
+                      indent: int = 2) -> None:
+    """JSON through :func:`atomic_write_file` (``sort_keys=False``: in ``obj``'s own key
+    order, e.g. scenarios in the order they ran)."""
+    data = json.dumps(obj, indent=indent, sort_keys=sort_keys).encode()
     atomic_write_file(path, lambda handle: handle.write(data))
 
 

@@ -284,9 +284,6 @@ def _not_adaptation_output(out: Path) -> list[str]:
 
 def _write_json(obj: object, path: Path) -> None:
     """``obj`` as JSON in ``path``, whole or not at all, in its own key order."""
-    import json
+    from mmprl_rl.checkpoint import atomic_write_json
 
-    from mmprl_rl.checkpoint import atomic_write_file
-
-    data = json.dumps(obj, indent=1).encode()
-    atomic_write_file(path, lambda handle: handle.write(data))
+    atomic_write_json(obj, path, sort_keys=False, indent=1)
