@@ -4,7 +4,8 @@ A domain is one module in the shape of a dm_control suite domain (``docs/domains
 ``load`` builds a ``dm_control.rl.control.Environment`` of a task in a scenario, ``SUITE``
 holds the task constructors, ``SCENARIOS`` parses the scenario names of the paper,
 ``DESCRIPTOR_SPACE`` and ``raw_descriptor`` define the behaviour descriptor,
-``EPISODE_STEPS`` the episode length and ``NETWORK`` the paper's actor and critic sizes.
+``EPISODE_STEPS`` the episode length and ``NETWORK`` the paper's actor and critic sizes;
+an optional ``batched_task`` steps many simulations at once (:mod:`domains.common.batched`).
 :class:`Domain` states this as a runtime-checkable ``typing.Protocol``;
 :func:`check_domain` refuses a module that breaks it, naming what is wrong.
 
@@ -101,6 +102,10 @@ def contract_problems(module: Any) -> list[str]:
     for name in ("load", "raw_descriptor"):
         if name in get and not callable(get[name]):
             wrong(name, "callable")
+    batched = getattr(module, "batched_task", None)
+    if batched is not None and not callable(batched):
+        problems.append(f"batched_task is {type(batched).__name__}, not callable "
+                        f"(it is optional: docs/domains.md)")
     if "SUITE" in get:
         suite = get["SUITE"]
         if not isinstance(suite, Mapping) or not suite:

@@ -21,8 +21,9 @@ Choices the paper leaves open are documented where they are made and in docs/hex
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import mujoco as mj
@@ -49,6 +50,7 @@ __all__ = [
     "GRID_X",
     "GRID_Y",
     "JUMP_HEIGHT",
+    "MeasurementIndices",
     "NETWORK",
     "N_SUB_STEPS",
     "OBSERVATION_SIZE",
@@ -63,11 +65,13 @@ __all__ = [
     "Physics",
     "RewardReading",
     "Walk",
+    "batched_task",
     "get_model_and_assets",
     "load",
     "make_physics",
     "raw_descriptor",
     "resolve_terrain",
+    "scan_terrain_contacts",
     "reward_reading",
 ]
 
@@ -153,6 +157,55 @@ def raw_descriptor(behavior: np.ndarray) -> np.ndarray:
     return behavior.mean(axis=0)
 
 
+@dataclasses.dataclass(frozen=True)
+class MeasurementIndices:
+    """Where :class:`Physics`' measurements read MuJoCo's arrays: the same in every model
+    of the domain (the terrain moves boxes, it adds none).
+
+    Attributes:
+        torso_body: Body id of the torso.
+        torso_geom: Geom id of the body plate.
+        qpos_adr: ``qpos`` address of each of the 18 joints, in action order.
+        sensor_idx: ``sensordata`` indices of the joints' force and torque sensors,
+            (18 x 6) flattened in :meth:`Physics.joint_wrenches`' order.
+        link_bodies: Body moved by each joint, in action order.
+        terrain_geoms: Per geom, whether it is terrain.
+        leg_of_geom: Per geom, the leg it belongs to, or -1.
+        floor_z: Height of the floor (where no terrain ray hits).
+        ray_group: The geom-group mask of the terrain rays.
+    """
+
+    torso_body: int
+    torso_geom: int
+    qpos_adr: np.ndarray
+    sensor_idx: np.ndarray
+    link_bodies: np.ndarray
+    terrain_geoms: tuple[bool, ...]
+    leg_of_geom: tuple[int, ...]
+    floor_z: float
+    ray_group: np.ndarray
+
+
+def scan_terrain_contacts(data: Any, *, terrain: Sequence[bool], leg_of: Sequence[int],
+                          torso: int) -> tuple[np.ndarray, bool]:
+    """The legs touching the terrain (6,) and whether the body plate does, from the
+    contacts of ``data`` (an ``MjData``); ``terrain``, ``leg_of`` and ``torso`` as in
+    :class:`MeasurementIndices`. Shared by :class:`Physics` and the batched task."""
+    legs = np.zeros(hexapod_model.NUM_LEGS)
+    body = False
+    # A plain loop: a step has a handful of contacts, fewer than numpy's overhead.
+    for g1, g2 in data.contact.geom[: data.ncon].tolist():
+        if terrain[g1]:
+            g1, g2 = g2, g1
+        elif not terrain[g2]:
+            continue
+        if leg_of[g1] >= 0:
+            legs[leg_of[g1]] = 1.0
+        elif g1 == torso:
+            body = True
+    return legs, body
+
+
 class Physics(mujoco.Physics):
     """Hexapod physics with the measurements the task needs.
 
@@ -212,6 +265,16 @@ class Physics(mujoco.Physics):
         self._terrain_list = self._is_terrain.tolist()
         self._leg_list = self._geom_leg.tolist()
         self._pnt = np.zeros(3)
+
+    @property
+    def indices(self) -> MeasurementIndices:
+        """Where the measurements read MuJoCo's arrays (for the batched task)."""
+        return MeasurementIndices(
+            torso_body=self._torso_body, torso_geom=self._torso_geom,
+            qpos_adr=self._qpos_adr.copy(), sensor_idx=self._sensor_idx.copy(),
+            link_bodies=self._link_bodies.copy(), terrain_geoms=tuple(self._terrain_list),
+            leg_of_geom=tuple(self._leg_list), floor_z=self._floor_z,
+            ray_group=self._group.copy())
 
     # --- terrain -------------------------------------------------------------------------
     @property
@@ -307,22 +370,8 @@ class Physics(mujoco.Physics):
     def terrain_contacts(self) -> tuple[np.ndarray, bool]:
         """:meth:`leg_contacts` and :meth:`body_touches_terrain` from one pass over the
         contacts."""
-        d = self._d
-        legs = np.zeros(hexapod_model.NUM_LEGS)
-        body = False
-        if d.ncon:
-            # A plain loop: a step has a handful of contacts, fewer than numpy's overhead.
-            terrain, leg_of, torso = self._terrain_list, self._leg_list, self._torso_geom
-            for g1, g2 in d.contact.geom[: d.ncon].tolist():
-                if terrain[g1]:
-                    g1, g2 = g2, g1
-                elif not terrain[g2]:
-                    continue
-                if leg_of[g1] >= 0:
-                    legs[leg_of[g1]] = 1.0
-                elif g1 == torso:
-                    body = True
-        return legs, body
+        return scan_terrain_contacts(self._d, terrain=self._terrain_list,
+                                     leg_of=self._leg_list, torso=self._torso_geom)
 
     def leg_contacts(self) -> np.ndarray:
         """1.0 for each leg any of whose links touches the terrain, else 0.0 (6,)."""
@@ -617,6 +666,14 @@ def walk(*, scenario: str | Scenario = "N", random: int | np.random.RandomState 
     kwargs = {"time_limit": EPISODE_STEPS * CONTROL_TIMESTEP, "n_sub_steps": N_SUB_STEPS}
     kwargs.update(environment_kwargs or {})
     return control.Environment(physics, task, **kwargs)
+
+
+def batched_task(batch: Any, envs: Any) -> Any:
+    """The batched twin of :class:`Walk`: the same steps over the simulations of a
+    ``mujoco.batch.Batch`` (:mod:`domains.common.batched`)."""
+    from domains.hexapod.batched import BatchedWalk  # imports this module
+
+    return BatchedWalk(batch, envs)
 
 
 def load(task_name: str = "walk", *, scenario: str | Scenario = "N",

@@ -50,6 +50,7 @@ __all__ = [
     "Physics",
     "UnknownScenarioError",
     "Walk",
+    "batched_task",
     "get_model_and_assets",
     "load",
     "raw_descriptor",
@@ -320,6 +321,14 @@ def walk(*, scenario: str | Scenario = "N", random: int | np.random.RandomState 
     physics = Physics.from_xml_string(*get_model_and_assets(scenario))
     task = Walk(random=random, **task_kwargs)
     return control.Environment(physics, task, n_sub_steps=N_SUB_STEPS, **environment_kwargs)
+
+
+def batched_task(batch: Any, envs: Any) -> Any:
+    """The batched twin of :class:`Walk`: the same steps over the simulations of a
+    ``mujoco.batch.Batch`` (:mod:`domains.common.batched`)."""
+    from domains.walker2d.batched import BatchedWalk  # imports this module
+
+    return BatchedWalk(batch, envs)
 
 
 def load(task_name: str = "walk", *, scenario: str | Scenario = "N",

@@ -23,12 +23,12 @@ from typing import Any
 import numpy as np
 import torch
 from dm_control.rl import control
-from dm_control.rl.control import PhysicsError
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import DMControlWrapper, DoubleToFloat, EnvBase, TransformedEnv
 
 from domains.common import Scenario, load_domain
+from mmprl_rl.sim.batch import BatchSimulator, SerialSimulator, make_simulator
 from mmprl_rl.sim.seeding import simulation_seed
 
 __all__ = [
@@ -145,13 +145,16 @@ class BatchedDomainEnv(EnvBase):
         env_factory: Optional ``f(i) -> control.Environment`` replacing the domain's
             ``load`` (for users' own variants); each task needs its own ``RandomState``,
             reseeded in place.
+        batched: Step the simulations as one native ``mujoco.batch.Batch``
+            (:class:`~mmprl_rl.sim.batch.BatchSimulator`, the same episodes bit for bit);
+            ``None``: wherever the domain allows it, ``False``: one by one.
         **task_kwargs: Passed on to the domain's ``load``.
     """
 
     def __init__(self, domain: str, num_envs: int, *, scenario: str | Scenario = "N",
                  seed: int | None = None, seed_index: int = 0, task: str = "walk",
                  env_factory: Callable[[int], control.Environment] | None = None,
-                 **task_kwargs: Any) -> None:
+                 batched: bool | None = None, **task_kwargs: Any) -> None:
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if int(seed_index) < 0:
@@ -168,6 +171,9 @@ class BatchedDomainEnv(EnvBase):
         self.scenario = scenario
         self.envs = [env_factory(i) for i in range(int(num_envs))]
         self.physics_errors = 0
+        self.batched = batched
+        self._simulator: BatchSimulator | SerialSimulator | None = None
+        self._obs: np.ndarray | None = None
         if len({id(env.task.random) for env in self.envs}) < len(self.envs):
             raise ValueError("BatchedDomainEnv: the simulations' tasks share a RandomState; "
                              "give each task its own (env_factory)")
@@ -210,57 +216,55 @@ class BatchedDomainEnv(EnvBase):
         return count
 
     # -- stepping ---------------------------------------------------------------------
-    @staticmethod
-    def _obs_arrays(observation: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
-        return (observation["observation"], observation["behavior"],
-                np.asarray(observation["x_position"]).reshape(1))
+    @property
+    def simulator(self) -> BatchSimulator | SerialSimulator:
+        """The simulator that steps :attr:`envs` (:func:`~mmprl_rl.sim.batch.make_simulator`:
+        one native batch where the domain has a batched task), made on first use."""
+        if self._simulator is None:
+            self._simulator = make_simulator(self.envs, load_domain(self.domain),
+                                             batched=self.batched)
+        return self._simulator
 
-    def _pack(self, rows: list[tuple[np.ndarray, ...]]) -> dict[str, torch.Tensor]:
-        obs, beh, xpos = (np.stack(col) for col in zip(*rows, strict=True))
-        return {"observation": torch.as_tensor(obs, dtype=torch.float32),
-                "behavior": torch.as_tensor(beh, dtype=torch.float64),
-                "x_position": torch.as_tensor(xpos, dtype=torch.float64)}
+    def _pack(self) -> dict[str, torch.Tensor]:
+        return {"observation": torch.as_tensor(self._obs, dtype=torch.float32),
+                "behavior": torch.as_tensor(self._behavior.copy(), dtype=torch.float64),
+                "x_position": torch.as_tensor(self._x.copy(), dtype=torch.float64)}
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDict:
         n = len(self.envs)
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict.get("_reset").reshape(n).cpu().numpy()
-        if mask is None or not hasattr(self, "_last_rows"):
+        if mask is None or self._obs is None:
             mask = np.ones(n, dtype=bool)
-            self._last_rows = [None] * n
-        for i in np.flatnonzero(mask):
-            self._last_rows[i] = self._obs_arrays(self.envs[i].reset().observation)
-        out = self._pack(self._last_rows)
+        ids = np.flatnonzero(mask)
+        first = self.simulator.reset(ids)
+        if self._obs is None:
+            spec = first[0]
+            self._obs = np.zeros((n, len(spec["observation"])))
+            self._behavior = np.zeros((n, len(spec["behavior"])))
+            self._x = np.zeros((n, 1))
+        for i, o in zip(ids.tolist(), first, strict=True):
+            self._obs[i] = o["observation"]
+            self._behavior[i] = o["behavior"]
+            self._x[i, 0] = np.asarray(o["x_position"]).reshape(-1)[0]
         false = torch.zeros((n, 1), dtype=torch.bool)
-        return TensorDict({**out, "done": false, "terminated": false.clone(),
+        return TensorDict({**self._pack(), "done": false, "terminated": false.clone(),
                            "truncated": false.clone()}, batch_size=self.batch_size)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDict:
         actions = tensordict.get("action").detach().cpu().numpy().astype(np.float64)
         n = len(self.envs)
-        reward = np.zeros((n, 1), dtype=np.float32)
-        terminated = np.zeros((n, 1), dtype=bool)
-        truncated = np.zeros((n, 1), dtype=bool)
-        for i, env in enumerate(self.envs):
-            try:
-                ts = env.step(actions[i])
-            except PhysicsError:
-                # a fall at the last finite state; the collector resets this simulation
-                self.physics_errors += 1
-                terminated[i, 0] = True
-                continue
-            reward[i, 0] = ts.reward
-            self._last_rows[i] = self._obs_arrays(ts.observation)
-            if ts.last():
-                # dm_control: discount 0 means a true termination, 1 a time limit.
-                if ts.discount == 0.0:
-                    terminated[i, 0] = True
-                else:
-                    truncated[i, 0] = True
-        out = self._pack(self._last_rows)
-        term = torch.as_tensor(terminated)
-        trunc = torch.as_tensor(truncated)
-        return TensorDict({**out, "reward": torch.as_tensor(reward), "terminated": term,
-                           "truncated": trunc, "done": term | trunc},
+        result = self.simulator.step(np.arange(n), actions)
+        ok, out = ~result.diverged, result.step
+        # a diverged simulation: a fall at its last finite state; the collector resets it
+        self.physics_errors += int(result.diverged.sum())
+        self._obs[ok] = out.observation[ok]
+        self._behavior[ok] = out.behavior[ok]
+        self._x[ok, 0] = out.x_position[ok]
+        reward = np.where(ok, out.reward, 0.0).astype(np.float32)[:, None]
+        term = torch.as_tensor((result.terminated | result.diverged)[:, None])
+        trunc = torch.as_tensor((result.truncated & ok)[:, None])
+        return TensorDict({**self._pack(), "reward": torch.as_tensor(reward),
+                           "terminated": term, "truncated": trunc, "done": term | trunc},
                           batch_size=self.batch_size)

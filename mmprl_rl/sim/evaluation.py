@@ -33,16 +33,17 @@ from types import ModuleType
 import numpy as np
 import torch
 from dm_control.rl import control
-from dm_control.rl.control import PhysicsError
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torch.func import functional_call
 
 from mmprl_rl.agents.batched import BatchedActor, to_compute_layout
 from mmprl_rl.networks import ActorNet
+from mmprl_rl.sim.batch import make_simulator
 
-__all__ = ["EvaluationResult", "StackedActor", "evaluate_actors",
-           "MedianJob", "evaluate_median_episodes", "evaluate_median_jobs", "median_episode"]
+__all__ = ["EvaluationResult", "StackedActor", "concatenate_results", "evaluate_actors",
+           "MedianJob", "evaluate_median_episodes", "evaluate_median_jobs", "median_episode",
+           "median_results", "result_rows"]
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,7 @@ def evaluate_actors(
     *,
     max_steps: int | None = None,
     transitions: bool = False,
+    batched: bool | None = None,
 ) -> EvaluationResult:
     """Runs each of ``k`` actors for one episode in its own simulation.
 
@@ -156,6 +158,9 @@ def evaluate_actors(
             evaluated episodes). The last transition of an episode is ``done``; it is
             ``terminated`` only for a fall the task ends (a diverged simulation's episode
             ends at its last finite state, as a truncation).
+        batched: Step the simulations as one ``mujoco.batch.Batch`` in native threads
+            (:class:`~mmprl_rl.sim.batch.BatchSimulator`, the same episodes bit for bit);
+            ``None``: wherever the domain allows it, ``False``: one by one.
 
     Returns:
         The per-actor :class:`EvaluationResult`. A simulation that diverges during the
@@ -175,51 +180,47 @@ def evaluate_actors(
         actor_params = actor_params.get("module")
     policy = StackedActor(net, actor_params)
     max_steps = int(max_steps or domain.EPISODE_STEPS)
-    obs = []
-    x0 = np.zeros(k)
-    reset_behaviors = []
-    for i, env in enumerate(envs):
-        o = env.reset().observation
-        obs.append(o["observation"])
-        reset_behaviors.append(np.asarray(o["behavior"], dtype=np.float64))
-        x0[i] = float(np.asarray(o["x_position"]).reshape(-1)[0])
+    sim = make_simulator(envs, domain, batched=batched)
+    first = sim.reset()
+    obs_arr = np.stack([o["observation"] for o in first]).astype(np.float64)
+    reset_behaviors = [np.asarray(o["behavior"], dtype=np.float64) for o in first]
+    x0 = np.array([float(np.asarray(o["x_position"]).reshape(-1)[0]) for o in first])
     x_last = x0.copy()
     active = np.ones(k, dtype=bool)
     steps = np.zeros(k, dtype=np.int64)
     returns = np.zeros(k)
     terminated = np.zeros(k, dtype=bool)
     diverged = np.zeros(k, dtype=bool)
-    behaviors: list[list[np.ndarray]] = [[] for _ in range(k)]
-    obs_arr = np.stack(obs)
+    behaviors = np.zeros((k, max_steps, len(reset_behaviors[0])))
     record = _Recorder(k, max_steps, obs_arr.shape[1]) if transitions else None
     for _ in range(max_steps):
-        if not active.any():
+        ids = np.flatnonzero(active)
+        if not len(ids):
             break
         actions = policy(torch.as_tensor(obs_arr, dtype=torch.float32)).numpy()
         if record is not None:
-            record.before(np.flatnonzero(active), steps, obs_arr, actions)
-        for i in np.flatnonzero(active):
-            try:
-                ts = envs[i].step(actions[i].astype(np.float64))
-            except PhysicsError:
-                # a fall at the last finite state; the env is reset by its next user
-                active[i] = False
-                terminated[i] = diverged[i] = True
-                continue
-            o = ts.observation
-            obs_arr[i] = o["observation"]
-            behaviors[i].append(np.asarray(o["behavior"], dtype=np.float64))
-            x_last[i] = float(np.asarray(o["x_position"]).reshape(-1)[0])
-            returns[i] += float(ts.reward)
-            if record is not None:
-                record.after(i, steps[i], obs_arr[i], float(ts.reward),
-                             ts.last() and ts.discount == 0.0)
-            steps[i] += 1
-            if ts.last():
-                active[i] = False
-                terminated[i] = ts.discount == 0.0
-    raw = np.stack([domain.raw_descriptor(np.stack(b if b else [reset_behaviors[i]]))
-                    for i, b in enumerate(behaviors)])
+            record.before(ids, steps, obs_arr, actions)
+        result = sim.step(ids, actions[ids].astype(np.float64))
+        # a diverged simulation ends as a fall at its last finite state; its env is reset
+        # by its next user
+        lost = ids[result.diverged]
+        active[lost] = False
+        terminated[lost] = diverged[lost] = True
+        ok = ~result.diverged
+        rows, out = ids[ok], result.step
+        obs_arr[rows] = out.observation[ok]
+        behaviors[rows, steps[rows]] = out.behavior[ok]
+        x_last[rows] = out.x_position[ok]
+        returns[rows] += out.reward[ok]
+        if record is not None:
+            record.after(rows, steps[rows], obs_arr[rows], out.reward[ok],
+                         result.terminated[ok])
+        steps[rows] += 1
+        ended = result.terminated[ok] | result.truncated[ok]
+        active[rows[ended]] = False
+        terminated[rows[ended]] = result.terminated[ok][ended]
+    raw = np.stack([domain.raw_descriptor(behaviors[i, :n] if n else reset_behaviors[i][None])
+                    for i, n in enumerate(steps.tolist())])
     return EvaluationResult(performance=x_last - x0, raw_descriptor=raw,
                             episode_return=returns, steps=steps, terminated=terminated,
                             diverged=diverged,
@@ -244,11 +245,11 @@ class _Recorder:
         self.obs[rows, steps[rows]] = obs[rows]
         self.action[rows, steps[rows]] = actions[rows]
 
-    def after(self, i: int, step: int, next_obs: np.ndarray, reward: float,
-              terminal: bool) -> None:
-        self.next_obs[i, step] = next_obs
-        self.reward[i, step] = reward
-        self.terminal[i, step] = terminal
+    def after(self, rows: np.ndarray, steps: np.ndarray, next_obs: np.ndarray,
+              reward: np.ndarray, terminal: np.ndarray) -> None:
+        self.next_obs[rows, steps] = next_obs
+        self.reward[rows, steps] = reward
+        self.terminal[rows, steps] = terminal
 
     def episodes(self, steps: np.ndarray) -> list[TensorDict]:
         out = []
@@ -330,7 +331,8 @@ class MedianJob:
     episodes: int
 
 
-def _rows(result: EvaluationResult, rows: np.ndarray | slice) -> EvaluationResult:
+def result_rows(result: EvaluationResult, rows: np.ndarray | slice) -> EvaluationResult:
+    """The episodes ``rows`` (indices or a slice) of ``result``, as a result of their own."""
     return EvaluationResult(
         performance=result.performance[rows], raw_descriptor=result.raw_descriptor[rows],
         episode_return=result.episode_return[rows], steps=result.steps[rows],
@@ -374,12 +376,40 @@ def evaluate_median_jobs(actor_template: nn.Module, jobs: Sequence[MedianJob],
                         for job in jobs])
     every = evaluate_actors(actor_template, params, [env for job in jobs for env in job.envs],
                             domain, transitions=transitions)
+    return median_results([(job.actor_params.batch_size[0], job.episodes) for job in jobs],
+                          every)
+
+
+def median_results(shapes: Sequence[tuple[int, int]], every: EvaluationResult
+                   ) -> list[tuple[EvaluationResult, EvaluationResult]]:
+    """Splits the episodes of a lockstep run of several jobs into ``(median, every)`` per
+    job, wherever the episodes ran.
+
+    Args:
+        shapes: ``(k, episodes)`` of each job: ``k`` actors of ``episodes`` episodes each.
+        every: The jobs' episodes in order, actor ``i`` of a job in its rows
+            ``i * episodes`` to ``(i + 1) * episodes - 1``.
+    """
     out, start = [], 0
-    for job in jobs:
-        k, n = job.actor_params.batch_size[0], len(job.envs)
-        own = _rows(every, slice(start, start + n))
-        rows = np.arange(k) * job.episodes + median_episode(
-            own.performance.reshape(k, job.episodes))
-        out.append((_rows(own, rows), own))
+    for k, episodes in shapes:
+        n = k * episodes
+        own = result_rows(every, slice(start, start + n))
+        rows = np.arange(k) * episodes + median_episode(own.performance.reshape(k, episodes))
+        out.append((result_rows(own, rows), own))
         start += n
     return out
+
+
+def concatenate_results(results: Sequence[EvaluationResult]) -> EvaluationResult:
+    """The episodes of several results, in order, as one."""
+    def cat(field: str) -> np.ndarray:
+        return np.concatenate([getattr(r, field) for r in results])
+
+    diverged = (None if any(r.diverged is None for r in results) else cat("diverged"))
+    transitions = (None if any(r.transitions is None for r in results)
+                   else [t for r in results for t in r.transitions])
+    return EvaluationResult(performance=cat("performance"),
+                            raw_descriptor=np.concatenate([r.raw_descriptor for r in results]),
+                            episode_return=cat("episode_return"), steps=cat("steps"),
+                            terminated=cat("terminated"), diverged=diverged,
+                            transitions=transitions)
