@@ -139,6 +139,10 @@ def test_ray_backend_gives_the_same_map_as_the_local_backend(tmp_path, local_ray
         assert len(set(backend.worker_pids())) == 2
         on_ray = QDLoop(config, out_dir=tmp_path / "ray", emitter=on(backend),
                         tensorboard=False)
+        if config.side_emitters:  # the children run on Ray actors too
+            from mmprl_rl.emitters.ray_offspring import RayOffspringEvaluator
+
+            assert isinstance(on_ray.emitter.evaluator, RayOffspringEvaluator)
         on_ray.run(progress=False)
     assert on_ray.map_updates == local.map_updates and on_ray.env_steps == local.env_steps
     assert_same_map(local.archive, on_ray.archive)
@@ -198,9 +202,12 @@ def checkpoint_after_three_rounds(config, out_dir, emitter=None):
 
 
 def test_a_checkpoint_resumes_on_any_backend_and_number_of_workers(tmp_path, local_ray):
-    """Agent i's state does not depend on its group: Ray (2 workers) -> local, Ray (2) ->
-    Ray (3), local -> Ray (2), each like the uninterrupted run."""
-    config = smoke()
+    """Agent i's state does not depend on its group, nor a child simulation's on its
+    worker: Ray (2 workers) -> local, Ray (2) -> Ray (3), local -> Ray (2), each like the
+    uninterrupted run, with iso+line children beside the agents."""
+    from mmprl_rl.emitters import IsoLineConfig
+
+    config = smoke().replace(side_emitters={"iso_line": IsoLineConfig(offspring=3)})
     whole = QDLoop(config, out_dir=tmp_path / "whole", tensorboard=False)
     whole.run(progress=False)
 
@@ -361,11 +368,15 @@ def cluster():
 
 @pytest.mark.slow
 def test_a_run_across_nodes_gives_the_same_map_as_the_local_backend(tmp_path, cluster):
-    config = smoke()
+    from mmprl_rl.emitters import IsoLineConfig
+
+    # three agent groups on the three nodes, and the children's simulations on three
+    # offspring workers beside them
+    config = smoke().replace(side_emitters={"iso_line": IsoLineConfig(offspring=4)})
     local = QDLoop(config, out_dir=tmp_path / "local", tensorboard=False)
     local.run(progress=False)
-    with RayBackend(config, num_workers=2) as backend:
-        assert len(set(backend.worker_nodes())) == 2, "one worker per one-CPU node"
+    with RayBackend(config, num_workers=3) as backend:
+        assert len(set(backend.worker_nodes())) == 3, "one worker per one-CPU node"
         across = QDLoop(config, out_dir=tmp_path / "across", emitter=on(backend),
                         tensorboard=False)
         across.run(progress=False)

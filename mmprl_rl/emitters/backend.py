@@ -141,6 +141,12 @@ class AgentsEmitter(Emitter):
         self.network_config = run_network(run)
         self.backend = make_backend(run, backend=backend)
 
+    def offspring_evaluator(self, run: RunConfig, simulations: Mapping[str, int]) -> Any:
+        """The backend's evaluator of side emitters' offspring, or None for one in the
+        loop's process (:func:`~mmprl_rl.qd.group.make_offspring_evaluator`)."""
+        offer = getattr(self.backend, "offspring_evaluator", None)
+        return offer(run, simulations) if callable(offer) else None
+
     def close(self) -> None:
         """Closes the backend."""
         self.backend.close()

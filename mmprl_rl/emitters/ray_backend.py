@@ -58,6 +58,7 @@ from tensordict import TensorDictBase
 from mmprl_rl.emitters.local_backend import agent_states
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates
+from mmprl_rl.sim.batch import SIM_THREADS_ENV
 
 __all__ = ["WORKER_NICENESS_ENV", "RayBackend", "agent_groups"]
 
@@ -157,6 +158,11 @@ class _AgentGroup:
     def __init__(self, config: dict[str, Any], agents: list[int], torch_threads: int,
                  plugins: Sequence[str]) -> None:
         torch.set_num_threads(int(torch_threads))
+        # the batched simulator steps on this actor's CPUs, not on every CPU of the node
+        import ray
+
+        cpus = ray.get_runtime_context().get_assigned_resources().get("CPU", 1.0)
+        os.environ.setdefault(SIM_THREADS_ENV, str(max(1, int(cpus))))
         from mmprl_rl.plugins import import_plugin
 
         for plugin in plugins:
@@ -259,6 +265,7 @@ class RayBackend:
                                        max_task_retries=0)(_AgentGroup)
         self._workers = [self._spawn(g) for g in range(len(self.groups))]
         self._saved: list[Any] = [None] * len(self.groups)  # object refs, last checkpoint
+        self._evaluators: list[Any] = []
 
     def _spawn(self, g: int) -> Any:
         config, threads, plugins = self._worker_args
@@ -351,6 +358,18 @@ class RayBackend:
         self._call_all("load_state_dict", [(ref,) for ref in refs])
         self._saved = refs
 
+    def offspring_evaluator(self, run: RunConfig, simulations: Mapping[str, int]) -> Any:
+        """Side emitters' offspring evaluated on as many Ray actors as agent groups
+        (:class:`~mmprl_rl.emitters.ray_offspring.RayOffspringEvaluator`); closed with
+        this backend."""
+        from mmprl_rl.emitters.ray_offspring import RayOffspringEvaluator
+
+        evaluator = RayOffspringEvaluator(run, simulations, ray=self._ray,
+                                          num_workers=len(self._workers),
+                                          plugins=self._worker_args[2])
+        self._evaluators.append(evaluator)
+        return evaluator
+
     def worker_pids(self) -> list[int]:
         """Process id of each worker (on its own node), in group order."""
         return self._call_all("pid", [()] * len(self._workers))[0]
@@ -368,6 +387,9 @@ class RayBackend:
                 pass
             self._ray.kill(worker)
         self._workers = []
+        for evaluator in getattr(self, "_evaluators", []):
+            evaluator.close()
+        self._evaluators = []
         if self._owns_ray and self._ray.is_initialized():
             self._ray.shutdown()
         self._stop_watchdog()

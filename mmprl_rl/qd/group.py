@@ -19,20 +19,26 @@ the timing or the backend.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Mapping
+from collections.abc import Collection, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import torch
 from tensordict import TensorDictBase
 
 from domains.common import load_domain
 from mmprl_rl.networks import build_actor, run_network
 from mmprl_rl.qd.emitter import Candidates, Emitter, Offspring, OffspringEmitter
 from mmprl_rl.sim.envs import BatchedDomainEnv, restore_simulation_rngs, simulation_rngs
-from mmprl_rl.sim.evaluation import MedianJob, evaluate_median_jobs
+from mmprl_rl.sim.evaluation import (
+    EvaluationResult,
+    concatenate_results,
+    evaluate_actors,
+    median_results,
+)
 from mmprl_rl.sim.seeding import simulation_seed
 
 if TYPE_CHECKING:
@@ -49,6 +55,10 @@ class OffspringEvaluator:
     name (:func:`~mmprl_rl.sim.seeding.simulation_seed`), so an emitter's episodes do not
     depend on the others; one lockstep run costs about as much as its longest episode,
     whatever the number of simulations (:func:`~mmprl_rl.sim.evaluation.evaluate_median_jobs`).
+    Policy ``i`` of an emitter runs its episodes in that emitter's simulations
+    ``i * episodes`` to ``(i + 1) * episodes - 1``; where those simulations live is
+    :meth:`run_episodes`' business (here: this process; on the Ray backend's workers:
+    :class:`~mmprl_rl.emitters.ray_offspring.RayOffspringEvaluator`).
 
     Args:
         run: The run (its domain, scenario, task and networks).
@@ -56,12 +66,17 @@ class OffspringEvaluator:
     """
 
     def __init__(self, run: RunConfig, simulations: Mapping[str, int]) -> None:
-        self.domain = load_domain(run.domain)
         self.actor_template = build_actor(run_network(run))
-        self.envs = {name: BatchedDomainEnv(run.domain, int(n), scenario=run.scenario,
-                                            seed=simulation_seed(run.seed, name),
-                                            **run.task_kwargs).envs
-                     for name, n in simulations.items() if n > 0}
+        self.simulations = {name: int(n) for name, n in simulations.items() if n > 0}
+        self.domain = load_domain(run.domain)
+        self.envs = self._make_simulations(run)
+
+    def _make_simulations(self, run: RunConfig) -> dict[str, list[Any]]:
+        """Every emitter's simulations, in this process."""
+        return {name: BatchedDomainEnv(run.domain, n, scenario=run.scenario,
+                                       seed=simulation_seed(run.seed, name),
+                                       **run.task_kwargs).envs
+                for name, n in self.simulations.items()}
 
     def evaluate(self, offspring: Mapping[str, Offspring], *, transitions: bool = False
                  ) -> tuple[dict[str, Candidates], list[TensorDictBase]]:
@@ -71,29 +86,38 @@ class OffspringEvaluator:
         Raises:
             ValueError: If an emitter proposes more policies than its simulations hold.
         """
-        jobs = []
+        parts = []
         for name, batch in offspring.items():
-            envs = self.envs.get(name, [])
             needed = len(batch) * batch.episodes
-            if needed > len(envs):
+            if needed > self.simulations.get(name, 0):
                 raise ValueError(f"emitter {name!r} proposed {len(batch)} policies of "
                                  f"{batch.episodes} episodes, but declared "
-                                 f"{len(envs)} simulations (its `simulations`)")
-            jobs.append(MedianJob(batch.snapshots["actor"], envs[:needed], batch.episodes))
-        results = evaluate_median_jobs(self.actor_template, jobs, self.domain,
-                                       transitions=transitions) if jobs else []
+                                 f"{self.simulations.get(name, 0)} simulations (its "
+                                 f"`simulations`)")
+            parts.append((name, batch.snapshots["actor"].repeat_interleave(batch.episodes,
+                                                                            dim=0)))
+        every = self.run_episodes(parts, transitions=transitions) if parts else []
+        results = median_results([(len(b), b.episodes) for b in offspring.values()],
+                                 concatenate_results(every)) if parts else []
         out, episodes = {}, []
-        for (name, batch), (median, every) in zip(offspring.items(), results, strict=True):
+        for (name, batch), (median, own) in zip(offspring.items(), results, strict=True):
             n = len(batch)
             out[name] = Candidates(
                 snapshots=batch.snapshots, performance=median.performance,
                 raw_descriptor=median.raw_descriptor, episode_return=median.episode_return,
-                env_steps=int(every.steps.sum()), agent_id=np.full(n, -1, dtype=np.int64),
+                env_steps=int(own.steps.sum()), agent_id=np.full(n, -1, dtype=np.int64),
                 iteration=np.broadcast_to(np.asarray(batch.iteration, np.int64), (n,)).copy(),
                 from_map=n if batch.from_map is None else int(batch.from_map),
-                train_stats={"physics_errors": float(every.physics_errors)})
-            episodes += every.transitions or []
+                train_stats={"physics_errors": float(own.physics_errors)})
+            episodes += own.transitions or []
         return out, episodes
+
+    def run_episodes(self, parts: Sequence[tuple[str, TensorDictBase]], *,
+                     transitions: bool) -> list[EvaluationResult]:
+        """One episode per row of each ``(name, actor params)`` part, row ``j`` in that
+        emitter's simulation ``j``: here, all parts in one lockstep run."""
+        return [evaluate_parts(self.actor_template, self.domain, self.envs, parts,
+                               transitions=transitions)]
 
     def state_dict(self) -> dict[str, Any]:
         """Every simulation's RNG, per emitter."""
@@ -105,12 +129,28 @@ class OffspringEvaluator:
         Raises:
             ValueError: If the checkpoint's emitters ran in other simulations.
         """
-        if set(state) != set(self.envs):
-            raise ValueError(f"checkpoint evaluates offspring of {sorted(state)}, this run "
-                             f"of {sorted(self.envs)}")
+        self._check_emitters(state)
         for name, envs in self.envs.items():
             restore_simulation_rngs(envs, state[name], what=f"evaluates {name!r}'s offspring",
                                     settings=f"side_emitters.{name}")
+
+    def _check_emitters(self, state: Mapping[str, Any]) -> None:
+        if set(state) != set(self.simulations):
+            raise ValueError(f"checkpoint evaluates offspring of {sorted(state)}, this run "
+                             f"of {sorted(self.simulations)}")
+
+    def close(self) -> None:
+        """Releases what the evaluator holds (nothing here)."""
+
+
+def evaluate_parts(actor_template: Any, domain: Any, envs: Mapping[str, Sequence[Any]],
+                   parts: Sequence[tuple[str, TensorDictBase]], *, transitions: bool
+                   ) -> EvaluationResult:
+    """One lockstep run of every ``(name, actor params)`` part, row ``j`` of a part in
+    ``envs[name][j]`` (the one-process evaluator's and each Ray offspring worker's)."""
+    params = torch.cat([rows for _, rows in parts])
+    sims = [env for name, rows in parts for env in envs[name][:len(rows)]]
+    return evaluate_actors(actor_template, params, sims, domain, transitions=transitions)
 
 
 class EmitterGroup(Emitter):
@@ -135,7 +175,8 @@ class EmitterGroup(Emitter):
         proposers = {n: e for n, e in self.emitters.items() if isinstance(e, OffspringEmitter)}
         self._proposers = proposers
         self._own = [n for n in self.emitters if n not in proposers]
-        self.evaluator = (OffspringEvaluator(run, {n: e.simulations for n, e in proposers.items()})
+        self.evaluator = (make_offspring_evaluator(run, first, {n: e.simulations
+                                                                 for n, e in proposers.items()})
                           if proposers else None)
         self._observers = [e for e in self.emitters.values() if e.observes_episodes]
         self._pool = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="emitters")
@@ -227,12 +268,24 @@ class EmitterGroup(Emitter):
         return out
 
     def close(self) -> None:
-        """Closes the emitters the group owns (and its thread)."""
+        """Closes the emitters the group owns (and its thread and evaluator)."""
         if self._pool is not None:
             self._pool.shutdown(wait=True)
+        if self.evaluator is not None:
+            self.evaluator.close()
         for name, emitter in self.emitters.items():
             if name in self._owned:
                 emitter.close()
+
+
+def make_offspring_evaluator(run: RunConfig, main: Emitter, simulations: Mapping[str, int]
+                             ) -> OffspringEvaluator:
+    """The evaluator of the round's offspring: the main emitter's own where it offers one
+    (``main.offspring_evaluator(run, simulations)``: the Ray backend's, on its workers),
+    else one in this process."""
+    offer = getattr(main, "offspring_evaluator", None)
+    evaluator = offer(run, simulations) if callable(offer) else None
+    return evaluator if evaluator is not None else OffspringEvaluator(run, simulations)
 
 
 def build_side_emitters(run: RunConfig) -> dict[str, Emitter]:
