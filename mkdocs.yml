@@ -22,6 +22,7 @@ nav:
   - Results: results.md
   - Experiment history: history.md
   - Failure behaviour: failures.md
+  - Checkpoint bytes: checkpoints.md
   - API reference: api.md
 plugins:
   - search

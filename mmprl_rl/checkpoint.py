@@ -237,11 +237,12 @@ def append_metrics_rows(path: str | os.PathLike, rows: Sequence[Mapping[str, Any
 
 
 def truncate_metrics(path: str | os.PathLike, *, last_round: int,
-                     fieldnames: Sequence[str]) -> None:
-    """Drops the rows after ``last_round`` (a resumed run logs them again, identically)."""
+                     fieldnames: Sequence[str]) -> list[int]:
+    """Drops the rows after ``last_round`` (a resumed run logs them again, identically)
+    and any row cut short; returns the rounds of the rows kept."""
     path = Path(path)
     if not path.exists():
-        return
+        return []
     with open(path, newline="") as handle:
         rows = [r for r in csv.DictReader(handle) if _round_of(r) <= last_round]
     text = io.StringIO(newline="")
@@ -249,6 +250,7 @@ def truncate_metrics(path: str | os.PathLike, *, last_round: int,
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_file(path, lambda handle: handle.write(text.getvalue().encode()))
+    return [int(_round_of(r)) for r in rows]
 
 
 def _round_of(row: Mapping[str, Any]) -> float:
@@ -271,14 +273,16 @@ def latest_checkpoint(root: str | os.PathLike) -> Path | None:
 
 
 def write_checkpoint_dir(root: str | os.PathLike, name: str, fill: Callable[[Path], Any],
-                         info: Mapping[str, Any]) -> Path:
+                         info: Mapping[str, Any], *, keep: Collection[str] = ()) -> Path:
     """Writes checkpoint ``root/name`` and only then points ``root/latest.json`` to it.
 
     ``fill(directory)`` writes the checkpoint's files; the directory is written with
     :func:`atomic_write_dir`, then the pointer is replaced atomically with ``info``
     plus ``{"dir": name}``, then every other checkpoint directory in ``root`` is deleted
-    (``root`` holds the checkpoints alone). A crash at any moment leaves a complete
-    checkpoint in force, and what a crash leaves goes with the next checkpoint.
+    (``root`` holds the checkpoints alone, and the directories named in ``keep``: the
+    row files the checkpoints share, :mod:`mmprl_rl.checkpoint_rows`). A crash at any
+    moment leaves a complete checkpoint in force, and what a crash leaves goes with the
+    next checkpoint.
     """
     root = Path(root)
     target = atomic_write_dir(root / name, fill)
@@ -287,7 +291,8 @@ def write_checkpoint_dir(root: str | os.PathLike, name: str, fill: Callable[[Pat
     # (written but never pointed to, or half deleted); hidden temporaries are
     # remove_debris's
     for other in root.iterdir():
-        if other.is_dir() and other.name != target.name and not other.name.startswith("."):
+        if (other.is_dir() and other.name != target.name and not other.name.startswith(".")
+                and other.name not in keep):
             shutil.rmtree(other, ignore_errors=True)
     return target
 
@@ -317,16 +322,31 @@ def write_file_record(path: Path) -> None:
     atomic_write_json(file_record(path), path.with_name(path.name + ".json"))
 
 
-def verify_file_record(path: Path) -> None:
-    """Checks ``path`` against :func:`write_file_record`'s record, if there is one.
+def verify_file_record(path: Path, *, required: bool = False) -> None:
+    """Checks ``path`` against :func:`write_file_record`'s record.
+
+    Args:
+        path: The file.
+        required: Refuse a missing record (its writer always writes one); otherwise a
+            file without a record (written before records existed) passes.
 
     Raises:
-        CheckpointError: The size or CRC-32 differs (the message names the file).
+        CheckpointError: The record is missing (with ``required``) or unreadable, or the
+            size or CRC-32 differs (the message names the file).
     """
     record_path = path.with_name(path.name + ".json")
     if not record_path.is_file():
+        if required:
+            raise CheckpointError(f"checkpoint file {str(path)!r} has lost its size/CRC-32 "
+                                  f"record {record_path.name!r} (deleted or moved): it "
+                                  f"cannot be checked, so it is not loaded")
         return
-    record = json.loads(record_path.read_text())
+    try:
+        record = json.loads(record_path.read_text())
+        record = {"bytes": int(record["bytes"]), "crc32": int(record["crc32"])}
+    except (ValueError, KeyError, TypeError, OSError) as err:
+        raise CheckpointError(f"checkpoint record {str(record_path)!r} is unreadable "
+                              f"({type(err).__name__}): corrupted since it was saved") from None
     now = file_record(path)
     if now["bytes"] != record["bytes"] or now["crc32"] != record["crc32"]:
         raise CheckpointError(f"checkpoint file {str(path)!r} fails its size/CRC-32 check "

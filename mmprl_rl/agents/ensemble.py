@@ -56,6 +56,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
+from torchrl.data import ReplayBuffer
 
 from mmprl_rl.agents.batched import (
     BatchedActor,
@@ -83,6 +84,7 @@ from mmprl_rl.agents.noise import ScheduledGaussianNoise
 from mmprl_rl.agents.numerics import flush_denormal
 from mmprl_rl.agents.per_agent_adam import PerAgentAdam
 from mmprl_rl.agents.replay import agent_replay_buffer, extend_quietly
+from mmprl_rl.checkpoint_rows import RingRows
 from mmprl_rl.networks import NetworkConfig
 
 __all__ = ["DDPGEnsemble", "join_state_dicts", "split_state_dict"]
@@ -614,7 +616,7 @@ class DDPGEnsemble:
             "replay_rng": [g.get_state() for g in self.replay_generators],
             **({"target_noise_rng": [g.get_state() for g in self.target_noise_generators]}
                if self.td3 else {}),
-            "replays": [rb.state_dict() for rb in self.replays] if include_replay else None,
+            "replays": [_replay_state(rb) for rb in self.replays] if include_replay else None,
             "counters": {"env_steps": self.env_steps.clone(), "episodes": self.episodes.clone(),
                          "updates": self.updates, "blocks": self.blocks},
         }
@@ -653,6 +655,19 @@ class DDPGEnsemble:
         self.episodes.copy_(counters["episodes"])
         self.updates = int(counters["updates"])
         self.blocks = int(counters["blocks"])
+
+
+def _replay_state(buffer: ReplayBuffer) -> dict[str, Any]:
+    """``buffer.state_dict()`` with its transitions as a
+    :class:`~mmprl_rl.checkpoint_rows.RingRows`, so that a run's checkpoint appends only
+    the transitions written since the previous one (TorchRL loads it as the plain dict
+    of columns it is)."""
+    state = buffer.state_dict()
+    storage = state["_storage"]
+    if storage["initialized"] and storage["_storage"]:
+        storage["_storage"] = RingRows(storage["_storage"],
+                                       written=state["_writer"]["_write_count"])
+    return state
 
 
 # -- per-agent states (any grouping of a run's agents loads them) ---------------------

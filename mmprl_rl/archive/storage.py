@@ -414,6 +414,11 @@ class SnapshotStorage:
     def read(self, slots: np.ndarray) -> TensorDict:
         """Copies of the snapshots in ``slots`` as an in-memory TensorDict ``[m]``."""
         slots = np.asarray(slots, dtype=np.int64).reshape(-1)
+        return self.layout.unflatten(self.read_flat(slots), slots.size)
+
+    def read_flat(self, slots: np.ndarray) -> dict[str, torch.Tensor]:
+        """Copies of the rows of ``slots`` in their stored form ``{group: (m, width)}``."""
+        slots = np.asarray(slots, dtype=np.int64).reshape(-1)
         chunk_ids, offsets = self._locate(slots)
         out = {g: torch.empty((slots.size, w), dtype=self.layout.dtypes[g])
                for g, w in self.layout.widths.items()}
@@ -424,7 +429,7 @@ class SnapshotStorage:
             chunk = self._chunks[int(cid)]
             for group, src in chunk.flat.items():
                 out[group].index_copy_(0, dst_idx, src.index_select(0, src_idx))
-        return self.layout.unflatten(out, slots.size)
+        return out
 
     def read_one(self, slot: int) -> TensorDict:
         """Copy of one snapshot (batch size ``[]``)."""

@@ -40,13 +40,12 @@ from domains.common import load_domain
 from mmprl_rl.archive import AddResult, AddStatus, GridArchive
 from mmprl_rl.checkpoint import (
     CheckpointError,
-    atomic_torch_save,
     hold_run_dir,
     latest_checkpoint,
     verify_file_record,
     write_checkpoint_dir,
-    write_file_record,
 )
+from mmprl_rl.checkpoint_rows import MANIFEST_FILE, ROWS_DIR, STATE_FILE, CheckpointRows
 from mmprl_rl.config import ConfigError
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates, Emitter, OffspringEmitter
@@ -112,6 +111,7 @@ class QDLoop:
         self.last_train_stats: dict[str, float] = {}
         self.last_reevaluation: dict[str, float] | None = None
         self.records = RunRecords(self.out_dir, tensorboard=tensorboard)
+        self._rows: CheckpointRows | None = None  # the checkpoints' writer, at the first
 
     # -- one round --------------------------------------------------------------------
     def ask(self) -> Candidates:
@@ -188,7 +188,7 @@ class QDLoop:
         try:
             self.last_reevaluation = self.records.start(
                 round_=self.round, map_updates=self.map_updates, config=self.config.to_dict(),
-                last_reevaluation=self.last_reevaluation)
+                last_reevaluation=self.last_reevaluation, log_every=loop.log_every)
             while not self.done():
                 report = self.step()
                 bar.update(min(report.map_updates, loop.total_map_updates) - bar.n)
@@ -268,22 +268,30 @@ class QDLoop:
 
     # -- checkpoints ------------------------------------------------------------------
     def checkpoint(self) -> Path:
-        """Writes ``out_dir/checkpoints/round_<r>/`` (the map, ``state.pt``) atomically.
+        """Writes ``out_dir/checkpoints/round_<r>/`` atomically: what changed since the
+        previous checkpoint (new elites, new replay transitions) appended to the row files
+        of ``checkpoints/rows/``, and a small manifest, the elites' fields and
+        ``state.pt`` (:mod:`mmprl_rl.checkpoint_rows`).
 
-        ``checkpoints/latest.json`` is replaced only after both are complete, so a crash
-        at any point leaves the previous checkpoint in force.
+        ``checkpoints/latest.json`` is replaced only after all of it is complete, and
+        nothing the checkpoint in force uses is written to, so a crash at any point
+        leaves the previous checkpoint in force.
         """
-        def fill(target: Path) -> None:
-            self.archive.save(target / "map")
-            state = {"round": self.round, "iteration": self.iteration,
-                     "map_updates": self.map_updates, "env_steps": self.env_steps,
-                     "wall_time": self.wall_time, "emitter": self.emitter.state_dict(),
-                     "config": self.config.to_dict()}
-            atomic_torch_save(state, target / "state.pt")
-            write_file_record(target / "state.pt")  # verified by resume
-
-        return write_checkpoint_dir(self.out_dir / CHECKPOINTS_DIR, f"round_{self.round:08d}",
-                                    fill, {"round": self.round})
+        root = self.out_dir / CHECKPOINTS_DIR
+        if self._rows is None:
+            self._rows = CheckpointRows(root)
+        rows = self._rows
+        state = {"round": self.round, "iteration": self.iteration,
+                 "map_updates": self.map_updates, "env_steps": self.env_steps,
+                 "wall_time": self.wall_time, "emitter": self.emitter.state_dict(),
+                 "config": self.config.to_dict()}
+        try:
+            return write_checkpoint_dir(
+                root, f"round_{self.round:08d}",
+                lambda target: rows.write(target, archive=self.archive, state=state),
+                {"round": self.round}, keep=(ROWS_DIR,))
+        finally:
+            rows.settle()
 
     @classmethod
     def resume(cls, out_dir: str | Path, *, emitter: EmitterSource = None,
@@ -309,7 +317,7 @@ class QDLoop:
         """
         out_dir = Path(out_dir)
         latest = latest_checkpoint(out_dir / CHECKPOINTS_DIR)
-        if latest is None or not (latest / "state.pt").exists():
+        if latest is None or not (latest / STATE_FILE).exists():
             if latest is None and (out_dir / CONFIG_FILE).is_file():
                 return cls._restart(out_dir, emitter=emitter, tensorboard=tensorboard,
                                     total_map_updates=total_map_updates,
@@ -320,8 +328,16 @@ class QDLoop:
                                       f"moved): the run cannot be resumed from it")
             raise FileNotFoundError(f"no checkpoint to resume in {out_dir} "
                                     f"(expected {out_dir / CHECKPOINTS_DIR / 'latest.json'})")
-        verify_file_record(latest / "state.pt")
-        state = torch.load(latest / "state.pt", weights_only=False)
+        rows = None
+        if (latest / MANIFEST_FILE).is_file():
+            rows = CheckpointRows(out_dir / CHECKPOINTS_DIR)
+            state = rows.read_state(latest)
+        elif (latest / "map").is_dir():  # written before checkpoint_rows: a whole map
+            verify_file_record(latest / STATE_FILE)
+            state = torch.load(latest / STATE_FILE, weights_only=False)
+        else:
+            raise CheckpointError(f"{latest} holds neither a {MANIFEST_FILE} nor a map/: "
+                                  f"not a checkpoint this library wrote")
         config = _extended(RunConfig.from_dict(state["config"]), out_dir,
                            {"total_map_updates": total_map_updates,
                             "total_env_steps": total_env_steps},
@@ -329,7 +345,11 @@ class QDLoop:
                             "total_env_steps": state["env_steps"]})
         run = cls(config, out_dir=out_dir, emitter=emitter, tensorboard=tensorboard)
         try:
-            run.archive = GridArchive.load(latest / "map", expected_domain=config.domain)
+            if rows is None:
+                run.archive = GridArchive.load(latest / "map", expected_domain=config.domain)
+            else:
+                rows.restore_map(latest, run.archive)
+                run._rows = rows
             for name in ("round", "iteration", "map_updates", "env_steps", "wall_time"):
                 setattr(run, name, state[name])
             run.emitter.load_state_dict(state["emitter"])
