@@ -32,6 +32,7 @@ import contextlib
 import hashlib
 import importlib.metadata
 import importlib.util
+import io
 import json
 import logging
 import os
@@ -279,9 +280,25 @@ def _quiet_onnx() -> Iterator[None]:
         logger.setLevel(level)
 
 
+def _write_file(path: Path, data: bytes | memoryview) -> None:
+    """Writes ``data`` to ``path`` with Python's file object, so that a full disk is an
+    ``OSError`` (``ENOSPC``) and nothing else."""
+    with open(path, "wb") as handle:
+        handle.write(data)
+
+
 def _write_torch_export(net: nn.Module, obs_dim: int, path: Path) -> None:
+    """``torch.export.save`` of the actor's program, serialised in memory first.
+
+    torch's zip writer, given a path, writes the archive's end in its C++ destructor: on a
+    full disk that throws from the destructor and aborts the interpreter (``c10::Error``,
+    exit status 134, no Python exception to catch). Serialised into a buffer it never
+    touches the disk; the bytes are then written by :func:`_write_file`.
+    """
     program = torch.export.export(net, (_example(obs_dim),), dynamic_shapes=_dynamic())
-    torch.export.save(program, path)
+    buffer = io.BytesIO()
+    torch.export.save(program, buffer)
+    _write_file(path, buffer.getbuffer())
 
 
 def _write_onnx(net: nn.Module, obs_dim: int, path: Path) -> None:

@@ -20,7 +20,6 @@ one command line.
 from __future__ import annotations
 
 import argparse
-import os
 from collections.abc import Sequence
 
 __all__ = ["METHODS", "main"]
@@ -46,7 +45,9 @@ def main(argv: Sequence[str] | None = None, *, method: str | None = None,
         method: A fixed method (None: chosen by ``--method``).
         domain: A fixed domain (None: chosen by ``--domain``).
     """
-    os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; before MuJoCo loads
+    from mmprl_rl.mujoco_gl import prepare_mujoco_gl
+
+    prepare_mujoco_gl()  # headless rendering, a bad value only for renders; before MuJoCo
     parents = []
     if method is None:
         chooser = _method_parser()

@@ -13,8 +13,8 @@ import json
 import os
 from pathlib import Path
 
-__all__ = ["ARRAYS_FILE", "META_FILE", "POINTER_FILE", "SNAPSHOT_DIR", "map_fingerprint",
-           "map_path", "record_files"]
+__all__ = ["ARRAYS_FILE", "META_FILE", "POINTER_FILE", "SNAPSHOT_DIR", "MapFileError",
+           "map_fingerprint", "map_path", "record_files", "verify_elite_files"]
 
 META_FILE = "meta.json"
 """Metadata, counts, and the size and CRC-32 of every other file of the map."""
@@ -24,6 +24,11 @@ SNAPSHOT_DIR = "snapshots"
 """The networks, one memory-mapped directory per storage chunk."""
 POINTER_FILE = "current.json"
 """Format version 1 only: names the version subdirectory holding the other files."""
+
+
+class MapFileError(ValueError):
+    """A map's file that differs from the size and CRC-32 its ``meta.json`` records (the
+    message names the file)."""
 
 
 def map_path(path: str | os.PathLike) -> Path:
@@ -79,3 +84,56 @@ def map_fingerprint(path: str | os.PathLike) -> str:
         data = file.read_bytes()
         digest.update(file.name.encode() + b"\0" + len(data).to_bytes(8, "little") + data)
     return f"sha256:{digest.hexdigest()}"
+
+
+def verify_elite_files(path: str | os.PathLike, slot: int) -> list[Path]:
+    """Checks the files that hold one elite against the size and CRC-32 that the map's
+    ``meta.json`` records (:func:`mmprl_rl.checkpoint.file_record`).
+
+    These are ``elites.npz`` and every file of the snapshot chunk that holds the elite's
+    networks: the files an export of that elite reads. The map's other chunks are not
+    read, so checking costs one chunk (about 64 MiB) whatever the map's size.
+
+    Args:
+        path: A saved map (as :func:`record_files`).
+        slot: The elite's position in the map's slot order (its row in ``elites.npz``).
+
+    Returns:
+        The files checked.
+
+    Raises:
+        MapFileError: A file is missing, or its size or CRC-32 differs from the record;
+            or ``meta.json`` records no chunk for ``slot``.
+        FileNotFoundError, ValueError: As :func:`record_files`.
+    """
+    from mmprl_rl.checkpoint import file_record
+
+    meta_file = record_files(path)[-2]
+    root = meta_file.parent
+    meta = json.loads(meta_file.read_text(encoding="utf-8"))
+    records = meta.get("files") or {}
+    start, chunk_dir = 0, None
+    for chunk in meta.get("chunks") or []:
+        if start <= slot < start + int(chunk["rows"]):
+            chunk_dir = str(chunk["dir"]).rstrip("/") + "/"
+            break
+        start += int(chunk["rows"])
+    if chunk_dir is None:
+        raise MapFileError(f"{str(meta_file)!r} records no snapshot chunk for elite slot "
+                           f"{slot} (a map with {meta.get('num_elites')} elites)")
+    names = [ARRAYS_FILE, *sorted(n for n in records if n.startswith(chunk_dir))]
+    checked = []
+    for name in names:
+        file, record = root / name, records.get(name)
+        if record is None:
+            raise MapFileError(f"{str(meta_file)!r} records no size and CRC-32 for "
+                               f"{name!r}: the map cannot be checked")
+        try:
+            now = file_record(file)
+        except FileNotFoundError:
+            raise MapFileError(f"map file {str(file)!r} is missing") from None
+        if now["bytes"] != record.get("bytes") or now["crc32"] != record.get("crc32"):
+            raise MapFileError(f"map file {str(file)!r} fails its size/CRC-32 check "
+                               f"(corrupted or modified since the map was saved)")
+        checked.append(file)
+    return checked

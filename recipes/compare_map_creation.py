@@ -18,11 +18,12 @@ optimistic.
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from mmprl_rl.mujoco_gl import prepare_mujoco_gl
+
+prepare_mujoco_gl()  # before dm_control / mujoco are imported
 
 
 def parse_args(argv=None):

@@ -21,11 +21,12 @@ in each scenario (the same initial states for every policy) and DIR/crosses.json
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from mmprl_rl.mujoco_gl import prepare_mujoco_gl
+
+prepare_mujoco_gl()  # before dm_control / mujoco are imported
 
 
 SEED_LIMIT = 2**32  # episode j's simulation seed, seed + j, seeds numpy's RandomState

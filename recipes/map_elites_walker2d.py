@@ -13,10 +13,11 @@ checkpoints/ (for --resume). With --env-steps the run also stops at that many en
 steps (for a comparison with an MMPRL run at equal simulation budget).
 """
 
-import os
 import sys
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from mmprl_rl.mujoco_gl import prepare_mujoco_gl
+
+prepare_mujoco_gl()  # before dm_control / mujoco are imported
 
 from mmprl_rl.cli import main  # noqa: E402
 

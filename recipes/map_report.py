@@ -17,11 +17,12 @@ without --overwrite. Prints what it wrote as JSON.
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control / mujoco are imported
+from mmprl_rl.mujoco_gl import prepare_mujoco_gl
+
+prepare_mujoco_gl()  # before dm_control / mujoco are imported
 
 
 def _dims(text):
@@ -58,6 +59,13 @@ def parse_args(argv=None):
         parser.error(f"--clips {args.clips}: must be an integer >= 0")
     if not args.clip_seconds > 0:
         parser.error(f"--clip-seconds {args.clip_seconds}: must be > 0")
+    if args.clips > 0:
+        from mmprl_rl.mujoco_gl import MujocoGLError, check_rendering
+
+        try:
+            check_rendering()  # before any work: MuJoCo renders the clips
+        except MujocoGLError as err:
+            parser.error(f"--clips {args.clips}: {err} (or --clips 0)")
     if not args.map.exists():
         parser.error(f"--map {str(args.map)!r}: no such file or directory")
     if args.adapt is not None and not args.adapt.is_dir():

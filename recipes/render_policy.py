@@ -13,11 +13,12 @@ as a nested 2-D heatmap. Prints the rendered episode's distance and return.
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control / mujoco are imported
+from mmprl_rl.mujoco_gl import prepare_mujoco_gl
+
+prepare_mujoco_gl()  # before dm_control / mujoco are imported
 
 
 def parse_args(argv=None):
@@ -53,6 +54,13 @@ def parse_args(argv=None):
         parser.error("--heatmap needs --map")
     if not wants_policy and args.heatmap is None:
         args.out = Path("render.png")
+    if any(p is not None for p in (args.out, args.overlay, args.gif)):
+        from mmprl_rl.mujoco_gl import MujocoGLError, check_rendering
+
+        try:
+            check_rendering()  # before any work: MuJoCo renders the strip, overlay, GIF
+        except MujocoGLError as err:
+            parser.error(str(err))
     if not 0 <= args.seed < 2**32:
         parser.error(f"--seed {args.seed}: must be in [0, 2**32 - 1]")
     for flag, value in (("--steps", args.steps), ("--frames", args.frames),

@@ -1,6 +1,7 @@
 """The crash-safe adaptation session for a real robot (paper Sec. II-B-2):
 mmprl_rl.adaptation.session, its command line (recipes/adapt_session.py, mmprl-adapt)."""
 
+import contextlib
 import json
 import math
 import os
@@ -437,3 +438,178 @@ def test_ctrl_c_is_one_line_and_exit_status_130(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "interrupted; the session file is whole" in err[0]
 
+
+
+def _zero(path):
+    """Overwrites ``path`` with zeros of the same size (a damaged disk block, a bad copy)."""
+    with open(path, "r+b") as handle:
+        handle.write(bytes(path.stat().st_size))
+
+
+def test_next_and_export_best_refuse_a_snapshot_damaged_since_start(tmp_path, capsys):
+    small_map("walker2d", n=6).save(tmp_path / "map")
+    session = tmp_path / "s"
+    assert run_main(capsys, "start", "--map", tmp_path / "map", "--session", session)[0] == 0
+    code, shown, _ = run_main(capsys, "next", "--session", session, "--format", "torch_export")
+    assert code == 0
+    actor = Path(shown.split("torch_export: ")[1].split()[0])
+    # an exported file deleted or changed since is exported again, not handed out as it is
+    actor.unlink()
+    assert run_main(capsys, "next", "--session", session, "--format", "torch_export")[0] == 0
+    assert actor.is_file()
+    assert run_main(capsys, "tell", "1.0", "--session", session)[0] == 0
+    snapshots = sorted((tmp_path / "map" / "snapshots").rglob("*.memmap"))
+    _zero(snapshots[0])
+    before = (session / SESSION_FILE).read_bytes()
+    for args in (("next", "--session", session, "--format", "torch_export"),
+                 ("export-best", "--session", session, "--out", tmp_path / "best",
+                  "--format", "torch_export")):
+        code, _, err = run_main(capsys, *args)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1, (args, err)
+        assert str(snapshots[0]) in lines[0] and "fails its size/CRC-32 check" in lines[0]
+        assert "nothing was exported" in lines[0]
+    assert not (tmp_path / "best").exists()
+    assert (session / SESSION_FILE).read_bytes() == before
+
+
+def _set(state, field, value):
+    """``state`` with the dotted/indexed ``field`` (``trials.0.distance``) set to
+    ``value`` (``...``: removed)."""
+    *parents, last = [int(k) if k.isdigit() else k for k in field.split(".")]
+    node = state
+    for key in parents:
+        node = node[key]
+    if value is ...:
+        del node[last]
+    else:
+        node[last] = value
+    return state
+
+
+@pytest.mark.parametrize(("field", "value", "words"), [
+    ("trials.0.distance", math.nan, ["trials[0].distance is nan", "a finite real number"]),
+    ("trials.0.distance", math.inf, ["trials[0].distance is inf", "a finite real number"]),
+    ("trials.0.distance", "1.0", ["trials[0].distance is '1.0'", "a finite real number"]),
+    ("pending.predicted", -math.inf, ["pending.predicted is -inf", "a finite real number"]),
+    ("trials.0.cell", [9, 0, 0, 0, 0, 0], ["trials[0].cell is [9, 0, 0, 0, 0, 0]",
+                                           "grid coordinates"]),
+    ("trials.0.trial", 3, ["trials[0].trial is 3", "allowed: 1"]),
+    ("trials.0.distance", ..., ["trials[0].distance is None", "the entry is missing"]),
+    ("config.alpha", 2.0, ["config.alpha is 2.0", "allowed: (0, 1]"]),
+    ("config.kappa", math.nan, ["config.kappa is nan", "allowed: [0, inf)"]),
+    ("config.max_trials", 0, ["config.max_trials is 0", "integers >= 1"]),
+    ("config.max_trials", 2.5, ["config.max_trials is 2.5", "an int >= 1"]),
+    ("config.rho", "0.3", ["config.rho is '0.3'", "a real number"]),
+    ("config.allow_repeats", "yes", ["config.allow_repeats is 'yes'", "a bool"]),
+    ("config.speed", 1, ["config.speed is 1", "only the M-BOA options"]),
+    ("config.sigma_noise", ..., ["config.sigma_noise is None", "the entry is missing"]),
+    ("config", [], ["config is []", "an object with kappa"]),
+    ("episode.seconds", math.inf, ["episode.seconds is inf", "seconds > 0"]),
+    ("map.path", None, ["map.path is None", "a non-empty string"]),
+])
+def test_a_bad_value_in_the_session_file_is_one_line(tmp_path, capsys, field, value, words):
+    small_map("walker2d", n=6).save(tmp_path / "map")
+    session = tmp_path / "s"
+    assert run_main(capsys, "start", "--map", tmp_path / "map", "--session", session)[0] == 0
+    assert run_main(capsys, "next", "--session", session, "--no-export")[0] == 0
+    assert run_main(capsys, "tell", "1.0", "--session", session)[0] == 0
+    assert run_main(capsys, "next", "--session", session, "--no-export")[0] == 0
+    state = json.loads((session / SESSION_FILE).read_text())
+    (session / SESSION_FILE).write_text(json.dumps(_set(state, field, value)))
+    before = (session / SESSION_FILE).read_bytes()
+    for args in (("status",), ("next", "--no-export"), ("tell", "1.0"), ("undo",)):
+        code, _, err = run_main(capsys, *args, "--session", session)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1, (args, err)
+        assert lines[0].startswith(f"mmprl-adapt {args[0]}: error: {session / SESSION_FILE}: ")
+        assert all(w in lines[0] for w in words), (args, lines[0])
+    assert (session / SESSION_FILE).read_bytes() == before
+
+
+def _files(root):
+    """``{path: bytes}`` of every file under ``root`` but the lock (the last pid)."""
+    return {p: p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
+
+
+def _session_with_one_trial(capsys, map_dir, session):
+    """A session on ``map_dir`` with trial 1 exported (torch_export) and told."""
+    assert run_main(capsys, "start", "--map", map_dir, "--session", session)[0] == 0
+    assert run_main(capsys, "next", "--session", session, "--format", "torch_export")[0] == 0
+    assert run_main(capsys, "tell", "1.0", "--session", session)[0] == 0
+
+
+def test_a_full_disk_during_the_export_is_one_line(tmp_path, capsys, monkeypatch):
+    """Everywhere: torch.export.save and the file write fail as on a full disk."""
+    import errno
+
+    from mmprl_rl import export
+
+    small_map("walker2d", n=6).save(tmp_path / "map")
+    session = tmp_path / "s"
+    _session_with_one_trial(capsys, tmp_path / "map", session)
+    before = _files(session)
+    real_save = torch.export.save
+
+    def full_disk_save(program, f, **kwargs):
+        if isinstance(f, str | os.PathLike):  # torch's zip writer on a full disk
+            try:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            except OSError:
+                raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected "
+                                   "pos 64 vs 0") from None
+        return real_save(program, f, **kwargs)
+
+    def full_disk_write(path, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(torch.export, "save", full_disk_save)
+    monkeypatch.setattr(export, "_write_file", full_disk_write, raising=False)
+    for args in (("next", "--session", session, "--format", "torch_export"),
+                 ("export-best", "--session", session, "--out", tmp_path / "best",
+                  "--format", "torch_export")):
+        code, _, err = run_main(capsys, *args)
+        lines = err.strip().splitlines()
+        assert code == 1 and len(lines) == 1, (args, err)
+        assert lines[0].startswith(f"mmprl-adapt {args[0]}: error: ")
+        assert "No space left on device" in lines[0] and "as they were" in lines[0]
+    assert _files(session) == before and not (tmp_path / "best").exists()
+
+
+@contextlib.contextmanager
+def _tmpfs(path, options):
+    path.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({proc.stderr.strip() or 'not root'})")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "--lazy", str(path)], check=False)
+
+
+def test_next_on_a_real_full_disk_is_one_line_and_keeps_the_earlier_files(tmp_path, capsys):
+    """A 2 MB tmpfs (needs root): before the fix torch.export.save aborted Python (exit
+    status 134, ``c10::Error`` thrown from its zip writer's destructor)."""
+    small_map("walker2d", n=6).save(tmp_path / "map")
+    with _tmpfs(tmp_path / "disk", "size=2m") as disk:
+        session = disk / "s"
+        _session_with_one_trial(capsys, tmp_path / "map", session)
+        before = _files(session)
+        with contextlib.suppress(OSError), open(disk / "filler", "wb") as filler:
+            while True:
+                filler.write(b"\0" * 4096)
+                filler.flush()
+        proc = cli("next", "--session", session, "--format", "torch_export", check=False)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 1 and lines, proc.stderr[-3000:]
+        assert lines[-1].startswith("mmprl-adapt next: error: ") and \
+            "No space left on device" in lines[-1], proc.stderr[-3000:]
+        assert "Traceback" not in proc.stderr and "c10::Error" not in proc.stderr
+        assert _files(session) == before
+        (disk / "filler").unlink()
+        code, shown, _ = run_main(capsys, "next", "--session", session, "--format",
+                                  "torch_export")
+        assert code == 0 and "trial 2:" in shown

@@ -206,6 +206,15 @@ def test_bad_input_is_rejected_and_changes_nothing():
         archive.add(snaps.exclude("critic"), [1.0, 2.0], desc)
     with pytest.raises(ValueError, match="agent_id"):
         archive.add(snaps, [1.0, 2.0], desc, agent_id=[1, 2, 3])
+    nan_critic = snaps.clone()
+    nan_critic[1].get("critic").apply_(lambda t: t.fill_(float("nan")))
+    with pytest.raises(ValueError, match=r"candidates \[1\] of 2 have non-finite network "
+                                         r"parameters \(NaN or infinity\)"):
+        archive.add(nan_critic, [1.0, 2.0], desc)
+    inf_actor = random_snapshots(1, 3)[0]
+    next(iter(inf_actor.get("actor").values(True, True))).view(-1)[0] = float("inf")
+    with pytest.raises(ValueError, match=r"candidates \[0\] of 1"):
+        archive.add_single(inf_actor, 1.0, centre(SPACE2, (1, 1)))
     assert len(archive) == 1 and archive.map_updates == 1
 
 
@@ -566,6 +575,39 @@ def test_load_rejects_corruption_missing_files_and_foreign_paths(tmp_path):
     (foreign / "current.json").write_text(json.dumps({"magic": "something else"}))
     with pytest.raises(ArchiveFormatError, match="not an mmprl_rl archive"):
         GridArchive.load(foreign)
+
+
+def test_a_changed_meta_json_is_refused_by_its_own_checksum(tmp_path):
+    root = saved_copy(tmp_path)
+    meta_path = root / "meta.json"
+    original = meta_path.read_bytes()
+    meta = json.loads(original)
+    assert meta["meta_crc32"] == archive_io._meta_checksum(meta)
+    # bits of the values a user relies on: a bound of the descriptor space, a grid size
+    text = original.decode()
+    refused = 0
+    for offset in range(0, len(text), max(1, len(text) // 400)):
+        flipped = bytearray(original)
+        flipped[offset] ^= 0x01
+        meta_path.write_bytes(bytes(flipped))
+        try:
+            GridArchive.load(root)
+        except ArchiveFormatError:
+            refused += 1
+            continue
+        # what still loads holds the saved values (a last digit of a long float that
+        # parses to the same number), or its checksum's own key was hit, so it reads as a
+        # map saved before the checksum
+        loaded = json.loads(bytes(flipped))
+        assert loaded == meta or "meta_crc32" not in loaded, offset
+    assert refused >= 390
+    changed = dict(meta, config={**meta.get("config", {}), "edited": True})
+    meta_path.write_text(json.dumps(changed))
+    with pytest.raises(ArchiveFormatError, match="does not match its own checksum"):
+        GridArchive.load(root)
+    # a map saved before the checksum loads as before
+    meta_path.write_text(json.dumps({k: v for k, v in meta.items() if k != "meta_crc32"}))
+    assert len(GridArchive.load(root)) == len(filled_archive())
 
 
 # -- format version 1 ---------------------------------------------------------------------

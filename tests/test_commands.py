@@ -84,3 +84,12 @@ def test_every_flag_of_every_command_line_has_help_text():
                **{m: cli.build_parser(m, domain="walker2d") for m in ("mmprl", "map_elites",
                                                                      "ddpg")}}
     assert [flag for name, p in parsers.items() for flag in missing(p, name)] == []
+
+
+def test_each_robots_recipe_gives_its_own_preset_run_times():
+    from mmprl_rl.cli import build_parser
+
+    walker = " ".join(build_parser("mmprl", domain="walker2d").format_help().split())
+    hexapod = " ".join(build_parser("mmprl", domain="hexapod").format_help().split())
+    assert "about 30 minutes; long: about 2 hours (walker2d" in walker
+    assert "about 35 minutes; long: about 2.5 hours (hexapod" in hexapod

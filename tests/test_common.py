@@ -5,6 +5,7 @@ import dataclasses
 import functools
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pytest
@@ -133,6 +134,15 @@ def test_contract_members_and_network_fields_match_the_library():
         assert type(module.NETWORK) is dict
     assert not isinstance(object(), Domain)
     assert contract_problems(object()) == ["missing " + ", ".join(MEMBERS)]
+    assert callable(walker2d.batched_task) and callable(hexapod.batched_task)
+
+
+def test_an_optional_batched_task_must_be_callable():
+    fake = types.SimpleNamespace(**{name: getattr(walker2d, name) for name in MEMBERS})
+    assert contract_problems(fake) == []  # batched_task is optional
+    fake.batched_task = "domains.walker2d.batched"
+    assert contract_problems(fake) == ["batched_task is str, not callable (it is optional: "
+                                       "docs/domains.md)"]
 
 
 def test_network_sizes_are_the_papers():

@@ -87,8 +87,10 @@ def test_a_non_finite_actor_scores_zero_with_the_reset_descriptor():
 
 # -- training simulations -----------------------------------------------------------------
 def test_a_diverged_training_simulation_is_terminated_and_reset():
-    env = BatchedDomainEnv("walker2d", 2, seed=0)
-    ref = BatchedDomainEnv("walker2d", 2, seed=0)
+    # the simulations' own MjData are stepped one by one (the batched twin of this test:
+    # tests/test_batched_sim.py)
+    env = BatchedDomainEnv("walker2d", 2, seed=0, batched=False)
+    ref = BatchedDomainEnv("walker2d", 2, seed=0, batched=False)
     td, td_ref = env.reset(), ref.reset()
     action = torch.zeros(2, 6)
     for _ in range(2):

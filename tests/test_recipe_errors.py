@@ -19,6 +19,7 @@ import torch
 from tensordict import TensorDict
 
 from mmprl_rl.archive import ArchiveFormatError, GridArchive
+from mmprl_rl.checkpoint import CheckpointError
 from mmprl_rl.emitters.ddpg_policies import (
     BaselineFormatError,
     BestPolicyTracker,
@@ -317,10 +318,12 @@ def test_a_resume_refuses_a_checkpoint_map_corrupted_in_place(tmp_path):
     config = RunConfig("walker2d", emitter, loop=LoopConfig(total_map_updates=4,
                                                             checkpoint_every=1, log_every=1))
     QDLoop(config, out_dir=tmp_path / "run", tensorboard=False).run(progress=False)
-    leaves = sorted((tmp_path / "run" / "checkpoints").rglob("map/snapshots/*/*.memmap"))
-    assert leaves
-    for leaf in leaves:
-        _flip_byte(leaf, 7)
-    with pytest.raises(ArchiveFormatError, match="CRC-32") as info:
+    checkpoints = tmp_path / "run" / "checkpoints"
+    rows = checkpoints / "rows" / "map.rows"  # the elites' snapshots, one row each
+    latest = checkpoints / json.loads((checkpoints / "latest.json").read_text())["dir"]
+    held = json.loads((latest / "manifest.json").read_text())["map"]["rows"]
+    used = np.load(latest / "elites.npz")["row"][0]  # the row of the first elite
+    _flip_byte(rows, int(used) * (rows.stat().st_size // held) + 7)
+    with pytest.raises(CheckpointError, match="CRC-32") as info:
         QDLoop.resume(tmp_path / "run", total_map_updates=8, tensorboard=False)
-    assert any(str(leaf) in str(info.value) for leaf in leaves)
+    assert str(rows) in str(info.value) and "\n" not in str(info.value)

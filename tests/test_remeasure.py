@@ -205,6 +205,7 @@ def test_jobs_in_one_lockstep_run_equal_the_jobs_run_alone():
 def count_evaluations(monkeypatch) -> list[int]:
     """From now on, the number of simulations of each lockstep run (``evaluate_actors``
     call), appended to the returned list; the runs themselves are real."""
+    from mmprl_rl.qd import group
     from mmprl_rl.sim import evaluation
 
     calls: list[int] = []
@@ -215,6 +216,7 @@ def count_evaluations(monkeypatch) -> list[int]:
         return real(template, params, envs, domain, **kwargs)
 
     monkeypatch.setattr(evaluation, "evaluate_actors", counting)
+    monkeypatch.setattr(group, "evaluate_actors", counting)  # the offspring's evaluator
     return calls
 
 

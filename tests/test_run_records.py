@@ -317,7 +317,7 @@ def test_a_full_disk_names_the_file_and_the_cause_and_leaves_no_temporary(tmp_pa
 
 def test_a_recipe_on_a_full_disk_says_so_in_one_line_and_leaves_no_checkpoint(
         tmp_path, capsys):
-    with _tmpfs(tmp_path / "fs", "size=2m") as disk:  # a smoke checkpoint is ~4 MB
+    with _tmpfs(tmp_path / "fs", "size=300k") as disk:  # a smoke checkpoint: ~0.5 MB
         out = disk / "run"
         with pytest.raises(SystemExit) as exit_info:
             main("mmprl", [*SMOKE, "--out", str(out)], domain="walker2d")
@@ -350,8 +350,8 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
     assert "round_00000004" in error.value.filename
     monkeypatch.undo()
     assert json.loads((out / "checkpoints" / "latest.json").read_text())["round"] == 2
-    assert [p.name for p in (out / "checkpoints").iterdir()] == ["latest.json",
-                                                                 "round_00000002"]
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
+        "latest.json", "round_00000002", "rows"]  # rows/: the row files it shares
     resumed = QDLoop.resume(out, tensorboard=False)
     assert resumed.round == 2
     resumed.run(progress=False)
@@ -401,6 +401,29 @@ def test_a_corrupted_checkpoint_is_refused_naming_the_file(tmp_path):
         with pytest.raises(SystemExit, match="CRC-32"):
             main("mmprl", ["--out", str(out), "--resume", "--no-progress"],
                  domain="walker2d")
+
+
+def test_a_lost_or_damaged_state_record_is_one_line(tmp_path):
+    from mmprl_rl.cli import main
+    from mmprl_rl.presets import preset
+    from mmprl_rl.qd import QDLoop
+
+    out = tmp_path / "run"
+    loop = QDLoop(preset("mmprl", "walker2d", "smoke"), out_dir=out, tensorboard=False)
+    loop.step()
+    record = loop.checkpoint() / "state.pt.json"
+    loop.emitter.close()
+    text = record.read_text()
+    record.write_text(text.replace('"bytes"', '"byte"'))  # a flipped bit in a key
+    with pytest.raises(SystemExit, match=r"state\.pt\.json' is unreadable \(KeyError\)"):
+        main("mmprl", ["--out", str(out), "--resume", "--no-progress"], domain="walker2d")
+    record.unlink()  # deleting the record no longer skips the check
+    with pytest.raises(SystemExit, match=r"has lost its size/CRC-32 record 'state\.pt\.json'"):
+        main("mmprl", ["--out", str(out), "--resume", "--no-progress"], domain="walker2d")
+    record.write_text(text)
+    resumed = QDLoop.resume(out, tensorboard=False)
+    assert resumed.round == 1
+    resumed.emitter.close()
 
 
 # -- the run directory's home (mmprl_rl.qd.records) ---------------------------------------
@@ -493,3 +516,40 @@ def test_the_quickstart_documents_the_run_files_columns_as_they_are():
 
     assert documented("metrics.csv") == METRIC_FIELDS
     assert documented("candidates.csv") == CANDIDATE_FIELDS
+
+
+def test_rows_cut_from_metrics_csv_are_named_on_resume(tmp_path):
+    import warnings as py_warnings
+
+    from mmprl_rl.presets import preset
+    from mmprl_rl.qd import QDLoop
+
+    base = preset("mmprl", "walker2d", "smoke")
+    config = base.replace(loop=base.loop.replace(log_every=1, checkpoint_every=3,
+                                                 total_map_updates=len_updates(base, 4)))
+    out = tmp_path / "run"
+    QDLoop(config, out_dir=out, tensorboard=False).run(progress=False)
+    metrics = out / "metrics.csv"
+
+    def resume_to(rounds: int) -> QDLoop:
+        loop = QDLoop.resume(out, tensorboard=False)
+        loop.config = loop.config.replace(loop=loop.config.loop.replace(
+            total_map_updates=len_updates(base, rounds)))
+        return loop
+
+    with py_warnings.catch_warnings():  # an intact file: not a word
+        py_warnings.simplefilter("error")
+        resume_to(6).run(progress=False)
+    lines = metrics.read_text().splitlines(keepends=True)
+    assert len(lines) == 7  # the header and rounds 1-6
+    metrics.write_text("".join(lines[:2]) + lines[2][:7])  # cut inside round 2's row
+    with pytest.warns(RuntimeWarning, match=r"lacks the rows of 5 logged rounds up to the "
+                                            r"checkpoint \(rounds 2, 3, 4, 5, 6\)"):
+        resume_to(7).run(progress=False)
+
+
+def len_updates(config, rounds: int) -> int:
+    """Map updates of ``rounds`` rounds of ``config``'s emitter and side emitters."""
+    per_round = config.emitter.num_agents + sum(
+        getattr(side, "offspring", 0) for side in config.side_emitters.values())
+    return rounds * per_round

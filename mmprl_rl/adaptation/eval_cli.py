@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -142,9 +141,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     An expected library error (a damaged or foreign map or baseline directory, a bad name)
     ends it with one line and exit status 2; anything else keeps its traceback.
     """
+    from mmprl_rl.mujoco_gl import prepare_mujoco_gl
+
+    prepare_mujoco_gl()  # headless; a bad value is not fatal (nothing renders); before MuJoCo
     from mmprl_rl.errors import library_errors_as_one_line, run_errors_as_one_line
 
-    os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; before MuJoCo loads
     args = parse_args(argv)
     # a full or read-only disk: one line (exit status 1); the scenarios done are kept
     with run_errors_as_one_line(args.out or Path("runs")), \

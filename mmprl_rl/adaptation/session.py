@@ -34,6 +34,7 @@ The snapshots are read only to export a policy. docs/real_robot.md is the user's
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -56,7 +57,12 @@ from mmprl_rl.checkpoint import (
     readable_dir,
     remove_debris,
 )
-from mmprl_rl.map_files import map_fingerprint, record_files
+from mmprl_rl.map_files import (
+    MapFileError,
+    map_fingerprint,
+    record_files,
+    verify_elite_files,
+)
 
 __all__ = ["PLAUSIBLE_FACTOR", "POLICY_DIR", "SESSION_FILE", "AdaptationSession",
            "SessionBusyError", "SessionError", "SessionStatus", "Suggestion", "TrialRecord"]
@@ -402,7 +408,7 @@ class AdaptationSession:
                 "acquisition": suggestion.acquisition,
                 "map_performance": float(self._columns.performance[suggestion.index]),
                 "policy": {}, "suggested_at": time.time()}
-            if export and not self._exported(pending["policy"], formats):
+            if export and not self._exported(pending["policy"], formats, self._dir):
                 cell = tuple(pending["cell"])
                 files = self._export(cell, self._dir / POLICY_DIR / _cell_name(cell), formats)
                 pending = {**pending, "policy": {
@@ -576,6 +582,7 @@ class AdaptationSession:
             raise SessionError(f"{path} has session format version "
                                f"{state.get('format_version')!r}; this library reads "
                                f"version {_VERSION}")
+        _check_state(state, path)
         map_path = Path(state["map"]["path"])
         now = _fingerprint(map_path)
         if now != state["map"]["sha256"]:
@@ -629,18 +636,50 @@ class AdaptationSession:
                           policy={k: self._dir / v for k, v in pending["policy"].items()})
 
     @staticmethod
-    def _exported(policy: Mapping[str, str], formats: Sequence[str] | None) -> bool:
+    def _exported(policy: Mapping[str, str], formats: Sequence[str] | None,
+                  root: Path) -> bool:
+        """Whether ``policy`` (paths under ``root``) holds an intact export in every one
+        of ``formats``: each model file as ``policy.json`` records its SHA-256 (a file
+        deleted or changed since is exported again, from the checked map)."""
         if formats is None:
             from mmprl_rl.export import DEFAULT_FORMATS
 
             formats = DEFAULT_FORMATS
-        return "policy" in policy and all(f in policy for f in formats)
+        if "policy" not in policy or not all(f in policy for f in formats):
+            return False
+        try:
+            files = json.loads((root / policy["policy"]).read_text(encoding="utf-8"))["files"]
+            for fmt in formats:
+                data = (root / policy[fmt]).read_bytes()
+                if files[fmt]["sha256"] != f"sha256:{hashlib.sha256(data).hexdigest()}":
+                    return False
+        except (OSError, ValueError, KeyError, TypeError):
+            return False
+        return True
 
     @staticmethod
     def _record(trial: Mapping[str, Any], best: float, max_mean: float) -> TrialRecord:
         return TrialRecord(trial=int(trial["trial"]), cell=tuple(trial["cell"]),
                            distance=trial["distance"], predicted=trial["predicted"],
                            std=trial["std"], best_distance=best, max_mean=max_mean)
+
+    def _verify_elite(self, cell: tuple[int, ...]) -> None:
+        """Checks the map's files that hold ``cell``'s elite against the size and CRC-32
+        its ``meta.json`` records (:func:`mmprl_rl.map_files.verify_elite_files`).
+
+        Raises:
+            SessionError: A file differs (the message names it; nothing is exported).
+        """
+        columns = self._columns
+        assert columns is not None
+        slots = np.flatnonzero((columns.cells == np.asarray(cell)).all(axis=1))
+        if slots.size != 1:
+            raise SessionError(f"cell {cell} is not an elite of map {str(self.map_path)!r}")
+        try:
+            verify_elite_files(self.map_path, int(slots[0]))
+        except MapFileError as err:
+            raise SessionError(f"{err}: nothing was exported; restore the map from a copy, "
+                               f"or start a new session on an intact map") from None
 
     def _export(self, cell: tuple[int, ...], out_dir: Path,
                 formats: Sequence[str] | None) -> dict[str, Path]:
@@ -649,7 +688,9 @@ class AdaptationSession:
         from mmprl_rl.export import DEFAULT_FORMATS, export_actor
 
         # The record files' fingerprint was just checked, the CRC-32 of every file at
-        # start: the snapshot files are checked by size only here.
+        # start; the files this elite is read from are checked again now (a snapshot
+        # damaged since start would be exported as a wrong policy), the others by size.
+        self._verify_elite(cell)
         archive = GridArchive.load(self.map_path, storage="memmap", verify=False)
         try:
             return export_actor(archive, cell, out_dir, formats=formats or DEFAULT_FORMATS,
@@ -682,6 +723,106 @@ def _distance(value: Any) -> float:
         raise SessionError(f"distance must be a finite real number (the metres walked), "
                            f"got {value!r}")
     return float(value)
+
+
+def _bad(path: Path, field: str, value: Any, allowed: str) -> SessionError:
+    """The one-line refusal of a session file's field (edited by hand or damaged)."""
+    shown = repr(value) if not isinstance(value, dict | list) or len(repr(value)) < 60 \
+        else f"{type(value).__name__} of {len(value)}"
+    return SessionError(f"{path}: {field} is {shown}, allowed: {allowed} (the file was "
+                        f"edited or damaged: restore that value, or start a new session)")
+
+
+def _check_real(path: Path, field: str, value: Any, *, finite: bool = True) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float) or (
+            finite and not math.isfinite(value)):
+        raise _bad(path, field, value, "a finite real number" if finite else "a number")
+
+
+def _check_cell(path: Path, field: str, value: Any, grid_shape: Sequence[int]) -> None:
+    if not (isinstance(value, list) and len(value) == len(grid_shape) and all(
+            isinstance(c, int) and not isinstance(c, bool) and 0 <= c < n
+            for c, n in zip(value, grid_shape, strict=True))):
+        raise _bad(path, field, value, f"{len(grid_shape)} integer grid coordinates, each "
+                                       f"from 0 to bins - 1 of the grid {tuple(grid_shape)}")
+
+
+def _check_record(path: Path, where: str, record: Any, number: int,
+                  grid_shape: Sequence[int], *, told: bool) -> None:
+    """A trial (``told``) or the pending suggestion of a session file."""
+    keys = [*_PENDING_KEYS, *(("distance", "told_at") if told else ())]
+    if not isinstance(record, dict):
+        raise _bad(path, where, record, f"an object with {', '.join(keys)}")
+    missing = [k for k in keys if k not in record]
+    if missing:
+        raise _bad(path, f"{where}.{missing[0]}", None, "a value (the entry is missing)")
+    if record["trial"] != number or isinstance(record["trial"], bool):
+        raise _bad(path, f"{where}.trial", record["trial"], f"{number} (trials are numbered "
+                                                            f"1, 2, ... in order)")
+    _check_cell(path, f"{where}.cell", record["cell"], grid_shape)
+    for key in ("predicted", "std", "acquisition", "map_performance", "suggested_at",
+                *(("distance", "told_at") if told else ())):
+        _check_real(path, f"{where}.{key}", record[key])
+    policy = record["policy"]
+    if not (isinstance(policy, dict) and all(
+            isinstance(k, str) and isinstance(v, str) for k, v in policy.items())):
+        raise _bad(path, f"{where}.policy", policy,
+                   "an object of format names to file paths in the session directory")
+
+
+def _check_state(state: Mapping[str, Any], path: Path) -> None:
+    """Checks every field of a session file that the commands use, so that a file edited
+    by hand or damaged (a NaN distance, an alpha of 2, a missing entry) is one
+    :class:`SessionError` naming the field, its value and what is allowed.
+
+    Raises:
+        SessionError: The first bad field.
+    """
+    entry = state.get("map")
+    if not isinstance(entry, dict):
+        raise _bad(path, "map", entry, "an object with path, sha256 and grid_shape")
+    for key in ("path", "sha256"):
+        if not isinstance(entry.get(key), str) or not entry[key]:
+            raise _bad(path, f"map.{key}", entry.get(key), "a non-empty string")
+    grid_shape = entry.get("grid_shape")
+    if not (isinstance(grid_shape, list) and grid_shape and all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in grid_shape)):
+        raise _bad(path, "map.grid_shape", grid_shape, "a list of bin counts >= 1")
+    config = state.get("config")
+    fields = [f.name for f in dataclasses.fields(MBOAConfig)]
+    if not isinstance(config, dict):
+        raise _bad(path, "config", config, f"an object with {', '.join(fields)}")
+    for name in fields:
+        if name not in config:
+            raise _bad(path, f"config.{name}", None, "a value (the entry is missing)")
+    unknown = sorted(set(config) - set(fields))
+    if unknown:
+        raise _bad(path, f"config.{unknown[0]}", config[unknown[0]],
+                   f"only the M-BOA options {', '.join(fields)}")
+    try:
+        MBOAConfig(**config)
+    except (TypeError, ValueError) as err:
+        name = next((f for f in fields if f"option {f}" in str(err)), None)
+        if name is None:
+            raise SessionError(f"{path}: config: {err}") from None
+        allowed = str(err).split("allowed")[-1].strip(" :") if "allowed" in str(err) \
+            else str(err).split(" must be ")[-1].split(", got")[0]
+        raise _bad(path, f"config.{name}", config[name], allowed) from None
+    episode = state.get("episode")
+    if episode is not None:
+        seconds = episode.get("seconds") if isinstance(episode, dict) else episode
+        if isinstance(seconds, bool) or not isinstance(seconds, int | float) or not (
+                math.isfinite(seconds) and seconds > 0):
+            raise _bad(path, "episode.seconds", seconds, "a finite number of seconds > 0, "
+                                                         "or episode null")
+    trials = state.get("trials")
+    if not isinstance(trials, list):
+        raise _bad(path, "trials", trials, "a list of the told trials")
+    for i, trial in enumerate(trials):
+        _check_record(path, f"trials[{i}]", trial, i + 1, grid_shape, told=True)
+    pending = state.get("pending")
+    if pending is not None:
+        _check_record(path, "pending", pending, len(trials) + 1, grid_shape, told=False)
 
 
 def _episode_info(domain: str) -> dict[str, float] | None:

@@ -13,7 +13,8 @@ person at the robot types one short command per trial::
 ``recipes/adapt_session.py`` is the same program. Every command prints a few lines (or
 one JSON object with ``--json``). A bad value or a command the session cannot take now
 ends with one line, ``mmprl-adapt <command>: error: <why>`` (exit status 2); another
-command holding the session, with one line and status 1. docs/real_robot.md is the guide.
+command holding the session, or a full or read-only disk, with one line and status 1.
+docs/real_robot.md is the guide.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -290,7 +290,9 @@ _COMMANDS: dict[str, Callable[[argparse.Namespace, argparse.ArgumentParser], Non
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Runs one ``mmprl-adapt`` command; returns 0 (errors exit with one line)."""
-    os.environ.setdefault("MUJOCO_GL", "egl")  # headless; before MuJoCo loads (export)
+    from mmprl_rl.mujoco_gl import prepare_mujoco_gl
+
+    prepare_mujoco_gl()  # headless; a bad value is not fatal (nothing renders); before MuJoCo
     parser = build_parser()
     args = parser.parse_args(argv)
     sub = args.command_parser  # its prog names the command in error lines
@@ -300,6 +302,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         _COMMANDS[args.command](args, sub)
     except SessionError as err:
         sub.exit(1 if isinstance(err, SessionBusyError) else 2, f"{sub.prog}: error: {err}\n")
+    except OSError as err:  # a full, read-only or failing disk: every write is atomic
+        from mmprl_rl.errors import DISK_ERRNOS
+
+        if err.errno not in DISK_ERRNOS:
+            raise
+        where = err.filename if err.filename is not None else args.session
+        sub.exit(1, f"{sub.prog}: error: {where}: {err.strerror}; the session and its "
+                    f"earlier files are as they were (free space, then run it again)\n")
     except KeyboardInterrupt:  # Ctrl-C: the session's file is written whole or not at all
         sub.exit(130, f"{sub.prog}: interrupted; the session file is whole, see what it "
                       f"holds with mmprl-adapt status --session {args.session}\n")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 from importlib import metadata
@@ -247,6 +247,7 @@ class GridArchive:
         self._fields = ArrayStore(elite_fields(descriptor_space.ndim))
         self._map_updates = 0
         self._version = 0
+        self._written_at = np.zeros(0, dtype=np.int64)  # per slot: version of its snapshot
         self._stats: ArchiveStats | None = None
         if storage not in STORAGE_KINDS:
             raise ValueError(f"storage must be one of {STORAGE_KINDS}, got {storage!r}")
@@ -304,6 +305,83 @@ class GridArchive:
     def map_updates(self) -> int:
         """Candidates offered so far (the paper's "map updates")."""
         return self._map_updates
+
+    @property
+    def version(self) -> int:
+        """Counts the changes of the map (an add, a remeasure, :meth:`close`)."""
+        return self._version
+
+    def written_since(self, version: int) -> np.ndarray:
+        """The slots whose snapshot was written after :attr:`version` was ``version``
+        (a new elite, or a better one in its cell), sorted: what a copy of the map taken
+        at that version lacks. A loaded map's elites count as written at version 0."""
+        return np.flatnonzero(self._written_at[: len(self)] > int(version))
+
+    def snapshot_rows(self, slots: np.ndarray | Sequence[int]) -> dict[str, torch.Tensor]:
+        """The stored form of the snapshots in ``slots``: one row per slot and dtype group
+        (:class:`~mmprl_rl.archive.storage.SnapshotLayout`), ``{group: (m, width)}``
+        copies, for writers of other formats (:mod:`mmprl_rl.checkpoint_rows`)."""
+        slots = np.asarray(slots, dtype=np.int64).reshape(-1)
+        if slots.size and (slots.min() < 0 or slots.max() >= len(self)):
+            raise IndexError(f"slots out of range [0, {len(self)}): {slots}")
+        return self._storage.read_flat(slots)
+
+    def elite_arrays(self) -> dict[str, np.ndarray]:
+        """Copies of the per-elite fields in slot order, as a saved map's ``elites.npz``
+        holds them (:func:`elite_fields`; ``cell`` is the flat cell index)."""
+        return {name: array.copy() for name, array in self._fields.view().items()}
+
+    def restore(self, arrays: Mapping[str, np.ndarray], rows: Iterable[Mapping[str, torch.Tensor]],
+                *, map_updates: int, where: str) -> None:
+        """Fills this empty archive with elites saved elsewhere (a run's checkpoint).
+
+        Args:
+            arrays: The per-elite fields in slot order (:meth:`elite_arrays`).
+            rows: Their snapshots' stored rows (:meth:`snapshot_rows`) in slot order, in
+                batches of any size.
+            map_updates: The map-update counter to take.
+            where: Names the source in error messages.
+
+        Raises:
+            ArchiveFormatError: Malformed fields or rows (the archive stays empty).
+            ValueError: The archive is not empty.
+        """
+        if len(self):
+            raise ValueError("restore needs an empty archive")
+        fields = self._fields.fields
+        n = int(np.asarray(arrays["cell"]).shape[0])
+        for name, (shape, dtype) in fields.items():
+            value = arrays.get(name)
+            if value is None or value.dtype != dtype or value.shape != (n, *shape):
+                raise ArchiveFormatError(f"{where}: field {name!r} is missing or has the "
+                                         f"wrong dtype or shape")
+        self._check_arrays(arrays, n, where)
+        self._storage.reserve(n)
+        start = 0
+        for batch in rows:
+            m = int(next(iter(batch.values())).shape[0])
+            if start + m > n:
+                raise ArchiveFormatError(f"{where}: more snapshot rows than elites ({n})")
+            self._storage.write(np.arange(start, start + m), dict(batch))
+            start += m
+        if start != n:
+            raise ArchiveFormatError(f"{where}: {start} snapshot rows for {n} elites")
+        self._fields.reserve(n)
+        self._fields.n = n
+        self._fields.write(np.arange(n), dict(arrays))
+        self._cell_slot[arrays["cell"]] = np.arange(n, dtype=np.int64)
+        self._written_at = np.zeros(n, dtype=np.int64)
+        self._map_updates = int(map_updates)
+        self._stats = None
+
+    def _check_arrays(self, arrays: Mapping[str, np.ndarray], n: int, where: str) -> None:
+        cells = arrays["cell"]
+        if n and (cells.min() < 0 or cells.max() >= self._num_cells):
+            raise ArchiveFormatError(f"archive {where!r} has cell indices outside the grid")
+        if np.unique(cells).size != n:
+            raise ArchiveFormatError(f"archive {where!r} has two elites in one cell")
+        if not np.all(np.isfinite(arrays["performance"])):
+            raise ArchiveFormatError(f"archive {where!r} has non-finite performances")
 
     @property
     def empty(self) -> bool:
@@ -398,7 +476,8 @@ class GridArchive:
             The per-candidate :class:`AddResult`.
 
         Raises:
-            ValueError / TypeError: a malformed argument (nothing is changed then).
+            ValueError / TypeError: a malformed argument, e.g. a snapshot with a NaN or
+                infinite parameter (nothing is changed then).
         """
         return self._add(snapshots, performance, descriptor, agent_id=agent_id,
                          iteration=iteration, map_update=map_update, wall_time=wall_time)
@@ -418,6 +497,7 @@ class GridArchive:
             raise ValueError(f"descriptor must have shape ({b}, {self._space.ndim}), got "
                              f"{desc.shape}")
         leaves = self._layout.leaves_of(snapshots, batch_size=b) if leaves is None else leaves
+        _check_finite_networks(leaves, b, unbatched=unbatched)
         given = {"agent_id": agent_id, "iteration": iteration,
                  "map_update": (self._map_updates + 1 + np.arange(b, dtype=np.int64)
                                 if map_update is None else map_update),
@@ -456,6 +536,10 @@ class GridArchive:
         self._fields.n += n_new
         self._map_updates += b
         self._version += 1
+        if self._written_at.size < self._fields.n:
+            self._written_at = np.resize(self._written_at, max(self._fields.n,
+                                                               2 * self._written_at.size))
+        self._written_at[slots] = self._version
         self._stats = None
         return AddResult(status=status, value=value, cell=cells, kept=kept)
 
@@ -690,6 +774,7 @@ class GridArchive:
         self._storage.close()
         self._fields = ArrayStore(self._fields.fields)
         self._cell_slot.fill(-1)
+        self._written_at = np.zeros(0, dtype=np.int64)
         self._version += 1
         self._stats = None
 
@@ -842,12 +927,7 @@ class GridArchive:
                 f"NetworkConfig {self._network_config} builds now (the network code changed?)")
         arrays, n = saved.arrays, int(saved.meta["num_elites"])
         cells = arrays["cell"]
-        if n and (cells.min() < 0 or cells.max() >= self._num_cells):
-            raise ArchiveFormatError(f"archive {where!r} has cell indices outside the grid")
-        if np.unique(cells).size != n:
-            raise ArchiveFormatError(f"archive {where!r} has two elites in one cell")
-        if not np.all(np.isfinite(arrays["performance"])):
-            raise ArchiveFormatError(f"archive {where!r} has non-finite performances")
+        self._check_arrays(arrays, n, where)
         for cid, (chunk_dir, rows) in enumerate(zip(saved.chunk_dirs, saved.chunk_rows,
                                                     strict=True)):
             source = chunk_dir
@@ -875,4 +955,19 @@ class GridArchive:
         self._fields.n = n
         self._fields.write(np.arange(n), arrays)
         self._cell_slot[cells] = np.arange(n, dtype=np.int64)
+        self._written_at = np.zeros(n, dtype=np.int64)
         self._map_updates = int(saved.meta["map_updates"])
+
+
+def _check_finite_networks(leaves: Sequence[torch.Tensor], b: int, *, unbatched: bool) -> None:
+    """Refuses candidates whose networks hold a NaN or an infinity: such an elite's
+    episode scores the reset state (docs/failures.md), and the agents that start from it
+    would have to be put back."""
+    bad = np.zeros(b, dtype=bool)
+    for leaf in leaves:
+        rows = leaf.detach().reshape(1 if unbatched else b, -1)
+        bad |= ~torch.isfinite(rows).all(dim=1).cpu().numpy()
+    if bad.any():
+        raise ValueError(f"candidates {np.flatnonzero(bad).tolist()} of {b} have non-finite "
+                         f"network parameters (NaN or infinity); an elite's networks must be "
+                         f"finite")

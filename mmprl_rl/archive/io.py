@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import zlib
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -150,7 +151,29 @@ def write_map(directory: Path, *, meta: Mapping[str, Any], arrays: Mapping[str, 
     paths = sorted(p for p in directory.rglob("*") if p.is_file())
     full = {**meta, "magic": MAGIC, "format_version": FORMAT_VERSION, "chunks": chunk_list,
             "files": file_records(directory, paths)}
+    full = json.loads(json.dumps(full))  # as it will read back (str keys, lists)
+    full[META_CHECKSUM] = _meta_checksum(full)
     (directory / META_FILE).write_text(json.dumps(full, indent=1, sort_keys=True))
+
+
+META_CHECKSUM = "meta_crc32"
+"""Key of ``meta.json``'s CRC-32 of its own other entries (:func:`_meta_checksum`)."""
+
+
+def _meta_checksum(meta: Mapping[str, Any]) -> int:
+    """CRC-32 of ``meta`` without :data:`META_CHECKSUM`, as compact sorted JSON: the file
+    records guard the data files, this guards the metadata itself (the bounds, the
+    network sizes, the file records)."""
+    body = {k: v for k, v in meta.items() if k != META_CHECKSUM}
+    return zlib.crc32(json.dumps(body, sort_keys=True, separators=(",", ":")).encode())
+
+
+def _check_meta_checksum(meta: Mapping[str, Any], where: Path) -> None:
+    # a map saved before the checksum has none; it is read as before
+    if META_CHECKSUM in meta and meta[META_CHECKSUM] != _meta_checksum(meta):
+        raise ArchiveFormatError(f"archive metadata {str(where)!r} does not match its own "
+                                 f"checksum ({META_CHECKSUM}): it changed after the map was "
+                                 f"saved; restore the map from a copy")
 
 
 # -- reading ------------------------------------------------------------------------------
@@ -194,6 +217,7 @@ def read_map(path: Path, *, fields: Callable[[int], FieldDesc], verify: bool = T
     directory, version = _map_directory(path)
     meta = _read_json(directory / META_FILE, "archive metadata")
     _check_identity(meta, directory / META_FILE, version)
+    _check_meta_checksum(meta, directory / META_FILE)
     for key, kind in _REQUIRED_META.items():
         if not isinstance(meta.get(key), kind):
             raise ArchiveFormatError(f"archive metadata {str(directory / META_FILE)!r} lacks "

@@ -27,6 +27,7 @@ import csv
 import io
 import json
 import shutil
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -228,7 +229,8 @@ class RunRecords:
         self._purge_step: int | None = None  # TensorBoard drops earlier files' steps from it
 
     def start(self, *, round_: int, map_updates: int, config: Mapping[str, Any],
-              last_reevaluation: dict[str, float] | None) -> dict[str, float] | None:
+              last_reevaluation: dict[str, float] | None, log_every: int = 0
+              ) -> dict[str, float] | None:
         """Clears killed writes' debris and what was logged after the loop's state
         (``round_``, ``map_updates``), and writes ``config.json``.
 
@@ -246,7 +248,10 @@ class RunRecords:
         elif self._loggers is None:  # a resume: this loop's first logged step is above
             self._purge_step = map_updates + 1
             for name, fields in _SCHEMAS:
-                truncate_metrics(self.out_dir / name, last_round=round_, fieldnames=fields)
+                kept = truncate_metrics(self.out_dir / name, last_round=round_,
+                                        fieldnames=fields)
+                if name == METRICS_FILE and log_every:
+                    _warn_missing_rows(self.out_dir / name, kept, round_, log_every)
             last_reevaluation = _last_row_of_round(self.out_dir / REEVALUATION_FILE, round_)
             _truncate_csv_logs(self.out_dir / LOGS_DIR / _CSV_LOGGER / "scalars",
                                last_step=map_updates)
@@ -361,3 +366,15 @@ def _step_of(row: list[str]) -> float:
             float(row[1])
             return int(row[0])
     return float("inf")  # a line cut short by a crash or a full disk
+
+
+def _warn_missing_rows(path: Path, kept: Sequence[int], round_: int, log_every: int) -> None:
+    """Says which logged rounds up to the checkpoint's ``round_`` a resume found missing
+    from ``metrics.csv`` (a file cut or edited): they are not logged again."""
+    missing = sorted(set(range(log_every, round_ + 1, log_every)) - set(kept))
+    if missing:
+        shown = ", ".join(map(str, missing[:5])) + (", ..." if len(missing) > 5 else "")
+        warnings.warn(f"{path} lacks the rows of {len(missing)} logged rounds up to the "
+                      f"checkpoint (rounds {shown}): the file was cut or edited; the run "
+                      f"goes on, and those rows are not logged again", RuntimeWarning,
+                      stacklevel=3)

@@ -24,9 +24,14 @@ __all__ = ["archive_data", "load_map", "make_report"]
 
 def load_map(source: MapSource) -> Any:
     """Loads the map of ``source`` without copying its snapshots (memory-mapped, copy on
-    write) and without the CRC pass over them (the report reads a few actors only)."""
+    write) and without the CRC pass over them (the report reads a few actors only); a
+    checkpoint's map (:func:`~mmprl_rl.checkpoint_rows.load_checkpoint_map`) is read
+    into memory."""
     from mmprl_rl.archive import GridArchive
+    from mmprl_rl.checkpoint_rows import MANIFEST_FILE, load_checkpoint_map
 
+    if (source.map_dir / MANIFEST_FILE).is_file():  # a checkpoint: its map from row files
+        return load_checkpoint_map(source.map_dir)
     return GridArchive.load(source.map_dir, storage="memmap", verify=False)
 
 

@@ -77,7 +77,8 @@ class MapSource:
     """Where a map and its run's records are.
 
     Attributes:
-        map_dir: The saved map (a directory with ``meta.json``).
+        map_dir: The saved map (a directory with ``meta.json``), or a run's checkpoint
+            whose map is in the checkpoints' row files (``manifest.json``).
         run_dir: The run directory holding ``metrics.csv`` (None: the map alone).
     """
 
@@ -103,6 +104,7 @@ def find_map(path: str | Path) -> MapSource:
         ReportError: No map there (the message lists where it looked).
     """
     from mmprl_rl.checkpoint import latest_checkpoint
+    from mmprl_rl.checkpoint_rows import MANIFEST_FILE
     from mmprl_rl.qd.records import CHECKPOINTS_DIR, METRICS_FILE
 
     root = Path(path)
@@ -125,6 +127,8 @@ def find_map(path: str | Path) -> MapSource:
                           path=root) from err
     if checkpoint is not None and _is_map(checkpoint / "map"):
         return MapSource(checkpoint / "map", root)
+    if checkpoint is not None and (checkpoint / MANIFEST_FILE).is_file():
+        return MapSource(checkpoint, root)  # its map in the checkpoints' row files
     raise ReportError("no map there (looked for meta.json, map/meta.json and the map of "
                       "checkpoints/latest.json)", source="map", path=root)
 

@@ -15,14 +15,17 @@ offscreen renderer:
 Rendering needs an OpenGL backend; on a machine without a display use EGL: set
 ``MUJOCO_GL=egl`` in the environment, or in ``os.environ`` before anything imports
 ``mmprl_rl`` (which imports dm_control); the recipes do. This module sets it as a default
-too, which only helps when nothing imported dm_control before it.
+too (:func:`mmprl_rl.mujoco_gl.prepare_mujoco_gl`), which only helps when nothing
+imported dm_control before it. A ``MUJOCO_GL`` that cannot render is refused when a
+renderer is made (:func:`mmprl_rl.mujoco_gl.check_rendering`), not when this module is
+imported.
 """
 
 from __future__ import annotations
 
-import os
+from mmprl_rl.mujoco_gl import prepare_mujoco_gl
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+prepare_mujoco_gl()
 
 from collections.abc import Sequence  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
@@ -34,6 +37,7 @@ import torch  # noqa: E402
 from dm_control.rl import control  # noqa: E402
 from torch import nn  # noqa: E402
 
+from mmprl_rl.mujoco_gl import check_rendering  # noqa: E402
 from mmprl_rl.sim.envs import make_dm_env  # noqa: E402
 
 __all__ = ["Rollout", "record_rollout", "render_frames", "save_gif", "save_overlay",
@@ -169,6 +173,7 @@ class _renderer:
     def __init__(self, rollout: Rollout, width: int, height: int) -> None:
         import mujoco
 
+        check_rendering()  # a MUJOCO_GL that cannot render: one line naming it
         model = rollout.env.physics.model.ptr
         model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), int(width))
         model.vis.global_.offheight = max(int(model.vis.global_.offheight), int(height))
