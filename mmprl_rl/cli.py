@@ -104,6 +104,21 @@ def resolve_backend(requested: str, *, preset: str | None, cpu_count: int | None
     return "ray" if ray_installed and cpu_count > 1 and preset != "smoke" else "local"
 
 
+# Run times of the presets on a 2-core machine (docs/results.md): MMPRL's maps per robot.
+_DURATIONS = {("mmprl", "walker2d"): ("about 30 minutes", "about 2 hours"),
+              ("mmprl", "hexapod"): ("about 35 minutes", "about 2.5 hours")}
+
+
+def _preset_help(method: str, domain: str | None) -> str:
+    """The --preset help with the run times of ``domain``'s presets where measured."""
+    demo, long = _DURATIONS.get((method, domain), ("half an hour or so", "hours"))
+    where = f" ({domain}, docs/results.md)" if (method, domain) in _DURATIONS else ""
+    longer = f"; long: {long}" if method == "mmprl" else ""
+    return (f"smoke: seconds; demo (default): a useful result on a 2-core laptop in "
+            f"{demo}{longer}{where}; paper: the paper's values and budget (with --resume: "
+            f"the saved run's)")
+
+
 def build_parser(method: str, *, domain: str | None = None,
                  parents: Sequence[argparse.ArgumentParser] = ()) -> argparse.ArgumentParser:
     """The arguments of ``method``'s recipe (``domain`` fixed, or chosen by ``--domain``),
@@ -116,10 +131,7 @@ def build_parser(method: str, *, domain: str | None = None,
         parser.add_argument("--domain", default=domains[-1] if "walker2d" not in domains
                             else "walker2d", choices=domains)
     names = sorted({name for by_domain in PRESETS[method].values() for name in by_domain})
-    parser.add_argument("--preset", default=None, choices=names,
-                        help="smoke: seconds; demo (default): a useful result on a 2-core "
-                             "laptop in about 30 minutes; long: about 2 hours; paper: the "
-                             "paper's values and budget (with --resume: the saved run's)")
+    parser.add_argument("--preset", default=None, choices=names, help=_preset_help(method, domain))
     parser.add_argument("--config", type=Path, default=None, metavar="FILE",
                         help="JSON or YAML file with fields to change (any part of the "
                              "run's config.json)")
