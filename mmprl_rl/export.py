@@ -126,21 +126,25 @@ def _elite(archive: GridArchive, cell: Sequence[int]) -> Elite:
 
 # -- the domain's facts ---------------------------------------------------------------------
 
-def _slices(entries: Sequence[tuple[str, int, str]]) -> list[dict[str, Any]]:
+def _slices(entries: Sequence[tuple]) -> list[dict[str, Any]]:
     out, start = [], 0
-    for name, size, meaning in entries:
-        out.append({"name": name, "start": start, "stop": start + size, "meaning": meaning})
+    for name, size, meaning, *clip in entries:
+        out.append({"name": name, "start": start, "stop": start + size, "meaning": meaning,
+                    "clip": list(clip[0]) if clip else None})
         start += size
     return out
 
 
 def observation_layout(domain: str) -> list[dict[str, Any]]:
-    """Named slices ``{"name", "start", "stop", "meaning"}`` of a domain's observation.
+    """Named slices ``{"name", "start", "stop", "meaning", "clip"}`` of a domain's
+    observation.
 
-    Walker2D (docs/walker2d.md): ``qpos[1:]`` then ``clip(qvel, -10, 10)``. Hexapod
-    (docs/hexapod.md, "Observation"): height, quaternion, joint angles, contacts, grid.
-    A user's domain may define ``OBSERVATION_LAYOUT`` (a list of such dicts); otherwise
-    the layout is one slice ``observation``.
+    ``clip`` is ``[low, high]`` where the domain clips that slice before the actor sees
+    it (a runner must clip the same way), else ``None``. Walker2D (docs/walker2d.md):
+    ``qpos[1:]`` then ``clip(qvel, -10, 10)``. Hexapod (docs/hexapod.md, "Observation"):
+    height, quaternion, joint angles, contacts, grid, none clipped. A user's domain may
+    define ``OBSERVATION_LAYOUT`` (a list of such dicts, ``clip`` optional); otherwise the
+    layout is one slice ``observation``.
     """
     from domains.common import load_domain
 
@@ -148,17 +152,18 @@ def observation_layout(domain: str) -> list[dict[str, Any]]:
     size = _observation_size(module)
     own = getattr(module, "OBSERVATION_LAYOUT", None)
     if own is not None:
-        layout = [dict(item) for item in own]
+        layout = [{"clip": None, **item} for item in own]
     elif domain == "walker2d":
         joints = len(module.ACTUATORS)
+        clip = (-module.VELOCITY_CLIP, module.VELOCITY_CLIP)
         layout = _slices([
             ("torso_z", 1, "torso height qpos[1] (m)"),
             ("torso_angle", 1, "torso pitch qpos[2] (rad)"),
             ("joint_angles", joints, f"angles of {', '.join(module.ACTUATORS)} (rad)"),
             ("root_velocities", 3, "qvel of rootx, rootz, rooty (m/s, m/s, rad/s), "
-                                   "clipped to [-10, 10]"),
+                                   "clipped to [-10, 10]", clip),
             ("joint_velocities", joints, "qvel of the joints in action order (rad/s), "
-                                         "clipped to [-10, 10]")])
+                                         "clipped to [-10, 10]", clip)])
     elif domain == "hexapod":
         from domains.hexapod import model as hexapod_model
 
@@ -370,7 +375,8 @@ def _policy_record(archive: GridArchive, elite: Elite, map_record: Mapping[str, 
         "provenance": {"agent_id": elite.agent_id, "iteration": elite.iteration,
                        "map_update": elite.map_update, "wall_time": elite.wall_time},
         "observation": {"size": config.obs_dim, "dtype": "float32",
-                        "layout": observation_layout(archive.domain)},
+                        "layout": observation_layout(archive.domain),
+                        "normalisation": "none"},
         "action": {"size": config.action_dim, "dtype": "float32",
                    "low": config.action_low, "high": config.action_high,
                    "names": _action_names(archive.domain, config.action_dim),

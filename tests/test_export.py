@@ -150,6 +150,14 @@ def test_policy_json_states_the_archives_and_domains_facts(exported):
         assert policy["action"]["size"] == config.action_dim == len(policy["action"]["names"])
         assert policy["observation"]["size"] == config.obs_dim
         assert policy["observation"]["layout"] == observation_layout(domain)
+        assert policy["observation"]["normalisation"] == "none"
+        clipped = {s["name"]: s["clip"] for s in policy["observation"]["layout"]}
+        if domain == "walker2d":  # the domain's own clip, read back from its module
+            velocity = [-module.VELOCITY_CLIP, module.VELOCITY_CLIP]
+            assert clipped == {"torso_z": None, "torso_angle": None, "joint_angles": None,
+                               "root_velocities": velocity, "joint_velocities": velocity}
+        else:
+            assert set(clipped.values()) == {None}
         assert policy["control_period_s"] == module.CONTROL_TIMESTEP
         assert policy["episode_steps"] == module.EPISODE_STEPS
         assert policy["network"]["actor_hidden"] == list(config.actor_hidden)

@@ -47,6 +47,7 @@ __all__ = [
     "OBSERVATION_SIZE",
     "SCENARIOS",
     "SUITE",
+    "VELOCITY_CLIP",
     "Physics",
     "UnknownScenarioError",
     "Walk",
