@@ -33,13 +33,20 @@ from pathlib import Path
 from typing import Any
 
 from mmprl_rl.checkpoint import atomic_write_json, hold_run_dir
+from mmprl_rl.cli_flags import (
+    add_domain_argument,
+    add_plugin_argument,
+    check_domain,
+    import_plugins,
+)
 from mmprl_rl.config import ConfigError, apply_overrides, load_file, merge
 from mmprl_rl.errors import run_errors_as_one_line
 from mmprl_rl.presets import PRESETS, preset
 from mmprl_rl.qd import RunConfig
 from mmprl_rl.qd.records import CHECKPOINTS_DIR, foreign_entries, read_config
 
-__all__ = ["BACKENDS", "build_parser", "describe", "main", "resolve_backend", "resolve_config"]
+__all__ = ["BACKENDS", "DEFAULT_DOMAIN", "build_parser", "describe", "domain_preset", "main",
+           "resolve_backend", "resolve_config"]
 
 _TITLES = {"mmprl": "MMPRL map creation (paper Algorithm 1)",
            "map_elites": "MAP-Elites, the map-creation baseline (paper Sec. IV-E-1)",
@@ -48,6 +55,13 @@ _TITLES = {"mmprl": "MMPRL map creation (paper Algorithm 1)",
 
 MAX_SEED = 2**32 - 1
 """The largest seed (NumPy's and MuJoCo's seeds are unsigned 32-bit integers)."""
+
+DEFAULT_DOMAIN = "walker2d"
+"""The robot of the map recipes when neither the recipe nor ``--domain`` names one."""
+
+PRESET_TEMPLATE_DOMAIN = "walker2d"
+"""Whose presets a registered domain without presets of its own starts from
+(:func:`domain_preset`)."""
 
 RECIPE_FILE = "recipe.json"
 """The run directory's record of the recipe and preset that started the run."""
@@ -121,15 +135,22 @@ def _preset_help(method: str, domain: str | None) -> str:
 
 def build_parser(method: str, *, domain: str | None = None,
                  parents: Sequence[argparse.ArgumentParser] = ()) -> argparse.ArgumentParser:
-    """The arguments of ``method``'s recipe (``domain`` fixed, or chosen by ``--domain``),
-    after those of ``parents`` (``mmprl-map``'s ``--method``)."""
-    where = f" for the {domain} domain" if domain else ""
-    parser = argparse.ArgumentParser(description=f"{_TITLES[method]}{where}.",
+    """The arguments of ``method``'s recipe, after those of ``parents`` (``mmprl-map``'s
+    ``--method``).
+
+    Args:
+        method: ``"mmprl"``, ``"map_elites"`` or ``"ddpg"``.
+
+    Keyword Args:
+        domain: The robot when ``--domain`` is left out (default: walker2d); ``--domain``
+            takes any registered domain, a ``--plugin``'s too.
+        parents: Parsers whose arguments come first.
+    """
+    default = domain or DEFAULT_DOMAIN
+    parser = argparse.ArgumentParser(description=f"{_TITLES[method]}, on the {default} "
+                                                 f"domain unless --domain names another.",
                                      parents=list(parents))
-    if domain is None:
-        domains = sorted(PRESETS[method])
-        parser.add_argument("--domain", default=domains[-1] if "walker2d" not in domains
-                            else "walker2d", choices=domains)
+    add_domain_argument(parser, default=default)
     names = sorted({name for by_domain in PRESETS[method].values() for name in by_domain})
     parser.add_argument("--preset", default=None, choices=names, help=_preset_help(method, domain))
     parser.add_argument("--config", type=Path, default=None, metavar="FILE",
@@ -150,9 +171,8 @@ def build_parser(method: str, *, domain: str | None = None,
                         help="also stop after this many environment steps")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its last checkpoint")
-    parser.add_argument("--plugin", action="append", default=[], metavar="MODULE_OR_PATH",
-                        help="import a module (or .py file) first, e.g. a custom emitter "
-                             "or domain; repeatable")
+    add_plugin_argument(parser, examples="a custom domain (then --domain NAME), scenario "
+                                         "form or emitter")
     if method != "map_elites":
         parser.add_argument("--backend", default="auto", choices=list(BACKENDS),
                             help="auto (default): ray when Ray is installed, the machine has "
@@ -180,9 +200,29 @@ def _with_arguments(config: RunConfig, args: argparse.Namespace) -> RunConfig:
     return config
 
 
+def domain_preset(method: str, domain: str, name: str) -> RunConfig:
+    """``method``'s preset ``name`` for ``domain``.
+
+    A domain with presets of its own (:data:`~mmprl_rl.presets.PRESETS`) gets them; a
+    registered domain without (a ``--plugin``'s) gets the Walker2D's preset of that name
+    with its ``domain`` replaced: the same emitter, loop and budget, no ``task_kwargs``,
+    and the networks of the domain's ``NETWORK``. ``--config`` / ``--set`` change the rest.
+
+    Raises:
+        ConfigError: An unknown method or preset name, or a domain that is not registered
+            (the message lists the known ones).
+    """
+    from domains.common import registry
+
+    domains = PRESETS.get(method, {})
+    if domain in domains or domain not in registry.DOMAINS:
+        return preset(method, domain, name)
+    return preset(method, PRESET_TEMPLATE_DOMAIN, name).replace(domain=domain, task_kwargs={})
+
+
 def resolve_config(method: str, domain: str, args: argparse.Namespace) -> RunConfig:
     """The run's configuration from the preset and the overriding arguments."""
-    config = _with_arguments(preset(method, domain, args.preset or "demo"), args)
+    config = _with_arguments(domain_preset(method, domain, args.preset or "demo"), args)
     budget = {k: v for k, v in (("total_map_updates", args.map_updates),
                                 ("total_env_steps", args.env_steps)) if v is not None}
     if budget:
@@ -200,23 +240,28 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
          parents: Sequence[argparse.ArgumentParser] = ()) -> int:
     """Runs ``method``'s recipe with command-line arguments ``argv``; returns 0.
 
-    Bad arguments end the program with one line that names the bad value (exit status
-    2); a refused resume, a busy ``--out`` and a disk error with one line (status 1).
+    Bad arguments (a ``--domain`` no ``--plugin`` registered among them) end the program
+    with one line that names the bad value (exit status 2); a refused resume, a busy
+    ``--out`` and a disk error with one line (status 1).
+
+    Keyword Args:
+        domain: The robot when ``--domain`` is left out (``recipes/mmprl_<robot>.py``);
+            default walker2d.
+        parents: Parsers whose arguments come first (``mmprl-map``'s ``--method``).
     """
     import torch
 
-    from mmprl_rl.plugins import import_plugin
     from mmprl_rl.qd import QDLoop
 
     parser = build_parser(method, domain=domain, parents=parents)
     args = parser.parse_args(argv)
-    domain = domain or args.domain
     requested = getattr(args, "backend", "local")
     for flag in ("address", "workers"):
         if requested != "ray" and getattr(args, flag, None) is not None:
             parser.error(f"argument --{flag}: {getattr(args, flag)} needs --backend ray")
-    for plugin in args.plugin:
-        import_plugin(plugin)
+    import_plugins(parser, args.plugin)
+    check_domain(parser, args.domain)
+    domain = args.domain
     torch.set_num_threads(1)
     out = args.out or Path("runs") / f"{method}_{domain}_{args.preset or 'demo'}"
 
