@@ -26,7 +26,7 @@ import io
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["FIG7_SCENARIOS", "build_parser", "main", "parse_args"]
+__all__ = ["FIG7_SCENARIOS", "PRESETS", "PRESET_ALIASES", "build_parser", "main", "parse_args"]
 
 FIG7_SCENARIOS = {"hexapod": ["T25", "T3"], "walker2d": ["L3", "H20"]}
 """The scenarios of the ``--fig7`` curves, per domain."""
@@ -36,20 +36,38 @@ PER_TRIAL_FIELDS = ("best_so_far", "trial_cells", "trial_distances")  # lists: J
 SEED_LIMIT = 2**32  # run r's simulation seed, seed + r, seeds numpy's RandomState
 
 
+PRESETS = {"smoke": "smoke", "demo": "default", "paper": "paper"}
+"""The ``--preset`` names (those of the map recipes) -> their
+:data:`~mmprl_rl.adaptation.experiments.ADAPT_EVAL_PRESETS` key."""
+
+PRESET_ALIASES = {"default": "demo"}
+"""Earlier ``--preset`` names still taken -> the name they stand for."""
+
+
+def _preset(text: str) -> str:
+    return PRESET_ALIASES.get(text, text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The arguments of ``mmprl-adapt-eval``."""
+    from mmprl_rl.cli_flags import MAP_HELP, ListAction, add_domain_argument, add_plugin_argument
+
     parser = argparse.ArgumentParser(
         description="M-BOA adaptation of a map's robot in damaged or changed scenarios "
                     "(paper Sec. IV-B, V-B).")
-    parser.add_argument("--domain", default="hexapod", help="hexapod (default) or walker2d")
+    add_domain_argument(parser, default="hexapod")
     parser.add_argument("--map", type=Path, default=None,
-                        help="map directory (default: runs/mmprl_<domain>_demo/map)")
+                        help=f"{MAP_HELP} (default: runs/mmprl_<domain>_demo/map)")
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--scenario", nargs="+", default=None, help="scenario names")
+    group.add_argument("--scenario", action=ListAction, default=None, metavar="NAME",
+                       help="scenario names, space- or comma-separated (e.g. L3 H20 or "
+                            "L3,H20; default: N)")
     group.add_argument("--all-scenarios", action="store_true",
                        help="the domain's default list (the paper's figure)")
-    parser.add_argument("--preset", default="default", choices=["smoke", "default", "paper"],
-                        help="runs per scenario and trial caps (AdaptEvalConfig)")
+    parser.add_argument("--preset", default="demo", type=_preset, choices=list(PRESETS),
+                        help="runs per scenario and trial caps: smoke: 1 run, 3 trials, "
+                             "seconds; demo (default; 'default' is an alias): 5 runs, 20 "
+                             "trials; paper: 100 runs, 50 trials")
     parser.add_argument("--runs", type=int, default=None, help="runs per scenario (>= 1)")
     parser.add_argument("--rho", type=float, default=None,
                         help="the Matern kernel's length scale on descriptors scaled to "
@@ -67,9 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "their distances per scenario are drawn as crosses")
     parser.add_argument("--fig7", action="store_true",
                         help="also run the rho in {0.2, 0.3, 0.4} curves (paper Fig. 7)")
-    parser.add_argument("--plugin", action="append", default=[], metavar="MODULE_OR_PATH",
-                        help="import a module (or .py file) first, e.g. one that registers "
-                             "new scenario names; repeatable")
+    add_plugin_argument(parser, examples="a domain (then --domain NAME) or new scenario "
+                                         "names")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the damaged simulations (run r uses seed + r)")
     parser.add_argument("--out", type=Path, default=None,
@@ -87,7 +104,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
     parser = build_parser()
     args = parser.parse_args(argv)
-    preset = ADAPT_EVAL_PRESETS[args.preset]
+    preset = ADAPT_EVAL_PRESETS[PRESETS[args.preset]]
     for flag, value in (("--runs", args.runs), ("--max-trials", args.max_trials)):
         if value is not None and value < 1:
             parser.error(f"{flag} {value}: must be an integer >= 1")
@@ -112,19 +129,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 def _check_names(args: argparse.Namespace) -> list[str]:
     """Checks what plugins may add to: the domain, the scenario names (after --plugin)."""
-    from domains.common import DOMAINS, load_domain
+    from domains.common import load_domain
+    from mmprl_rl.cli_flags import check_domain, import_plugins
     from mmprl_rl.errors import check_scenarios
-    from mmprl_rl.plugins import import_plugin
 
     parser = args.parser
-    for plugin in args.plugin:
-        try:
-            import_plugin(plugin)
-        except ValueError as err:
-            parser.error(f"--plugin {plugin!r}: {err}")
-    if args.domain not in DOMAINS:
-        parser.error(f"--domain {args.domain!r}: unknown; allowed: {sorted(DOMAINS)} (or a "
-                     f"domain a --plugin registers)")
+    import_plugins(parser, args.plugin)
+    check_domain(parser, args.domain)
     if args.fig7 and args.domain not in FIG7_SCENARIOS:
         parser.error(f"--fig7: drawn for the domains {sorted(FIG7_SCENARIOS)}, not "
                      f"{args.domain!r}")
@@ -167,7 +178,7 @@ def _run(args: argparse.Namespace, scenarios: list[str]) -> int:
     from mmprl_rl.viz.plotting import plot_adaptation, plot_trial_curves
 
     torch.set_num_threads(1)
-    preset = ADAPT_EVAL_PRESETS[args.preset]
+    preset = ADAPT_EVAL_PRESETS[PRESETS[args.preset]]
     from mmprl_rl.map_files import map_path as saved_map
 
     map_path = (saved_map(args.map) if args.map

@@ -68,9 +68,20 @@ def _alpha(text: str) -> float | None:
     return value
 
 
+def _add_formats(parser: argparse.ArgumentParser) -> None:
+    """``--formats`` (``--format`` too), as ``recipes/export_policy.py``'s."""
+    from mmprl_rl.cli_flags import ListAction
+
+    parser.add_argument("--formats", "--format", action=ListAction, allowed=_EXPORT_FORMATS,
+                        default=None, dest="formats",
+                        help="model files to write, space- or comma-separated (default: "
+                             "all; onnx needs pip install '.[export]')")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``mmprl-adapt`` parser and its subcommands."""
     from mmprl_rl.adaptation.config import PRESETS
+    from mmprl_rl.cli_flags import MAP_HELP, add_plugin_argument
 
     parser = argparse.ArgumentParser(
         prog="mmprl-adapt",
@@ -80,11 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--session", type=Path, required=True, metavar="DIR",
                         help="the session directory (all its state)")
     common.add_argument("--json", action="store_true", help="print one JSON object")
+    add_plugin_argument(common, examples="the map's domain, when a plugin defines it")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     start = sub.add_parser("start", parents=[common], help="start a session on a map")
     start.add_argument("--map", type=Path, required=True, metavar="DIR",
-                       help="a saved map (GridArchive.save)")
+                       help=MAP_HELP)
     start.add_argument("--preset", default="paper", choices=sorted(PRESETS),
                        help="M-BOA options: paper (default; alpha 0.95, max 50 trials) or "
                             "ite (the IT&E code: alpha 0.9, max 20 trials)")
@@ -97,8 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     nxt = sub.add_parser("next", parents=[common], help="the elite to try next")
     nxt.add_argument("--no-export", action="store_true",
                      help="do not export the elite's policy files")
-    nxt.add_argument("--format", action="append", choices=_EXPORT_FORMATS, default=None,
-                     dest="formats", help="export format (repeatable; default: all)")
+    _add_formats(nxt)
 
     tell = sub.add_parser("tell", parents=[common],
                           help="the distance the pending suggestion walked")
@@ -116,8 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
                           help="export the best tested elite's policy")
     best.add_argument("--out", type=Path, required=True, metavar="DIR",
                       help="the export directory (replaced if it exists)")
-    best.add_argument("--format", action="append", choices=_EXPORT_FORMATS, default=None,
-                      dest="formats", help="export format (repeatable; default: all)")
+    _add_formats(best)
     for name, command in sub.choices.items():
         command.set_defaults(command_parser=command, command=name)
     return parser
@@ -296,6 +306,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     sub = args.command_parser  # its prog names the command in error lines
+    from mmprl_rl.cli_flags import import_plugins
+
+    import_plugins(sub, args.plugin)
     from mmprl_rl.adaptation.session import SessionBusyError, SessionError
 
     try:
