@@ -19,6 +19,7 @@ optimistic.
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from mmprl_rl.mujoco_gl import prepare_mujoco_gl
@@ -26,7 +27,10 @@ from mmprl_rl.mujoco_gl import prepare_mujoco_gl
 prepare_mujoco_gl()  # before dm_control / mujoco are imported
 
 
-def parse_args(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """The recipe's arguments."""
+    from mmprl_rl.cli_flags import MAP_HELP, add_domain_argument, add_plugin_argument
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--mmprl", type=Path, help="MMPRL run directory or metrics.csv")
     parser.add_argument("--map-elites", type=Path, help="MAP-Elites run directory or "
@@ -35,13 +39,16 @@ def parse_args(argv=None):
                         help="use MMPRL's rows up to this many map updates only (the prefix "
                              "of a longer or still running run is a shorter run)")
     parser.add_argument("--mmprl-map", type=Path, default=None,
-                        help="MMPRL's map for the heatmap / --reevaluate (default: the run "
-                             "directory's map/; with --mmprl-upto pass a checkpoint's map)")
+                        help=f"MMPRL's map for the heatmap / --reevaluate: {MAP_HELP} "
+                             f"(default: the run directory's map/; with --mmprl-upto pass a "
+                             f"checkpoint's map)")
     parser.add_argument("--map-elites-map", type=Path, default=None,
-                        help="MAP-Elites' map (default: the run directory's map/)")
+                        help=f"MAP-Elites' map: {MAP_HELP} (default: the run directory's "
+                             f"map/)")
     parser.add_argument("--reevaluate", type=int, default=0, metavar="K",
                         help="re-run each map's K best elites for 10 fresh episodes each")
-    parser.add_argument("--out", type=Path, default=Path("runs/compare_map_creation"))
+    parser.add_argument("--out", type=Path, default=Path("runs/compare_map_creation"),
+                        help="output directory (default: runs/compare_map_creation)")
     parser.add_argument("--run", action="store_true",
                         help="run MMPRL and then MAP-Elites (at MMPRL's env steps) into "
                              "--out/mmprl and --out/map_elites first")
@@ -53,8 +60,20 @@ def parse_args(argv=None):
                         help="with --run: MAP-Elites preset (its budget: MMPRL's env steps)")
     parser.add_argument("--random-init", type=int, default=None,
                         help="with --run: MAP-Elites' uniformly sampled policies")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--no-progress", action="store_true")
+    add_domain_argument(parser, default="walker2d")
+    add_plugin_argument(parser, examples="a custom domain (then --domain NAME)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="with --run: seed of both runs (0 to 2**32 - 1)")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="with --run: hide the progress bars")
+    return parser
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parses and checks the arguments; a bad one ends the recipe with one line."""
+    from mmprl_rl.cli_flags import check_domain, import_plugins
+
+    parser = build_parser()
     args = parser.parse_args(argv)
     if not args.run and (args.mmprl is None or args.map_elites is None):
         parser.error("give --mmprl and --map-elites, or --run")
@@ -75,7 +94,9 @@ def parse_args(argv=None):
                 and not _metrics(path).is_file():
             parser.error(f"{flag} {str(path)!r}: holds no metrics.csv (give a run directory "
                          f"or its metrics.csv)")
+    import_plugins(parser, args.plugin)
     if args.run:
+        check_domain(parser, args.domain)
         for d in (args.out / "mmprl", args.out / "map_elites"):
             if (d / "metrics.csv").exists():
                 parser.error(f"--out {str(args.out)!r}: {d} already holds a run; choose "
@@ -87,14 +108,14 @@ def parse_args(argv=None):
 
 def _run_configs(parser, args):
     """The two runs' configs of ``--run`` (MAP-Elites' env-step budget is set later)."""
+    from mmprl_rl.cli import domain_preset
     from mmprl_rl.config import ConfigError
-    from mmprl_rl.presets import preset
 
     configs = {}
     for method, flag, name in (("mmprl", "--mmprl-preset", args.mmprl_preset),
                                ("map_elites", "--map-elites-preset", args.map_elites_preset)):
         try:
-            config = preset(method, "walker2d", name)
+            config = domain_preset(method, args.domain, name)
         except ConfigError as err:
             parser.error(f"{flag} {name!r}: {err}")
         try:
@@ -158,7 +179,7 @@ def run_both(args) -> tuple[Path, Path]:
     return mm_dir / "metrics.csv", me_dir / "metrics.csv"
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Runs the recipe; an expected library error (a damaged or foreign map, a bad config
     value, no metrics row within --mmprl-upto) ends it with one line and exit status 2,
     anything else keeps its traceback."""
@@ -205,8 +226,12 @@ def _compare(args) -> int:
           "note": c.note,
           "mmprl": c.mmprl, "map_elites": c.map_elites, "mmprl_ahead": c.ahead()}
          for c in comparisons], indent=2))
-    maps = {"mmprl": args.mmprl_map or (None if args.mmprl_upto else _map_dir(Path(mm_csv))),
-            "map_elites": args.map_elites_map or _map_dir(Path(me_csv))}
+    from mmprl_rl.map_files import map_path
+
+    maps = {"mmprl": map_path(args.mmprl_map) if args.mmprl_map else (
+                None if args.mmprl_upto else _map_dir(Path(mm_csv))),
+            "map_elites": map_path(args.map_elites_map) if args.map_elites_map
+            else _map_dir(Path(me_csv))}
     reevaluated = {}
     for label, name in (("MMPRL", "mmprl"), ("MAP-Elites", "map_elites")):
         if maps[name] is None:

@@ -3,6 +3,7 @@
     python recipes/ddpg_baselines.py --domain walker2d                  # demo preset
     python recipes/ddpg_baselines.py --domain hexapod --preset smoke    # seconds
     python recipes/ddpg_baselines.py --domain walker2d --preset paper   # 30,000 episodes
+    python recipes/ddpg_baselines.py --plugin my_robot.py --domain my_robot  # your robot
 
 The same loop and agents as MMPRL's, with the standalone DDPG emitter: no agent ever
 restarts from the map. Writes to --out what every run writes (config.json, metrics.csv,
@@ -22,6 +23,7 @@ in each scenario (the same initial states for every policy) and DIR/crosses.json
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from mmprl_rl.mujoco_gl import prepare_mujoco_gl
@@ -32,23 +34,35 @@ prepare_mujoco_gl()  # before dm_control / mujoco are imported
 SEED_LIMIT = 2**32  # episode j's simulation seed, seed + j, seeds numpy's RandomState
 
 
-def parse_evaluate_args(argv):
-    """Parses and checks the ``--evaluate`` arguments; a bad one ends the recipe with one
-    line naming the flag, the value and what is allowed (exit status 2)."""
+def build_evaluate_parser() -> argparse.ArgumentParser:
+    """The ``--evaluate`` arguments (training takes :func:`mmprl_rl.cli.build_parser`'s)."""
+    from mmprl_rl.cli_flags import MAP_HELP, ListAction, add_plugin_argument
+
     parser = argparse.ArgumentParser(description="Evaluate saved baseline policies in "
                                                  "scenarios (the paper's crosses).")
     parser.add_argument("--evaluate", type=Path, required=True, metavar="DIR",
                         help="the run (or policies/) directory to evaluate")
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--scenario", nargs="+", default=None)
+    group.add_argument("--scenario", action=ListAction, default=None, metavar="NAME",
+                       help="scenario names, space- or comma-separated (default: N)")
     group.add_argument("--all-scenarios", action="store_true",
                        help="the domain's default scenario list")
     parser.add_argument("--episodes-per-scenario", type=int, default=5,
                         help="episodes per policy and scenario (>= 1)")
     parser.add_argument("--seed", type=int, default=0, help="task seed of the first episode")
     parser.add_argument("--map", type=Path, default=None,
-                        help="also run this map's best elite (the paper's initial policy, "
-                             "the stars) on the same initial states")
+                        help=f"also run this map's best elite (the paper's initial policy, "
+                             f"the stars) on the same initial states: {MAP_HELP}")
+    add_plugin_argument(parser, examples="the policies' domain or a scenario form")
+    return parser
+
+
+def parse_evaluate_args(argv: Sequence[str]) -> argparse.Namespace:
+    """Parses and checks the ``--evaluate`` arguments; a bad one ends the recipe with one
+    line naming the flag, the value and what is allowed (exit status 2)."""
+    from mmprl_rl.cli_flags import import_plugins
+
+    parser = build_evaluate_parser()
     args = parser.parse_args(argv)
     if args.episodes_per_scenario < 1:
         parser.error(f"--episodes-per-scenario {args.episodes_per_scenario}: must be an "
@@ -60,6 +74,7 @@ def parse_evaluate_args(argv):
     for flag, path in (("--evaluate", args.evaluate), ("--map", args.map)):
         if path is not None and not path.exists():
             parser.error(f"{flag} {str(path)!r}: no such file or directory")
+    import_plugins(parser, args.plugin)
     args.parser = parser
     return args
 
@@ -125,7 +140,7 @@ def _evaluate(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if any(a == "--evaluate" or a.startswith("--evaluate=") for a in argv):
         import torch

@@ -14,34 +14,49 @@ status 2. Prints the written paths as JSON.
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 FORMAT_CHOICES = ("torch_export", "onnx")  # mmprl_rl.export.FORMATS, without importing torch
 
 
-def parse_args(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """The recipe's arguments."""
+    from mmprl_rl.cli_flags import MAP_HELP, ListAction, add_plugin_argument
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--map", type=Path, required=True,
-                        help="a saved map (or the run directory with map/)")
+    parser.add_argument("--map", type=Path, required=True, help=MAP_HELP)
     which = parser.add_mutually_exclusive_group(required=True)
-    which.add_argument("--cell", help="grid coordinates of the elite, e.g. 1,2,3,0,4,1")
+    which.add_argument("--cell", action=ListAction, extend=False, metavar="I,J,...",
+                       help="grid coordinates of the elite, comma- or space-separated, e.g. "
+                            "1,2,3,0,4,1")
     which.add_argument("--best", action="store_true", help="the map's best elite")
     which.add_argument("--all", action="store_true", help="every elite, with index.json")
     parser.add_argument("--out", type=Path, required=True, help="the export directory")
-    parser.add_argument("--formats", nargs="+", choices=FORMAT_CHOICES,
+    parser.add_argument("--formats", "--format", action=ListAction, allowed=FORMAT_CHOICES,
                         default=list(FORMAT_CHOICES),
-                        help="model files to write (default: both; onnx needs "
-                             "pip install '.[export]')")
+                        help="model files to write, space- or comma-separated (default: "
+                             "both; onnx needs pip install '.[export]')")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing --out (default: refuse)")
+    add_plugin_argument(parser, examples="the map's domain, when a plugin defines it")
+    return parser
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parses and checks the arguments; a bad one ends the recipe with one line."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     if not args.map.exists():
         parser.error(f"--map {str(args.map)!r}: no such file or directory")
+    from mmprl_rl.cli_flags import import_plugins
+
+    import_plugins(parser, args.plugin)
     args.parser = parser
     return args
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Exports; an expected error (bad cell, damaged map, existing --out, missing ONNX
     package) ends it with one line and exit status 2, anything else keeps its
     traceback."""
@@ -58,7 +73,7 @@ def main(argv=None) -> int:
         parser.exit(2, f"{parser.prog}: error: {flag}: {err}\n")
 
 
-def _export(args) -> int:
+def _export(args: argparse.Namespace) -> int:
     import torch
 
     from mmprl_rl.export import export_actor, export_best, export_map, parse_cell
@@ -74,7 +89,7 @@ def _export(args) -> int:
         if args.best:
             files = export_best(path, args.out, **options)
         else:
-            files = export_actor(path, parse_cell(args.cell), args.out, **options)
+            files = export_actor(path, parse_cell(",".join(args.cell)), args.out, **options)
         written = {name: str(p) for name, p in files.items()}
         written["cell"] = json.loads(files["policy"].read_text())["cell"]
     print(json.dumps({"map": str(path), "out": str(args.out), **written}, indent=2))

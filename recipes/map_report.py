@@ -2,7 +2,7 @@
 
     python recipes/map_report.py --map runs/mmprl_walker2d_demo --out walker_map.html
     python recipes/map_report.py --map runs/mmprl_hexapod_demo/map \
-        --adapt runs/adapt_hexapod_default --clips 4 --out hexapod_map.html
+        --adapt runs/adapt_hexapod_demo --clips 4 --out hexapod_map.html
     python recipes/map_report.py --map runs/mmprl_walker2d_demo --out map.html \
         --overwrite --screenshot map.png
 
@@ -18,6 +18,7 @@ without --overwrite. Prints what it wrote as JSON.
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from mmprl_rl.mujoco_gl import prepare_mujoco_gl
@@ -25,18 +26,14 @@ from mmprl_rl.mujoco_gl import prepare_mujoco_gl
 prepare_mujoco_gl()  # before dm_control / mujoco are imported
 
 
-def _dims(text):
-    try:
-        return tuple(int(v) for v in text.replace(" ", "").split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of grid "
-                                         f"dimensions, e.g. 0,2,4") from None
+def build_parser() -> argparse.ArgumentParser:
+    """The recipe's arguments."""
+    from mmprl_rl.cli_flags import MAP_HELP, ListAction, add_plugin_argument
 
-
-def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--map", type=Path, required=True,
-                        help="a saved map, or a run directory (its map/ or latest checkpoint)")
+                        help=f"{MAP_HELP}, or a run directory whose map is in its latest "
+                             f"checkpoint")
     parser.add_argument("--adapt", type=Path, default=None,
                         help="an output directory of recipes/adapt_eval.py")
     parser.add_argument("--out", type=Path, default=Path("map_report.html"),
@@ -46,15 +43,30 @@ def parse_args(argv=None):
                              "scenario (default 8; 0: none)")
     parser.add_argument("--clip-seconds", type=float, default=4.0,
                         help="episode time shown per clip (default 4 s)")
-    parser.add_argument("--x-dims", type=_dims, default=None,
-                        help="grid dimensions across, outermost first (default 0,2,4)")
-    parser.add_argument("--y-dims", type=_dims, default=None,
+    dims = {"action": ListAction, "item": int, "extend": False, "metavar": "D,D,...",
+            "what": "grid dimensions", "example": "0,2,4"}
+    parser.add_argument("--x-dims", default=None, **dims,
+                        help="grid dimensions across, outermost first, comma- or "
+                             "space-separated (default 0,2,4)")
+    parser.add_argument("--y-dims", default=None, **dims,
                         help="grid dimensions up, outermost first (default 1,3,5)")
     parser.add_argument("--screenshot", type=Path, default=None,
                         help="also save a PNG screenshot of the page (headless Chromium)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing --out / --screenshot (default: refuse)")
+    add_plugin_argument(parser, examples="the map's domain")
+    return parser
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parses and checks the arguments; a bad one ends the recipe with one line."""
+    from mmprl_rl.cli_flags import import_plugins
+
+    parser = build_parser()
     args = parser.parse_args(argv)
+    for name in ("x_dims", "y_dims"):
+        if getattr(args, name) is not None:
+            setattr(args, name, tuple(getattr(args, name)))
     if args.clips < 0:
         parser.error(f"--clips {args.clips}: must be an integer >= 0")
     if not args.clip_seconds > 0:
@@ -86,11 +98,12 @@ def parse_args(argv=None):
         if find_chromium() is None:
             parser.error(f"--screenshot {str(args.screenshot)!r}: no Chromium found "
                          f"(apt-get install chromium, or set MMPRL_CHROMIUM)")
+    import_plugins(parser, args.plugin)
     args.parser = parser
     return args
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Writes the report; an expected error (a missing, damaged or foreign map, adaptation
     runs of another map) ends it with one line and exit status 2, anything else keeps its
     traceback."""

@@ -20,32 +20,46 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 
-def parse_args(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """The recipe's arguments."""
+    from mmprl_rl.cli_flags import MAP_HELP, add_plugin_argument
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--map", type=Path, required=True,
-                        help="a saved map (or the run directory with map/)")
+    parser.add_argument("--map", type=Path, required=True, help=MAP_HELP)
     parser.add_argument("--out", type=Path, required=True,
                         help="a new directory for the corrected map (OUT/map)")
     parser.add_argument("--top", type=int, default=50, help="elites watched (default 50)")
     parser.add_argument("--episodes", type=int, default=3,
                         help="fresh episodes per elite, their median stored (default 3)")
-    parser.add_argument("--batch", type=int, default=8, help="elites run in lockstep")
+    parser.add_argument("--batch", type=int, default=8,
+                        help="elites run in lockstep (default 8)")
     parser.add_argument("--no-reevaluate", dest="reevaluate", action="store_false",
                         help="skip the re-evaluated statistics before and after")
+    add_plugin_argument(parser, examples="the map's domain")
+    return parser
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parses and checks the arguments; a bad one ends the recipe with one line."""
+    from mmprl_rl.cli_flags import import_plugins
+
+    parser = build_parser()
     args = parser.parse_args(argv)
     for name in ("top", "episodes", "batch"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
     if args.out.exists():
         parser.error(f"--out {str(args.out)!r} exists: choose a new directory")
+    import_plugins(parser, args.plugin)
     args.parser = parser
     return args
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Re-measures and saves; an expected error ends it with one line, exit status 2."""
     from mmprl_rl.errors import library_errors_as_one_line
 

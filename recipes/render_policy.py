@@ -14,6 +14,7 @@ as a nested 2-D heatmap. Prints the rendered episode's distance and return.
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from mmprl_rl.mujoco_gl import prepare_mujoco_gl
@@ -21,12 +22,17 @@ from mmprl_rl.mujoco_gl import prepare_mujoco_gl
 prepare_mujoco_gl()  # before dm_control / mujoco are imported
 
 
-def parse_args(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """The recipe's arguments."""
+    from mmprl_rl.cli_flags import MAP_HELP, ListAction, add_plugin_argument
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     source = parser.add_argument_group("policy source")
-    source.add_argument("--map", type=Path, help="a saved map (or the run directory with "
-                                                 "map/)")
-    source.add_argument("--cell", help="grid coordinates of the elite, e.g. 2,1,0,3,2,1")
+    source.add_argument("--map", type=Path, help=MAP_HELP)
+    source.add_argument("--cell", action=ListAction, item=int, extend=False, metavar="I,J,...",
+                        what="integers", example="2,1,0,3,2,1",
+                        help="grid coordinates of the elite, comma- or space-separated, "
+                             "e.g. 2,1,0,3,2,1")
     source.add_argument("--best", action="store_true", help="the map's best elite")
     source.add_argument("--baselines", type=Path, help="a DDPG baseline directory")
     source.add_argument("--policy", help="name of the baseline policy (default: the first)")
@@ -42,8 +48,19 @@ def parse_args(argv=None):
     parser.add_argument("--gif", type=Path, default=None, help="animated GIF")
     parser.add_argument("--gif-every", type=int, default=4, help="control steps per GIF frame")
     parser.add_argument("--heatmap", type=Path, default=None, help="map heatmap PNG (--map)")
-    parser.add_argument("--width", type=int, default=320)
-    parser.add_argument("--height", type=int, default=240)
+    parser.add_argument("--width", type=int, default=320,
+                        help="image width in pixels (default 320)")
+    parser.add_argument("--height", type=int, default=240,
+                        help="image height in pixels (default 240)")
+    add_plugin_argument(parser, examples="the map's domain or a scenario form")
+    return parser
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parses and checks the arguments; a bad one ends the recipe with one line."""
+    from mmprl_rl.cli_flags import import_plugins
+
+    parser = build_parser()
     args = parser.parse_args(argv)
     if (args.map is None) == (args.baselines is None):
         parser.error("give exactly one of --map and --baselines")
@@ -71,19 +88,16 @@ def parse_args(argv=None):
     if not 0 <= args.first < args.last:
         parser.error(f"--first {args.first} --last {args.last}: need 0 <= first < last")
     if args.cell is not None:
-        try:
-            args.cell = tuple(int(v) for v in args.cell.replace(" ", "").split(","))
-        except ValueError:
-            parser.error(f"--cell {args.cell!r}: must be comma-separated integers, e.g. "
-                         f"2,1,0,3,2,1")
+        args.cell = tuple(args.cell)
     for flag, path in (("--map", args.map), ("--baselines", args.baselines)):
         if path is not None and not path.exists():
             parser.error(f"{flag} {str(path)!r}: no such file or directory")
+    import_plugins(parser, args.plugin)
     args.parser = parser
     return args
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Renders; an expected library error (a damaged or foreign map or policy directory, a
     bad scenario name) ends it with one line and exit status 2, anything else keeps its
     traceback."""
@@ -94,7 +108,7 @@ def main(argv=None) -> int:
         return _render(args)
 
 
-def _render(args) -> int:
+def _render(args: argparse.Namespace) -> int:
     import torch
 
     from mmprl_rl.errors import check_scenarios
