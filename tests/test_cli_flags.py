@@ -207,8 +207,7 @@ def test_mmprl_adapt_start_takes_a_run_directory_or_its_map(run_dir, tmp_path, c
     assert session_cli.main(["start", "--map", str(given), "--session", str(session),
                              "--json"]) == 0
     status = json.loads(capsys.readouterr().out)
-    assert status["map_path"] == str((run_dir / "map").resolve()) or \
-        status["map_path"] == str(run_dir / "map")
+    assert status["map_path"] == str((run_dir / "map").resolve())
 
 
 def test_remeasure_map_takes_a_run_directory(run_dir, tmp_path, capsys):
