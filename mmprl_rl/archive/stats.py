@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ArchiveStats", "best_first", "compute_stats", "qd_score_pyribs", "qd_score_qdax"]
+__all__ = ["DISTANCE_QD_OFFSET", "ArchiveStats", "best_first", "compute_stats", "qd_score_pyribs",
+           "qd_score_qdax"]
 
 
 def best_first(performance: np.ndarray) -> np.ndarray:
@@ -72,6 +73,15 @@ class ArchiveStats:
         if self.best_cell is not None:
             data["best_cell"] = list(self.best_cell)
         return data
+
+
+DISTANCE_QD_OFFSET = -20.0
+"""QD-score offset for maps whose performance is a distance walked (m): below every
+distance measured in our Walker2D maps (the lowest seen: -13.2 m, a MAP-Elites policy
+thrown backwards; docs/baselines.md). An offset below every performance makes the QD
+score grow with every new cell, which the archive's default offset 0 does not when
+distances are negative (docs/archive.md). Used by the baseline comparison's re-based QD
+score and by the map report."""
 
 
 def qd_score_pyribs(performance: np.ndarray, offset: float = 0.0) -> float:

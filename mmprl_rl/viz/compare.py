@@ -27,6 +27,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mmprl_rl.archive.stats import DISTANCE_QD_OFFSET  # noqa: E402
 from mmprl_rl.viz.plotting import save_figure  # noqa: E402
 
 __all__ = ["BudgetComparison", "COMPARED", "DEFAULT_QD_OFFSET", "compare_at_budgets",
@@ -36,11 +37,8 @@ COMPARED = ("num_elites", "coverage", "qd_score", "qd_score_offset", "obj_max", 
             "obj_p50")
 """Columns compared at each budget (``qd_score_offset``: see :func:`compare_at_budgets`)."""
 
-DEFAULT_QD_OFFSET = -20.0
-"""Offset of the re-based QD score, below every distance measured in our Walker2D maps
-(the lowest seen: -13.2 m, a MAP-Elites policy thrown backwards; docs/baselines.md). An
-offset below every performance makes the QD score grow with every new cell, which the
-archive's default offset 0 does not when distances are negative (docs/archive.md)."""
+DEFAULT_QD_OFFSET = DISTANCE_QD_OFFSET
+"""Offset of the re-based QD score (:data:`~mmprl_rl.archive.stats.DISTANCE_QD_OFFSET`)."""
 
 _BUDGETS = ("map_updates", "env_steps")
 
