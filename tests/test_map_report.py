@@ -25,7 +25,13 @@ from mmprl_rl.report import (
     write_report,
 )
 from mmprl_rl.report.browser import find_chromium
-from mmprl_rl.report.data import cell_reevaluation_data
+from mmprl_rl.report.data import (
+    cell_reevaluation_data,
+    elite_rounds,
+    producer_names,
+    read_run_config,
+    report_qd_offset,
+)
 from mmprl_rl.viz.map_plots import nested_grid, nested_position
 from tests.recipes import load_recipe
 from tests.test_adapt_eval import small_map
@@ -122,7 +128,9 @@ def test_map_data_holds_every_elite_with_its_values_and_place():
     assert m["best_index"] == int(np.ravel_multi_index(archive.stats.best_cell,
                                                        archive.grid_shape))
     assert m["best"] == pytest.approx(archive.stats.obj_max)
-    assert m["qd_score"] == pytest.approx(archive.stats.qd_score)
+    # the report's QD score: offset -20 m (DISTANCE_QD_OFFSET), not the archive's 0
+    assert (m["qd_offset"], m["archive_qd_offset"]) == (-20.0, 0.0)
+    assert m["qd_score"] == pytest.approx(archive.stats.qd_score + 20.0 * len(archive))
     space = archive.descriptor_space  # each entry's 5 evenly spaced values, low to high
     for k in (0, 2):
         assert m["bin_values"][k] == pytest.approx(np.linspace(space.low[k], space.high[k], 5))
@@ -153,6 +161,64 @@ def test_map_data_rejects_inconsistent_columns(change, message):
     with pytest.raises(ValueError, match="2 grid dimensions need 2 labels, got 1"):
         map_data(_columns(), shape=(3, 3), labels=("a",), low=(0, 0), high=(1, 1),
                  domain="toy", map_updates=3)
+
+
+ISO_LINE_RUN = {"domain": "walker2d",
+                "emitter": {"kind": "mmprl", "num_agents": 3},
+                "side_emitters": {"iso_line": {"kind": "iso_line", "offspring": 16}}}
+
+
+def test_producer_names_name_every_producer_from_the_run_configuration():
+    ids = np.array([2, -1, 0, -1, 2])
+    assert producer_names(ids, ISO_LINE_RUN) == {-1: "iso_line (iso+line children)",
+                                                 0: "agent 0", 2: "agent 2"}
+    assert producer_names(ids, None) == {-1: "not an agent", 0: "agent 0", 2: "agent 2"}
+    assert producer_names(ids, {"emitter": {"kind": "mmprl"}})[-1] == "not an agent"
+    gaussian = {"emitter": {"kind": "gaussian"}}
+    assert producer_names([-1], gaussian) == {
+        -1: "MAP-Elites: random policies, then Gaussian mutation"}
+    both = {"emitter": {"kind": "gaussian"},
+            "side_emitters": {"kids": {"kind": "iso_line"}, "mine": {"kind": "plugin"}}}
+    assert producer_names([-1], both)[-1] == (
+        "MAP-Elites: random policies, then Gaussian mutation or kids (iso+line children) "
+        "or mine (plugin)")
+
+
+def test_read_run_config_beside_the_map_or_in_the_archive(tmp_path):
+    (tmp_path / "run" / "map").mkdir(parents=True)
+    assert read_run_config(tmp_path / "run" / "map") is None
+    assert read_run_config(None, stored={"preset": "x"}) == {"preset": "x"}
+    legacy = {"domain": "walker2d", "emitter": {"kind": "mmprl", "iso_line": {"offspring": 8}}}
+    (tmp_path / "run" / "config.json").write_text(json.dumps(legacy))
+    config = read_run_config(tmp_path / "run" / "map", stored={"preset": "x"})
+    assert config["side_emitters"]["iso_line"]["offspring"] == 8  # today's form
+    assert producer_names([-1], config)[-1] == "iso_line (iso+line children)"
+    (tmp_path / "run" / "config.json").write_text("[1]")
+    with pytest.raises(ReportError, match="holds no run configuration"):
+        read_run_config(tmp_path / "run" / "map")
+
+
+def test_elite_rounds_from_the_logged_rounds(tmp_path):
+    assert elite_rounds(None, [1]) is None and elite_rounds(tmp_path, [1]) is None
+    _write_metrics(tmp_path)  # rounds 0-3 logged at map updates 10, 20, 30, 40
+    assert elite_rounds(tmp_path, [1, 10, 11, 35, 41]) == ([0, 0, 1, 3, -1], [0, 0, 1, 3, -1])
+    with open(tmp_path / "metrics.csv", "w", newline="") as handle:  # every 5th round
+        csv.writer(handle).writerows([("round", "map_updates"), (5, 40), (10, 80)])
+    assert elite_rounds(tmp_path, [1, 40, 41, 80]) == ([1, 1, 6, 6], [5, 5, 10, 10])
+
+
+def test_the_qd_score_offset_makes_every_elite_count_non_negative():
+    assert report_qd_offset(np.array([1.0, 5.0])) == -20.0  # DISTANCE_QD_OFFSET
+    assert report_qd_offset(np.array([1.0]), archive_offset=-30.0) == -30.0
+    assert report_qd_offset(np.array([-25.5, 3.0])) == -26.0  # below the usual offset
+    assert report_qd_offset(np.array([])) == -20.0
+    distances = np.array([-3.5, -0.25, 2.0, -25.5])
+    data = map_data({**_columns(4), "performance": distances}, shape=(3, 3),
+                    labels=("a", "b"), low=(0, 0), high=(1, 1), domain="toy", map_updates=4)
+    m = data["map"]
+    assert m["qd_offset"] == -26.0 and m["archive_qd_offset"] == 0.0
+    assert np.all(distances - m["qd_offset"] >= 0)
+    assert m["qd_score"] == pytest.approx(float(np.sum(distances + 26.0))) and m["qd_score"] > 0
 
 
 def test_find_map_in_a_map_a_run_and_a_checkpoint(tmp_path):
@@ -189,6 +255,9 @@ def test_metrics_data_reads_the_run_records(tmp_path):
     assert data["metrics"]["obj_max"] == [0.0, None, 1.0, 1.5]  # an empty value: None
     assert "round" not in data["metrics"]
     assert data["reevaluation"]["best_median"] == [1.2]
+    # the logged QD score (the archive's offset 0) re-based to the report's offset -20
+    rebased = metrics_data(tmp_path, qd_offset=-20.0, logged_qd_offset=0.0)["metrics"]
+    assert rebased["qd_score"] == [1.5 * k + 20 * 3 * (k + 1) for k in range(4)]
     (tmp_path / "metrics.csv").write_text("")
     with pytest.raises(ReportError, match="unreadable metrics.csv"):
         metrics_data(tmp_path)
@@ -412,6 +481,62 @@ def _cell_centre(page, cell, shape):
             box["y"] + (rows - 1 - row + 0.5) * box["height"] / rows)
 
 
+OVERLAPS = """(() => {
+  const box = (e) => e.getBoundingClientRect();
+  const hit = (a, b) =>
+    a.left < b.right && b.left < a.right && a.top < b.bottom && b.top < a.bottom;
+  const ticks = [...document.querySelectorAll('.ticks span')];
+  const out = [];
+  for (const title of ['x-label', 'y-label']) {
+    const t = box(document.getElementById(title));
+    for (const s of ticks) if (hit(t, box(s))) out.push(title + ' / ' + s.textContent);
+  }
+  return {overlaps: out, ticks: ticks.length};
+})()"""
+"""Every pair of an axis title (#x-label, #y-label) and a tick label whose bounding boxes
+(getBoundingClientRect) overlap, and the number of tick labels."""
+
+
+def _axes_are_clear(page):
+    found = page.evaluate(OVERLAPS)
+    assert found["ticks"] > 0 and found["overlaps"] == [], found
+
+
+@pytest.mark.parametrize("domain", ["walker2d", "hexapod"])
+def test_the_axes_name_each_entry_and_no_title_overlaps_a_tick(domain, tmp_path):
+    _browser_or_skip()
+    from domains.common import load_domain
+    from mmprl_rl.report.browser import open_report
+
+    space = load_domain(domain).DESCRIPTOR_SPACE
+    n = 30
+    cells = np.random.default_rng(0).choice(15625, size=n, replace=False)
+    raw = space.value(np.stack(np.unravel_index(cells, space.grid_shape), axis=1))
+    data = map_data({**_columns(n), "index": cells, "raw_descriptor": raw},
+                    shape=space.grid_shape, labels=space.labels, low=space.low,
+                    high=space.high, domain=domain, map_updates=n, descriptor=space.name)
+    data.update(metrics=None, reevaluation=None, adaptation=None, title=domain)
+    with open_report(write_report(data, tmp_path / "r.html")) as loaded:
+        page = loaded.page
+        _axes_are_clear(page)
+        legend = page.inner_text("#axes-legend")
+        assert space.name in legend
+        for d, label in enumerate(space.labels):  # each entry named, with its place
+            assert f"{label} (entry {d}, " in legend
+        assert legend.index("Across, outer first: " + space.labels[0]) < legend.index(
+            space.labels[2]) < legend.index(space.labels[4]) < legend.index("Up, outer")
+        for axis in ("x", "y"):  # every nested entry has ticks, the inner ones too
+            levels = page.eval_on_selector_all(
+                f"#{axis}-ticks .tick-lane", "(lanes) => lanes.map((l) => [Number(l.dataset."
+                "level), Number(l.dataset.dim), l.querySelectorAll('span').length])")
+            dims = (0, 2, 4) if axis == "x" else (1, 3, 5)
+            assert sorted((level, dim) for level, dim, _ in levels) == list(enumerate(dims))
+            assert all(count >= 1 for _, _, count in levels)
+            outer = next(count for level, _, count in levels if level == 0)
+            assert outer == space.grid_shape[dims[0]]
+        assert not loaded.errors, loaded.errors
+
+
 def test_the_report_in_headless_chromium(report, tmp_path):
     from PIL import Image
 
@@ -435,6 +560,7 @@ def test_the_report_in_headless_chromium(report, tmp_path):
         page = loaded.page
         assert page.evaluate("window.report.countPainted()") == len(archive)
         assert page.get_attribute("#grid", "data-elites") == str(len(archive))
+        _axes_are_clear(page)
 
         # hover: the tooltip shows the cell under the mouse, as the archive has it
         k = 5
@@ -525,6 +651,66 @@ def test_the_report_in_headless_chromium(report, tmp_path):
     assert colours is not None and len(colours) > 50  # not blank: map, charts, text
 
 
+def test_the_page_names_every_producer_and_says_when_each_elite_came(tmp_path):
+    """A run with iso+line children (agent_id -1) beside three agents, two rounds of four
+    map updates (each round's elites share one time stamp) and negative distances."""
+    _browser_or_skip()
+    import torch
+
+    from mmprl_rl.archive import GridArchive
+    from mmprl_rl.report import make_report
+    from mmprl_rl.report.browser import open_report
+
+    source = small_map("walker2d", n=8)
+    columns = source.as_columns()
+    archive = GridArchive(source.descriptor_space, network_config=source.network_config,
+                          domain="walker2d")
+    distance = np.array([-25.5, -1.0, 2.0, 3.0, 4.0, 1.0, 0.5, -3.0])
+    agent = np.array([0, -1, 1, -1, 2, -1, 0, 1])
+    update = np.array([1, 3, 4, 6, 7, 8, 2, 5])
+    round_of = np.where(update <= 4, 1, 2)
+    archive.add(torch.stack([source.snapshot(tuple(c)) for c in columns["cell"]]), distance,
+                columns["raw_descriptor"], agent_id=agent,
+                iteration=np.where(agent >= 0, 10 * round_of, round_of), map_update=update,
+                wall_time=1.8e9 + 30.0 * (round_of - 1))
+    run = tmp_path / "run"
+    archive.save(run / "map")
+    (run / "config.json").write_text(json.dumps(ISO_LINE_RUN))
+    with open(run / "metrics.csv", "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(METRICS)
+        writer.writerow([1, 10, 4, 400, 10.0, 4, 4 / 15625, -22.25, 2.0])
+        writer.writerow([2, 20, 8, 800, 20.0, 8, 8 / 15625, -19.75, 4.0])
+    make_report(run, tmp_path / "r.html", clips=0)
+    with open_report(tmp_path / "r.html") as loaded:
+        page = loaded.page
+        texts = {}
+        for k, flat in enumerate(columns["index"].tolist()):
+            page.evaluate(f"window.report.select({flat})")
+            texts[k] = (page.inner_text("#details-body [data-field=provenance]"),
+                        page.inner_text("#details-body [data-field=added]"))
+            assert "not given" not in page.inner_text("body")
+        for k, (provenance, added) in texts.items():
+            producer = provenance.split(" · ")[0]
+            assert producer == ("iso_line (iso+line children)" if agent[k] < 0
+                                else f"agent {agent[k]}")
+            assert f"map update {update[k]} · round {round_of[k]}" in provenance
+            if update[k] == 1:
+                assert added.endswith(": the earliest elite still in the map (map update 1)")
+            elif round_of[k] == 1:  # the same time stamp as the first: no "0.0 s after"
+                assert "in the same round as the earliest elite still in the map (map " \
+                       "update 1)" in added and " s after" not in added
+            else:
+                assert "30.0 s after the earliest elite still in the map (map update 1)" in added
+        # the QD score: offset -26 m (below the lowest distance), stated on the page
+        summary = page.inner_text("#summary")
+        assert f"QD score {np.sum(distance + 26.0):.1f} (offset -26.0 m" in summary
+        titles = page.eval_on_selector_all("#metrics-charts canvas",
+                                           "(cs) => cs.map((c) => c.dataset.title)")
+        assert "QD score (offset -26.0 m)" in titles
+        assert not loaded.errors, loaded.errors
+
+
 def test_the_recipe_saves_a_screenshot(report, tmp_path, capsys):
     shutil.copytree(report["root"] / "run", tmp_path / "run")
     out, png = tmp_path / "r.html", tmp_path / "r.png"
@@ -561,4 +747,13 @@ def test_the_page_draws_tested_cells_in_order_where_the_runs_record_them(tmp_pat
         links.nth(3).click()
         assert page.get_attribute("#details-body", "data-index") == str(flat[3])
         assert "No clip for this cell" in page.inner_text("#clip")
+        # trials are whole numbers: so are the ticks of every trial axis (3 trials here)
+        ticks = page.eval_on_selector_all(
+            "#adapt-charts canvas", "(cs) => cs.map((c) => [c.dataset.title, c.dataset.xTicks, "
+            "c.dataset.yTicks])")
+        trial_axes = [json.loads(x) for title, x, _ in ticks if title.startswith("best distance")]
+        trial_axes += [json.loads(y) for title, _, y in ticks if title.startswith("trials")]
+        assert len(trial_axes) == 2 and all(axis for axis in trial_axes)
+        for axis in trial_axes:
+            assert all(re.fullmatch(r"-?\d+", tick) for tick in axis), axis
         assert not loaded.errors, loaded.errors

@@ -26,10 +26,14 @@ from mmprl_rl.report.data import (
     adaptation_data,
     cell_reevaluation_data,
     colour_scale,
+    elite_rounds,
     find_map,
     map_data,
     metrics_data,
     nested_positions,
+    producer_names,
+    read_run_config,
+    report_qd_offset,
 )
 from mmprl_rl.report.html import report_html, write_report
 
@@ -45,14 +49,18 @@ __all__ = [
     "cell_reevaluation_data",
     "clip_plan",
     "colour_scale",
+    "elite_rounds",
     "find_map",
     "load_map",
     "make_report",
     "map_data",
     "metrics_data",
     "nested_positions",
+    "producer_names",
+    "read_run_config",
     "render_clip",
     "render_clips",
     "report_html",
+    "report_qd_offset",
     "write_report",
 ]

@@ -12,10 +12,12 @@ from mmprl_rl.report.data import (
     ReportError,
     adaptation_data,
     cell_reevaluation_data,
+    elite_rounds,
     find_map,
     map_data,
     metrics_data,
     nested_positions,
+    read_run_config,
 )
 from mmprl_rl.report.html import write_report
 
@@ -36,13 +38,19 @@ def load_map(source: MapSource) -> Any:
 
 
 def archive_data(archive: Any, *, path: str = "", x_dims: Sequence[int] | None = None,
-                 y_dims: Sequence[int] | None = None) -> dict[str, Any]:
-    """:func:`~mmprl_rl.report.data.map_data` of a :class:`~mmprl_rl.archive.GridArchive`."""
+                 y_dims: Sequence[int] | None = None,
+                 config: dict[str, Any] | None = None) -> dict[str, Any]:
+    """:func:`~mmprl_rl.report.data.map_data` of a :class:`~mmprl_rl.archive.GridArchive`;
+    its producers are named from ``config`` (the run's, :func:`read_run_config`; None:
+    the run configuration the archive keeps)."""
     space = archive.descriptor_space
     return map_data(archive.as_columns(), shape=archive.grid_shape, labels=space.labels,
                     low=space.low, high=space.high, domain=archive.domain,
                     map_updates=archive.map_updates, qd_offset=archive.qd_offset,
-                    x_dims=x_dims, y_dims=y_dims, path=path)
+                    x_dims=x_dims, y_dims=y_dims, path=path,
+                    config=(config if config is not None
+                            else read_run_config(None, stored=archive.config)),
+                    descriptor=f"{space.name} v{space.version}")
 
 
 def make_report(map_path: str | Path, out: str | Path, *, adapt: str | Path | None = None,
@@ -88,8 +96,14 @@ def make_report(map_path: str | Path, out: str | Path, *, adapt: str | Path | No
                 flag, dims = ("x-dims", x_dims) if x_dims is not None else ("y-dims", y_dims)
                 raise ReportError(str(err), source=flag,
                                   path=",".join(str(d) for d in dims)) from None
-        data = archive_data(archive, path=str(source.map_dir), x_dims=x_dims, y_dims=y_dims)
-        data.update(metrics_data(source.run_dir))
+        data = archive_data(archive, path=str(source.map_dir), x_dims=x_dims, y_dims=y_dims,
+                            config=read_run_config(source.map_dir, source.run_dir,
+                                                   stored=archive.config))
+        data.update(metrics_data(source.run_dir, qd_offset=data["map"]["qd_offset"],
+                                 logged_qd_offset=archive.qd_offset))
+        rounds = elite_rounds(source.run_dir, data["elites"]["map_update"])
+        if rounds is not None:
+            data["elites"]["round_first"], data["elites"]["round_last"] = rounds
         data["elites"].update(cell_reevaluation_data(
             source.run_dir, archive.as_columns(), shape=archive.grid_shape,
             map_updates=archive.map_updates) or {})

@@ -11,8 +11,12 @@ not one object per cell) so that a 15,625-cell map stays small and parses at onc
 - ``raw``: the raw descriptors, ``ndim`` values per elite one after another (rounded to
   about 1e-4 of the widest entry's range);
 - ``agent``, ``iteration``, ``map_update``: provenance
-  (:data:`~mmprl_rl.archive.PROVENANCE_FIELDS`); ``wall``: seconds after ``wall_base``
-  (the earliest elite's ``time.time()``);
+  (:data:`~mmprl_rl.archive.PROVENANCE_FIELDS`); ``map["producers"]`` names each
+  ``agent`` value (:func:`producer_names`); ``wall``: seconds after ``wall_base`` (the
+  ``time.time()`` of the earliest elite still in the map, of map update
+  ``wall_base_map_update``; the elites of one round share one time stamp);
+- ``round_first``, ``round_last`` (only with a run's ``metrics.csv``): the rounds the
+  elite's map update lies in (:func:`elite_rounds`; equal when exact, -1 unknown);
 - ``reevaluated_median``, ``reevaluated_mean``, ``reevaluated_episodes``,
   ``reevaluated_map_update`` (only with a run's ``reevaluation_cells.csv``): the elite's
   latest re-evaluation on fresh episodes (:func:`cell_reevaluation_data`; None / -1 for
@@ -23,6 +27,10 @@ A run directory adds its ``metrics.csv`` (map creation, paper Fig. 3) and
 :mod:`mmprl_rl.sim.reevaluation`) with, per elite, ``reevaluation_cells.csv``; an output
 directory of ``recipes/adapt_eval.py`` adds the adaptation runs (trials to stop and
 distances after adaptation, paper Figs. 4-5; best-so-far curves, Fig. 7).
+
+The QD score shown is ``sum(distance - qd_offset)`` with the offset of
+:func:`report_qd_offset` (every elite adds a non-negative amount), also for the
+``qd_score`` column of ``metrics.csv`` (logged with the archive's own offset, re-based).
 """
 
 from __future__ import annotations
@@ -40,8 +48,9 @@ import numpy as np
 from mmprl_rl.viz.map_plots import nested_grid
 
 __all__ = ["EMPTY_COLOUR", "FORMAT", "MapSource", "ReportError", "adaptation_data",
-           "cell_reevaluation_data", "colour_scale", "find_map", "map_data", "metrics_data",
-           "nested_positions"]
+           "cell_reevaluation_data", "colour_scale", "elite_rounds", "find_map", "map_data",
+           "metrics_data", "nested_positions", "producer_names", "read_run_config",
+           "report_qd_offset"]
 
 FORMAT = 1
 """Version of the data the report's script reads (``data["format"]``)."""
@@ -55,6 +64,13 @@ REEVALUATION_COLUMNS = ("map_updates", "env_steps", "wall_time", "stored_best", 
                         "mean_of_medians", "top", "episodes")
 SAME_STORED = 1e-6
 """Relative tolerance under which a re-evaluated elite's stored distance is the elite's."""
+
+AGENT_KINDS = ("mmprl", "ddpg")
+"""Emitter kinds whose candidates carry their DDPG agent's index (``agent_id >= 0``)."""
+
+KIND_NAMES = {"gaussian": "MAP-Elites: random policies, then Gaussian mutation",
+              "iso_line": "iso+line children"}
+"""What the library's non-agent emitter kinds make, by ``kind`` (others: the kind)."""
 
 
 class ReportError(ValueError):
@@ -164,6 +180,135 @@ def _ints(values: Any) -> list[int]:
     return np.asarray(values, dtype=np.int64).tolist()
 
 
+def report_qd_offset(distance: np.ndarray, archive_offset: float = 0.0) -> float:
+    """The offset of the report's QD score ``sum(distance - offset)``: the lowest of the
+    archive's own offset, :data:`~mmprl_rl.archive.stats.DISTANCE_QD_OFFSET` and the
+    map's lowest distance rounded down to a metre, so that every elite adds a
+    non-negative amount (pyribs' and QDax's convention: an offset at or below the worst
+    performance; the archive's default 0 is not, distances can be negative).
+
+    Args:
+        distance: The elites' stored distances (m).
+        archive_offset: The archive's ``qd_offset`` (its ``metrics.csv`` used it).
+    """
+    from mmprl_rl.archive.stats import DISTANCE_QD_OFFSET
+
+    distance = np.asarray(distance, dtype=np.float64)
+    lowest = math.floor(float(distance.min())) if distance.size else math.inf
+    return float(min(float(archive_offset), DISTANCE_QD_OFFSET, lowest))
+
+
+def read_run_config(map_dir: str | Path | None, run_dir: str | Path | None = None, *,
+                    stored: Mapping[str, Any] | None = None) -> dict[str, Any] | None:
+    """The configuration of the run that made a map: its ``config.json`` beside the map
+    (in ``run_dir``, else in the map's parent directory), else ``stored`` (the run
+    configuration the archive keeps, :attr:`GridArchive.config`), in today's form
+    (:func:`~mmprl_rl.qd.config.upgrade_run_dict`); None without either (``map_dir``
+    and ``run_dir`` None: ``stored`` only).
+
+    Raises:
+        ReportError: A ``config.json`` that is no JSON object.
+    """
+    from mmprl_rl.config import ConfigError
+    from mmprl_rl.qd.config import upgrade_run_dict
+    from mmprl_rl.qd.records import CONFIG_FILE
+
+    places = [Path(run_dir)] if run_dir is not None else []
+    if map_dir is not None:
+        places.append(Path(map_dir).parent)
+    path = next((place / CONFIG_FILE for place in places
+                 if (place / CONFIG_FILE).is_file()), None)
+    config: Any = dict(stored) if stored else None
+    if path is not None:
+        try:
+            config = json.loads(path.read_text())
+        except (OSError, ValueError) as err:
+            raise ReportError(f"unreadable {path.name}: {err}", source="map",
+                              path=path) from err
+        if not isinstance(config, dict):
+            raise ReportError(f"{path.name} holds no run configuration", source="map",
+                              path=path)
+    if config is None:
+        return None
+    try:
+        return upgrade_run_dict(config)
+    except ConfigError:  # an option that left the library: its producers are still named
+        return config
+
+
+def producer_names(agent_ids: Sequence[int] | np.ndarray,
+                   config: Mapping[str, Any] | None) -> dict[int, str]:
+    """The name of every producer of a map's elites, by ``agent_id`` (the one place the
+    report names them).
+
+    ``agent_id >= 0`` is a DDPG agent of the run: ``"agent N"``. ``-1`` is no agent: the
+    run's non-agent producers, from its configuration (``config.json``): the side
+    emitters by name and what they make (``"iso_line (iso+line children)"``) and a main
+    emitter that is no agent's (MAP-Elites' Gaussian mutation), joined by ``" or "``
+    where there are several (the map does not record which); ``"not an agent"`` without
+    a configuration or a non-agent producer in it.
+
+    Args:
+        agent_ids: The elites' ``agent_id``.
+        config: The run's configuration (:func:`read_run_config`; None: unknown).
+
+    Returns:
+        ``{agent_id: name}`` for every distinct ``agent_id`` (any other negative id is
+        ``"not an agent"`` too).
+    """
+    others: list[str] = []
+    if config:
+        emitter = config.get("emitter")
+        kind = str(emitter.get("kind", "")) if isinstance(emitter, Mapping) else ""
+        if kind and kind not in AGENT_KINDS:
+            others.append(KIND_NAMES.get(kind, f"the {kind} emitter"))
+        sides = config.get("side_emitters")
+        for name, side in (sides.items() if isinstance(sides, Mapping) else ()):
+            side_kind = str(side.get("kind", "")) if isinstance(side, Mapping) else ""
+            what = KIND_NAMES.get(side_kind, side_kind)
+            others.append(f"{name} ({what})" if what and what != name else str(name))
+    not_agent = " or ".join(others) or "not an agent"
+    return {int(a): f"agent {int(a)}" if a >= 0 else not_agent
+            for a in np.unique(np.asarray(agent_ids, dtype=np.int64)).tolist()}
+
+
+def elite_rounds(run_dir: str | Path | None, map_update: Sequence[int] | np.ndarray
+                 ) -> tuple[list[int], list[int]] | None:
+    """The rounds of the run in which each elite entered the map, from its map update and
+    the ``round`` and ``map_updates`` columns of the run's ``metrics.csv`` (a row per
+    logged round, its map updates at the round's end): ``(first, last)``, equal where
+    consecutive rounds were logged, ``-1`` for a map update after the last row.
+
+    Returns:
+        None without a run or its ``metrics.csv`` (or without those columns).
+
+    Raises:
+        ReportError: A file that exists but cannot be read.
+    """
+    from mmprl_rl.qd.records import METRICS_FILE
+
+    if run_dir is None or not (Path(run_dir) / METRICS_FILE).is_file():
+        return None
+    columns = _read_csv(Path(run_dir) / METRICS_FILE, ("round", "map_updates"))
+    if len(columns) < 2:
+        return None
+    rounds = np.asarray(columns["round"], dtype=np.float64)
+    updates = np.asarray(columns["map_updates"], dtype=np.float64)
+    keep = np.isfinite(rounds) & np.isfinite(updates)
+    rounds, updates = rounds[keep].astype(np.int64), updates[keep]
+    if not updates.size:
+        return None
+    order = np.argsort(updates, kind="stable")
+    rounds, updates = rounds[order], updates[order]
+    row = np.searchsorted(updates, np.asarray(map_update, dtype=np.float64), side="left")
+    after = row >= updates.size
+    row = np.minimum(row, updates.size - 1)
+    last = np.where(after, -1, rounds[row])
+    first = np.where(row > 0, rounds[np.maximum(row - 1, 0)] + 1, 1)
+    first = np.where(after, -1, np.minimum(first, last))
+    return _ints(first), _ints(last)
+
+
 def colour_scale(values: np.ndarray, *, cmap: str = "viridis") -> dict[str, Any]:
     """The colour scale of the map: matplotlib's ``cmap`` as 256 hex colours and the
     range of ``values`` (the heatmap's defaults, so both images agree)."""
@@ -183,7 +328,8 @@ def map_data(columns: Mapping[str, np.ndarray], *, shape: Sequence[int],
              labels: Sequence[str], low: Sequence[float], high: Sequence[float],
              domain: str, map_updates: int, qd_offset: float = 0.0,
              x_dims: Sequence[int] | None = None, y_dims: Sequence[int] | None = None,
-             path: str = "") -> dict[str, Any]:
+             path: str = "", config: Mapping[str, Any] | None = None,
+             descriptor: str = "") -> dict[str, Any]:
     """The map part of the report from an archive's columns.
 
     Args:
@@ -196,10 +342,14 @@ def map_data(columns: Mapping[str, np.ndarray], *, shape: Sequence[int],
         high: Upper bound of each entry.
         domain: The domain's name.
         map_updates: The map's update count.
-        qd_offset: Offset of the QD score.
+        qd_offset: The archive's offset of the QD score (the report's offset is
+            :func:`report_qd_offset`, at most this).
         x_dims: Grid dimensions across (see :func:`~mmprl_rl.viz.map_plots.nested_grid`).
         y_dims: Grid dimensions up.
         path: Where the map was read (shown in the report).
+        config: The run's configuration, to name the elites' producers
+            (:func:`producer_names`; None: unknown).
+        descriptor: Name of the descriptor space (shown with the axes).
 
     Returns:
         ``{"map": ..., "elites": ..., "colour": ...}`` (the module docstring).
@@ -233,12 +383,15 @@ def map_data(columns: Mapping[str, np.ndarray], *, shape: Sequence[int],
     low_a, high_a = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
     raw_decimals = max(0, 4 - math.ceil(math.log10(float(np.max(high_a - low_a)))))
     wall = np.asarray(columns["wall_time"], dtype=np.float64)
-    wall_base = float(wall.min()) if n else 0.0
+    first = int(np.argmin(wall)) if n else -1
+    wall_base = float(wall[first]) if n else 0.0
+    offset = report_qd_offset(distance, qd_offset)
     bin_values = [(low_a[d] + np.arange(shape[d]) / (shape[d] - 1) * (high_a[d] - low_a[d]))
                   for d in range(ndim)]
     best = int(index[int(np.argmax(distance))]) if n else None
     return {
         "map": {"path": path, "domain": domain, "shape": list(shape), "labels": labels,
+                "descriptor": descriptor,
                 "x_dims": list(x), "y_dims": list(y),
                 "rows": int(np.prod([shape[d] for d in y])),
                 "cols": int(np.prod([shape[d] for d in x])),
@@ -246,15 +399,19 @@ def map_data(columns: Mapping[str, np.ndarray], *, shape: Sequence[int],
                 "bin_values": [_numbers(v, raw_decimals + 2) for v in bin_values],
                 "num_cells": num_cells, "num_elites": n, "coverage": n / num_cells,
                 "best": float(distance.max()) if n else None, "best_index": best,
-                "qd_score": float((distance - qd_offset).sum()), "qd_offset": qd_offset,
-                "map_updates": int(map_updates)},
+                "qd_score": float((distance - offset).sum()), "qd_offset": offset,
+                "archive_qd_offset": float(qd_offset), "map_updates": int(map_updates),
+                "producers": {str(k): v for k, v in producer_names(
+                    columns["agent_id"], config).items()}},
         "elites": {"index": _ints(index), "row": _ints(positions[:, 0]),
                    "col": _ints(positions[:, 1]), "distance": _numbers(distance, 4),
                    "raw": _numbers(raw.ravel(), raw_decimals),
                    "agent": _ints(columns["agent_id"]),
                    "iteration": _ints(columns["iteration"]),
                    "map_update": _ints(columns["map_update"]),
-                   "wall": _numbers(wall - wall_base, 1), "wall_base": wall_base},
+                   "wall": _numbers(wall - wall_base, 3), "wall_base": wall_base,
+                   "wall_base_map_update": (int(np.asarray(columns["map_update"])[first])
+                                            if n else None)},
         "colour": colour_scale(distance),
     }
 
@@ -269,8 +426,16 @@ def _read_csv(path: Path, wanted: Sequence[str]) -> dict[str, list[Any]] | None:
     return {name: _numbers(columns[name]) for name in wanted if name in columns}
 
 
-def metrics_data(run_dir: str | Path | None) -> dict[str, Any]:
+def metrics_data(run_dir: str | Path | None, *, qd_offset: float | None = None,
+                 logged_qd_offset: float = 0.0) -> dict[str, Any]:
     """A run's ``metrics.csv`` and ``reevaluation.csv`` columns (paper Fig. 3).
+
+    Args:
+        run_dir: The run directory (None: no run).
+        qd_offset: The report's QD-score offset (:func:`report_qd_offset`): the
+            ``qd_score`` column is re-based to it, ``qd_score + num_elites *
+            (logged_qd_offset - qd_offset)`` (None: as logged).
+        logged_qd_offset: The offset the run logged its QD score with (its archive's).
 
     Returns:
         ``{"metrics": columns or None, "reevaluation": columns or None}``; columns are
@@ -290,6 +455,12 @@ def metrics_data(run_dir: str | Path | None) -> dict[str, Any]:
                               ("reevaluation", REEVALUATION_FILE, REEVALUATION_COLUMNS)):
         if (run_dir / name).is_file():
             out[key] = _read_csv(run_dir / name, wanted)
+    m = out["metrics"]
+    if m and qd_offset is not None and "qd_score" in m and "num_elites" in m:
+        shift = float(logged_qd_offset) - float(qd_offset)
+        m["qd_score"] = _numbers([np.nan if q is None or k is None else q + k * shift
+                                  for q, k in zip(m["qd_score"], m["num_elites"],
+                                                  strict=True)], 4)
     return out
 
 

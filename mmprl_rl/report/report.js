@@ -114,27 +114,71 @@
     g.restore();
   }
 
-  function drawAxes() {
-    const lab = (d) => M.labels[d];
-    document.getElementById("x-label").textContent = "across: " + M.x_dims.map(lab).join(" > ") + "  (outer > inner)";
-    document.getElementById("y-label").textContent = "up: " + M.y_dims.map(lab).join(" > ") + "  (outer > inner)";
-    const xt = document.getElementById("x-ticks"), yt = document.getElementById("y-ticks");
-    xt.style.width = W + "px"; yt.style.height = H + "px";
-    for (const [dims, box, across] of [[M.x_dims, xt, true], [M.y_dims, yt, false]]) {
-      if (!dims.length) continue;
-      const outer = shape[dims[0]];
-      const block = dims.slice(1).reduce((a, d) => a * shape[d], 1) * px;
-      for (let k = 0; k < outer; k++) {
-        const span = el("span", {}, String(M.bin_values[dims[0]][k]));
-        if (across) { span.style.left = (k + 0.5) * block + "px"; span.style.transform = "translateX(-50%)"; }
-        else { span.style.top = (H - (k + 0.5) * block) + "px"; span.style.right = "3px"; span.style.transform = "translateY(-50%)"; }
-        box.appendChild(span);
+  // Ticks of a nested axis, one row (across) or column (up) per nested entry: the outer
+  // entry's values at its blocks along the whole axis, each inner entry's values in the
+  // first block of the entry outside it (every block repeats them). Where a level's values
+  // do not fit their spacing, its first block gets one "low…high" label instead.
+  const measure = document.createElement("canvas").getContext("2d");
+  measure.font = "11px system-ui, -apple-system, \"Segoe UI\", sans-serif";
+  function axisLevels(dims) {
+    return dims.map((d, level) => {
+      const inner = dims.slice(level + 1).reduce((a, e) => a * shape[e], 1);
+      const spacing = inner * px, values = M.bin_values[d].map(String);
+      const widest = Math.max(...values.map((v) => measure.measureText(v).width));
+      return { d, level, spacing, values, widest };
+    });
+  }
+  function drawAxisTicks(dims, box, across) {
+    clear(box);
+    const levels = axisLevels(dims);
+    // nearest the map the innermost entry, farthest the outermost: rows below the map top
+    // down, columns left of it left to right
+    for (const lv of across ? levels.slice().reverse() : levels) {
+      const lane = el("div", { class: "tick-lane", "data-level": String(lv.level), "data-dim": String(lv.d),
+        title: M.labels[lv.d] + (lv.level ? " (in the first block; every block repeats it)" : "") });
+      box.appendChild(lane);
+      const fits = across ? lv.spacing >= lv.widest + 4 : lv.spacing >= 13;
+      const spans = [];
+      if (fits) {
+        lv.values.forEach((v, k) => {
+          const span = el("span", { "data-level": String(lv.level) }, v);
+          const at = (k + 0.5) * lv.spacing;
+          if (across) { span.style.left = at + "px"; span.style.transform = "translateX(-50%)"; }
+          else { span.style.top = (H - at) + "px"; span.style.transform = "translateY(-50%)"; }
+          lane.appendChild(span); spans.push(span);
+        });
+      } else {
+        const span = el("span", { "data-level": String(lv.level), class: "range" },
+          lv.values[0] + "…" + lv.values[lv.values.length - 1]);
+        if (across) span.style.left = "0px";
+        else { span.style.top = (H - shape[lv.d] * lv.spacing) + "px"; }
+        lane.appendChild(span); spans.push(span);
+      }
+      if (across) { lane.style.width = W + "px"; }
+      else {
+        lane.style.height = H + "px";
+        lane.style.width = Math.ceil(Math.max(...spans.map((s) => s.offsetWidth))) + 6 + "px";
       }
     }
+    if (across) box.style.width = W + "px";
+    else box.style.height = H + "px";
+  }
+  function drawAxes() {
+    const lab = (d) => M.labels[d];
+    document.getElementById("x-label").textContent = "across: " + M.x_dims.map(lab).join(" > ");
+    document.getElementById("y-label").textContent = "up: " + M.y_dims.map(lab).join(" > ");
+    drawAxisTicks(M.x_dims, document.getElementById("x-ticks"), true);
+    drawAxisTicks(M.y_dims, document.getElementById("y-ticks"), false);
+    const axis = (dims) => dims.map((d, k) => lab(d) + " (entry " + d + ", " + M.low[d] + " to " + M.high[d] +
+      (k === 0 ? ", blocks" : k === dims.length - 1 ? ", cells" : ", sub-blocks") + ")").join(" > ");
+    document.getElementById("axes-legend").textContent = "Axes: each label names one entry of the " +
+      (M.descriptor ? M.descriptor + " " : "") + "behaviour descriptor. Across, outer first: " + axis(M.x_dims) +
+      ". Up, outer first: " + axis(M.y_dims) + ". The ticks farthest from the map give the outer entry's values " +
+      "along the whole axis; nearer the map, each inner entry's values in the first block (every block repeats them; " +
+      "\"low…high\" where they do not fit).";
     document.getElementById("layout-note").textContent =
-      "Nested grid: the outer blocks are the first entry named on each axis (tick labels: its " +
-      "values), each block holds the next entries. " + n + " of " + M.num_cells +
-      " cells hold an elite; grey cells are empty. A white dot marks a cell with a clip.";
+      "Nested grid: the outer blocks are the first entry named on each axis, each block holds the next entries. " +
+      n + " of " + M.num_cells + " cells hold an elite; grey cells are empty. A white dot marks a cell with a clip.";
   }
 
   function drawLegend() {
@@ -227,6 +271,22 @@
   function elapsed(seconds) {
     return seconds < 120 ? fmt(seconds, 1) + " s" : seconds < 7200 ? fmt(seconds / 60, 1) + " min" : fmt(seconds / 3600, 2) + " h";
   }
+  function producerOf(slot) {  // data.py's producer_names: every agent_id of the map is named
+    const a = E.agent[slot];
+    return M.producers[String(a)] || (a >= 0 ? "agent " + a : "not an agent");
+  }
+  function roundOf(slot) {  // the rounds of metrics.csv that the elite's map update lies in
+    if (!E.round_last || E.round_last[slot] < 0) return "";
+    const a = E.round_first[slot], b = E.round_last[slot];
+    return a === b ? " · round " + b : " · rounds " + a + "–" + b;
+  }
+  function addedText(slot) {  // the elites of one round share one time stamp (archive.add's)
+    const when = new Date((E.wall_base + E.wall[slot]) * 1000).toISOString().slice(0, 19).replace("T", " ") + " UTC";
+    const first = "the earliest elite still in the map (map update " + E.wall_base_map_update + ")";
+    if (E.map_update[slot] === E.wall_base_map_update) return "added " + when + ": " + first;
+    if (E.wall[slot] === 0) return "added " + when + ", in the same round as " + first + " (one time stamp a round)";
+    return "added " + when + ", " + elapsed(E.wall[slot]) + " after " + first;
+  }
   function describe(index, box) {
     clear(box);
     const slot = slotOfIndex[index];
@@ -259,13 +319,10 @@
         fmt(clip.distance, 3) + " m" + (clip.fell ? " (fell at step " + clip.steps + ")" : "")));
     }
     box.appendChild(table);
-    const agent = E.agent[slot] < 0 ? "not given" : String(E.agent[slot]);
-    const iteration = E.iteration[slot] < 0 ? "not given" : String(E.iteration[slot]);
-    box.appendChild(el("div", { "data-field": "provenance" }, "agent " + agent + " · iteration " + iteration +
-      " · map update " + E.map_update[slot]));
-    const when = new Date((E.wall_base + E.wall[slot]) * 1000);
-    box.appendChild(el("div", { class: "note" }, "added " + when.toISOString().slice(0, 19).replace("T", " ") +
-      " UTC (" + elapsed(E.wall[slot]) + " after the map's first elite)"));
+    box.appendChild(el("div", { "data-field": "provenance" }, producerOf(slot) +
+      (E.iteration[slot] >= 0 ? " · iteration " + E.iteration[slot] : "") + " · map update " + E.map_update[slot] +
+      roundOf(slot)));
+    box.appendChild(el("div", { class: "note", "data-field": "added" }, addedText(slot)));
   }
   function eventCell(ev) {
     const rect = grid.getBoundingClientRect();
@@ -329,10 +386,10 @@
   }
 
   // -- charts ----------------------------------------------------------------------------
-  function niceTicks(lo, hi, count) {
+  function niceTicks(lo, hi, count, integer) {  // integer: whole steps (trials, map updates, elites)
     if (!(hi > lo)) { hi = lo + 1; lo -= 1; }
     const raw = (hi - lo) / count, mag = Math.pow(10, Math.floor(Math.log10(raw)));
-    const step = [1, 2, 5, 10].map((m) => m * mag).find((s) => s >= raw);
+    const step = Math.max(integer ? 1 : 0, [1, 2, 5, 10].map((m) => m * mag).find((s) => s >= raw));
     const ticks = [];
     for (let t = Math.ceil(lo / step) * step; t <= hi + 1e-9 * step; t += step) ticks.push(t);
     return ticks;
@@ -346,14 +403,14 @@
   function chart(parent, title, width, height) {
     const wrap = el("div");
     wrap.appendChild(el("div", { class: "chart-title" }, title));
-    const canvas = el("canvas", { class: "chart" });
+    const canvas = el("canvas", { class: "chart", "data-title": title });
     canvas.width = width * dpr; canvas.height = height * dpr;
     canvas.style.width = width + "px"; canvas.style.height = height + "px";
     wrap.appendChild(canvas); parent.appendChild(wrap);
     const g = canvas.getContext("2d"); g.scale(dpr, dpr); g.font = SVG_FONT;
     return { g, width, height, canvas, left: 48, right: 8, top: 8, bottom: 30 };
   }
-  function frame(c, xlo, xhi, ylo, yhi, xlabel, categories) {
+  function frame(c, xlo, xhi, ylo, yhi, xlabel, categories, integers) {  // integers: {x, y} of whole numbers
     const g = c.g, pw = c.width - c.left - c.right, ph = c.height - c.top - c.bottom;
     if (!(xhi > xlo)) { xhi = xlo + 1; }
     if (!(yhi > ylo)) { const m = Math.abs(ylo) || 1; ylo -= 0.1 * m; yhi = ylo + 0.2 * m; }
@@ -362,13 +419,20 @@
     c.Y = (y) => c.top + ph - (y - ylo) / (yhi - ylo) * ph;
     g.strokeStyle = "#999"; g.lineWidth = 1; g.strokeRect(c.left, c.top, pw, ph);
     g.fillStyle = "#444"; g.textAlign = "right"; g.textBaseline = "middle";
-    for (const t of niceTicks(ylo, yhi, 4)) {
+    const whole = integers || {};
+    const yTicks = niceTicks(ylo, yhi, 4, whole.y);
+    c.canvas.dataset.yTicks = JSON.stringify(yTicks.map(tickText));
+    for (const t of yTicks) {
       g.fillText(tickText(t), c.left - 4, c.Y(t));
       g.strokeStyle = "#eee"; g.beginPath(); g.moveTo(c.left + 1, c.Y(t)); g.lineTo(c.left + pw - 1, c.Y(t)); g.stroke();
     }
     g.textAlign = "center"; g.textBaseline = "top";
     if (categories) categories.forEach((name, k) => g.fillText(name, c.X(k + 1), c.top + ph + 3));
-    else for (const t of niceTicks(xlo, xhi, 5)) g.fillText(tickText(t), c.X(t), c.top + ph + 3);
+    else {
+      const xTicks = niceTicks(xlo, xhi, 5, whole.x);
+      c.canvas.dataset.xTicks = JSON.stringify(xTicks.map(tickText));
+      for (const t of xTicks) g.fillText(tickText(t), c.X(t), c.top + ph + 3);
+    }
     g.fillText(xlabel, c.left + pw / 2, c.top + ph + 16);
   }
   function finite(v) { return v !== null && v !== undefined && Number.isFinite(v); }
@@ -413,7 +477,7 @@
     const panels = [["elites", [["num_elites", 1, "#1f77b4", "elites"]]],
       ["coverage (%)", [["coverage", 100, "#1f77b4", "coverage"]]],
       ["best distance (m)", [["obj_max", 1, "#ff7f0e", "stored best"]]],
-      ["QD score", [["qd_score", 1, "#2ca02c", "QD score"]]]];
+      ["QD score (offset " + fmt(M.qd_offset, 1) + " m)", [["qd_score", 1, "#2ca02c", "QD score"]]]];
     for (const [title, series] of panels) {
       const present = series.filter((s) => m[s[0]]);
       if (!present.length) continue;
@@ -422,7 +486,7 @@
       const extra = title.startsWith("best") && fresh && fresh.best_median && fx ? fresh.best_median : null;
       const [ylo, yhi] = extent(extra ? ys.concat([extra]) : ys);
       const [xlo, xhi] = extent([xs]);
-      frame(c, xlo, xhi, ylo, yhi, xlabel);
+      frame(c, xlo, xhi, ylo, yhi, xlabel, null, { x: key !== "wall_time", y: title === "elites" });
       present.forEach((s, k) => polyline(c, xs, ys[k], s[2], 1.5, false));
       const items = present.map((s) => [s[3], s[2]]);
       if (extra) { polyline(c, fx, extra, "#9467bd", 1, true); items.push(["re-evaluated best (median)", "#9467bd"]); }
@@ -508,14 +572,14 @@
     names.forEach((s, k) => { const st = stats(A.runs[s].initial); if (st) star(post.g, post.X(k + 1), post.Y(st.median), 7); });
     const trials = chart(box, "trials until M-BOA stopped (paper Fig. 4)", width, 230);
     const [tlo, thi] = extent(names.map((s) => A.runs[s].trials));
-    frame(trials, 0.5, names.length + 0.5, Math.min(0, tlo), thi, "scenario", names);
+    frame(trials, 0.5, names.length + 0.5, Math.min(0, tlo), thi, "scenario", names, { y: true });
     boxes(trials, names.map((s) => A.runs[s].trials), "#2ca02c");
     const curves = chart(box, "best distance so far (m), mean over runs (paper Fig. 7)" + (scenario ? "; thin: the runs of " + scenario : ""), 420, 230);
     const means = names.map((s) => meanCurve(A.runs[s].best_so_far));
     const thin = scenario ? A.runs[scenario].best_so_far : [];
     const length = Math.max(1, ...means.map((m) => m.length));
     const [clo, chi] = extent(means.concat(thin));
-    frame(curves, 1, Math.max(2, length), clo, chi, "trials");
+    frame(curves, 1, Math.max(2, length), clo, chi, "trials", null, { x: true });
     for (const run of thin) polyline(curves, run.map((_, k) => k + 1), run, "rgba(0,0,0,0.25)", 1, false);
     means.forEach((m, k) => polyline(curves, m.map((_, t) => t + 1), m, PALETTE[k % PALETTE.length],
       names[k] === scenario ? 3 : 1.5, false));
@@ -525,7 +589,7 @@
       const rhos = Object.keys(byRho).sort();
       const rm = rhos.map((rho) => meanCurve(byRho[rho]));
       const [lo, hi] = extent(rm);
-      frame(c, 1, Math.max(2, Math.max(...rm.map((m) => m.length))), lo, hi, "trials");
+      frame(c, 1, Math.max(2, Math.max(...rm.map((m) => m.length))), lo, hi, "trials", null, { x: true });
       rm.forEach((m, k) => polyline(c, m.map((_, t) => t + 1), m, PALETTE[k % PALETTE.length], 1.5, false));
       legend(c, rhos.map((rho, k) => ["rho = " + rho, PALETTE[k % PALETTE.length]]));
     }
@@ -577,7 +641,8 @@
   function drawHeader() {
     const s = document.getElementById("summary");
     s.textContent = M.domain + " map: " + n + " elites in " + M.num_cells + " cells (" + fmt(100 * M.coverage, 2) +
-      "% coverage), best stored distance " + fmt(M.best, 3) + " m, QD score " + fmt(M.qd_score, 1) + ", " +
+      "% coverage), best stored distance " + fmt(M.best, 3) + " m, QD score " + fmt(M.qd_score, 1) + " (offset " +
+      fmt(M.qd_offset, 1) + " m: each elite adds its distance minus the offset, never less than 0), " +
       M.map_updates + " map updates. " + (M.path ? "Map: " + M.path : "");
     const f = D.reevaluation;
     if (f && f.best_median && f.best_median.length) {
