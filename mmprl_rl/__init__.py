@@ -20,9 +20,18 @@ Names are imported on first use, so ``import mmprl_rl`` stays light.
 from __future__ import annotations
 
 import importlib
+import os
 from typing import Any
 
 __version__ = "0.1.0"
+
+# Intel MKL (PyTorch's CPU BLAS) picks kernels by the operands' memory alignment and a
+# batch's size, so one agent's ``baddbmm`` rounded differently with the number of agents
+# beside it (one hexapod agent per Ray worker gave another map than two in one process).
+# Its conditional numerical reproducibility fixes the code path: the same seed gives the
+# same map on any grouping of the agents and on any x86 node with AVX2. Read by MKL at its
+# first call, so it is set before any: a user's MKL_CBWR is kept (docs/design.md).
+os.environ.setdefault("MKL_CBWR", "AVX2")
 
 _HOMES = {
     "AgentBackend": "mmprl_rl.emitters",
