@@ -23,9 +23,16 @@ def run(*args, gl="bogus"):
 
 @pytest.fixture
 def environ(monkeypatch):
+    """``monkeypatch`` with both variables unset; the whole environment is put back after,
+    as ``prepare_mujoco_gl`` writes it directly (a restored ``MUJOCO_GL=bogus`` record
+    would break the rendering tests that run after this one in the same process)."""
+    saved = dict(os.environ)
     monkeypatch.delenv(mujoco_gl.REQUESTED_VARIABLE, raising=False)
     monkeypatch.delenv("MUJOCO_GL", raising=False)
-    return monkeypatch
+    yield monkeypatch
+    monkeypatch.undo()
+    os.environ.clear()
+    os.environ.update(saved)
 
 
 def test_prepare_keeps_known_values_and_disables_unknown_ones(environ):
