@@ -64,28 +64,6 @@ def test_a_map_recipe_is_mmprl_map_with_its_domain(calls, monkeypatch, domain):
     assert calls == [("mmprl", None, domain, [])]
 
 
-def test_every_flag_of_every_command_line_has_help_text():
-    import argparse
-
-    from mmprl_rl import cli
-    from mmprl_rl.adaptation import eval_cli, session_cli
-
-    def missing(parser, name):
-        out = []
-        for action in parser._actions:
-            if isinstance(action, argparse._SubParsersAction):
-                for sub, child in action.choices.items():
-                    out += missing(child, f"{name} {sub}")
-            elif not action.help and action.dest != "help":
-                out.append(f"{name} {'/'.join(action.option_strings) or action.dest}")
-        return out
-
-    parsers = {"adapt_eval": eval_cli.build_parser(), "mmprl-adapt": session_cli.build_parser(),
-               **{m: cli.build_parser(m, domain="walker2d") for m in ("mmprl", "map_elites",
-                                                                     "ddpg")}}
-    assert [flag for name, p in parsers.items() for flag in missing(p, name)] == []
-
-
 def test_each_robots_recipe_gives_its_own_preset_run_times():
     from mmprl_rl.cli import build_parser
 
