@@ -347,6 +347,30 @@ def test_a_killed_driver_leaves_no_ray_processes_behind():
     assert not left, f"processes left 20 s after the driver was killed: {left}"
 
 
+@pytest.mark.slow
+def test_two_recipes_on_ray_at_once_give_the_maps_they_give_alone(tmp_path):
+    """Each recipe starts a Ray of its own: neither joins, stops or slows the other into a
+    different map (two users' runs, or a run beside the tests, on one machine)."""
+    from mmprl_rl.archive import GridArchive
+
+    def args(seed, backend):
+        return ["--preset", "smoke", "--seed", str(seed), "--no-progress", "--backend",
+                backend, "--out", str(tmp_path / f"{backend}_{seed}")]
+
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    runs = [subprocess.Popen([sys.executable, str(ROOT / "recipes" / "mmprl_walker2d.py"),
+                              *args(seed, "ray"), "--workers", "2"], cwd=tmp_path, env=env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            for seed in (0, 1)]
+    errors = [run.communicate(timeout=600)[1] for run in runs]
+    assert [run.returncode for run in runs] == [0, 0], [e[-2000:] for e in errors]
+    for seed in (0, 1):
+        assert cli_main("walker2d", args(seed, "local")) == 0
+        assert_same_map(GridArchive.load(tmp_path / f"local_{seed}" / "map"),
+                        GridArchive.load(tmp_path / f"ray_{seed}" / "map"))
+    torch.set_num_threads(1)
+
+
 @pytest.fixture(scope="module")
 def cluster():
     """Three Ray nodes of one CPU each on this machine (the head and two more)."""
