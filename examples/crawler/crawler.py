@@ -248,10 +248,10 @@ def raw_descriptor(behavior: np.ndarray) -> np.ndarray:
 SUITE = containers.TaggedTasks()
 
 
-# The library builds every domain's environments with the task "walk"
-# (mmprl_rl.sim.envs.make_dm_env), so the task that makes maps must have that name.
+# The library builds a domain's environments with the first task of its SUITE
+# (mmprl_rl.sim.envs.make_dm_env), the domain contract's default.
 @SUITE.add()
-def walk(*, scenario: str | Scenario = "N", random: int | np.random.RandomState | None = None,
+def crawl(*, scenario: str | Scenario = "N", random: int | np.random.RandomState | None = None,
           environment_kwargs: Mapping[str, Any] | None = None,
           **task_kwargs: Any) -> control.Environment:
     """The crawling task in a scenario (parsed once here)."""
@@ -262,7 +262,7 @@ def walk(*, scenario: str | Scenario = "N", random: int | np.random.RandomState 
                                **dict(environment_kwargs or {}))
 
 
-def load(task_name: str = "walk", *, scenario: str | Scenario = "N",
+def load(task_name: str = "crawl", *, scenario: str | Scenario = "N",
          random: int | np.random.RandomState | None = None,
          environment_kwargs: Mapping[str, Any] | None = None,
          **task_kwargs: Any) -> control.Environment:

@@ -41,22 +41,25 @@ __all__ = [
 ]
 
 def make_dm_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = None,
-                task: str = "walk", **task_kwargs: Any) -> control.Environment:
+                task: str | None = None, **task_kwargs: Any) -> control.Environment:
     """Returns the plain dm_control environment of a domain and scenario.
 
     Args:
         domain: Domain name.
         scenario: Scenario name or an already parsed ``Scenario`` (used as given).
         seed: Seed of the task's ``RandomState``.
-        task: Task name of the domain's ``SUITE``.
+        task: Task name of the domain's ``SUITE`` (default: its first task, the domain
+            contract's default).
         **task_kwargs: Passed on to the domain's ``load``.
     """
     module = load_domain(domain)
+    if task is None:
+        task = next(iter(module.SUITE))
     return module.load(task, scenario=scenario, random=seed, **task_kwargs)
 
 
 def make_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = None,
-             task: str = "walk", device: str | torch.device = "cpu",
+             task: str | None = None, device: str | torch.device = "cpu",
              **task_kwargs: Any) -> TransformedEnv:
     """Returns one simulation of a domain as a TorchRL env.
 
@@ -65,7 +68,7 @@ def make_env(domain: str, *, scenario: str | Scenario = "N", seed: int | None = 
             :func:`register_domain`).
         scenario: Scenario name of the domain (e.g. ``"L3"``, ``"S-5"``, ``"T25"``).
         seed: Seed of the task's random state (initial-state noise, terrain).
-        task: Task name of the domain's ``SUITE``.
+        task: Task name of the domain's ``SUITE`` (default: its first task).
         device: Torch device of the output tensors.
         **task_kwargs: Passed on to the domain's ``load`` (e.g. ``terrain="stairs"``).
 
@@ -152,7 +155,7 @@ class BatchedDomainEnv(EnvBase):
     """
 
     def __init__(self, domain: str, num_envs: int, *, scenario: str | Scenario = "N",
-                 seed: int | None = None, seed_index: int = 0, task: str = "walk",
+                 seed: int | None = None, seed_index: int = 0, task: str | None = None,
                  env_factory: Callable[[int], control.Environment] | None = None,
                  batched: bool | None = None, **task_kwargs: Any) -> None:
         if int(num_envs) < 1:
