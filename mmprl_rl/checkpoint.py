@@ -33,8 +33,6 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any
 
-import torch
-
 __all__ = ["CheckpointError", "RunDirBusyError", "append_metrics_row", "append_metrics_rows",
            "atomic_torch_save", "atomic_write_dir", "atomic_write_file", "atomic_write_json",
            "file_record", "hold_run_dir", "latest_checkpoint", "readable_dir", "remove_debris",
@@ -130,8 +128,20 @@ def _read_umask() -> int:
 _UMASK = _read_umask()  # read once, at import: os.umask is process-wide, not thread-safe
 
 
+def __getattr__(name: str) -> Any:
+    """``checkpoint.torch``: torch, imported on first use (so that the JSON and directory
+    helpers, e.g. those of the adaptation session's light commands, load without it)."""
+    if name == "torch":
+        import torch
+
+        return torch
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
     """``torch.save`` through :func:`atomic_write_file`."""
+    import torch  # on first use: see __getattr__
+
     atomic_write_file(path, lambda handle: torch.save(obj, handle))
 
 
