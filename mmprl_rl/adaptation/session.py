@@ -8,14 +8,19 @@ state in one session directory::
 
     <session>/
       session.json          the map (path and fingerprint), the M-BOA options, the
-                            trials [(cell, measured distance)], the pending suggestion
+                            trials [(cell, measured distance)], the pending suggestion,
+                            the --plugin modules of the map's domain
       policies/<cell>/      the exported actor of each suggested elite (on next)
 
-The M-BOA state itself is never stored: every command rebuilds it by replaying the
-recorded trials into a fresh :class:`~mmprl_rl.adaptation.MBOA` over the map. M-BOA is
+The M-BOA state itself is never stored: ``next`` and ``tell`` rebuild it by replaying
+the recorded trials into a fresh :class:`~mmprl_rl.adaptation.MBOA` over the map. M-BOA is
 deterministic (same map, same options, same trials -> same posterior, same next
-suggestion), so ``session.json`` stays small and human-readable. Every command writes it
-with :func:`mmprl_rl.checkpoint.atomic_write_json` while holding the directory
+suggestion), so ``session.json`` stays small and human-readable. What M-BOA reports
+after each trial (the best so far, ``max mu_t``, the stopping rule, the posterior's best
+cell) is recorded with the trial (``posterior``; before the first, ``prior``), so
+``status`` and ``undo`` read the file alone and import neither torch nor GPyTorch; the
+next replay checks those numbers. Every command writes it with
+:func:`mmprl_rl.checkpoint.atomic_write_json` while holding the directory
 (:func:`mmprl_rl.checkpoint.hold_run_dir`), so a command killed at any moment (``kill
 -9`` included) leaves the state of before or after it, and the next command resumes
 identically.
@@ -39,17 +44,15 @@ import json
 import math
 import os
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from domains.common.descriptors import DescriptorSpace
 from mmprl_rl.adaptation.config import MBOAConfig
-from mmprl_rl.adaptation.mboa import MBOA
 from mmprl_rl.checkpoint import (
     RunDirBusyError,
     atomic_write_json,
@@ -63,6 +66,9 @@ from mmprl_rl.map_files import (
     record_files,
     verify_elite_files,
 )
+
+if TYPE_CHECKING:
+    from mmprl_rl.adaptation.mboa import MBOA
 
 __all__ = ["PLAUSIBLE_FACTOR", "POLICY_DIR", "SESSION_FILE", "AdaptationSession",
            "SessionBusyError", "SessionError", "SessionStatus", "Suggestion", "TrialRecord"]
@@ -80,6 +86,11 @@ PLAUSIBLE_FACTOR = 3.0
 
 _PENDING_KEYS = ("trial", "cell", "predicted", "std", "acquisition", "map_performance",
                  "policy", "suggested_at")
+_SUMMARY_KEYS = ("max_mean", "best_distance", "best_trial", "stop_reason",
+                 "posterior_best_cell", "posterior_best_mean", "posterior_best_std")
+"""M-BOA after a trial (``trials[i].posterior``) or before the first (``prior``), as
+``tell`` and ``start`` record it: what ``status`` and ``undo`` show without the GP."""
+_STOP_REASONS = (None, "alpha", "max_trials", "exhausted")
 
 class SessionError(ValueError):
     """A command that cannot run on this session as it is (the message says why and what
@@ -234,9 +245,19 @@ class _MapColumns:
     performance: np.ndarray    # (n,)
 
 
+def _read_performance(map_dir: Path) -> np.ndarray:
+    """The map's stored distances (``elites.npz``'s ``performance``, slot order)."""
+    with _map_errors(map_dir):
+        files = record_files(map_dir)
+        with np.load(files[-1], allow_pickle=False) as data:
+            return data["performance"].astype(np.float64)
+
+
 def _read_columns(map_dir: Path) -> _MapColumns:
     """The cells, normalised descriptors and performances, exactly as
     :func:`~mmprl_rl.adaptation.experiments.mboa_for_archive` gives them to M-BOA."""
+    from domains.common.descriptors import DescriptorSpace
+
     with _map_errors(map_dir):
         files = record_files(map_dir)
     meta = json.loads(files[-2].read_text())
@@ -253,6 +274,54 @@ def _cell_name(cell: Sequence[int]) -> str:
     return "_".join(str(int(c)) for c in cell)
 
 
+def _new_mboa(columns: _MapColumns, config: MBOAConfig) -> MBOA:
+    """A fresh M-BOA over the map's columns (imports torch and GPyTorch)."""
+    from mmprl_rl.adaptation.mboa import MBOA
+
+    return MBOA(columns.descriptors, columns.performance,
+                ids=list(map(tuple, columns.cells.tolist())), config=config)
+
+
+def _summary(mboa: MBOA, columns: _MapColumns) -> dict[str, Any]:
+    """What ``status`` shows of M-BOA as it is now (:data:`_SUMMARY_KEYS`)."""
+    mean, std = mboa.posterior()
+    top = int(mean.argmax())
+    best = mboa.best
+    return {"max_mean": mboa.max_mean,
+            "best_distance": None if best is None else best.performance,
+            "best_trial": None if best is None else best.trial,
+            "stop_reason": mboa.stop_reason,
+            "posterior_best_cell": [int(c) for c in columns.cells[top]],
+            "posterior_best_mean": float(mean[top]), "posterior_best_std": float(std[top])}
+
+
+def _recorded_status(state: Mapping[str, Any],
+                     suggestion: Callable[[Mapping[str, Any]], Suggestion],
+                     ) -> SessionStatus | None:
+    """The status as the session file records it (``prior`` and each trial's
+    ``posterior``), or None for a file of before those records."""
+    trials = state["trials"]
+    if not all("posterior" in t for t in trials) or (not trials and "prior" not in state):
+        return None
+    now = trials[-1]["posterior"] if trials else state["prior"]
+    records = tuple(AdaptationSession._record(t, t["posterior"]["best_distance"],
+                                              t["posterior"]["max_mean"]) for t in trials)
+    config = MBOAConfig(**state["config"])
+    pending = state["pending"]
+    return SessionStatus(
+        map_path=Path(state["map"]["path"]), num_elites=int(state["map"]["num_elites"]),
+        config=config, trials=records,
+        best=None if now["best_trial"] is None else records[now["best_trial"] - 1],
+        max_mean=now["max_mean"],
+        threshold=None if config.alpha is None else config.alpha * now["max_mean"],
+        stop_reason=now["stop_reason"],
+        pending=None if pending is None else suggestion(pending),
+        posterior_best_cell=tuple(now["posterior_best_cell"]),
+        posterior_best_mean=now["posterior_best_mean"],
+        posterior_best_std=now["posterior_best_std"],
+        episode_seconds=(state["episode"] or {}).get("seconds"))
+
+
 # -- the session -------------------------------------------------------------------------
 
 class AdaptationSession:
@@ -261,9 +330,10 @@ class AdaptationSession:
     Make one with :meth:`start`; reopen it (in another process, after a crash) with
     :meth:`open`. Each command (:meth:`next`, :meth:`tell`, :meth:`status`, :meth:`undo`,
     :meth:`export_best`) holds the directory, re-reads ``session.json``, checks the map's
-    fingerprint, brings M-BOA up to date by replaying the trials (kept in memory between
-    commands of one process while the file is unchanged), acts, and writes the new state
-    atomically before it returns.
+    fingerprint, brings M-BOA up to date by replaying the trials where it needs the GP
+    (kept in memory between commands of one process while the file is unchanged; not for
+    :meth:`status`, :meth:`undo` and a refused :meth:`tell`, which read the statuses the
+    file records), acts, and writes the new state atomically before it returns.
 
     Args:
         session_dir: The session directory (see :meth:`open`).
@@ -279,17 +349,22 @@ class AdaptationSession:
     # ------------------------------------------------------------------ construction
     @classmethod
     def start(cls, map_dir: str | os.PathLike, session_dir: str | os.PathLike, *,
-              preset: str = "paper", **overrides: Any) -> AdaptationSession:
+              preset: str = "paper", plugins: Sequence[str] = (),
+              **overrides: Any) -> AdaptationSession:
         """Starts a session over the map saved at ``map_dir``.
 
         The map is read and fully verified once here (every file's CRC-32,
         :func:`mmprl_rl.archive.io.read_map`); later commands check its fingerprint.
+        M-BOA's prior over the map is recorded too (``status`` shows it before a trial).
 
         Args:
             map_dir: A map saved by :meth:`mmprl_rl.archive.GridArchive.save`.
             session_dir: A new or empty directory for the session.
             preset: M-BOA preset, ``"paper"`` or ``"ite"``
                 (:data:`~mmprl_rl.adaptation.PRESETS`).
+            plugins: The modules or ``.py`` files that register the map's domain
+                (``--plugin``), recorded for the commands that export a policy
+                (:attr:`plugins`); the caller has imported them.
             **overrides: M-BOA options replacing the preset's (e.g. ``max_trials=20``,
                 ``alpha=None``).
 
@@ -313,6 +388,8 @@ class AdaptationSession:
         meta = saved.meta
         if meta["num_elites"] == 0:
             raise SessionError(f"map {str(map_dir)!r} has no elites: nothing to adapt with")
+        columns = _read_columns(map_dir)
+        prior = _summary(_new_mboa(columns, config), columns)
         state = {
             "magic": _MAGIC, "format_version": _VERSION,
             "map": {"path": str(map_dir), "sha256": _fingerprint(map_dir),
@@ -320,6 +397,7 @@ class AdaptationSession:
                     "grid_shape": list(meta["grid_shape"])},
             "preset": preset, "config": config.to_dict(),
             "episode": _episode_info(meta["domain"]),
+            "plugins": [str(p) for p in plugins], "prior": prior,
             "trials": [], "pending": None, "started_at": time.time(),
         }
         session = cls(session_dir)
@@ -357,12 +435,18 @@ class AdaptationSession:
     @property
     def map_path(self) -> Path:
         """The map's directory."""
-        return Path(self._loaded()["map"]["path"])
+        return Path(self._file_state()["map"]["path"])
 
     @property
     def config(self) -> MBOAConfig:
         """The M-BOA options."""
-        return MBOAConfig(**self._loaded()["config"])
+        return MBOAConfig(**self._file_state()["config"])
+
+    @property
+    def plugins(self) -> tuple[str, ...]:
+        """The ``--plugin`` modules or files recorded at :meth:`start` (the map's domain
+        needs them to export a policy); empty for a built-in domain."""
+        return tuple(self._file_state().get("plugins", ()))
 
     @property
     def mboa(self) -> MBOA:
@@ -373,8 +457,8 @@ class AdaptationSession:
         return self._mboa
 
     # ------------------------------------------------------------------ commands
-    def next(self, *, export: bool = True,
-             formats: Sequence[str] | None = None) -> Suggestion:
+    def next(self, *, export: bool = True, formats: Sequence[str] | None = None,
+             before_export: Callable[[], None] | None = None) -> Suggestion:
         """The elite to try next, recorded as pending.
 
         Calling it again before :meth:`tell` returns the same suggestion (and exports its
@@ -385,7 +469,11 @@ class AdaptationSession:
                 :func:`mmprl_rl.export.export_actor` (once per format; later calls reuse
                 the files).
             formats: The export formats (None: the export module's default,
-                ``("torch_export", "onnx")``).
+                ``("torch_export", "onnx")``, which imports it to know them).
+            before_export: Called once just before a policy is exported (not when the
+                files of an earlier call are reused): a command line imports the
+                export's libraries and the map's domain plugins there, so a ``next``
+                that reuses an export stays light.
 
         Raises:
             SessionError: The stopping rule has fired (the message gives the best cell).
@@ -409,6 +497,8 @@ class AdaptationSession:
                 "map_performance": float(self._columns.performance[suggestion.index]),
                 "policy": {}, "suggested_at": time.time()}
             if export and not self._exported(pending["policy"], formats, self._dir):
+                if before_export is not None:
+                    before_export()
                 cell = tuple(pending["cell"])
                 files = self._export(cell, self._dir / POLICY_DIR / _cell_name(cell), formats)
                 pending = {**pending, "policy": {
@@ -437,8 +527,8 @@ class AdaptationSession:
         """
         value = _distance(distance)
         with self._hold():
-            state = self._load()
-            map_best = float(np.max(self._columns.performance))
+            state = self._read_state()  # the refusals below need neither torch nor the GP
+            map_best = float(np.max(_read_performance(self._check_map(state))))
             if abs(value) > PLAUSIBLE_FACTOR * max(map_best, 1.0) and not force:
                 raise SessionError(
                     f"distance {value!r} m is more than {PLAUSIBLE_FACTOR:g} times the map's "
@@ -452,12 +542,13 @@ class AdaptationSession:
                         f"{tuple(last['cell'])}, {last['distance']!r} m")
                 raise SessionError(f"no pending suggestion to tell a distance for ({what}); "
                                    f"run next first")
+            state = self._load()
             pending = state["pending"]
             mboa = self._mboa
             assert mboa is not None and mboa.pending is not None
             observed = mboa.observe(value)
             trial = {**{k: pending[k] for k in _PENDING_KEYS}, "distance": value,
-                     "told_at": time.time()}
+                     "told_at": time.time(), "posterior": _summary(mboa, self._columns)}
             new_state = {**state, "trials": [*state["trials"], trial], "pending": None}
             try:
                 self._write(new_state)
@@ -477,20 +568,37 @@ class AdaptationSession:
             SessionError: No trial to undo.
         """
         with self._hold():
-            state = self._load()
+            state = self._read_state()
+            self._check_map(state)
             if not state["trials"]:
                 raise SessionError("no trial to undo: nothing has been told yet")
-            last, observed = state["trials"][-1], self._mboa.history[-1]
-            removed = self._record(last, observed.best_performance, observed.max_mean)
+            last = state["trials"][-1]
             new_state = {**state, "trials": state["trials"][:-1],
                          "pending": {k: last[k] for k in _PENDING_KEYS}}
-            self._rebuild(new_state)  # checks that the replay suggests that cell again
+            if "posterior" in last:  # as tell recorded it: the next replay checks it all
+                after = last["posterior"]
+                removed = self._record(last, after["best_distance"], after["max_mean"])
+                self._mboa = None  # the file alone changes: the next command replays it
+            else:  # a session file of before the summaries: replay with the GP
+                state = self._load()
+                observed = self._mboa.history[-1]
+                removed = self._record(last, observed.best_performance, observed.max_mean)
+                self._rebuild(new_state)  # checks that the replay suggests that cell again
             self._write(new_state)
             return removed
 
     def status(self) -> SessionStatus:
-        """The trials, the best so far, the stopping rule's state, the posterior's best."""
+        """The trials, the best so far, the stopping rule's state, the posterior's best.
+
+        Read from the session file alone (what ``tell`` recorded after each trial) when it
+        holds those records; a file of before them is replayed with the GP.
+        """
         with self._hold():
+            state = self._read_state()
+            self._check_map(state)
+            recorded = _recorded_status(state, self._suggestion)
+            if recorded is not None:
+                return recorded
             state = self._load()
             mboa = self._mboa
             assert mboa is not None and self._columns is not None
@@ -569,8 +677,16 @@ class AdaptationSession:
         assert self._state is not None
         return self._state
 
-    def _load(self) -> dict[str, Any]:
-        """Reads ``session.json``, checks the map, and brings M-BOA up to date."""
+    def _file_state(self) -> dict[str, Any]:
+        """The session file as last read (read and checked now if it was not)."""
+        if self._state is None:
+            with self._hold():
+                self._read_state()
+        assert self._state is not None
+        return self._state
+
+    def _read_state(self) -> dict[str, Any]:
+        """Reads ``session.json`` and checks every field (no map, no M-BOA, no torch)."""
         path = self._dir / SESSION_FILE
         try:
             state = json.loads(path.read_text(encoding="utf-8"))
@@ -583,6 +699,16 @@ class AdaptationSession:
                                f"{state.get('format_version')!r}; this library reads "
                                f"version {_VERSION}")
         _check_state(state, path)
+        self._state = state
+        return state
+
+    @staticmethod
+    def _check_map(state: Mapping[str, Any]) -> Path:
+        """The map's directory, after checking that its fingerprint is the one recorded.
+
+        Raises:
+            SessionError: The map is missing, unreadable, or changed on disk.
+        """
         map_path = Path(state["map"]["path"])
         now = _fingerprint(map_path)
         if now != state["map"]["sha256"]:
@@ -590,6 +716,12 @@ class AdaptationSession:
                                f"started (SHA-256 {now[:12]}... now, "
                                f"{state['map']['sha256'][:12]}... then): its trials were "
                                f"chosen on the old map; restore it, or start a new session")
+        return map_path
+
+    def _load(self) -> dict[str, Any]:
+        """Reads ``session.json``, checks the map, and brings M-BOA up to date."""
+        state = self._read_state()
+        map_path = self._check_map(state)
         if self._columns is None:
             self._columns = _read_columns(map_path)
         if self._mboa is None or self._replayed != _replay_key(state):
@@ -601,9 +733,7 @@ class AdaptationSession:
         """A fresh M-BOA with ``state``'s trials replayed (and its pending suggested)."""
         columns = self._columns
         assert columns is not None
-        mboa = MBOA(columns.descriptors, columns.performance,
-                    ids=list(map(tuple, columns.cells.tolist())),
-                    config=MBOAConfig(**state["config"]))
+        mboa = _new_mboa(columns, MBOAConfig(**state["config"]))
         records = [*state["trials"], *([state["pending"]] if state["pending"] else [])]
         for i, record in enumerate(records):
             if mboa.done:
@@ -617,7 +747,18 @@ class AdaptationSession:
                     f"{tuple(record['cell'])} (the file was edited, or the M-BOA code "
                     f"changed since the session started)")
             if i < len(state["trials"]):
-                mboa.observe(float(record["distance"]))
+                observed = mboa.observe(float(record["distance"]))
+                after = record.get("posterior")
+                if after is not None and (
+                        after["max_mean"], after["best_distance"], after["stop_reason"]) != (
+                        observed.max_mean, observed.best_performance, mboa.stop_reason):
+                    raise SessionError(
+                        f"{self._dir / SESSION_FILE}: replaying the trials, M-BOA after "
+                        f"trial {i + 1} expects {observed.max_mean!r} m at best and has "
+                        f"{observed.best_performance!r} m as the best so far, but the "
+                        f"session recorded {after['max_mean']!r} m and "
+                        f"{after['best_distance']!r} m (the file was edited, or the M-BOA "
+                        f"code changed since the session started)")
         self._mboa = mboa
         self._replayed = _replay_key(state)
         self._state = dict(state)
@@ -823,6 +964,44 @@ def _check_state(state: Mapping[str, Any], path: Path) -> None:
     pending = state.get("pending")
     if pending is not None:
         _check_record(path, "pending", pending, len(trials) + 1, grid_shape, told=False)
+    if isinstance(entry.get("num_elites"), bool) or not isinstance(
+            entry.get("num_elites"), int) or entry["num_elites"] < 1:
+        raise _bad(path, "map.num_elites", entry.get("num_elites"), "an integer >= 1")
+    for i, trial in enumerate(trials):
+        if "posterior" in trial:
+            _check_summary(path, f"trials[{i}].posterior", trial["posterior"], i + 1,
+                           grid_shape)
+    if "prior" in state:
+        _check_summary(path, "prior", state["prior"], 0, grid_shape)
+    plugins = state.get("plugins", [])
+    if not (isinstance(plugins, list) and all(isinstance(p, str) and p for p in plugins)):
+        raise _bad(path, "plugins", plugins, "a list of module names or .py file paths")
+
+
+def _check_summary(path: Path, where: str, summary: Any, trials: int,
+                   grid_shape: Sequence[int]) -> None:
+    """M-BOA's record after ``trials`` trials (``trials[i].posterior``, ``prior``)."""
+    if not isinstance(summary, dict):
+        raise _bad(path, where, summary, f"an object with {', '.join(_SUMMARY_KEYS)}")
+    missing = [k for k in _SUMMARY_KEYS if k not in summary]
+    if missing:
+        raise _bad(path, f"{where}.{missing[0]}", None, "a value (the entry is missing)")
+    for key in ("max_mean", "posterior_best_mean", "posterior_best_std"):
+        _check_real(path, f"{where}.{key}", summary[key])
+    _check_cell(path, f"{where}.posterior_best_cell", summary["posterior_best_cell"],
+                grid_shape)
+    if summary["stop_reason"] not in _STOP_REASONS:
+        raise _bad(path, f"{where}.stop_reason", summary["stop_reason"],
+                   "null, 'alpha', 'max_trials' or 'exhausted'")
+    if trials == 0:
+        for key in ("best_distance", "best_trial", "stop_reason"):
+            if summary[key] is not None:
+                raise _bad(path, f"{where}.{key}", summary[key], "null (no trial yet)")
+        return
+    _check_real(path, f"{where}.best_distance", summary["best_distance"])
+    best = summary["best_trial"]
+    if isinstance(best, bool) or not isinstance(best, int) or not 1 <= best <= trials:
+        raise _bad(path, f"{where}.best_trial", best, f"a trial number from 1 to {trials}")
 
 
 def _episode_info(domain: str) -> dict[str, float] | None:

@@ -15,21 +15,31 @@ one JSON object with ``--json``). A bad value or a command the session cannot ta
 ends with one line, ``mmprl-adapt <command>: error: <why>`` (exit status 2); another
 command holding the session, or a full or read-only disk, with one line and status 1.
 docs/real_robot.md is the guide.
+
+The arguments are checked before anything heavy is imported, and ``status``, ``undo`` and
+a refused ``tell`` read the session file alone: none of them imports torch, GPyTorch,
+MuJoCo, Ray or TensorDict, so the robot-side commands answer about as fast as Python
+starts. ``next`` needs the GP (torch and GPyTorch) and, when it exports, the export's
+libraries; so does a ``tell`` that records (M-BOA conditions on the new distance).
+``start --plugin X`` records ``X`` in the session; the commands that export a policy
+(``next``, ``export-best``) import the recorded plugins unless ``--plugin`` is given again,
+which then replaces them for that command.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 __all__ = ["build_parser", "main"]
 
-_EXPORT_FORMATS = ("torch_export", "onnx")  # mmprl_rl.export.FORMATS (checked there)
+_EXPORT_FORMATS = ("torch_export", "onnx")  # mmprl_rl.export.FORMATS (a test checks)
 
 
 def _distance(text: str) -> float:
@@ -75,7 +85,8 @@ def _add_formats(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--formats", "--format", action=ListAction, allowed=_EXPORT_FORMATS,
                         default=None, dest="formats",
                         help="model files to write, space- or comma-separated (default: "
-                             "all; onnx needs pip install '.[export]')")
+                             "all: torch_export and onnx; onnx needs pip install "
+                             "'.[export]')")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -108,7 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     nxt = sub.add_parser("next", parents=[common], help="the elite to try next")
     nxt.add_argument("--no-export", action="store_true",
-                     help="do not export the elite's policy files")
+                     help="do not export the elite's policy files (fast: no export "
+                          "libraries; e.g. for a map exported beforehand with "
+                          "export_policy.py --all)")
     _add_formats(nxt)
 
     tell = sub.add_parser("tell", parents=[common],
@@ -167,12 +180,44 @@ def _print(args: argparse.Namespace, data: dict[str, Any], text: str) -> None:
     print(json.dumps(data, indent=1, sort_keys=True) if args.json else text)
 
 
+# -- plugins ------------------------------------------------------------------------------
+
+def _recorded(plugin: str) -> str:
+    """A ``--plugin`` as ``start`` records it: a ``.py`` file by its absolute path (later
+    commands may run in another directory), a module by its name."""
+    return str(Path(plugin).resolve()) if plugin.endswith(".py") else plugin
+
+
+def _import_session_plugins(args: argparse.Namespace, parser: argparse.ArgumentParser,
+                            session: Any) -> None:
+    """Imports the plugins ``start`` recorded, unless ``--plugin`` was given (then those
+    were imported instead), before an export needs the map's domain."""
+    if not args.plugin:
+        from mmprl_rl.cli_flags import import_plugins
+
+        import_plugins(parser, session.plugins)
+
+
+@contextlib.contextmanager
+def _export_errors_as_one_line(parser: argparse.ArgumentParser) -> Iterator[None]:
+    """An export's refusal (:class:`mmprl_rl.export.ExportError`) and the library's
+    errors as one line, exit status 2 (imports the export module: enter it only where a
+    policy is exported)."""
+    from mmprl_rl.errors import library_errors_as_one_line
+    from mmprl_rl.export import ExportError
+
+    try:
+        with library_errors_as_one_line(parser):
+            yield
+    except ExportError as err:
+        parser.exit(2, f"{parser.prog}: error: {err}\n")
+
+
 # -- commands -----------------------------------------------------------------------------
 
 def _start(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     from mmprl_rl.adaptation.config import MBOAConfig
     from mmprl_rl.adaptation.session import AdaptationSession
-    from mmprl_rl.errors import library_errors_as_one_line
 
     overrides: dict[str, Any] = {}
     if args.max_trials is not None:
@@ -183,11 +228,19 @@ def _start(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
         MBOAConfig.from_preset(args.preset, **overrides)
     except (TypeError, ValueError) as err:
         parser.error(str(err))
-    from mmprl_rl.map_files import map_path
+    from mmprl_rl.map_files import map_path, record_files
+
+    try:
+        record_files(map_path(args.map))  # no map there: one line before torch is imported
+    except (FileNotFoundError, ValueError) as err:
+        parser.error(f"--map: {err}")
+    from mmprl_rl.errors import library_errors_as_one_line
 
     with library_errors_as_one_line(parser):
         session = AdaptationSession.start(map_path(args.map), args.session,
-                                          preset=args.preset, **overrides)
+                                          preset=args.preset,
+                                          plugins=[_recorded(p) for p in args.plugin],
+                                          **overrides)
     status = session.status()
     cfg = status.config
     seconds = status.episode_seconds
@@ -206,14 +259,14 @@ def _next(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     if args.no_export:
         suggestion = session.next(export=False)
     else:
-        from mmprl_rl.errors import library_errors_as_one_line
-        from mmprl_rl.export import ExportError
+        with contextlib.ExitStack() as errors:  # a reused export imports none of it
 
-        try:
-            with library_errors_as_one_line(parser):
-                suggestion = session.next(formats=args.formats)
-        except ExportError as err:
-            parser.exit(2, f"{parser.prog}: error: {err}\n")
+            def before_export() -> None:
+                _import_session_plugins(args, parser, session)
+                errors.enter_context(_export_errors_as_one_line(parser))
+
+            suggestion = session.next(formats=args.formats or _EXPORT_FORMATS,
+                                      before_export=before_export)
     seconds = session.status().episode_seconds
     run = f"run it for {seconds:g} s" if seconds is not None else "run it for one episode"
     lines = [f"trial {suggestion.trial}: try cell {suggestion.cell} (map "
@@ -276,15 +329,11 @@ def _undo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
 
 def _export_best(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     from mmprl_rl.adaptation.session import AdaptationSession
-    from mmprl_rl.errors import library_errors_as_one_line
-    from mmprl_rl.export import ExportError
 
     session = AdaptationSession(args.session)
-    try:
-        with library_errors_as_one_line(parser):
-            files = session.export_best(args.out, formats=args.formats)
-    except ExportError as err:
-        parser.exit(2, f"{parser.prog}: error: {err}\n")
+    _import_session_plugins(args, parser, session)
+    with _export_errors_as_one_line(parser):
+        files = session.export_best(args.out, formats=args.formats)
     best = session.status().best
     lines = [f"exported cell {best.cell} (trial {best.trial}, {_m(best.distance)}) to "
              f"{args.out}", *_policy_lines(files)]
@@ -306,9 +355,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     sub = args.command_parser  # its prog names the command in error lines
-    from mmprl_rl.cli_flags import import_plugins
+    if args.plugin:  # else: no domain registry to import (status, tell, undo stay light)
+        from mmprl_rl.cli_flags import import_plugins
 
-    import_plugins(sub, args.plugin)
+        import_plugins(sub, args.plugin)
     from mmprl_rl.adaptation.session import SessionBusyError, SessionError
 
     try:
