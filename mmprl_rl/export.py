@@ -190,17 +190,24 @@ def _observation_size(module: ModuleType) -> int:
 
 
 def _action_names(domain: str, action_dim: int) -> list[str]:
-    if domain == "walker2d":
-        from domains.walker2d import ACTUATORS
+    """The actuators in action order: the hexapod's joint names, else the domain's
+    ``ACTUATORS`` (a user's domain too), else ``action_<i>``."""
+    from domains.common import load_domain
 
-        names = list(ACTUATORS)
-    elif domain == "hexapod":
+    if domain == "hexapod":
         from domains.hexapod.model import joint_names
 
         names = list(joint_names())
     else:
-        names = [f"action_{i}" for i in range(action_dim)]
+        names = [str(n) for n in getattr(load_domain(domain), "ACTUATORS", ())]
     return names if len(names) == action_dim else [f"action_{i}" for i in range(action_dim)]
+
+
+def _action_meaning(domain: str) -> str:
+    """What an action's numbers command: the domain's ``ACTION_MEANING`` or ours."""
+    from domains.common import load_domain
+
+    return str(getattr(load_domain(domain), "ACTION_MEANING", _ACTION_MEANING.get(domain, "")))
 
 
 _ACTION_MEANING = {
@@ -380,7 +387,7 @@ def _policy_record(archive: GridArchive, elite: Elite, map_record: Mapping[str, 
         "action": {"size": config.action_dim, "dtype": "float32",
                    "low": config.action_low, "high": config.action_high,
                    "names": _action_names(archive.domain, config.action_dim),
-                   "meaning": _ACTION_MEANING.get(archive.domain, "")},
+                   "meaning": _action_meaning(archive.domain)},
         "control_period_s": None if period is None else float(period),
         "episode_steps": steps,
         "episode_s": None if period is None else float(period) * steps,

@@ -190,4 +190,6 @@ def test_map_report_and_export_of_the_crawler(crawler_map, crawler, tmp_path):
     assert layout[3]["clip"] == [-10.0, 10.0] and policy["observation"]["size"] == 15
     assert policy["control_period_s"] == crawler.CONTROL_TIMESTEP
     assert policy["episode_steps"] == crawler.EPISODE_STEPS
+    assert policy["action"]["names"] == list(crawler.ACTUATORS)  # the domain's own names
+    assert policy["action"]["meaning"] == crawler.ACTION_MEANING
     assert (out / "actor.pt2").stat().st_size > 0

@@ -49,6 +49,8 @@ from domains.common import (
 # --- constants --------------------------------------------------------------------------
 ACTUATORS = ("front_hip", "front_knee", "back_hip", "back_knee")
 """Actuated joints j0..j3, in the order of the action vector and of ``qpos[3:7]``."""
+ACTION_MEANING = "motor commands in [-1, 1], gear 5 (N m = 5 x command)"
+"""What the action's numbers command (exported into policy.json beside ACTUATORS)."""
 FEET = ("front_foot", "back_foot")
 """The geoms whose floor contacts make the behaviour descriptor."""
 N_SUB_STEPS = 4
