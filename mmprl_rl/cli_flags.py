@@ -141,5 +141,5 @@ def check_domain(parser: argparse.ArgumentParser, name: str) -> None:
     from domains.common import registry
 
     if name not in registry.DOMAINS:
-        parser.error(f"--domain {name!r}: unknown; allowed: {sorted(registry.DOMAINS)} (or a "
-                     f"domain a --plugin registers)")
+        parser.error(f"argument --domain: {name!r} is unknown; allowed: "
+                     f"{sorted(registry.DOMAINS)} (or a domain a --plugin registers)")

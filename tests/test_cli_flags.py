@@ -253,8 +253,8 @@ def _refused(capsys, run, argv) -> str:
     return err.strip().splitlines()[-1].partition(": error: ")[2]
 
 
-UNKNOWN = "--domain 'my_robot': unknown; allowed: ['hexapod', 'walker2d'] (or a domain a " \
-          "--plugin registers)"
+UNKNOWN = "argument --domain: 'my_robot' is unknown; allowed: ['hexapod', 'walker2d'] (or a " \
+          "domain a --plugin registers)"
 
 
 def test_every_recipe_that_runs_a_domain_refuses_an_unknown_one_in_one_line(capsys, tmp_path):

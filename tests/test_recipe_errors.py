@@ -134,7 +134,8 @@ def test_baseline_policy_files_carry_checksums_that_the_load_verifies(saved, tmp
     (["--seed", "-1"], "--seed -1: must be in [0, "),
     (["--seed", str(2**70)], f"--seed {2**70}: must be in [0, "),
     (["--rho", "0"], "--rho 0.0: MBOA option rho=0.0 is out of range"),
-    (["--domain", "nope"], "--domain 'nope': unknown; allowed: ['hexapod', 'walker2d']"),
+    (["--domain", "nope"], "argument --domain: 'nope' is unknown; allowed: ['hexapod', "
+                           "'walker2d']"),
     (["--scenario", "Q7"], "--scenario 'Q7': walker2d: unknown scenario 'Q7'"),
     (["--mboa-preset", "fast"], "--mboa-preset: invalid choice: 'fast'"),
 ])
