@@ -128,19 +128,9 @@ def _read_umask() -> int:
 _UMASK = _read_umask()  # read once, at import: os.umask is process-wide, not thread-safe
 
 
-def __getattr__(name: str) -> Any:
-    """``checkpoint.torch``: torch, imported on first use (so that the JSON and directory
-    helpers, e.g. those of the adaptation session's light commands, load without it)."""
-    if name == "torch":
-        import torch
-
-        return torch
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
     """``torch.save`` through :func:`atomic_write_file`."""
-    import torch  # on first use: see __getattr__
+    import torch  # on first use: the JSON and directory helpers load without it
 
     atomic_write_file(path, lambda handle: torch.save(obj, handle))
 

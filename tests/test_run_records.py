@@ -344,7 +344,7 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
                 raise RuntimeError("[enforce fail at inline_container.cc:672] .") from None
         return real_save(obj, handle, *args, **kwargs)
 
-    monkeypatch.setattr(checkpoint.torch, "save", full_disk)
+    monkeypatch.setattr(torch, "save", full_disk)
     with pytest.raises(OSError, match="No space left on device") as error:
         loop.run(progress=False)
     assert "round_00000004" in error.value.filename
