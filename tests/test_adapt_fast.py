@@ -1,7 +1,8 @@
 """The robot-side ``mmprl-adapt`` commands stay light (docs/real_robot.md, "How long a
 command takes"): what each command imports, checked structurally in a new process (never
-by timing), the status that ``status`` and ``undo`` read from the session file, and
-``start --plugin`` remembered by the later commands."""
+by timing), the status that ``status`` and ``undo`` read from the session file, the next
+suggestion that ``next`` reads from it, and ``start --plugin`` remembered by the later
+commands."""
 
 import json
 import subprocess
@@ -118,19 +119,36 @@ def test_status_undo_and_refused_tells_import_no_torch(walker_map, tmp_path):
                                                            before.posterior_best_cell)
 
 
-def test_next_imports_only_the_gp_unless_it_exports(walker_map, tmp_path):
+def _strip_next(path: Path) -> None:
+    """``session.json`` as a session of before the recorded next suggestions wrote it."""
+    state = json.loads(path.read_text())
+    for summary in [state["prior"], *(t["posterior"] for t in state["trials"])]:
+        summary.pop("next")
+    path.write_text(json.dumps(state))
+
+
+def test_next_imports_no_torch_unless_it_exports(walker_map, tmp_path):
     pytest.importorskip("mmprl_rl.export")
     session = tmp_path / "s"
     s = ["--session", session]
     AdaptationSession.start(walker_map, session)
-    results = probe(["next", *s, "--no-export"])
-    assert results[0]["code"] == 0 and results[0]["heavy"] == ["torch", "gpytorch"]
+    results = probe(["next", *s, "--no-export"], ["next", *s, "--no-export", "--json"])
+    assert [r["code"] for r in results] == [0, 0] and results[-1]["heavy"] == [], results
     AdaptationSession(session).next(formats=("torch_export",))  # the export, once
-    results = probe(["next", *s, "--formats", "torch_export"])  # reused: no export module
-    assert results[0]["code"] == 0 and results[0]["heavy"] == ["torch", "gpytorch"]
+    AdaptationSession(session).tell(0.3)  # records the suggestion of trial 2 (the GP)
+    AdaptationSession(session).next(formats=("torch_export",))
+    results = probe(["next", *s, "--formats", "torch_export"],  # the export reused
+                    ["next", *s, "--no-export"])
+    assert [r["code"] for r in results] == [0, 0] and results[-1]["heavy"] == [], results
     assert "torch_export: " in subprocess.run(
         [sys.executable, str(RECIPE), "next", *map(str, s), "--formats", "torch_export"],
         capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    # a session file of before the record: next replays the trials, with the GP
+    old = tmp_path / "old"
+    AdaptationSession.start(walker_map, old)
+    _strip_next(old / SESSION_FILE)
+    results = probe(["next", "--session", old, "--no-export"])
+    assert results[0]["code"] == 0 and results[0]["heavy"] == ["torch", "gpytorch"]
 
 
 def test_the_cli_default_formats_are_the_export_modules():
@@ -173,7 +191,54 @@ def test_the_recorded_status_is_the_replayed_one_bit_for_bit(walker_map, tmp_pat
         AdaptationSession(copy).next(export=False)
 
 
-def test_an_edited_record_is_refused_by_the_next_replay(walker_map, tmp_path, capsys):
+def test_the_recorded_next_suggestion_is_the_replayed_one_bit_for_bit(walker_map,
+                                                                      tmp_path):
+    """Through tells and undos, what ``next`` reads from the file (the GP's run by ``start``
+    or the last ``tell``) is what a replay of the trials suggests, to the last bit."""
+    session = tmp_path / "s"
+    AdaptationSession.start(walker_map, session, max_trials=4, alpha=None)
+
+    def replayed(number: int) -> object:
+        copy = tmp_path / f"old{number}"
+        copy.mkdir()
+        (copy / SESSION_FILE).write_bytes((session / SESSION_FILE).read_bytes())
+        _strip_next(copy / SESSION_FILE)
+        return AdaptationSession(copy).next(export=False)  # the replay, with the GP
+
+    steps = ["tell 0.4", "tell 2.5", "undo", "tell 1.0", "tell -0.1", "undo", "undo",
+             "tell 0.7", "tell 0.2", "tell 0.9"]
+    seen = []
+    for number, step in enumerate(steps):
+        state = json.loads((session / SESSION_FILE).read_text())
+        if state["pending"] is None:  # the recorded one: the replay's, bit for bit
+            expected = replayed(number)
+            assert AdaptationSession(session).next(export=False) == expected, step
+            seen.append(expected.cell)
+        else:  # undo made the trial it took back pending again: that of the state
+            expected = replayed(number)
+            assert AdaptationSession(session).status().pending == expected, step
+        if step == "undo":
+            AdaptationSession(session).undo()
+        else:
+            AdaptationSession(session).tell(float(step.split()[1]))
+    assert len(set(seen)) > 2  # it walked through different cells
+    state = json.loads((session / SESSION_FILE).read_text())
+    assert len(state["trials"]) == 4 and state["trials"][-1]["posterior"]["next"] is None
+    with pytest.raises(SessionError, match="M-BOA has stopped after 4 trials"):
+        AdaptationSession(session).next(export=False)
+
+
+@pytest.mark.parametrize(("edit", "words"), [
+    (("next", "cell"), "M-BOA suggests cell"),
+    (("next", "std"), "M-BOA's suggestion for trial 2 has std"),
+    (("pending", "std"), "pending.std is 7.0, allowed: "),
+    (("max_mean",), "M-BOA after trial 1 expects"),
+])
+def test_an_edited_record_is_refused_in_one_line(walker_map, tmp_path, capsys, edit,
+                                                 words):
+    """An edited next suggestion is handed out by ``next`` (which does not run the GP)
+    and refused by the replay of the recording ``tell``; a pending one that differs from
+    the record is refused by every command."""
     from tests.test_adapt_session import run_main
 
     session = tmp_path / "s"
@@ -181,17 +246,57 @@ def test_an_edited_record_is_refused_by_the_next_replay(walker_map, tmp_path, ca
     AdaptationSession(session).next(export=False)
     AdaptationSession(session).tell(0.5)
     state = json.loads((session / SESSION_FILE).read_text())
-    state["trials"][0]["posterior"]["max_mean"] = 99.0
-    (session / SESSION_FILE).write_text(json.dumps(state))
-    with pytest.raises(SessionError, match=r"replaying the trials, M-BOA after trial 1 "
-                                           r"expects .* recorded 99.0 m"):
+    posterior = state["trials"][0]["posterior"]
+    if edit[0] == "pending":
         AdaptationSession(session).next(export=False)
-    state["trials"][0]["posterior"]["posterior_best_std"] = float("nan")
+        state = json.loads((session / SESSION_FILE).read_text())
+        state["pending"]["std"] = 7.0
+    elif edit == ("next", "cell"):
+        posterior["next"]["cell"] = state["trials"][0]["cell"]
+    elif edit == ("next", "std"):
+        posterior["next"]["std"] = 7.0
+    else:
+        posterior["max_mean"] = 99.0
     (session / SESSION_FILE).write_text(json.dumps(state))
-    code, _, err = run_main(capsys, "status", "--session", session)
-    assert code == 2 and err.strip().endswith(
-        "trials[0].posterior.posterior_best_std is nan, allowed: a finite real number (the "
-        "file was edited or damaged: restore that value, or start a new session)")
+    if edit[0] != "pending":
+        assert run_main(capsys, "next", "--session", session, "--no-export")[0] == 0
+    before = (session / SESSION_FILE).read_bytes()
+    code, _, err = run_main(capsys, "tell", "1.0", "--session", session)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and words in lines[0], err
+    assert "(the file was edited" in lines[0]
+    assert (session / SESSION_FILE).read_bytes() == before
+
+
+def test_a_bad_value_in_a_record_is_one_line(walker_map, tmp_path, capsys):
+    from tests.test_adapt_session import run_main
+
+    session = tmp_path / "s"
+    AdaptationSession.start(walker_map, session)
+    AdaptationSession(session).next(export=False)
+    AdaptationSession(session).tell(0.5)
+    good = (session / SESSION_FILE).read_text()
+    for field, value, shown in [
+        ("posterior_best_std", float("nan"), "posterior_best_std is nan, allowed: a finite "
+                                             "real number"),
+        ("next", None, "next is None, allowed: an object with trial, cell"),
+        ("next.predicted", float("inf"), "next.predicted is inf, allowed: a finite real "
+                                         "number"),
+        ("next.trial", 1, "next.trial is 1, allowed: 2 (trials are numbered"),
+    ]:
+        state = json.loads(good)
+        node = state["trials"][0]["posterior"]
+        *parents, last = field.split(".")
+        for key in parents:
+            node = node[key]
+        node[last] = value
+        (session / SESSION_FILE).write_text(json.dumps(state))
+        for command in ("status", "next"):
+            code, _, err = run_main(capsys, command, "--session", session, "--no-export"
+                                    if command == "next" else "--json")
+            assert code == 2 and len(err.splitlines()) == 1, err
+            assert f"trials[0].posterior.{shown}" in err, err
+            assert err.strip().endswith("restore that value, or start a new session)"), err
 
 
 # -- start --plugin is remembered ----------------------------------------------------------

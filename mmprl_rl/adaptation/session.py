@@ -12,14 +12,16 @@ state in one session directory::
                             the --plugin modules of the map's domain
       policies/<cell>/      the exported actor of each suggested elite (on next)
 
-The M-BOA state itself is never stored: ``next`` and ``tell`` rebuild it by replaying
+The M-BOA state itself is never stored: a recording ``tell`` rebuilds it by replaying
 the recorded trials into a fresh :class:`~mmprl_rl.adaptation.MBOA` over the map. M-BOA is
 deterministic (same map, same options, same trials -> same posterior, same next
 suggestion), so ``session.json`` stays small and human-readable. What M-BOA reports
 after each trial (the best so far, ``max mu_t``, the stopping rule, the posterior's best
-cell) is recorded with the trial (``posterior``; before the first, ``prior``), so
-``status`` and ``undo`` read the file alone and import neither torch nor GPyTorch; the
-next replay checks those numbers. Every command writes it with
+cell, and ``next``: the elite it suggests next, with its ``mu``, ``sigma`` and
+acquisition) is recorded with the trial (``posterior``; before the first, ``prior``,
+written by ``start``), so ``next``, ``status`` and ``undo`` read the file alone and
+import neither torch nor GPyTorch (``next`` does when it exports); the next replay checks
+those numbers bit for bit. Every command writes it with
 :func:`mmprl_rl.checkpoint.atomic_write_json` while holding the directory
 (:func:`mmprl_rl.checkpoint.hold_run_dir`), so a command killed at any moment (``kill
 -9`` included) leaves the state of before or after it, and the next command resumes
@@ -84,12 +86,17 @@ _VERSION = 1
 PLAUSIBLE_FACTOR = 3.0
 """A told distance beyond this many times the map's best (at least 1 m) needs ``force``."""
 
-_PENDING_KEYS = ("trial", "cell", "predicted", "std", "acquisition", "map_performance",
-                 "policy", "suggested_at")
+_SUGGESTION_KEYS = ("trial", "cell", "predicted", "std", "acquisition", "map_performance")
+"""A suggestion of M-BOA as the session file records it: each trial's, the pending one
+(with :data:`_PENDING_KEYS`' two more), and the one M-BOA makes next (``next`` of
+``prior`` and of each ``trials[i].posterior``; null once M-BOA has stopped)."""
+_PENDING_KEYS = (*_SUGGESTION_KEYS, "policy", "suggested_at")
 _SUMMARY_KEYS = ("max_mean", "best_distance", "best_trial", "stop_reason",
                  "posterior_best_cell", "posterior_best_mean", "posterior_best_std")
 """M-BOA after a trial (``trials[i].posterior``) or before the first (``prior``), as
-``tell`` and ``start`` record it: what ``status`` and ``undo`` show without the GP."""
+``tell`` and ``start`` record it: what ``status`` and ``undo`` show without the GP. The
+record holds ``next`` too (:data:`_SUGGESTION_KEYS`), what ``next`` hands out without the
+GP; a file of before it has the other keys only."""
 _STOP_REASONS = (None, "alpha", "max_trials", "exhausted")
 
 class SessionError(ValueError):
@@ -282,8 +289,20 @@ def _new_mboa(columns: _MapColumns, config: MBOAConfig) -> MBOA:
                 ids=list(map(tuple, columns.cells.tolist())), config=config)
 
 
+def _suggestion_record(mboa: MBOA, columns: _MapColumns) -> dict[str, Any]:
+    """M-BOA's suggestion as the session records it (:data:`_SUGGESTION_KEYS`); makes it
+    (:meth:`~mmprl_rl.adaptation.MBOA.suggest`) if M-BOA holds none pending."""
+    suggestion = mboa.suggest()
+    return {"trial": suggestion.trial, "cell": list(suggestion.id),
+            "predicted": suggestion.mean, "std": suggestion.std,
+            "acquisition": suggestion.acquisition,
+            "map_performance": float(columns.performance[suggestion.index])}
+
+
 def _summary(mboa: MBOA, columns: _MapColumns) -> dict[str, Any]:
-    """What ``status`` shows of M-BOA as it is now (:data:`_SUMMARY_KEYS`)."""
+    """What ``status`` shows of M-BOA as it is now (:data:`_SUMMARY_KEYS`) and the elite it
+    suggests next (``next``; None once it has stopped). M-BOA holds that suggestion
+    pending afterwards, as a replay of the state with it recorded (:func:`_replay_key`)."""
     mean, std = mboa.posterior()
     top = int(mean.argmax())
     best = mboa.best
@@ -292,7 +311,36 @@ def _summary(mboa: MBOA, columns: _MapColumns) -> dict[str, Any]:
             "best_trial": None if best is None else best.trial,
             "stop_reason": mboa.stop_reason,
             "posterior_best_cell": [int(c) for c in columns.cells[top]],
-            "posterior_best_mean": float(mean[top]), "posterior_best_std": float(std[top])}
+            "posterior_best_mean": float(mean[top]), "posterior_best_std": float(std[top]),
+            "next": None if mboa.done else _suggestion_record(mboa, columns)}
+
+
+def _current_summary(state: Mapping[str, Any]) -> Mapping[str, Any] | None:
+    """M-BOA's record for the session as it stands: the last trial's ``posterior``, or
+    ``prior`` before the first (None in a file of before those records)."""
+    trials = state["trials"]
+    return trials[-1].get("posterior") if trials else state.get("prior")
+
+
+def _recorded_next(state: Mapping[str, Any]) -> tuple[bool, Mapping[str, Any] | None]:
+    """``(recorded, suggestion)``: whether the file records the suggestion M-BOA makes
+    next in this state (``next`` of :func:`_current_summary`), and that suggestion (None
+    once M-BOA has stopped)."""
+    summary = _current_summary(state)
+    if summary is None or "next" not in summary:
+        return False, None
+    return True, summary["next"]
+
+
+def _stopped_error(state: Mapping[str, Any], summary: Mapping[str, Any]) -> SessionError:
+    """``next``'s refusal once M-BOA has stopped (``summary``: :func:`_summary`'s keys)."""
+    trials = state["trials"]
+    best = trials[summary["best_trial"] - 1]
+    why = _reason(MBOAConfig(**state["config"]), summary["stop_reason"],
+                  summary["best_distance"], summary["max_mean"])
+    return SessionError(f"M-BOA has stopped after {len(trials)} trials ({why}): the best is "
+                        f"cell {tuple(best['cell'])} with {summary['best_distance']!r} m; "
+                        f"export it with export-best, or undo the last trial")
 
 
 def _recorded_status(state: Mapping[str, Any],
@@ -331,9 +379,11 @@ class AdaptationSession:
     :meth:`open`. Each command (:meth:`next`, :meth:`tell`, :meth:`status`, :meth:`undo`,
     :meth:`export_best`) holds the directory, re-reads ``session.json``, checks the map's
     fingerprint, brings M-BOA up to date by replaying the trials where it needs the GP
-    (kept in memory between commands of one process while the file is unchanged; not for
-    :meth:`status`, :meth:`undo` and a refused :meth:`tell`, which read the statuses the
-    file records), acts, and writes the new state atomically before it returns.
+    (a recording :meth:`tell`, :meth:`export_best`, and any command on a file of before
+    the records; kept in memory between commands of one process while the file is
+    unchanged; :meth:`next`, :meth:`status`, :meth:`undo` and a refused :meth:`tell` read
+    the suggestion and the statuses the file records), acts, and writes the new state
+    atomically before it returns.
 
     Args:
         session_dir: The session directory (see :meth:`open`).
@@ -450,7 +500,8 @@ class AdaptationSession:
 
     @property
     def mboa(self) -> MBOA:
-        """M-BOA as rebuilt from the recorded trials (with the pending suggestion made).
+        """M-BOA as rebuilt from the recorded trials (with the pending suggestion, or the
+        recorded next one, made).
         Changing it changes nothing on disk; the next command rebuilds it if needed."""
         self._loaded()
         assert self._mboa is not None
@@ -461,8 +512,12 @@ class AdaptationSession:
              before_export: Callable[[], None] | None = None) -> Suggestion:
         """The elite to try next, recorded as pending.
 
-        Calling it again before :meth:`tell` returns the same suggestion (and exports its
-        policy if that was not done yet).
+        The suggestion is the one :meth:`start` or the last :meth:`tell` recorded (they ran
+        the GP), so ``next`` needs neither torch nor GPyTorch unless it exports; the next
+        recording :meth:`tell` replays the trials and checks it bit for bit. A session file
+        of before that record is replayed here, with the GP. Calling it again before
+        :meth:`tell` returns the same suggestion (and exports its policy if that was not
+        done yet).
 
         Args:
             export: Export the elite's actor into ``<session>/policies/<cell>/`` with
@@ -480,25 +535,24 @@ class AdaptationSession:
             mmprl_rl.export.ExportError: The export failed (e.g. a missing ONNX package).
         """
         with self._hold():
-            state = self._load()
-            mboa = self._mboa
-            assert mboa is not None and self._columns is not None
-            if state["pending"] is None and mboa.done:
-                best = mboa.best
-                raise SessionError(
-                    f"M-BOA has stopped after {mboa.num_trials} trials ({_reason(mboa)}): "
-                    f"the best is cell {best.id} with {best.performance!r} m; export it "
-                    f"with export-best, or undo the last trial")
-            suggestion = mboa.suggest()  # the pending one again if there is one
-            pending = state["pending"] or {
-                "trial": suggestion.trial, "cell": list(suggestion.id),
-                "predicted": suggestion.mean, "std": suggestion.std,
-                "acquisition": suggestion.acquisition,
-                "map_performance": float(self._columns.performance[suggestion.index]),
-                "policy": {}, "suggested_at": time.time()}
+            state = self._read_state()
+            map_path = self._check_map(state)
+            if self._replayed != _replay_key(state):
+                self._mboa = None  # not M-BOA of this state (the file changed since)
+            summary = _current_summary(state)
+            if summary is None or "next" not in summary:  # a file of before the record:
+                state = self._load()                       # replay it, with the GP
+                assert self._mboa is not None and self._columns is not None
+                summary = _summary(self._mboa, self._columns)  # the pending one, if any
+            if state["pending"] is None and summary["next"] is None:
+                raise _stopped_error(state, summary)
+            pending = state["pending"] or {**summary["next"], "policy": {},
+                                           "suggested_at": time.time()}
             if export and not self._exported(pending["policy"], formats, self._dir):
                 if before_export is not None:
                     before_export()
+                if self._columns is None:
+                    self._columns = _read_columns(map_path)
                 cell = tuple(pending["cell"])
                 files = self._export(cell, self._dir / POLICY_DIR / _cell_name(cell), formats)
                 pending = {**pending, "policy": {
@@ -734,18 +788,38 @@ class AdaptationSession:
         columns = self._columns
         assert columns is not None
         mboa = _new_mboa(columns, MBOAConfig(**state["config"]))
-        records = [*state["trials"], *([state["pending"]] if state["pending"] else [])]
+        path = self._dir / SESSION_FILE
+        trials, pending = state["trials"], state["pending"]
+        upcoming = pending or _recorded_next(state)[1]
+        records = [*trials, *([upcoming] if upcoming else [])]
+        # where each suggestion is recorded: as the trial (or pending), and as the next
+        # suggestion of the record before it (prior, trials[i - 1].posterior)
+        wheres = [*(f"trials[{i}]" for i in range(len(trials))),
+                  "pending" if pending else _next_where(len(trials))]
+        befores = [state.get("prior"), *(t.get("posterior") for t in trials)]
         for i, record in enumerate(records):
             if mboa.done:
-                raise SessionError(f"{self._dir / SESSION_FILE}: trial {i + 1} is recorded "
-                                   f"after M-BOA stopped ({_reason(mboa)})")
-            suggested = mboa.suggest()
-            if tuple(suggested.id) != tuple(record["cell"]):
+                why = _reason(mboa.config, mboa.stop_reason, mboa.best.performance,
+                              mboa.max_mean)
+                raise SessionError(f"{path}: trial {i + 1} is recorded after M-BOA stopped "
+                                   f"({why})")
+            made = _suggestion_record(mboa, columns)
+            if made["cell"] != list(record["cell"]):
                 raise SessionError(
-                    f"{self._dir / SESSION_FILE}: replaying the trials, M-BOA suggests cell "
-                    f"{suggested.id} for trial {i + 1} but the session recorded "
+                    f"{path}: replaying the trials, M-BOA suggests cell "
+                    f"{tuple(made['cell'])} for trial {i + 1} but the session recorded "
                     f"{tuple(record['cell'])} (the file was edited, or the M-BOA code "
                     f"changed since the session started)")
+            for where, seen in ((wheres[i], record),
+                                (_next_where(i), (befores[i] or {}).get("next"))):
+                key = None if seen is None else next(
+                    (k for k in _SUGGESTION_KEYS if seen[k] != made[k]), None)
+                if key is not None:
+                    raise SessionError(
+                        f"{path}: replaying the trials, M-BOA's suggestion for trial "
+                        f"{i + 1} has {key} {made[key]!r} but the session recorded "
+                        f"{where}.{key} {seen[key]!r} (the file was edited, or the M-BOA "
+                        f"code changed since the session started)")
             if i < len(state["trials"]):
                 observed = mboa.observe(float(record["distance"]))
                 after = record.get("posterior")
@@ -841,20 +915,28 @@ class AdaptationSession:
 
 
 def _replay_key(state: Mapping[str, Any]) -> list[Any]:
-    """What M-BOA's state depends on: the (cell, distance) trials and the pending cell."""
-    pending = state["pending"]
+    """What M-BOA's state depends on: the (cell, distance) trials and the cell suggested
+    for the next trial (pending, or recorded as the next suggestion: either way the
+    replay makes it, :meth:`AdaptationSession._rebuild`)."""
+    upcoming = state["pending"] or _recorded_next(state)[1]
     return [[list(t["cell"]), t["distance"]] for t in state["trials"]] + [
-        None if pending is None else list(pending["cell"])]
+        None if upcoming is None else list(upcoming["cell"])]
 
 
-def _reason(mboa: MBOA) -> str:
-    cfg = mboa.config
-    if mboa.stop_reason == "alpha":
-        return (f"alpha: best {mboa.best.performance:.4g} m >= {cfg.alpha:g} x the best "
-                f"predicted {mboa.max_mean:.4g} m")
-    if mboa.stop_reason == "max_trials":
-        return f"max_trials: {cfg.max_trials} trials"
-    return str(mboa.stop_reason)
+def _next_where(trials: int) -> str:
+    """Where the session file records the suggestion made after ``trials`` trials."""
+    return "prior.next" if trials == 0 else f"trials[{trials - 1}].posterior.next"
+
+
+def _reason(config: MBOAConfig, stop_reason: str | None, best_distance: float | None,
+            max_mean: float) -> str:
+    """Why M-BOA stopped, in words (``stop_reason`` and the numbers behind it)."""
+    if stop_reason == "alpha":
+        return (f"alpha: best {best_distance:.4g} m >= {config.alpha:g} x the best "
+                f"predicted {max_mean:.4g} m")
+    if stop_reason == "max_trials":
+        return f"max_trials: {config.max_trials} trials"
+    return str(stop_reason)
 
 
 def _distance(value: Any) -> float:
@@ -889,9 +971,9 @@ def _check_cell(path: Path, field: str, value: Any, grid_shape: Sequence[int]) -
 
 
 def _check_record(path: Path, where: str, record: Any, number: int,
-                  grid_shape: Sequence[int], *, told: bool) -> None:
-    """A trial (``told``) or the pending suggestion of a session file."""
-    keys = [*_PENDING_KEYS, *(("distance", "told_at") if told else ())]
+                  grid_shape: Sequence[int], keys: Sequence[str]) -> None:
+    """A trial, the pending suggestion or a recorded next suggestion of a session file,
+    with the entries ``keys`` (of :data:`_PENDING_KEYS`, ``distance`` and ``told_at``)."""
     if not isinstance(record, dict):
         raise _bad(path, where, record, f"an object with {', '.join(keys)}")
     missing = [k for k in keys if k not in record]
@@ -902,9 +984,10 @@ def _check_record(path: Path, where: str, record: Any, number: int,
                                                             f"1, 2, ... in order)")
     _check_cell(path, f"{where}.cell", record["cell"], grid_shape)
     for key in ("predicted", "std", "acquisition", "map_performance", "suggested_at",
-                *(("distance", "told_at") if told else ())):
-        _check_real(path, f"{where}.{key}", record[key])
-    policy = record["policy"]
+                "distance", "told_at"):
+        if key in keys:
+            _check_real(path, f"{where}.{key}", record[key])
+    policy = record.get("policy", {})
     if not (isinstance(policy, dict) and all(
             isinstance(k, str) and isinstance(v, str) for k, v in policy.items())):
         raise _bad(path, f"{where}.policy", policy,
@@ -960,19 +1043,30 @@ def _check_state(state: Mapping[str, Any], path: Path) -> None:
     if not isinstance(trials, list):
         raise _bad(path, "trials", trials, "a list of the told trials")
     for i, trial in enumerate(trials):
-        _check_record(path, f"trials[{i}]", trial, i + 1, grid_shape, told=True)
+        _check_record(path, f"trials[{i}]", trial, i + 1, grid_shape,
+                      (*_PENDING_KEYS, "distance", "told_at"))
     pending = state.get("pending")
     if pending is not None:
-        _check_record(path, "pending", pending, len(trials) + 1, grid_shape, told=False)
+        _check_record(path, "pending", pending, len(trials) + 1, grid_shape, _PENDING_KEYS)
     if isinstance(entry.get("num_elites"), bool) or not isinstance(
             entry.get("num_elites"), int) or entry["num_elites"] < 1:
         raise _bad(path, "map.num_elites", entry.get("num_elites"), "an integer >= 1")
-    for i, trial in enumerate(trials):
-        if "posterior" in trial:
-            _check_summary(path, f"trials[{i}].posterior", trial["posterior"], i + 1,
-                           grid_shape)
-    if "prior" in state:
-        _check_summary(path, "prior", state["prior"], 0, grid_shape)
+    summaries = [("prior", 0, state["prior"])] if "prior" in state else []
+    summaries += [(f"trials[{i}].posterior", i + 1, t["posterior"])
+                  for i, t in enumerate(trials) if "posterior" in t]
+    for where, told, summary in summaries:  # none in a file of before the records
+        _check_summary(path, where, summary, told, grid_shape)
+        _check_next(path, where, summary, told, grid_shape)
+    recorded, upcoming = _recorded_next(state)
+    if recorded and pending is not None:  # next hands out the pending one without the GP
+        where = _next_where(len(trials))
+        if upcoming is None:
+            raise _bad(path, "pending", pending, f"null: M-BOA stopped after trial "
+                                                 f"{len(trials)} ({where} is null)")
+        key = next((k for k in _SUGGESTION_KEYS if pending[k] != upcoming[k]), None)
+        if key is not None:
+            raise _bad(path, f"pending.{key}", pending[key],
+                       f"{upcoming[key]!r}, as {where}.{key} records M-BOA's suggestion")
     plugins = state.get("plugins", [])
     if not (isinstance(plugins, list) and all(isinstance(p, str) and p for p in plugins)):
         raise _bad(path, "plugins", plugins, "a list of module names or .py file paths")
@@ -1002,6 +1096,22 @@ def _check_summary(path: Path, where: str, summary: Any, trials: int,
     best = summary["best_trial"]
     if isinstance(best, bool) or not isinstance(best, int) or not 1 <= best <= trials:
         raise _bad(path, f"{where}.best_trial", best, f"a trial number from 1 to {trials}")
+
+
+def _check_next(path: Path, where: str, summary: Mapping[str, Any], trials: int,
+                grid_shape: Sequence[int]) -> None:
+    """The suggestion ``summary`` (checked by :func:`_check_summary`) records for trial
+    ``trials + 1``, if it records one (a file of before the record does not): an object
+    while M-BOA goes on, null once it has stopped."""
+    if "next" not in summary:
+        return
+    if summary["stop_reason"] is not None:
+        if summary["next"] is not None:
+            raise _bad(path, f"{where}.next", summary["next"],
+                       f"null (M-BOA stopped: {summary['stop_reason']})")
+        return
+    _check_record(path, f"{where}.next", summary["next"], trials + 1, grid_shape,
+                  _SUGGESTION_KEYS)
 
 
 def _episode_info(domain: str) -> dict[str, float] | None:

@@ -16,11 +16,14 @@ ends with one line, ``mmprl-adapt <command>: error: <why>`` (exit status 2); ano
 command holding the session, or a full or read-only disk, with one line and status 1.
 docs/real_robot.md is the guide.
 
-The arguments are checked before anything heavy is imported, and ``status``, ``undo`` and
-a refused ``tell`` read the session file alone: none of them imports torch, GPyTorch,
-MuJoCo, Ray or TensorDict, so the robot-side commands answer about as fast as Python
-starts. ``next`` needs the GP (torch and GPyTorch) and, when it exports, the export's
-libraries; so does a ``tell`` that records (M-BOA conditions on the new distance).
+The arguments are checked before anything heavy is imported, and ``next`` (unless it
+exports), ``status``, ``undo`` and a refused ``tell`` read the session file alone: none of
+them imports torch, GPyTorch, MuJoCo, Ray or TensorDict, so the robot-side commands answer
+about as fast as Python starts. The GP (torch and GPyTorch) runs in ``start`` and in a
+``tell`` that records: M-BOA conditions on the new distance and records the suggestion
+that the following ``next`` hands out. A ``next`` that exports needs the export's
+libraries (torch included); a session file of before those records is replayed by
+``next`` with the GP.
 ``start --plugin X`` records ``X`` in the session; the commands that export a policy
 (``next``, ``export-best``) import the recorded plugins unless ``--plugin`` is given again,
 which then replaces them for that command.
