@@ -106,8 +106,9 @@ def test_status_undo_and_refused_tells_import_no_torch(walker_map, tmp_path):
     AdaptationSession(session).next(export=False)
     before = AdaptationSession(session).status()
     results = probe(["status", *s], ["status", *s, "--json"], ["tell", "1e6", *s],
-                    ["undo", *s], ["status", *s], ["tell", "0.7", *s])
-    assert [r["code"] for r in results] == [0, 0, 2, 0, 0, 0], results
+                    ["undo", *s], ["status", *s], ["next", *s, "--no-export"],
+                    ["tell", "0.7", *s])
+    assert [r["code"] for r in results] == [0, 0, 2, 0, 0, 0, 0], results
     assert "more than 3 times the map's best" in results[2]["last"]
     for result in results[:-1]:
         assert result["heavy"] == [], result
