@@ -14,7 +14,19 @@ paper's adaptation experiments) is :mod:`mmprl_rl.adaptation.experiments`.
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # what type checkers and the API docs (griffe) read; not run
+    from mmprl_rl.adaptation.config import PRESETS, MBOAConfig
+    from mmprl_rl.adaptation.gp import MapGP, MapPriorMean, gp_inputs
+    from mmprl_rl.adaptation.mboa import (
+        MBOA,
+        AdaptationResult,
+        MBOAStateError,
+        Trial,
+        run_adaptation,
+    )
+    from mmprl_rl.adaptation.posterior import IncrementalPosterior
 
 # Names are imported on first use (as ``mmprl_rl``'s): the options (config, the standard
 # library only) load without torch, so ``mmprl-adapt`` checks its arguments and reads a
@@ -33,7 +45,9 @@ _HOMES = {
     "IncrementalPosterior": "mmprl_rl.adaptation.posterior",
 }
 
-__all__ = list(_HOMES)
+__all__ = ["MBOA", "PRESETS", "AdaptationResult", "IncrementalPosterior", "MBOAConfig",
+           "MBOAStateError", "MapGP", "MapPriorMean", "Trial", "gp_inputs", "run_adaptation"]
+assert sorted(__all__) == sorted(_HOMES)
 
 
 def __getattr__(name: str) -> Any:
