@@ -19,7 +19,7 @@ import torch
 
 from mmprl_rl.cli import main
 from mmprl_rl.emitters import LocalBackend
-from mmprl_rl.emitters.ray_backend import RayBackend, agent_groups
+from mmprl_rl.emitters.ray_backend import WORKER_NICENESS_ENV, RayBackend, agent_groups
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
 from tests.recipes import ROOT
@@ -45,7 +45,21 @@ def on(backend):
 
 
 @pytest.fixture(scope="module")
-def local_ray():
+def workers_at_our_priority():
+    """Ray's workers at this process's priority, as a Ray the backend starts has them
+    (Ray's default, nice 15, starved them beside a demo run until their start timed out
+    and Ray started them again, without end)."""
+    saved = os.environ.get(WORKER_NICENESS_ENV)
+    os.environ[WORKER_NICENESS_ENV] = "0"
+    yield
+    if saved is None:
+        os.environ.pop(WORKER_NICENESS_ENV, None)
+    else:
+        os.environ[WORKER_NICENESS_ENV] = saved
+
+
+@pytest.fixture(scope="module")
+def local_ray(workers_at_our_priority):
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
              object_store_memory=256 * 2**20)
     yield
@@ -372,7 +386,7 @@ def test_two_recipes_on_ray_at_once_give_the_maps_they_give_alone(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def cluster():
+def cluster(workers_at_our_priority):
     """Three Ray nodes of one CPU each on this machine (the head and two more)."""
     from ray.cluster_utils import Cluster
 
