@@ -28,6 +28,7 @@ from mmprl_rl.map_files import map_fingerprint
 from mmprl_rl.networks import build_actor
 from mmprl_rl.sim.envs import make_dm_env
 from mmprl_rl.sim.evaluation import evaluate_actors
+from tests.disk import tmpfs
 from tests.test_adapt_eval import small_map
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -577,24 +578,11 @@ def test_a_full_disk_during_the_export_is_one_line(tmp_path, capsys, monkeypatch
     assert _files(session) == before and not (tmp_path / "best").exists()
 
 
-@contextlib.contextmanager
-def _tmpfs(path, options):
-    path.mkdir()
-    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here ({proc.stderr.strip() or 'not root'})")
-    try:
-        yield path
-    finally:
-        subprocess.run(["umount", "--lazy", str(path)], check=False)
-
-
 def test_next_on_a_real_full_disk_is_one_line_and_keeps_the_earlier_files(tmp_path, capsys):
     """A 2 MB tmpfs (needs root): before the fix torch.export.save aborted Python (exit
     status 134, ``c10::Error`` thrown from its zip writer's destructor)."""
     small_map("walker2d", n=6).save(tmp_path / "map")
-    with _tmpfs(tmp_path / "disk", "size=2m") as disk:
+    with tmpfs(tmp_path / "disk", "size=2m") as disk:
         session = disk / "s"
         _session_with_one_trial(capsys, tmp_path / "map", session)
         before = _files(session)

@@ -21,6 +21,7 @@ from mmprl_rl.cli import main, resolve_backend
 from mmprl_rl.config import ConfigError
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
+from tests.disk import tmpfs
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ["--preset", "smoke", "--no-progress"]
@@ -285,21 +286,8 @@ def test_the_recipe_says_which_backend_it_chose(tmp_path, capsys):
 
 
 # -- disk trouble -----------------------------------------------------------------------
-@contextlib.contextmanager
-def _tmpfs(path, options):
-    path.mkdir()
-    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here ({proc.stderr.strip() or 'not root'})")
-    try:
-        yield path
-    finally:
-        subprocess.run(["umount", "--lazy", str(path)], check=False)  # a file may be open
-
-
 def test_a_full_disk_names_the_file_and_the_cause_and_leaves_no_temporary(tmp_path):
-    with _tmpfs(tmp_path / "fs", "size=64k") as disk:
+    with tmpfs(tmp_path / "fs", "size=64k") as disk:
         with pytest.raises(OSError) as error:
             atomic_torch_save({"x": torch.zeros(100_000)}, disk / "state.pt")
         assert error.value.errno == errno.ENOSPC
@@ -317,7 +305,7 @@ def test_a_full_disk_names_the_file_and_the_cause_and_leaves_no_temporary(tmp_pa
 
 def test_a_recipe_on_a_full_disk_says_so_in_one_line_and_leaves_no_checkpoint(
         tmp_path, capsys):
-    with _tmpfs(tmp_path / "fs", "size=300k") as disk:  # a smoke checkpoint: ~0.5 MB
+    with tmpfs(tmp_path / "fs", "size=300k") as disk:  # a smoke checkpoint: ~0.5 MB
         out = disk / "run"
         with pytest.raises(SystemExit) as exit_info:
             main("mmprl", [*SMOKE, "--out", str(out)], domain="walker2d")
@@ -370,7 +358,7 @@ def test_a_read_only_out_is_refused_before_anything_is_built(tmp_path, monkeypat
             main("mmprl", [*SMOKE, "--out", str(tmp_path / "locked" / "run")],
                  domain="walker2d")
         return
-    with _tmpfs(tmp_path / "fs", "ro,size=1m") as disk:
+    with tmpfs(tmp_path / "fs", "ro,size=1m") as disk:
         with pytest.raises(SystemExit,
                            match=f"error: {disk / 'run'}: Read-only file system"):
             main("mmprl", [*SMOKE, "--out", str(disk / "run")], domain="walker2d")
