@@ -32,7 +32,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from mmprl_rl.checkpoint import atomic_write_json, hold_run_dir
+from mmprl_rl.checkpoint import atomic_write_json, hold_run_dir, latest_checkpoint
 from mmprl_rl.cli_flags import (
     add_domain_argument,
     add_plugin_argument,
@@ -127,8 +127,10 @@ def _preset_help(method: str, domain: str | None) -> str:
     """The --preset help with the run times of ``domain``'s presets where measured."""
     demo, long = _DURATIONS.get((method, domain), ("half an hour or so", "hours"))
     where = f" ({domain}, docs/results.md)" if (method, domain) in _DURATIONS else ""
+    quick = "; quick: a first look, a map worth exploring in about 5 minutes" \
+        if method == "mmprl" else ""
     longer = f"; long: {long}" if method == "mmprl" else ""
-    return (f"smoke: seconds; demo (default): a useful result on a 2-core laptop in "
+    return (f"smoke: seconds{quick}; demo (default): a useful result on a 2-core laptop in "
             f"{demo}{longer}{where}; paper: the paper's values and budget (with --resume: "
             f"the saved run's)")
 
@@ -292,7 +294,11 @@ def main(method: str, argv: Sequence[str] | None = None, *, domain: str | None =
             # what runs, on stderr with the progress bar: stdout stays the JSON summary
             print(describe(loop.config, loop.emitter.network_config, preset=chosen,
                            backend=backend), file=sys.stderr, flush=True)
-            loop.run(progress=not args.no_progress)
+            try:
+                loop.run(progress=not args.no_progress)
+            except KeyboardInterrupt:
+                print(_interrupted(out, round_=loop.round), file=sys.stderr)
+                return 130
     print(json.dumps({"method": method, "preset": chosen, **loop.summary()}, indent=2))
     return 0
 
@@ -309,6 +315,16 @@ def _check_fresh_out(out: Path) -> None:
         listed = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         raise ConfigError(f"--out {out} holds files that are not a run's ({listed}): choose "
                           f"an empty or new directory (nothing was overwritten)")
+
+
+def _interrupted(out: Path, *, round_: int) -> str:
+    """The one line of a run stopped by Ctrl-C: where it stopped and how to go on."""
+    if latest_checkpoint(out / CHECKPOINTS_DIR) is None:
+        return (f"interrupted after round {round_}, before the first checkpoint; running the "
+                f"command again starts the run in {out} anew")
+    saved = json.loads((out / CHECKPOINTS_DIR / "latest.json").read_text())["round"]
+    return (f"interrupted after round {round_}; --resume --out {out} continues from the "
+            f"checkpoint of round {saved}")
 
 
 def describe(config: RunConfig, network: Any, *, preset: str,

@@ -4,9 +4,10 @@
 ``"mmprl"`` (paper Algorithm 1), ``"map_elites"`` (the map-creation baseline) or
 ``"ddpg"`` (the standalone DDPG adaptation baseline). Every method has ``smoke``
 (seconds, for tests), ``demo`` (the default: a useful result on a 2-core laptop) and
-``paper`` (the paper's values and budget); MMPRL also has ``long`` (about 2 hours on a
-2-core laptop). A recipe's ``--config FILE`` and ``--set
-key=value`` change any field of the preset it starts from.
+``paper`` (the paper's values and budget); MMPRL also has ``quick`` (a first look: a map
+worth exploring in about 5 minutes) and ``long`` (about 2 hours on a 2-core laptop). A
+recipe's ``--config FILE`` and ``--set key=value`` change any field of the preset it
+starts from.
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ _SMOKE_REEVALUATION = {"reevaluate_top": 2, "reevaluate_episodes": 1}
 _WALKER2D_AGENTS = MMPRLConfig(i_init=_split(8, 900, 1800),
                                ddpg=_FAST.replace(buffer_size=1_000_000))
 _WALKER2D_CHILDREN = {"iso_line": IsoLineConfig(offspring=16)}
+_HEXAPOD_DEMO_AGENTS = MMPRLConfig(
+    i_init=_split(8, 60, 120),
+    ddpg=_FAST.replace(buffer_size=200_000, batch_size=64, updates_per_block=100))
 
 
 PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
@@ -50,6 +54,10 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
                                    buffer_size=10_000)),
                 loop=_loop(12, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
+            # The demo's first 70 rounds (1,680 map updates): a first look in 5 minutes,
+            # with the final map's 20 best elites re-evaluated (docs/results.md).
+            "quick": RunConfig("walker2d", _WALKER2D_AGENTS, side_emitters=_WALKER2D_CHILDREN,
+                               loop=_loop(1_680, log=5, checkpoint=10)),
             # 500 rounds of the agents of `long` and 16 iso+line children of the map's
             # elites beside them (12,000 map updates). No agent reaches
             # its I_init in them: a Walker2D agent needs about that long alone to learn
@@ -70,15 +78,21 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 ddpg=_FAST.replace(updates_per_block=3, batch_size=16, warmup_steps=50,
                                    buffer_size=10_000)),
                 loop=_loop(8, log=1, checkpoint=2, **_SMOKE_REEVALUATION), task_kwargs=_STAIRS),
+            # The demo's agents for 24 iterations each and 16 iso+line children a round
+            # beside them (576 map updates): a first look in 5 minutes. The children gave
+            # 202 elites and a 3.1 m best by 240 s where the agents alone gave 127 and
+            # 2.3 m (seed 1, docs/results.md).
+            "quick": RunConfig("hexapod", _HEXAPOD_DEMO_AGENTS,
+                               side_emitters={"iso_line": IsoLineConfig(offspring=16)},
+                               loop=_loop(576, log=2, checkpoint=8),
+                               task_kwargs={**_STAIRS, "reward": "gym_ant"}),
             # The hexapod's networks are 150x the Walker2D's (0.5 M parameters an agent):
             # one update of 8 agents at batch 256 took about 0.2 s here, so the demo uses
             # batches of 64 and 100 updates per 1000 steps (docs/map_creation.md).
             # The reward read so that walking pays more than standing (dx as a velocity and
             # Gym Ant's contact cost, docs/hexapod.md "Reward readings"); agents learn alone
             # for a quarter / half of the run before they start from elites.
-            "demo": RunConfig("hexapod", MMPRLConfig(
-                i_init=_split(8, 60, 120),
-                ddpg=_FAST.replace(buffer_size=200_000, batch_size=64, updates_per_block=100)),
+            "demo": RunConfig("hexapod", _HEXAPOD_DEMO_AGENTS,
                 loop=_loop(2_000, log=2, checkpoint=10, reevaluate_every=100),
                 task_kwargs={**_STAIRS, "reward": "gym_ant"}),
             # 1,250 iterations an agent (about 2 hours on both cores).
