@@ -55,6 +55,22 @@ def test_the_walker2d_demo_is_the_long_runs_first_rounds():
     assert min(demo.emitter.i_init) > iterations  # no demo agent starts from the map
 
 
+def test_the_quick_presets_are_the_demos_cut_short():
+    # docs/results.md, "A first look": quick is the demo's agents (and the Walker2D's the
+    # demo's first 70 rounds, so its map is the demo's at round 70)
+    walker, walker_demo = (preset("mmprl", "walker2d", n) for n in ("quick", "demo"))
+    assert walker.replace(loop=walker_demo.loop) == walker_demo
+    per_round = walker.emitter.num_agents + walker.side_emitters["iso_line"].offspring
+    assert walker.loop.total_map_updates == 70 * per_round
+    hexapod, hexapod_demo = (preset("mmprl", "hexapod", n) for n in ("quick", "demo"))
+    assert hexapod.emitter == hexapod_demo.emitter
+    assert hexapod.task_kwargs == hexapod_demo.task_kwargs == {"terrain": "stairs",
+                                                               "reward": "gym_ant"}
+    per_round = hexapod.emitter.num_agents + hexapod.side_emitters["iso_line"].offspring
+    assert hexapod.loop.total_map_updates == 24 * per_round
+    assert 24 < min(hexapod.emitter.i_init)  # no agent starts from the map in 5 minutes
+
+
 def test_dotted_overrides_reach_nested_fields_and_keep_the_rest():
     config = preset("mmprl", "walker2d", "demo")
     changed = apply_overrides(config, ["emitter.ddpg.batch_size=128", "seed=3",
