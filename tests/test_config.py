@@ -216,3 +216,23 @@ def test_the_library_kinds_register_through_entry_points():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split("\n")
     assert out[0] == "['ddpg', 'gaussian', 'iso_line', 'mmprl']" and out[1] == "16"
+
+
+def test_config_json_keeps_the_order_of_the_side_emitters(tmp_path):
+    # The side emitters' order is the order of a round's candidates: a config.json with
+    # them sorted by name would be another run (its restart before the first checkpoint,
+    # or a run rebuilt from it, would give another map)
+    from mmprl_rl.emitters import IsoLineConfig
+    from mmprl_rl.qd import QDLoop
+    from mmprl_rl.qd.records import read_config
+
+    base = preset("mmprl", "walker2d", "smoke")
+    config = base.replace(
+        side_emitters={"wide": IsoLineConfig(offspring=2, iso_sigma=1.0),
+                       "narrow": IsoLineConfig(offspring=1)},
+        loop=base.loop.replace(total_map_updates=2))
+    loop = QDLoop(config, out_dir=tmp_path / "run", tensorboard=False)
+    loop.run(progress=False)
+    saved = read_config(tmp_path / "run")
+    assert list(saved.side_emitters) == ["wide", "narrow"]
+    assert saved == config

@@ -256,7 +256,9 @@ class RunRecords:
             _truncate_csv_logs(self.out_dir / LOGS_DIR / _CSV_LOGGER / "scalars",
                                last_step=map_updates)
         # else: this loop ran before and its records end where it stands
-        atomic_write_json(dict(config), self.out_dir / CONFIG_FILE)
+        # in the config's own order: the order of side_emitters is the order of a round's
+        # candidates, so a sorted copy would be another run
+        atomic_write_json(dict(config), self.out_dir / CONFIG_FILE, sort_keys=False)
         return last_reevaluation
 
     def candidates(self, rows: Sequence[Mapping[str, Any]]) -> None:
