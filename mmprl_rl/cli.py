@@ -32,7 +32,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from mmprl_rl.checkpoint import atomic_write_json, hold_run_dir, latest_checkpoint
+from mmprl_rl.checkpoint import atomic_write_json, hold_run_dir
 from mmprl_rl.cli_flags import (
     add_domain_argument,
     add_plugin_argument,
@@ -319,10 +319,11 @@ def _check_fresh_out(out: Path) -> None:
 
 def _interrupted(out: Path, *, round_: int) -> str:
     """The one line of a run stopped by Ctrl-C: where it stopped and how to go on."""
-    if latest_checkpoint(out / CHECKPOINTS_DIR) is None:
+    pointer = out / CHECKPOINTS_DIR / "latest.json"  # replaced atomically: whole or absent
+    if not pointer.is_file():
         return (f"interrupted after round {round_}, before the first checkpoint; running the "
                 f"command again starts the run in {out} anew")
-    saved = json.loads((out / CHECKPOINTS_DIR / "latest.json").read_text())["round"]
+    saved = json.loads(pointer.read_text())["round"]
     return (f"interrupted after round {round_}; --resume --out {out} continues from the "
             f"checkpoint of round {saved}")
 

@@ -54,8 +54,8 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
                                    buffer_size=10_000)),
                 loop=_loop(12, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
-            # The demo's first 70 rounds (1,680 map updates): a first look in 5 minutes,
-            # with the final map's 20 best elites re-evaluated (docs/results.md).
+            # The demo's first 70 rounds (1,680 map updates): a first look in about 5
+            # minutes, with the final map's 20 best elites re-evaluated (docs/results.md).
             "quick": RunConfig("walker2d", _WALKER2D_AGENTS, side_emitters=_WALKER2D_CHILDREN,
                                loop=_loop(1_680, log=5, checkpoint=10)),
             # 500 rounds of the agents of `long` and 16 iso+line children of the map's
@@ -79,9 +79,9 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                                    buffer_size=10_000)),
                 loop=_loop(8, log=1, checkpoint=2, **_SMOKE_REEVALUATION), task_kwargs=_STAIRS),
             # The demo's agents for 24 iterations each and 16 iso+line children a round
-            # beside them (576 map updates): a first look in 5 minutes. The children gave
-            # 202 elites and a 3.1 m best by 240 s where the agents alone gave 127 and
-            # 2.3 m (seed 1, docs/results.md).
+            # beside them (576 map updates): a first look in about 5 minutes. The children
+            # gave 202 elites and a 3.1 m stored best by 240 s where the agents alone gave
+            # 127 and 2.3 m (seed 1, docs/history.md "A first look in 5 minutes").
             "quick": RunConfig("hexapod", _HEXAPOD_DEMO_AGENTS,
                                side_emitters={"iso_line": IsoLineConfig(offspring=16)},
                                loop=_loop(576, log=2, checkpoint=8),

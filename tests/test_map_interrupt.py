@@ -52,3 +52,14 @@ def test_ctrl_c_ends_a_map_run_with_one_line_and_it_resumes(tmp_path: Path) -> N
         capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     assert json.loads(done.stdout)["num_elites"] >= 1
+
+
+def test_the_line_before_the_first_checkpoint_says_the_run_starts_anew(tmp_path: Path) -> None:
+    from mmprl_rl.cli import _interrupted
+
+    assert _interrupted(tmp_path, round_=1) == (
+        f"interrupted after round 1, before the first checkpoint; running the command again "
+        f"starts the run in {tmp_path} anew")
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "latest.json").write_text('{"round": 4, "dir": "round_4"}')
+    assert _interrupted(tmp_path, round_=5).endswith("continues from the checkpoint of round 4")
