@@ -154,6 +154,9 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
         if not isinstance(value, Mapping):
             raise ConfigError(f"{where}: expected a mapping, got {value!r}")
         vt = args[1] if len(args) == 2 else Any
+        if isinstance(vt, type) and issubclass(vt, Registered):
+            # ``null`` for an entry removes it (:func:`merge`), also where there is none
+            value = {k: v for k, v in value.items() if v is not None}
         return {k: _convert(vt, v, f"{where}.{k}") for k, v in value.items()}
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
@@ -222,7 +225,8 @@ def merge(config: T, changes: Mapping[str, Any]) -> T:
 
     A change to a nested config field merges into it; a ``kind`` that differs from the
     current one replaces the nested config with the new kind's defaults first; ``None``
-    for an entry of a mapping of registered configs (``side_emitters.NAME``) removes it.
+    for an entry of a mapping of registered configs (``side_emitters.NAME``) removes it,
+    and is no change where the mapping has no such entry (a resumed run's own flags).
     """
     base = to_dict(config)
 

@@ -15,6 +15,7 @@ from mmprl_rl.config import ConfigError, apply_overrides, load_file, merge
 from mmprl_rl.emitters import GaussianConfig, MMPRLConfig, StandaloneDDPGConfig
 from mmprl_rl.presets import PRESETS, preset
 from mmprl_rl.qd import EmitterConfig, RunConfig
+from tests.small_runs import AGENTS_ONLY, agents_only
 
 
 def test_every_preset_survives_json_and_back():
@@ -87,6 +88,15 @@ def test_dotted_overrides_reach_nested_fields_and_keep_the_rest():
     assert changed.emitter.i_init == config.emitter.i_init
 
 
+def test_null_removes_a_side_emitter_and_is_no_change_where_there_is_none():
+    demo = preset("mmprl", "walker2d", "demo")
+    alone = apply_overrides(demo, ["side_emitters.iso_line=null"])
+    assert alone.side_emitters == {} and alone.emitter == demo.emitter
+    # a resumed run's command line repeats the flag on a config without the entry
+    assert apply_overrides(alone, ["side_emitters.iso_line=null"]) == alone
+    assert merge(alone, {"side_emitters": {"iso_line": None}}) == alone
+
+
 @pytest.mark.parametrize("assignment, message", [
     ("emitter.ddpg.batch_siz=1", "has no field 'batch_siz'; fields: lr_actor"),
     ("emitter.ddpg.batch_size=many", "emitter.ddpg.batch_size: expected an integer, got 'many'"),
@@ -149,7 +159,7 @@ def test_the_recipe_saves_the_resolved_config_and_refuses_bad_input(tmp_path, ca
     out = tmp_path / "run"
     settings = tmp_path / "settings.json"
     settings.write_text(json.dumps({"emitter": {"ddpg": {"batch_size": 16}}}))
-    assert main("mmprl", ["--preset", "smoke", "--out", str(out), "--no-progress",
+    assert main("mmprl", ["--preset", "smoke", *AGENTS_ONLY, "--out", str(out), "--no-progress",
                           "--config", str(settings), "--set", "emitter.ddpg.tau=0.5",
                           "--set", "loop.total_map_updates=4"], domain="walker2d") == 0
     saved = RunConfig.from_dict(json.loads((out / "config.json").read_text()))
@@ -185,7 +195,7 @@ def test_a_kind_change_takes_the_new_kinds_fields_in_the_same_set():
 def test_a_run_can_change_its_network_sizes_and_the_map_records_them(tmp_path):
     from mmprl_rl.qd import QDLoop
 
-    config = apply_overrides(preset("mmprl", "walker2d", "smoke"),
+    config = apply_overrides(agents_only("walker2d"),
                              ["network.actor_hidden=[16]", "network.critic_hidden=[24, 8]"])
     assert RunConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
     loop = QDLoop(config, out_dir=tmp_path / "run", tensorboard=False)
