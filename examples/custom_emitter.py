@@ -124,6 +124,8 @@ def main(*, smoke: bool = False, out: str | Path = "runs/walker2d_crossover", se
     base = preset("mmprl", "walker2d", "smoke" if smoke else "demo")
     config = base.replace(seed=seed, side_emitters={
         "crossover": CrossoverConfig(offspring=3 if smoke else 8)})
+    if smoke:  # the smoke agents for 12 map updates: a few seconds
+        config = config.replace(loop=config.loop.replace(total_map_updates=12))
     loop = QDLoop(config, out_dir=out, tensorboard=False)
     archive = loop.run(progress=not smoke)
     print(f"{len(archive)} elites after {loop.map_updates} map updates, best "

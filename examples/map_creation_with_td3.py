@@ -233,8 +233,10 @@ SMOKE_TD3 = TD3Settings(batch_size=32, buffer_size=10_000, warmup_steps=100,
 def main(*, smoke: bool = False, out: str | Path | None = None, seed: int = 0,
          map_updates: int = 400) -> dict:
     torch.set_num_threads(1)
-    if smoke:  # the counters of the MMPRL smoke preset: 2 agents, 6 rounds
-        config = preset("mmprl", "walker2d", "smoke").replace(seed=seed)
+    if smoke:  # the MMPRL smoke preset's 2 agents alone, 6 rounds
+        config = preset("mmprl", "walker2d", "smoke")
+        config = config.replace(seed=seed, side_emitters={},
+                                loop=config.loop.replace(total_map_updates=12))
         settings = SMOKE_TD3
     else:  # 4 agents (2 start from the map after 10 iterations, 2 after 20), 1000 steps each
         config = preset("mmprl", "walker2d", "demo")

@@ -35,6 +35,13 @@ def _loop(total: int, *, log: int, checkpoint: int, **reevaluation: int) -> Loop
 # Smoke runs re-evaluate their two best elites once, at the end, to stay seconds long.
 _SMOKE_REEVALUATION = {"reevaluate_top": 2, "reevaluate_episodes": 1}
 
+# Untrained agents' walkers all fall within about 40 steps, and the Walker2D's joint sums
+# need hundreds of steps to leave their lowest bins, so a smoke map of the agents alone is
+# one cell. Children with a per-parameter step of 1 (near-random networks, whose saturated
+# torques fall, stand or lunge in many ways) spread a map of seconds over 20-50 cells
+# (docs/map_creation.md, "Smoke maps").
+_SMOKE_CHILDREN = IsoLineConfig(offspring=16, iso_sigma=1.0, line_sigma=0.5)
+
 
 # The Walker2D demo is the long run's first 500 rounds: the same agents and the same 16
 # iso+line children a round beside them, one episode each.
@@ -53,7 +60,8 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 num_agents=2, i_init=(2, 3), freq=2, steps_per_iteration=100,
                 ddpg=_FAST.replace(updates_per_block=5, batch_size=32, warmup_steps=100,
                                    buffer_size=10_000)),
-                loop=_loop(12, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
+                side_emitters={"iso_line": _SMOKE_CHILDREN},
+                loop=_loop(794, log=1, checkpoint=2, **_SMOKE_REEVALUATION)),
             # The demo's first 70 rounds (1,680 map updates): a first look in about 5
             # minutes, with the final map's 20 best elites re-evaluated (docs/results.md).
             "quick": RunConfig("walker2d", _WALKER2D_AGENTS, side_emitters=_WALKER2D_CHILDREN,
@@ -77,7 +85,8 @@ PRESETS: dict[str, dict[str, dict[str, RunConfig]]] = {
                 num_agents=2, i_init=(2, 3), freq=2, steps_per_iteration=50,
                 ddpg=_FAST.replace(updates_per_block=3, batch_size=16, warmup_steps=50,
                                    buffer_size=10_000)),
-                loop=_loop(8, log=1, checkpoint=2, **_SMOKE_REEVALUATION), task_kwargs=_STAIRS),
+                side_emitters={"iso_line": _SMOKE_CHILDREN.replace(offspring=8)},
+                loop=_loop(22, log=1, checkpoint=2, **_SMOKE_REEVALUATION), task_kwargs=_STAIRS),
             # The demo's agents for 24 iterations each and 16 iso+line children a round
             # beside them (576 map updates): a first look in about 5 minutes. The children
             # gave 202 elites and a 3.1 m stored best by 240 s where the agents alone gave

@@ -26,6 +26,7 @@ from mmprl_rl.qd import METRIC_FIELDS, LoopConfig, QDLoop, RunConfig
 from mmprl_rl.viz.compare import compare_at_budgets, format_comparison, row_at
 from mmprl_rl.viz.map_plots import nested_grid, nested_position, plot_map_heatmap
 from tests.recipes import load_recipe
+from tests.small_runs import agents_only
 
 ROOT = Path(__file__).resolve().parents[1]
 WALKER_PARAMS = 3306  # the paper (Sec. V-A): "The policies contain 3306 parameters"
@@ -367,7 +368,7 @@ def test_compare_at_budgets_reads_each_run_at_mmprls_final_budgets():
 @pytest.fixture(scope="module")
 def logged_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
-    mm = QDLoop(preset("mmprl", "walker2d", "smoke"), out_dir=root / "mmprl", tensorboard=False)
+    mm = QDLoop(agents_only("walker2d"), out_dir=root / "mmprl", tensorboard=False)
     mm.run(progress=False)
     config = preset("map_elites", "walker2d", "smoke")
     config = config.replace(loop=config.loop.replace(total_env_steps=mm.env_steps,

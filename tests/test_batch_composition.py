@@ -18,7 +18,7 @@ import torch
 from mmprl_rl.agents.batched import BatchedActor, BatchedCritic, to_compute_layout
 from mmprl_rl.emitters import LocalBackend
 from mmprl_rl.networks import ActorNet, CriticNet, domain_network
-from mmprl_rl.presets import preset
+from tests.small_runs import agents_only
 
 
 def _stacked(nets: list[torch.nn.Module]) -> dict[str, torch.Tensor]:
@@ -56,7 +56,7 @@ def test_each_agents_forward_is_the_same_alone_and_in_any_batch(domain, rows):
 
 def test_a_hexapod_agent_alone_learns_what_it_learns_beside_another():
     """The recipe's smoke hexapod (2 agents): agent 1 alone, as on its own Ray worker."""
-    config = preset("mmprl", "hexapod", "smoke")
+    config = agents_only("hexapod")
     whole, alone = LocalBackend(config), LocalBackend(config, agents=[1])
     try:
         for _ in range(2):

@@ -9,7 +9,6 @@ from domains.common import load_domain
 from mmprl_rl.cli import describe
 from mmprl_rl.emitters import LocalBackend
 from mmprl_rl.networks import build_actor, domain_network, run_network
-from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
 from mmprl_rl.sim.envs import BatchedDomainEnv, simulation_seed
 from mmprl_rl.sim.evaluation import (
@@ -18,11 +17,12 @@ from mmprl_rl.sim.evaluation import (
     evaluate_median_episodes,
     median_episode,
 )
+from tests.small_runs import agents_only
 from tests.test_map_creation import _archives_equal, whole_twin_and_resumed
 
 
 def smoke(episodes, *, num_agents=3):
-    config = preset("mmprl", "walker2d", "smoke")
+    config = agents_only("walker2d")
     return config.replace(emitter=config.emitter.replace(
         num_agents=num_agents, i_init=(2,) * num_agents, candidate_episodes=episodes))
 

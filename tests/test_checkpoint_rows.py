@@ -21,8 +21,8 @@ from mmprl_rl.archive import GridArchive
 from mmprl_rl.checkpoint import CheckpointError, latest_checkpoint, write_checkpoint_dir
 from mmprl_rl.checkpoint_rows import ROWS_DIR, CheckpointRows, RingRows, RingRowsRef
 from mmprl_rl.networks import domain_network, snapshot_template
-from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
+from tests.small_runs import agents_only
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -183,7 +183,7 @@ def test_a_checkpoint_killed_before_its_swap_leaves_the_previous_one(tmp_path, m
 
 
 def _smoke(total=12, checkpoint_every=2):
-    base = preset("mmprl", "walker2d", "smoke")
+    base = agents_only("walker2d")
     return base.replace(loop=base.loop.replace(total_map_updates=total,
                                                checkpoint_every=checkpoint_every))
 
@@ -292,7 +292,8 @@ sys.exit(main("mmprl", sys.argv[1:], domain="walker2d"))
 
 @pytest.mark.slow
 def test_a_recipe_killed_while_it_writes_a_checkpoint_resumes_to_the_same_map(tmp_path):
-    args = ["--preset", "smoke", "--no-progress", "--backend", "local",
+    # the smoke preset's agents and children, cut to 5 rounds (2 + 4 x 18 map updates)
+    args = ["--preset", "smoke", "--no-progress", "--backend", "local", "--map-updates", "74",
             "--set", "loop.checkpoint_every=2"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
 

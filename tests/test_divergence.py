@@ -22,9 +22,9 @@ from mmprl_rl.adaptation import experiments
 from mmprl_rl.agents import DDPGConfig, DDPGEnsemble
 from mmprl_rl.emitters.local_backend import LocalBackend
 from mmprl_rl.networks import NetworkConfig, build_actor, domain_network
-from mmprl_rl.presets import preset
 from mmprl_rl.sim.envs import BatchedDomainEnv, make_dm_env
 from mmprl_rl.sim.evaluation import evaluate_actors
+from tests.small_runs import agents_only
 from tests.test_adapt_eval import small_map
 
 SMALL = NetworkConfig(obs_dim=3, action_dim=2, actor_hidden=(8, 8), critic_obs_units=8,
@@ -288,7 +288,7 @@ def test_the_ends_of_the_head_range_simulate(name):
 
 # -- a run's agents ----------------------------------------------------------------------
 def test_the_local_backend_runs_on_through_a_learning_rate_of_1e6_and_a_nan_elite():
-    config = preset("mmprl", "walker2d", "smoke")
+    config = agents_only("walker2d")
     emitter = config.emitter.replace(num_agents=2, ddpg=config.emitter.ddpg.replace(
         lr_actor=1e6, lr_critic=1e6))
     backend = LocalBackend(config.replace(emitter=emitter))
@@ -310,9 +310,8 @@ def test_the_local_backend_runs_on_through_a_learning_rate_of_1e6_and_a_nan_elit
 
 def test_a_rounds_physics_errors_reach_the_train_stats():
     from mmprl_rl.emitters import LocalBackend
-    from mmprl_rl.presets import preset
 
-    backend = LocalBackend(preset("mmprl", "walker2d", "smoke"))
+    backend = LocalBackend(agents_only("walker2d"))
     try:
         backend.train_env.physics_errors += 2  # as if two training simulations diverged
         stats = backend.run_iteration({}).train_stats

@@ -10,8 +10,8 @@ from tensordict import TensorDict
 
 from mmprl_rl.emitters import IsoLineConfig
 from mmprl_rl.networks import build_actor, build_critic, run_network
-from mmprl_rl.presets import preset
 from mmprl_rl.qd import EmitterConfig, EmitterGroup, Offspring, OffspringEmitter, QDLoop
+from tests.small_runs import agents_only
 
 
 class FixedConfig(EmitterConfig):
@@ -45,7 +45,7 @@ class FixedPolicies(OffspringEmitter):
 
 
 def test_an_observing_emitter_hears_every_offspring_episode_of_the_round(tmp_path):
-    config = preset("mmprl", "walker2d", "smoke")
+    config = agents_only("walker2d")
     run = QDLoop(config, out_dir=tmp_path, tensorboard=False)
     fixed = FixedPolicies(config)
     group = EmitterGroup(config, {"mmprl": run.emitter, "fixed": fixed})
@@ -66,7 +66,7 @@ def test_an_observing_emitter_hears_every_offspring_episode_of_the_round(tmp_pat
 
 
 def test_a_group_refuses_more_offspring_than_simulations_and_a_foreign_state(tmp_path):
-    config = preset("mmprl", "walker2d", "smoke")
+    config = agents_only("walker2d")
     run = QDLoop(config, out_dir=tmp_path, tensorboard=False)
     group = EmitterGroup(config, {"mmprl": run.emitter,
                                   "fixed": FixedPolicies(config, n=3, simulations=2)})
@@ -86,7 +86,7 @@ def test_a_group_refuses_more_offspring_than_simulations_and_a_foreign_state(tmp
 
 
 def test_a_registered_kind_runs_as_a_side_emitter_under_its_name(tmp_path):
-    config = preset("mmprl", "walker2d", "smoke").replace(
+    config = agents_only("walker2d").replace(
         side_emitters={"fixed": FixedConfig(), "iso_line": IsoLineConfig(offspring=2)})
     config = config.replace(loop=config.loop.replace(total_map_updates=9, checkpoint_every=0))
     run = QDLoop(config, out_dir=tmp_path, tensorboard=False)

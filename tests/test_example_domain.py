@@ -134,11 +134,11 @@ def _recipe(name: str, *args: str | Path) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def crawler_map(tmp_path_factory) -> tuple[Path, dict]:
-    """A smoke map of the crawler (the Walker2D's smoke preset: 12 map updates) and the
-    recipe's JSON summary."""
+    """A smoke map of the crawler (the Walker2D's smoke preset: its two agents and wide
+    children) cut to 146 map updates (9 rounds, seconds), and the recipe's JSON summary."""
     run = tmp_path_factory.mktemp("crawler") / "map"
     proc = _recipe("mmprl_walker2d", *PLUGIN_FLAGS, "--domain", "crawler", "--preset",
-                   "smoke", "--no-progress", "--out", run)
+                   "smoke", "--map-updates", "146", "--no-progress", "--out", run)
     return run, json.loads(proc.stdout)
 
 
@@ -146,10 +146,10 @@ def test_a_smoke_map_of_the_crawler_has_elites(crawler_map, crawler):
     from mmprl_rl.archive import GridArchive
 
     run, summary = crawler_map
-    assert summary["domain"] == "crawler" and summary["map_updates"] == 12
+    assert summary["domain"] == "crawler" and summary["map_updates"] == 146
     assert json.loads((run / "config.json").read_text())["domain"] == "crawler"
     archive = GridArchive.load(run / "map", expected_domain="crawler")
-    assert summary["num_elites"] == len(archive) >= 3
+    assert summary["num_elites"] == len(archive) >= 10  # the children spread it
     assert archive.grid_shape == (10, 10)
     assert archive.network_config.actor_hidden == (32, 32)  # the domain's NETWORK
     assert all(math.isfinite(elite.performance) for elite in archive)

@@ -18,6 +18,7 @@ from domains.common import UnknownScenarioError
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.networks import actor_from_params, critic_from_params, domain_network
 from mmprl_rl.sim.envs import make_dm_env
+from tests.small_runs import AGENTS_ONLY
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -221,7 +222,8 @@ def test_custom_emitter_runs_beside_the_agents_and_through_the_recipe(tmp_path, 
 
     # The MMPRL recipe takes it with --plugin; the run resumes exactly from its checkpoint.
     plugin = str(EXAMPLES / "custom_emitter.py")
-    args = ["--plugin", plugin, "--preset", "smoke", "--no-progress",
+    args = ["--plugin", plugin, "--preset", "smoke", "--no-progress", *AGENTS_ONLY,
+            "--map-updates", "12",
             "--set", "side_emitters.crossover.kind=crossover",
             "--set", "side_emitters.crossover.offspring=2", "--set", "loop.checkpoint_every=2"]
     assert recipe("mmprl", [*args, "--out", str(tmp_path / "whole")], domain="walker2d") == 0

@@ -13,6 +13,7 @@ from mmprl_rl.emitters import IsoLineConfig, IsoLineEmitter, MMPRLConfig, iso_li
 from mmprl_rl.networks import build_actor, domain_network, parameter_keys, run_network
 from mmprl_rl.presets import preset
 from mmprl_rl.qd import EmitterGroup, LoopConfig, QDLoop, RunConfig
+from tests.small_runs import agents_only
 from tests.test_map_creation import (
     RecordingBackend,
     _archives_equal,
@@ -128,7 +129,7 @@ def _keep(store: list, value):
 
 
 def test_same_seed_same_map_and_resume_equals_uninterrupted_with_children(tmp_path):
-    base = _with_children(preset("mmprl", "walker2d", "smoke"), 3)
+    base = _with_children(agents_only("walker2d"), 3)
     config = base.replace(loop=base.loop.replace(total_map_updates=20, checkpoint_every=2))
     whole, resumed = whole_twin_and_resumed(config, tmp_path, checkpoint_after=2, lost=1)
     resumed.run(progress=False)
@@ -144,7 +145,7 @@ def test_same_seed_same_map_and_resume_equals_uninterrupted_with_children(tmp_pa
 
 
 def test_a_checkpoint_with_children_does_not_resume_without_them(tmp_path):
-    config = _with_children(preset("mmprl", "walker2d", "smoke"), 2)
+    config = _with_children(agents_only("walker2d"), 2)
     config = config.replace(loop=config.loop.replace(total_map_updates=4, checkpoint_every=0))
     with_children = QDLoop(config, out_dir=tmp_path / "with", tensorboard=False)
     with_children.run(progress=False)

@@ -14,9 +14,9 @@ from tensordict import TensorDict
 from mmprl_rl.archive import GridArchive
 from mmprl_rl.emitters import MMPRLConfig, starts_from_map
 from mmprl_rl.networks import build_actor, build_critic, domain_network
-from mmprl_rl.presets import preset
 from mmprl_rl.qd import Candidates, LoopConfig, QDLoop, RunConfig
 from mmprl_rl.qd.loop import CANDIDATE_FIELDS, REEVALUATION_CELL_FIELDS
+from tests.small_runs import agents_only
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -122,7 +122,7 @@ def whole_twin_and_resumed(config: RunConfig, tmp_path: Path, *, checkpoint_afte
 
 
 def test_same_seed_same_map_and_resume_equals_uninterrupted(tmp_path):
-    base = preset("mmprl", "walker2d", "smoke")
+    base = agents_only("walker2d")
     config = base.replace(loop=base.loop.replace(total_map_updates=12, checkpoint_every=3))
     whole, resumed = whole_twin_and_resumed(config, tmp_path, checkpoint_after=3, lost=2)
     assert resumed.round == 3 and resumed.emitter.iteration == 3
@@ -144,7 +144,9 @@ def test_smoke_recipe_end_to_end(tmp_path, domain):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout[proc.stdout.index("{"):])
-    assert summary["num_elites"] >= 1
+    # a user's smoke map shows something: its children spread it over 10 cells and more
+    # (20-50 on the seeds measured, docs/map_creation.md "Smoke maps")
+    assert summary["num_elites"] >= 10
     assert json.loads((out / "config.json").read_text())["domain"] == domain
     assert GridArchive.load(out / "map", expected_domain=domain).stats.num_elites \
         == summary["num_elites"]
@@ -177,7 +179,7 @@ def test_candidates_csv_records_every_offer_and_resumes_once(tmp_path):
         with open(tmp_path / run_dir / "candidates.csv", newline="") as handle:
             return list(csv.DictReader(handle))
 
-    config = preset("mmprl", "walker2d", "smoke")
+    config = agents_only("walker2d")
     run = QDLoop(config, out_dir=tmp_path / "run", tensorboard=False)
     run.run(progress=False)
     rows = read("run")
@@ -213,7 +215,7 @@ def test_reevaluation_records_fresh_episodes_and_leaves_the_map_alone(tmp_path):
 
     from mmprl_rl.sim.reevaluation import reevaluate
 
-    base = preset("mmprl", "walker2d", "smoke")
+    base = agents_only("walker2d")
     config = base.replace(loop=base.loop.replace(
         total_map_updates=12, checkpoint_every=3, reevaluate_every=2, reevaluate_top=3,
         reevaluate_episodes=2))

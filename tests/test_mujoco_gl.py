@@ -58,8 +58,8 @@ def test_prepare_keeps_known_values_and_disables_unknown_ones(environ):
 
 
 def test_a_run_that_does_not_render_ignores_a_bad_mujoco_gl(tmp_path):
-    proc = run(ROOT / "recipes" / "mmprl_walker2d.py", "--preset", "smoke", "--out",
-               tmp_path / "run")
+    proc = run(ROOT / "recipes" / "mmprl_walker2d.py", "--preset", "smoke", "--map-updates",
+               "20", "--out", tmp_path / "run")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (tmp_path / "run" / "map" / "meta.json").is_file()
 

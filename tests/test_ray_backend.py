@@ -20,9 +20,9 @@ import torch
 from mmprl_rl.cli import main
 from mmprl_rl.emitters import LocalBackend
 from mmprl_rl.emitters.ray_backend import WORKER_NICENESS_ENV, RayBackend, agent_groups
-from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
 from tests.recipes import ROOT
+from tests.small_runs import AGENTS_ONLY, agents_only
 
 ray = pytest.importorskip("ray", reason="the Ray backend's tests need pip install .[ray]")
 
@@ -32,8 +32,9 @@ def cli_main(domain, argv):
 
 
 def smoke(domain="walker2d", total_map_updates=15):
-    """Three agents (so a 2-worker split has a one-agent group), elites re-selected."""
-    config = preset("mmprl", domain, "smoke")
+    """Three agents (so a 2-worker split has a one-agent group), elites re-selected; the
+    smoke preset's agents without its children."""
+    config = agents_only(domain)
     return config.replace(
         emitter=config.emitter.replace(num_agents=3, i_init=(2, 2, 3), freq=2),
         loop=config.loop.replace(total_map_updates=total_map_updates, checkpoint_every=2))
@@ -251,8 +252,8 @@ def test_a_checkpoint_resumes_on_any_backend_and_number_of_workers(tmp_path, loc
 
 def test_recipe_flag_runs_and_resumes_on_ray(tmp_path, local_ray, capsys):
     out = tmp_path / "cli"
-    args = ["--preset", "smoke", "--out", str(out), "--no-progress", "--backend", "ray",
-            "--workers", "2", "--map-updates", "6"]
+    args = ["--preset", "smoke", *AGENTS_ONLY, "--out", str(out), "--no-progress",
+            "--backend", "ray", "--workers", "2", "--map-updates", "6"]
     assert cli_main("walker2d", args) == 0
     assert '"map_updates": 6' in capsys.readouterr().out
     assert cli_main("walker2d", [*args[:-1], "10", "--resume"]) == 0
@@ -267,8 +268,8 @@ def test_recipe_flag_runs_and_resumes_on_ray(tmp_path, local_ray, capsys):
 DRIVER = """
 import sys, time
 from mmprl_rl.emitters.ray_backend import RayBackend
-from mmprl_rl.presets import preset
-config = preset("mmprl", "walker2d", "smoke")
+from tests.small_runs import agents_only
+config = agents_only("walker2d")
 config = config.replace(emitter=config.emitter.replace(num_agents=1, i_init=(2,)))
 backend = RayBackend(config, num_workers=1, ray_init_kwargs={
     "num_cpus": 1, "log_to_driver": False, "object_store_memory": 128 * 2**20})
@@ -281,8 +282,8 @@ time.sleep(600)
 NICENESS_DRIVER = """
 import os
 from mmprl_rl.emitters.ray_backend import RayBackend
-from mmprl_rl.presets import preset
-config = preset("mmprl", "walker2d", "smoke")
+from tests.small_runs import agents_only
+config = agents_only("walker2d")
 config = config.replace(emitter=config.emitter.replace(num_agents=1, i_init=(2,)))
 with RayBackend(config, num_workers=1, ray_init_kwargs={
         "num_cpus": 1, "log_to_driver": False, "object_store_memory": 128 * 2**20}) as b:
@@ -368,7 +369,8 @@ def test_two_recipes_on_ray_at_once_give_the_maps_they_give_alone(tmp_path):
     from mmprl_rl.archive import GridArchive
 
     def args(seed, backend):
-        return ["--preset", "smoke", "--seed", str(seed), "--no-progress", "--backend",
+        return ["--preset", "smoke", *AGENTS_ONLY, "--seed", str(seed), "--no-progress",
+                "--map-updates", "12", "--backend",
                 backend, "--out", str(tmp_path / f"{backend}_{seed}")]
 
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}

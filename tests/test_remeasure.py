@@ -12,11 +12,11 @@ from tensordict import TensorDict
 from domains.common import load_domain
 from mmprl_rl.archive import AddStatus, GridArchive
 from mmprl_rl.networks import build_actor, build_critic, run_network
-from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
 from mmprl_rl.sim.evaluation import EvaluationResult
 from mmprl_rl.sim.reevaluation import REMEASURE_SEED, pending_top_elites, remeasure_top
 from tests.recipes import load_recipe
+from tests.small_runs import agents_only
 from tests.test_archive import (
     SPACE2,
     assert_same_archive,
@@ -98,7 +98,7 @@ def test_pending_top_elites_are_the_best_never_remeasured_best_first():
 def _walker_archive(performances: list[float]) -> tuple[GridArchive, list[float]]:
     """A Walker2D map with one elite per performance; each actor's first weight is its
     tag (its index), to tell which elites were run."""
-    config = preset("mmprl", "walker2d", "smoke")
+    config = agents_only("walker2d")
     network = run_network(config)
     space = load_domain("walker2d").DESCRIPTOR_SPACE
     archive = GridArchive(space, network_config=network, domain="walker2d")
@@ -144,7 +144,7 @@ def test_remeasure_top_measures_until_the_whole_top_is_measured(monkeypatch):
 
 def test_remeasure_map_recipe_writes_a_corrected_copy_and_refuses_bad_input(tmp_path,
                                                                              capsys):
-    base = preset("mmprl", "walker2d", "smoke")
+    base = agents_only("walker2d")
     run = tmp_path / "run"
     QDLoop(base, out_dir=run, tensorboard=False).run(progress=False)
     recipe = load_recipe("remeasure_map")
@@ -180,7 +180,7 @@ def test_jobs_in_one_lockstep_run_equal_the_jobs_run_alone():
     from mmprl_rl.sim.envs import BatchedDomainEnv
     from mmprl_rl.sim.evaluation import MedianJob, evaluate_median_jobs
 
-    network = run_network(preset("mmprl", "walker2d", "smoke"))
+    network = run_network(agents_only("walker2d"))
     torch.manual_seed(3)
     actors = torch.stack([TensorDict.from_module(build_actor(network)).detach().clone()
                           for _ in range(5)])
@@ -224,7 +224,7 @@ def test_the_offspring_of_two_side_emitters_share_one_lockstep_run_a_round(monke
                                                                              tmp_path):
     from mmprl_rl.emitters import IsoLineConfig
 
-    base = preset("mmprl", "walker2d", "smoke")
+    base = agents_only("walker2d")
     config = base.replace(side_emitters={"iso_line": IsoLineConfig(offspring=3),
                                          "more": IsoLineConfig(offspring=2)},
                           loop=base.loop.replace(total_map_updates=12, checkpoint_every=0))

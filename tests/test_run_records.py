@@ -19,12 +19,12 @@ from mmprl_rl import checkpoint
 from mmprl_rl.checkpoint import RunDirBusyError, atomic_torch_save, hold_run_dir
 from mmprl_rl.cli import main, resolve_backend
 from mmprl_rl.config import ConfigError
-from mmprl_rl.presets import preset
 from mmprl_rl.qd import QDLoop
 from tests.disk import tmpfs
+from tests.small_runs import AGENTS_ONLY, agents_only
 
 ROOT = Path(__file__).resolve().parents[1]
-SMOKE = ["--preset", "smoke", "--no-progress"]
+SMOKE = ["--preset", "smoke", *AGENTS_ONLY, "--no-progress"]
 
 
 class _Killed(Exception):
@@ -39,7 +39,7 @@ def _kill_after(rounds):
 
 
 def _config(total=8, checkpoint_every=2):
-    base = preset("mmprl", "walker2d", "smoke")
+    base = agents_only("walker2d")
     return base.replace(loop=base.loop.replace(total_map_updates=total, log_every=1,
                                                checkpoint_every=checkpoint_every))
 
@@ -169,14 +169,14 @@ def test_a_run_killed_before_its_first_checkpoint_starts_again_without_duplicate
     _run_killed(out, rounds=2, checkpoint_every=100)
     assert _rounds(out) == [1, 2] and not (out / "checkpoints" / "latest.json").exists()
     (out / "recipe.json").write_text(json.dumps({"method": "mmprl", "preset": "smoke"}))
-    argv = [*SMOKE, "--out", str(out)] if again == "start" else \
+    argv = [*SMOKE, "--map-updates", "12", "--out", str(out)] if again == "start" else \
         ["--out", str(out), "--resume", "--no-progress"]
     assert main("mmprl", argv, domain="walker2d") == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["preset"] == "smoke"
     rounds = _rounds(out)
     assert rounds == sorted(set(rounds)) and rounds[0] == 1
-    assert summary["map_updates"] == (8 if again == "resume" else 12)  # saved / preset
+    assert summary["map_updates"] == (8 if again == "resume" else 12)  # saved / asked
 
 
 def test_a_resumed_run_repeats_no_round_and_no_logged_step(tmp_path):
@@ -366,11 +366,10 @@ def test_a_read_only_out_is_refused_before_anything_is_built(tmp_path, monkeypat
 
 def test_a_corrupted_checkpoint_is_refused_naming_the_file(tmp_path):
     from mmprl_rl.cli import main
-    from mmprl_rl.presets import preset
     from mmprl_rl.qd import QDLoop
 
     out = tmp_path / "run"
-    loop = QDLoop(preset("mmprl", "walker2d", "smoke"), out_dir=out, tensorboard=False)
+    loop = QDLoop(agents_only("walker2d"), out_dir=out, tensorboard=False)
     loop.step()
     path = loop.checkpoint() / "state.pt"
     loop.emitter.close()
@@ -393,11 +392,10 @@ def test_a_corrupted_checkpoint_is_refused_naming_the_file(tmp_path):
 
 def test_a_lost_or_damaged_state_record_is_one_line(tmp_path):
     from mmprl_rl.cli import main
-    from mmprl_rl.presets import preset
     from mmprl_rl.qd import QDLoop
 
     out = tmp_path / "run"
-    loop = QDLoop(preset("mmprl", "walker2d", "smoke"), out_dir=out, tensorboard=False)
+    loop = QDLoop(agents_only("walker2d"), out_dir=out, tensorboard=False)
     loop.step()
     record = loop.checkpoint() / "state.pt.json"
     loop.emitter.close()
@@ -509,10 +507,9 @@ def test_the_quickstart_documents_the_run_files_columns_as_they_are():
 def test_rows_cut_from_metrics_csv_are_named_on_resume(tmp_path):
     import warnings as py_warnings
 
-    from mmprl_rl.presets import preset
     from mmprl_rl.qd import QDLoop
 
-    base = preset("mmprl", "walker2d", "smoke")
+    base = agents_only("walker2d")
     config = base.replace(loop=base.loop.replace(log_every=1, checkpoint_every=3,
                                                  total_map_updates=len_updates(base, 4)))
     out = tmp_path / "run"
