@@ -206,6 +206,36 @@ def test_a_killed_worker_is_restarted_and_the_map_loses_nothing(tmp_path, local_
     assert all(after[cell] >= perf for cell, perf in before.items())
 
 
+def test_a_killed_offspring_worker_is_replaced_and_the_map_is_the_one_without_the_loss(
+        tmp_path, local_ray):
+    from mmprl_rl.emitters import IsoLineConfig
+
+    config = smoke(total_map_updates=45).replace(
+        side_emitters={"iso_line": IsoLineConfig(offspring=4, iso_sigma=1.0)})
+    alone = QDLoop(config, out_dir=tmp_path / "alone", tensorboard=False)
+    alone.run(progress=False)
+    alone.emitter.close()
+    with RayBackend(config, num_workers=2) as backend:
+        run = QDLoop(config, out_dir=tmp_path / "run", emitter=on(backend),
+                     tensorboard=False)
+        evaluator = run.emitter.evaluator
+        victim = evaluator.worker_pids()[0]
+
+        def kill_during_next_round(report):
+            if report.round == 3:
+                threading.Timer(0.05, os.kill, (victim, signal.SIGKILL)).start()
+
+        with pytest.warns(RuntimeWarning, match="offspring worker 0 died"):
+            run.run(progress=False, callback=kill_during_next_round)
+        assert evaluator.restarts == 1 and backend.restarts == 0
+        assert victim not in evaluator.worker_pids()
+    assert run.map_updates == alone.map_updates
+    assert_same_map(run.archive, alone.archive)
+    # every episode offered, not only the elites kept, is the one of the run without it
+    offered = [(tmp_path / d / "candidates.csv").read_text() for d in ("run", "alone")]
+    assert offered[0] == offered[1]
+
+
 def checkpoint_after_three_rounds(config, out_dir, emitter=None):
     """Three rounds, a checkpoint, and one more round lost with a "crash"."""
     part = QDLoop(config, out_dir=out_dir, emitter=emitter, tensorboard=False)

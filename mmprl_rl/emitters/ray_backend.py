@@ -207,7 +207,8 @@ class RayBackend:
         torch_threads: Torch intra-op threads in each worker.
         plugins: Modules or ``.py`` files every worker imports first (user domains and
             scenarios registered with :func:`~domains.common.registry.register_domain`).
-        max_restarts: How many dead workers the run replaces before it gives up.
+        max_restarts: How many dead workers the run replaces before it gives up (the
+            agents' workers, and apart from them the offspring's workers).
         ray_init_kwargs: Extra arguments of ``ray.init`` when this backend starts Ray.
 
     Raises:
@@ -366,7 +367,8 @@ class RayBackend:
 
         evaluator = RayOffspringEvaluator(run, simulations, ray=self._ray,
                                           num_workers=len(self._workers),
-                                          plugins=self._worker_args[2])
+                                          plugins=self._worker_args[2],
+                                          max_restarts=self.max_restarts)
         self._evaluators.append(evaluator)
         return evaluator
 

@@ -12,14 +12,19 @@ number of workers (tested), and a checkpoint's simulation RNGs have the same lay
 either way (a run resumes across backends).
 
 The workers reserve no CPU of their own (``num_cpus=0``): they share the cluster's CPUs
-with the agents' groups, as the loop's process did on one machine. A worker that dies
-stops the run with one line; ``--resume`` continues it from its last checkpoint.
+with the agents' groups, as the loop's process did on one machine. A worker's whole
+state is its simulations' RNGs, which every call returns; a worker that dies (or its
+node) is replaced by one loaded with the RNGs it last returned, and the call is made
+again, so the round's episodes, and the map, are those of a run without the loss. After
+``max_restarts`` replacements the run stops with one line; ``--resume`` continues it from
+its last checkpoint.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+import warnings
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -67,12 +72,15 @@ class _OffspringWorker:
                      for name, (lo, hi) in blocks.items() if hi > lo}
 
     def run_episodes(self, parts: list[tuple[str, TensorDictBase]], transitions: bool
-                     ) -> EvaluationResult | None:
+                     ) -> tuple[EvaluationResult | None, dict[str, list[Any]]]:
+        """The rows' episodes, and the simulations' RNGs after them (for a replacement)."""
         parts = [(name, rows) for name, rows in parts if len(rows)]
-        if not parts:
-            return None
-        return evaluate_parts(self.actor_template, self.domain, self.envs, parts,
-                              transitions=transitions)
+        result = (evaluate_parts(self.actor_template, self.domain, self.envs, parts,
+                                 transitions=transitions) if parts else None)
+        return result, self.rngs()
+
+    def pid(self) -> int:
+        return os.getpid()
 
     def rngs(self) -> dict[str, list[Any]]:
         from mmprl_rl.sim.envs import simulation_rngs
@@ -95,31 +103,68 @@ class RayOffspringEvaluator(OffspringEvaluator):
         ray: The ``ray`` module, initialised.
         num_workers: How many actors share the simulations.
         plugins: Modules or ``.py`` files every worker imports first.
+        max_restarts: How many dead workers the run replaces before it gives up.
     """
 
     def __init__(self, run: RunConfig, simulations: Mapping[str, int], *, ray: Any,
-                 num_workers: int, plugins: Sequence[str] = ()) -> None:
+                 num_workers: int, plugins: Sequence[str] = (), max_restarts: int = 3
+                 ) -> None:
         self._ray, self._num_workers, self._plugins = ray, int(num_workers), list(plugins)
+        self.restarts, self.max_restarts = 0, int(max_restarts)
         super().__init__(run, simulations)
 
     def _make_simulations(self, run: RunConfig) -> dict[str, list[Any]]:
         """The workers, each with its block of every emitter's simulations; none here."""
         self.blocks = {name: simulation_blocks(n, self._num_workers)
                        for name, n in self.simulations.items()}
-        actor = self._ray.remote(num_cpus=0, max_restarts=0,
-                                 max_task_retries=0)(_OffspringWorker)
-        self.workers = [actor.remote(run.to_dict(),
-                                     {name: blocks[w] for name, blocks in self.blocks.items()},
-                                     self._plugins)
-                        for w in range(self._num_workers)]
+        self._actor = self._ray.remote(num_cpus=0, max_restarts=0,
+                                       max_task_retries=0)(_OffspringWorker)
+        self._config = run.to_dict()
+        self.workers = [self._spawn(w) for w in range(self._num_workers)]
+        self._rngs = self._ray.get([worker.rngs.remote() for worker in self.workers])
         return {}
 
-    def _get(self, refs: list[Any]) -> list[Any]:
+    def _spawn(self, w: int) -> Any:
+        return self._actor.remote(self._config,
+                                  {name: blocks[w] for name, blocks in self.blocks.items()},
+                                  self._plugins)
+
+    def _replace(self, w: int, error: BaseException) -> None:
+        """A new worker ``w`` with the RNGs the dead one last returned."""
+        if self.restarts >= self.max_restarts:
+            raise RuntimeError(f"offspring worker {w} died and the run has already replaced "
+                               f"{self.restarts} of them (max_restarts={self.max_restarts}); "
+                               f"resume the run from its last checkpoint (--resume)"
+                               ) from error
+        self.restarts += 1
+        warnings.warn(f"Ray offspring worker {w} died ({type(error).__name__}); replacing "
+                      f"it with its simulations' state of the round before", RuntimeWarning,
+                      stacklevel=4)
         try:
-            return self._ray.get(refs)
-        except self._ray.exceptions.RayActorError as err:
-            raise RuntimeError("a Ray worker evaluating the side emitters' offspring died; "
-                               "resume the run from its last checkpoint (--resume)") from err
+            self._ray.kill(self.workers[w])
+        except Exception:  # noqa: BLE001 - it is already gone
+            pass
+        self.workers[w] = self._spawn(w)
+        self.workers[w].load_rngs.remote(self._rngs[w])  # runs before the next call
+
+    def _call_all(self, submit: Callable[[int], Any]) -> list[Any]:
+        """``submit(w)`` on every worker in parallel; a dead worker is replaced and its
+        call made again."""
+        refs = [submit(w) for w in range(len(self.workers))]
+        results = []
+        for w in range(len(refs)):
+            while True:
+                try:
+                    results.append(self._ray.get(refs[w]))
+                    break
+                except self._ray.exceptions.RayActorError as error:
+                    self._replace(w, error)
+                    refs[w] = submit(w)
+        return results
+
+    def worker_pids(self) -> list[int]:
+        """Process id of each worker, in block order."""
+        return self._call_all(lambda w: self.workers[w].pid.remote())
 
     def run_episodes(self, parts: Sequence[tuple[str, TensorDictBase]], *,
                      transitions: bool) -> list[EvaluationResult]:
@@ -132,8 +177,10 @@ class RayOffspringEvaluator(OffspringEvaluator):
                 mine.append((name, rows[lo:min(hi, len(rows))] if lo < len(rows)
                              else rows[:0]))
             per_worker.append(mine)
-        results = self._get([worker.run_episodes.remote(mine, transitions)
-                             for worker, mine in zip(self.workers, per_worker, strict=True)])
+        replies = self._call_all(
+            lambda w: self.workers[w].run_episodes.remote(per_worker[w], transitions))
+        results = [result for result, _ in replies]
+        self._rngs = [rngs for _, rngs in replies]
         # worker w's result holds its rows of every part, part after part: put each part's
         # rows back together in simulation order
         out = []
@@ -152,8 +199,7 @@ class RayOffspringEvaluator(OffspringEvaluator):
 
     def state_dict(self) -> dict[str, Any]:
         """Every simulation's RNG per emitter, in simulation order (as in one process)."""
-        states = self._get([worker.rngs.remote() for worker in self.workers])
-        return {name: [rng for state in states for rng in state.get(name, [])]
+        return {name: [rng for state in self._rngs for rng in state.get(name, [])]
                 for name in self.simulations}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -168,10 +214,10 @@ class RayOffspringEvaluator(OffspringEvaluator):
                 raise ValueError(f"checkpoint evaluates {name!r}'s offspring in "
                                  f"{len(state[name])} simulations, this run in {n} "
                                  f"(side_emitters.{name})")
-        self._get([worker.load_rngs.remote(
-            {name: list(state[name][lo:hi]) for name, blocks in self.blocks.items()
-             for lo, hi in [blocks[w]] if hi > lo})
-            for w, worker in enumerate(self.workers)])
+        self._rngs = [{name: list(state[name][lo:hi]) for name, blocks in self.blocks.items()
+                       for lo, hi in [blocks[w]] if hi > lo}
+                      for w in range(len(self.workers))]
+        self._call_all(lambda w: self.workers[w].load_rngs.remote(self._rngs[w]))
 
     def close(self) -> None:
         """Stops the workers."""
