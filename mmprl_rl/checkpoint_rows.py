@@ -56,7 +56,7 @@ if TYPE_CHECKING:
     from mmprl_rl.archive import GridArchive
 
 __all__ = ["ELITES_FILE", "MANIFEST_FILE", "ROWS_DIR", "STATE_FILE", "CheckpointRows",
-           "RingRows", "RingRowsRef", "load_checkpoint_map"]
+           "RingRows", "RingRowsRef", "full_rings", "load_checkpoint_map", "trim_rings"]
 
 ROWS_DIR = "rows"
 """The directory of the row files, beside the checkpoint directories."""
@@ -83,22 +83,74 @@ class RingRows(dict):
     (one per replay buffer); :class:`CheckpointRows` writes each as a stream and gives it
     back on resume with the held rows in place (the other positions zero).
 
+    A ring that has not wrapped yet may be *trimmed* (:meth:`trimmed`): its columns hold
+    only positions ``0 .. written - 1``, and ``capacity`` says the rest. A Ray worker sends
+    its buffers so: the positions never written are no bytes to pickle, ship and hold
+    (a 1 M-transition buffer with 70 k transitions in it is 7 % of its size).
+
     Args:
-        columns: Column name -> ``(C, *shape)`` tensor (not copied). The ``_metadata``
-            of a ``state_dict`` (a TensorDict's batch sizes) is kept.
+        columns: Column name -> ``(C, *shape)`` tensor (not copied), or ``(R, *shape)``
+            with ``min(written, C) <= R <= C`` when ``capacity`` is given. The
+            ``_metadata`` of a ``state_dict`` (a TensorDict's batch sizes) is kept.
         written: Rows written so far.
+        capacity: The ring's capacity ``C`` (default: the columns' first dimension).
+
+    Raises:
+        ValueError: If the columns hold fewer positions than the ring has written, or
+            more than its capacity.
     """
 
-    def __init__(self, columns: Mapping[str, torch.Tensor], *, written: int) -> None:
+    def __init__(self, columns: Mapping[str, torch.Tensor], *, written: int,
+                 capacity: int | None = None) -> None:
         super().__init__(columns)
         self.written = int(written)
+        rows = int(next(iter(self.values())).shape[0]) if self else 0
+        self._capacity = rows if capacity is None else int(capacity)
+        if self and not min(self.written, self._capacity) <= rows <= self._capacity:
+            raise ValueError(f"a ring of capacity {self._capacity} with {self.written} rows "
+                             f"written cannot hold {rows} positions")
         if hasattr(columns, "_metadata"):
             self._metadata = columns._metadata
 
     @property
     def capacity(self) -> int:
         """The ring's capacity ``C`` (0 without columns)."""
-        return int(next(iter(self.values())).shape[0]) if self else 0
+        return self._capacity if self else 0
+
+    def _like(self, columns: Mapping[str, torch.Tensor]) -> RingRows:
+        ring = RingRows(columns, written=self.written, capacity=self._capacity)
+        if hasattr(self, "_metadata"):
+            ring._metadata = self._metadata
+        return ring
+
+    def trimmed(self) -> RingRows:
+        """The ring with only its written positions (copies of them), or itself where
+        every position was written."""
+        held = min(self.written, self._capacity)
+        if not self or len(next(iter(self.values()))) == held:
+            return self
+        return self._like({key: value[:held].clone() for key, value in self.items()})
+
+    def full(self) -> RingRows:
+        """The ring with all ``C`` positions (zeros where none was written), as TorchRL's
+        storage loads it, or itself where it has them."""
+        if not self or len(next(iter(self.values()))) == self._capacity:
+            return self
+        columns = {}
+        for key, value in self.items():
+            columns[key] = torch.zeros((self._capacity, *value.shape[1:]), dtype=value.dtype)
+            columns[key][:len(value)] = value
+        return self._like(columns)
+
+
+def trim_rings(state: Any) -> Any:
+    """``state`` with every :class:`RingRows` in it :meth:`~RingRows.trimmed`."""
+    return _replace(state, RingRows, lambda ring, _: ring.trimmed())
+
+
+def full_rings(state: Any) -> Any:
+    """``state`` with every :class:`RingRows` in it :meth:`~RingRows.full`."""
+    return _replace(state, RingRows, lambda ring, _: ring.full())
 
 
 @dataclass(frozen=True)

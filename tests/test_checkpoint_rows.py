@@ -141,6 +141,26 @@ def test_a_checkpoint_reads_back_as_written_and_reuses_freed_rows(tmp_path, monk
     _same_map(restored, archive)
 
 
+def test_a_trimmed_ring_ships_only_its_written_rows_and_checkpoints_as_the_full_one(
+        tmp_path):
+    ring = _ring(100, 30)
+    trimmed = checkpoint_rows.trim_rings({"replay": ring})["replay"]
+    assert trimmed.capacity == 100 and trimmed.written == 30
+    assert {k: v.shape[0] for k, v in trimmed.items()} == {"obs": 30, "next.done": 30}
+    full = trimmed.full()
+    assert all(torch.equal(full[k], ring[k]) for k in ring)  # zeros where none was written
+    wrapped = _ring(100, 250)
+    assert wrapped.trimmed() is wrapped and wrapped.full() is wrapped
+    with pytest.raises(ValueError, match="capacity 100 with 30 rows written cannot hold 20"):
+        RingRows({"obs": torch.zeros(20, 3)}, written=30, capacity=100)
+    # a checkpoint of the trimmed ring reads back as the full ring
+    archive, root = _archive(), tmp_path / "checkpoints"
+    _offer(archive, 5, seed=0)
+    _checkpoint(root, CheckpointRows(root), archive, {"replay": trimmed})
+    read = CheckpointRows(root).read_state(latest_checkpoint(root))["replay"]
+    assert read.capacity == 100 and all(torch.equal(read[k], ring[k]) for k in ring)
+
+
 def test_a_checkpoint_killed_before_its_swap_leaves_the_previous_one(tmp_path, monkeypatch,
                                                                      pwrites):
     archive, root = _archive(), tmp_path / "checkpoints"

@@ -84,7 +84,7 @@ from mmprl_rl.agents.noise import ScheduledGaussianNoise
 from mmprl_rl.agents.numerics import flush_denormal
 from mmprl_rl.agents.per_agent_adam import PerAgentAdam
 from mmprl_rl.agents.replay import agent_replay_buffer, extend_quietly
-from mmprl_rl.checkpoint_rows import RingRows
+from mmprl_rl.checkpoint_rows import RingRows, full_rings
 from mmprl_rl.networks import NetworkConfig
 
 __all__ = ["DDPGEnsemble", "join_state_dicts", "split_state_dict"]
@@ -645,7 +645,7 @@ class DDPGEnsemble:
         self.noise.load_state_dict(state["noise"])
         for i, rb in enumerate(self.replays):
             if state["replays"] is not None:
-                rb.load_state_dict(state["replays"][i])
+                rb.load_state_dict(full_rings(state["replays"][i]))
             else:
                 rb.empty()
             self.replay_generators[i].set_state(state["replay_rng"][i])

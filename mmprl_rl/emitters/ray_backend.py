@@ -175,7 +175,10 @@ class _AgentGroup:
         return self.backend.run_iteration(starts)
 
     def state_dict(self, include_replay: bool) -> dict[str, Any]:
-        return self.backend.state_dict(include_replay=include_replay)
+        # the replay buffers' never-written positions are not shipped (RingRows.trimmed)
+        from mmprl_rl.checkpoint_rows import trim_rings
+
+        return trim_rings(self.backend.state_dict(include_replay=include_replay))
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.backend.load_state_dict(state)
