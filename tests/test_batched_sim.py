@@ -30,7 +30,7 @@ def bang_bang(rng: np.random.Generator, n: int, dim: int, low: float, high: floa
 
 
 def run_both(domain: str, scenario: str, n: int, steps: int, *, seed: int = 0,
-             inject=None, gentle: int = 0, **kwargs) -> list[tuple]:
+             inject=None, gentle: int = 0, edit=None, **kwargs) -> list[tuple]:
     """Steps ``n`` simulations through both simulators with the same actions (the last
     ``gentle`` ones with a twentieth of them, which stand longer); each episode that ends
     is reset. Returns the per-step outputs of both."""
@@ -43,6 +43,8 @@ def run_both(domain: str, scenario: str, n: int, steps: int, *, seed: int = 0,
                         float(np.min(spec.minimum)), float(np.max(spec.maximum)), steps)
     if gentle:
         actions[:, n - gentle:] *= 0.05
+    if edit is not None:
+        edit(actions)
     outputs = []
     for s, sim in enumerate(sims):
         first = sim.reset()
@@ -115,6 +117,23 @@ def test_a_divergence_mid_episode_is_a_physics_error_of_that_simulation_alone():
     assert_same(outputs)
     diverged = [s[6] for s in outputs[1] if isinstance(s, tuple)]
     assert diverged[4].tolist() == [False, True, False] and sum(d.sum() for d in diverged) == 1
+
+
+@pytest.mark.parametrize("bad", [np.nan, 1e11, -np.inf])
+def test_a_bad_control_mid_episode_is_a_physics_error_as_in_dm_control(bad):
+    # MuJoCo warns of a NaN control and zeroes the controls, resetting nothing (so the
+    # walker's batch, which copies no MjData, must look at the actions); it clamps an
+    # infinite or huge one to the ctrlrange here, without a warning. Either way the batch
+    # does as dm_control does.
+    def edit(actions):
+        actions[6, 1, 2] = bad  # simulation 1's third joint at step 7
+
+    outputs = run_both("walker2d", "N", 3, 20, edit=edit)
+    assert_same(outputs)
+    if np.isnan(bad):
+        diverged = [s[6] for s in outputs[1] if isinstance(s, tuple)]
+        assert diverged[6].tolist() == [False, True, False]
+        assert sum(d.sum() for d in diverged) == 1
 
 
 def actors(domain: str, n: int, seed: int = 0) -> TensorDict:

@@ -57,6 +57,10 @@ class BatchedTask(Protocol):
     It is built by the domain's ``batched_task(batch, envs)`` for a persistent batch
     whose simulation ``i`` runs on ``envs[i].physics``'s model; it reads and writes the
     batch's bound fields only.
+
+    A task whose :meth:`read_data` reads nothing may set ``reads_data = False``: the
+    simulator then skips the copy of each simulation's ``MjData`` a step and detects
+    MuJoCo's divergence from the bound arrays (:class:`mmprl_rl.sim.batch.BatchSimulator`).
     """
 
     def reset(self, ids: np.ndarray, observations: Sequence[dict[str, Any]]) -> None:

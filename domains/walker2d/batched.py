@@ -31,6 +31,8 @@ class BatchedWalk:
         envs: The Walker2D environments (their tasks' ``episode_steps`` are read).
     """
 
+    reads_data = False  # everything it needs is bound: no MjData copy a step
+
     def __init__(self, batch: Any, envs: Sequence[control.Environment]) -> None:
         self.qpos = batch.bind("qpos")
         self.qvel = batch.bind("qvel")

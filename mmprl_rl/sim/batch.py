@@ -16,9 +16,12 @@ picks the batch where it applies.
 A diverging simulation is reported as dm_control reports it: any MuJoCo warning counter
 that rises during a step (a non-finite or huge state, a non-finite control) is a
 ``PhysicsError`` of that simulation, returned in :attr:`StepResult.diverged`. The
-counters live in each simulation's ``MjData``, which the batch does not bind, so each
-step reads a copy of it (``Batch.get_data``, 8-17 us: docs/history.md); the domain's
-task reads what else it needs from that copy (the hexapod's contacts).
+counters live in each simulation's ``MjData``, which the batch does not bind, so a step
+reads a copy of it (``Batch.get_data``, 8-17 us: docs/history.md); the domain's task
+reads what else it needs from that copy (the hexapod's contacts). A task that needs no
+copy (the Walker2D's, ``reads_data = False``) has its divergence read from the bound
+time instead, since MuJoCo resets a diverged simulation, and the copy only where that
+cannot tell (:meth:`BatchSimulator._diverged_without_copies`).
 
 :func:`batch_available` says whether the fast path applies: the domain gives a
 ``batched_task`` and every environment steps the dm_control way it mirrors.
@@ -27,7 +30,7 @@ task reads what else it needs from that copy (the hexapod's contacts).
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import ModuleType
 
@@ -145,6 +148,9 @@ class BatchSimulator:
         self._state = np.empty(mujoco.mj_stateSize(models[0], _INTEGRATION))
         self._data = mujoco.MjData(models[0])
         self._warnings = np.zeros((n, len(self._data.warning)), dtype=np.int64)
+        self._copies = bool(getattr(self.task, "reads_data", True))
+        self._time = self.batch.bind("time")
+        self._timestep = physics.timestep()
 
     def __len__(self) -> int:
         return len(self.envs)
@@ -176,6 +182,46 @@ class BatchSimulator:
         self.task.reset(ids, observations)
         return observations
 
+    def _warned(self, ids: np.ndarray, *,
+                read: Callable[[int, mujoco.MjData], None] | None = None) -> np.ndarray:
+        """Whether a MuJoCo warning counter of each of ``ids`` rose in its last step (as
+        dm_control's ``check_invalid_state``), from a copy of its ``MjData``; ``read``
+        gets each copy (the task's :meth:`read_data`)."""
+        diverged = np.zeros(len(ids), dtype=bool)
+        data = self._data
+        for row, i in enumerate(ids.tolist()):
+            self.batch.get_data(i, data)
+            counts = data.warning.number
+            diverged[row] = bool((counts > self._warnings[i]).any())
+            self._warnings[i] = counts
+            if read is not None:
+                read(i, data)
+        return diverged
+
+    def _diverged_without_copies(self, ids: np.ndarray, actions: np.ndarray,
+                                 time_before: np.ndarray) -> np.ndarray:
+        """:meth:`_warned` from the bound arrays, for a task that reads no copy.
+
+        MuJoCo warns of a bad position, velocity or acceleration by resetting the data
+        (``mj_resetData``: its time restarts at 0). So a step diverged where its time is
+        not the one of ``n_sub_steps`` additions of the timestep (the same float64 sums
+        as MuJoCo's ``time += timestep``). The copy is still read where that cannot tell:
+        an episode's first step (from time 0 a reset in the first substep leaves the time
+        as expected) and a step with an action that is not finite or beyond ``mjMAXVAL``
+        (MuJoCo warns of some bad controls and clamps others, by version and
+        ``ctrlrange``). The other warnings (a full arena of contacts or constraints)
+        cannot be seen so; a task whose model can fill MuJoCo's arena keeps the copies.
+        """
+        expected = time_before.copy()
+        for _ in range(self.n_sub_steps):
+            expected += self._timestep
+        diverged = self._time[ids] != expected
+        # NaN compares False: an action with one is suspect too
+        suspect = (time_before == 0.0) | ~np.all(np.abs(actions) <= mujoco.mjMAXVAL, axis=1)
+        if suspect.any():
+            diverged[suspect] |= self._warned(ids[suspect])
+        return diverged
+
     def step(self, ids: np.ndarray, actions: np.ndarray) -> StepResult:
         """One control step of simulations ``ids`` with ``actions`` (``(len(ids), A)``).
 
@@ -183,16 +229,14 @@ class BatchSimulator:
             The :class:`StepResult` of ``ids``, in their order.
         """
         ids = np.asarray(ids, dtype=np.int64)
-        self.task.before_step(ids, np.asarray(actions, dtype=np.float64))
+        actions = np.asarray(actions, dtype=np.float64)
+        self.task.before_step(ids, actions)
+        time_before = self._time[ids].copy()
         self.batch.step(ids, nstep=self.n_sub_steps, stage=mujoco.mjtStage.mjSTAGE_VEL)
-        diverged = np.zeros(len(ids), dtype=bool)
-        data, read = self._data, self.task.read_data
-        for row, i in enumerate(ids.tolist()):
-            self.batch.get_data(i, data)
-            counts = data.warning.number
-            diverged[row] = bool((counts > self._warnings[i]).any())
-            self._warnings[i] = counts
-            read(i, data)
+        if self._copies:
+            diverged = self._warned(ids, read=self.task.read_data)
+        else:
+            diverged = self._diverged_without_copies(ids, actions, time_before)
         out = self.task.after_step(ids)
         self.step_count[ids] += 1
         discount = np.where(self.step_count[ids] >= self.step_limit[ids], 1.0, out.discount)
