@@ -47,7 +47,7 @@ import os
 import subprocess
 import sys
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +60,7 @@ from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.emitter import Candidates
 from mmprl_rl.sim.batch import SIM_THREADS_ENV
 
-__all__ = ["WORKER_NICENESS_ENV", "RayBackend", "agent_groups"]
+__all__ = ["WORKER_NICENESS_ENV", "RayBackend", "agent_groups", "gather_replacing"]
 
 WORKER_NICENESS_ENV = "RAY_worker_niceness"
 """The environment variable Ray reads the niceness of its worker processes from."""
@@ -150,6 +150,29 @@ def _start_watchdog(ray: Any) -> subprocess.Popen | None:
     return subprocess.Popen([sys.executable, "-c", _WATCHDOG, str(os.getpid()), *packages],
                             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
+
+
+def gather_replacing(ray: Any, submit: Callable[[int], Any], n: int,
+                     replace: Callable[[int, BaseException], None]
+                     ) -> tuple[list[Any], list[Any]]:
+    """``submit(i)`` for actors ``0..n-1`` in parallel, their results in order; an actor
+    that died is replaced (``replace(i, error)``, which may raise to give up) and its call
+    submitted again.
+
+    Returns:
+        The results, and the object refs that hold them.
+    """
+    refs = [submit(i) for i in range(n)]
+    results = []
+    for i in range(n):
+        while True:
+            try:
+                results.append(ray.get(refs[i]))
+                break
+            except ray.exceptions.RayActorError as error:
+                replace(i, error)
+                refs[i] = submit(i)
+    return results, refs
 
 
 class _AgentGroup:
@@ -307,17 +330,9 @@ class RayBackend:
         Returns:
             The results in group order, and the object refs that hold them.
         """
-        refs = [getattr(w, method).remote(*a) for w, a in zip(self._workers, args, strict=True)]
-        results = []
-        for g in range(len(refs)):
-            while True:
-                try:
-                    results.append(self._ray.get(refs[g]))
-                    break
-                except self._ray.exceptions.RayActorError as error:
-                    self._respawn(g, error)
-                    refs[g] = getattr(self._workers[g], method).remote(*args[g])
-        return results, refs
+        return gather_replacing(
+            self._ray, lambda g: getattr(self._workers[g], method).remote(*args[g]),
+            len(self._workers), self._respawn)
 
     # -- AgentBackend -------------------------------------------------------------------
     def run_iteration(self, starts: Mapping[int, TensorDictBase]) -> Candidates:

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from mmprl_rl.emitters.ray_backend import gather_replacing
 from mmprl_rl.qd.config import RunConfig
 from mmprl_rl.qd.group import OffspringEvaluator, evaluate_parts
 from mmprl_rl.sim.batch import SIM_THREADS_ENV
@@ -150,17 +151,7 @@ class RayOffspringEvaluator(OffspringEvaluator):
     def _call_all(self, submit: Callable[[int], Any]) -> list[Any]:
         """``submit(w)`` on every worker in parallel; a dead worker is replaced and its
         call made again."""
-        refs = [submit(w) for w in range(len(self.workers))]
-        results = []
-        for w in range(len(refs)):
-            while True:
-                try:
-                    results.append(self._ray.get(refs[w]))
-                    break
-                except self._ray.exceptions.RayActorError as error:
-                    self._replace(w, error)
-                    refs[w] = submit(w)
-        return results
+        return gather_replacing(self._ray, submit, len(self.workers), self._replace)[0]
 
     def worker_pids(self) -> list[int]:
         """Process id of each worker, in block order."""
